@@ -1,0 +1,301 @@
+"""Typed configuration of the companion (and everything that shares its parameters).
+
+Every parameter of the paper is a field here with the paper's value as its default; the YAML
+files in ``configs/`` repeat them with a comment on where each value comes from. Models are
+strict: an unknown key, a wrong type or an out-of-range value is an error, reported by
+:func:`load_config` as one line naming the file, the key and the problem.
+
+This module is part of the public API: ``sitl`` and ``gcs`` import the models they share
+(camera intrinsics, map geometry) from here so that both sides of a link agree.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+__all__ = [
+    "AltitudeConfig",
+    "BiddingConfig",
+    "CameraConfig",
+    "CompanionConfig",
+    "ConfigError",
+    "FrontierConfig",
+    "MapConfig",
+    "NavigationConfig",
+    "PerceptionConfig",
+    "PlannerConfig",
+    "StrictModel",
+    "SwarmConfig",
+    "TimingConfig",
+    "ValueMapConfig",
+    "load_config",
+    "parse_config",
+]
+
+
+class ConfigError(ValueError):
+    """A configuration file could not be read or validated; ``str()`` is one line."""
+
+
+class StrictModel(BaseModel):
+    """Base of every config model: unknown keys are errors, values are validated on assignment."""
+
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+class MapConfig(StrictModel):
+    """Top-down semantic occupancy map (paper §III-B, DESIGN §3)."""
+
+    size_m: float = Field(24.0, gt=0, description="physical extent L of the square map, m")
+    cell_m: float = Field(0.05, gt=0, le=1.0, description="xy resolution r, m per cell")
+    z_res_m: float = Field(0.05, gt=0, le=1.0, description="height resolution r_z of the voxel grid, m")
+    n_semantic: int = Field(16, ge=1, le=64, description="K semantic channels (slot 0 = current goal)")
+    agent_height_m: float = Field(1.41, gt=0, description="h_a, sets the top of the obstacle band")
+    band_min_m: float = Field(0.25, ge=0, description="bottom of the obstacle band above the floor, m")
+    band_margin_m: float = Field(0.5, ge=0, description="top of band = h_a + this, m")
+    tau_map: int = Field(
+        1, ge=0, description="a cell is an obstacle when more than tau_map voxels of its band column are hit"
+    )
+    origin_enu_m: tuple[float, float] | None = Field(
+        None, description="world position of the map centre; None = the scene's centre (set by the mission)"
+    )
+    floor_z_m: float = Field(0.0, description="floor height in the world frame, m")
+
+    @property
+    def width_cells(self) -> int:
+        """W = floor(L / r)."""
+        return int(math.floor(self.size_m / self.cell_m + 1e-9))
+
+    @property
+    def band_max_m(self) -> float:
+        """Top of the obstacle band above the floor, m."""
+        return self.agent_height_m + self.band_margin_m
+
+    @property
+    def n_channels(self) -> int:
+        """2 + K: obstacle, explored, then the semantic slots."""
+        return 2 + self.n_semantic
+
+
+class CameraConfig(StrictModel):
+    """Pinhole RGB-D camera (paper §IV-A, DESIGN §3)."""
+
+    height_px: int = Field(360, ge=8)
+    width_px: int = Field(640, ge=8)
+    hfov_deg: float = Field(42.0, gt=1, lt=179)
+    depth_min_m: float = Field(0.5, ge=0)
+    depth_max_m: float = Field(5.0, gt=0)
+    mount_offset_m: float = Field(
+        0.0,
+        description="camera height above the vehicle position, m (DESIGN §3: the camera is at the vehicle)",
+    )
+    pitch_step_deg: float = Field(30.0, gt=0, le=90, description="LOOK_UP/DOWN step")
+    pitch_min_deg: float = Field(-90.0, ge=-90, le=0)
+    pitch_max_deg: float = Field(30.0, ge=0, le=90)
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> CameraConfig:
+        if self.depth_max_m <= self.depth_min_m:
+            raise ValueError("depth_max_m must be greater than depth_min_m")
+        return self
+
+    @property
+    def focal_px(self) -> float:
+        """f = W / (2 tan(phi/2)), pixels (paper eq. 1); square pixels."""
+        return self.width_px / (2.0 * math.tan(math.radians(self.hfov_deg) / 2.0))
+
+    @property
+    def vfov_deg(self) -> float:
+        """Vertical field of view implied by the focal length and image height."""
+        return math.degrees(2.0 * math.atan(self.height_px / (2.0 * self.focal_px)))
+
+
+class ValueMapConfig(StrictModel):
+    """Bayesian value map (paper eqs. 6-8)."""
+
+    mu0: float = Field(0.5, ge=0, le=1, description="prior mean")
+    var0: float = Field(0.5, gt=0, le=1, description="prior variance")
+    c_min: float = Field(0.25, ge=0, lt=1, description="confidence floor at the edge of the cone")
+    eps: float = Field(1e-6, gt=0, description="regulariser of eqs. 6-7")
+    depth_falloff_m: float = Field(
+        5.0, gt=0, description="confidence is scaled by (1 - d/depth_falloff_m) clipped to [c_min, 1]"
+    )
+
+
+class PerceptionConfig(StrictModel):
+    """Detector client, gate and confirmation (paper §IV-B)."""
+
+    endpoint: str = Field("tcp://127.0.0.1:5555", min_length=1)
+    query_every_ticks: int = Field(3, ge=1)
+    tau_gate: float = Field(0.3, ge=0, le=1, description="confidence gate tau on v_t")
+    confirm_count: int = Field(2, ge=1, description="consecutive gated detections to confirm")
+    confirm_window: int = Field(3, ge=1, description="sliding window of queries for confirmation")
+    timeout_ms: int = Field(250, ge=1, description="per-request reply timeout")
+    retries: int = Field(1, ge=0, description="lazy-pirate retries per query before 'no detection'")
+    jpeg_quality: int = Field(90, ge=10, le=100)
+    min_mask_px: int = Field(20, ge=0, description="masks smaller than this are dropped")
+
+
+class FrontierConfig(StrictModel):
+    """Frontier extraction and UCB utility (paper eq. 9)."""
+
+    min_size_cells: int = Field(8, ge=1, description="clusters smaller than this are not frontiers")
+    ucb_beta: float = Field(1.7, ge=0, description="beta of the UCB")
+    ucb_radius_m: float = Field(0.5, gt=0, description="R: footprint radius for the medians")
+
+
+class BiddingConfig(StrictModel):
+    """Cost-utility bidding (paper eqs. 10-11)."""
+
+    w_utility: float = Field(1.0, ge=0, description="w1")
+    w_cost: float = Field(0.1, ge=0, description="w2, per metre of geodesic cost")
+    w_size: float = Field(0.005, ge=0, description="w3, per frontier cell")
+    sep_lambda: float = Field(0.5, ge=0, description="lambda of the separation penalty, per metre")
+    d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
+    tau_goal: float = Field(0.6, ge=0, le=1, description="mu~ above which a goal counts as localized")
+    claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
+
+
+class PlannerConfig(StrictModel):
+    """Fast-marching geodesic planner."""
+
+    plan_cell_m: float = Field(0.10, gt=0, description="planning grid resolution (coarser than the map)")
+    airframe_radius_m: float = Field(0.17, gt=0)
+    inflate_margin_m: float = Field(0.08, ge=0, description="added to the radius when inflating obstacles")
+    stop_cells: int = Field(3, ge=0, description="STOP within this many 5 cm map cells of the goal point")
+    viewpoint_radius_m: float = Field(
+        1.0, gt=0, description="goal point = free cell within this of the object"
+    )
+    waypoint_lookahead_m: float = Field(0.75, gt=0)
+    unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
+
+
+class NavigationConfig(StrictModel):
+    """Reactive depth-sector controller (paper §III-E)."""
+
+    n_sectors: int = Field(5, ge=1)
+    d_safe_m: float = Field(1.0, gt=0)
+    d_safe_exploit_m: float = Field(0.5, gt=0)
+    min_valid_fraction: float = Field(
+        0.2, ge=0, le=1, description="a sector with fewer valid depth pixels is 'unknown', not free"
+    )
+    stuck_ticks: int = Field(10, ge=1)
+    stuck_eps_m: float = Field(0.05, ge=0, description="moved less than this = unchanged position")
+    escape_ticks: int = Field(4, ge=1)
+    max_step_m: float = Field(0.25, gt=0, description="most distance per tick")
+    max_turn_deg: float = Field(30.0, gt=0, description="most heading change per tick")
+    heading_gain: float = Field(1.0, gt=0, description="yaw rate = gain * heading error / dt, clipped")
+    forward_cone_deg: float = Field(45.0, gt=0, description="move forward only when |heading error| < this")
+
+
+class AltitudeConfig(StrictModel):
+    """Altitude phases and the vertical-speed PID."""
+
+    survey_m: float = Field(3.0, gt=0)
+    room_m: float = Field(2.0, gt=0)
+    inspect_m: float = Field(1.5, gt=0)
+    takeoff_m: float = Field(1.31, gt=0, description="hover height after takeoff")
+    ceiling_margin_m: float = Field(0.4, ge=0)
+    survey_ticks: int = Field(8, ge=0, description="ticks spent in survey after start/each subtask")
+    kp: float = Field(1.2, ge=0)
+    ki: float = Field(0.1, ge=0)
+    kd: float = Field(0.15, ge=0)
+    vz_max_m_s: float = Field(1.0, gt=0)
+    integral_limit: float = Field(1.0, gt=0)
+    vertical_tau_s: float = Field(
+        0.3, gt=0, description="first-order lag of the vehicle's vz tracking (model)"
+    )
+    survey_pitch_deg: float = Field(-30.0, ge=-90, le=30)
+    room_pitch_deg: float = Field(-30.0, ge=-90, le=30)
+    inspect_pitch_deg: float = Field(0.0, ge=-90, le=30)
+
+
+class TimingConfig(StrictModel):
+    """Loop timing (DESIGN §4)."""
+
+    dt_s: float = Field(0.25, gt=0)
+    sync_every_ticks: int = Field(25, ge=1)
+    subtask_budget_ticks: int = Field(500, ge=1)
+    setpoint_rate_hz: float = Field(10.0, gt=0)
+
+
+class SwarmConfig(StrictModel):
+    """ZMQ swarm bus (DESIGN §7)."""
+
+    pub_endpoint_template: str = Field("tcp://127.0.0.1:{port}", min_length=1)
+    pub_base_port: int = Field(7000, ge=1, le=65000)
+    gcs_endpoint: str = Field("tcp://127.0.0.1:7100")
+    peers: list[int] = Field(default_factory=list, description="ids of the other drones")
+    heartbeat_hz: float = Field(2.0, gt=0)
+    peer_timeout_s: float = Field(3.0, gt=0)
+    curve_keys_dir: str | None = Field(None, description="directory of CURVE keys; None = plain TCP")
+
+
+class CompanionConfig(StrictModel):
+    """Everything one drone's companion needs (configs/companion.yaml)."""
+
+    strategy: str = Field("goalswarm", min_length=1)
+    map: MapConfig = Field(default_factory=MapConfig)
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    value_map: ValueMapConfig = Field(default_factory=ValueMapConfig)
+    perception: PerceptionConfig = Field(default_factory=PerceptionConfig)
+    frontier: FrontierConfig = Field(default_factory=FrontierConfig)
+    bidding: BiddingConfig = Field(default_factory=BiddingConfig)
+    planner: PlannerConfig = Field(default_factory=PlannerConfig)
+    navigation: NavigationConfig = Field(default_factory=NavigationConfig)
+    altitude: AltitudeConfig = Field(default_factory=AltitudeConfig)
+    timing: TimingConfig = Field(default_factory=TimingConfig)
+    swarm: SwarmConfig = Field(default_factory=SwarmConfig)
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def _format_error(source: str, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "<root>"
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return f"{source}: {loc}: {msg}{more}"
+
+
+def parse_config(data: Any, model: type[M], source: str = "<config>") -> M:
+    """Validate a mapping against ``model``; raises :class:`ConfigError` with one line."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: <root>: expected a mapping, got {type(data).__name__}")
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_error(source, err)) from None
+
+
+def load_config(path: str | Path | None, model: type[M]) -> M:
+    """Load a YAML file into ``model``; ``None`` gives the defaults.
+
+    Raises :class:`ConfigError` (one line: file, key, problem) for a missing or unreadable file,
+    bad YAML, an unknown key, a wrong type or an out-of-range value.
+    """
+    if path is None:
+        return model()
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read: {err.strerror or err}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "<yaml>"
+        problem = getattr(err, "problem", None) or "invalid YAML"
+        raise ConfigError(f"{p}: {where}: {problem}") from None
+    return parse_config(data, model, str(p))

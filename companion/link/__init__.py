@@ -1,0 +1,1 @@
+"""Adapters to the outside: MAVLink autopilot link, swarm bus, wire codecs."""

@@ -1,0 +1,1 @@
+"""Detector protocol, ZMQ client, confidence gate and multi-view confirmation."""

@@ -1,0 +1,112 @@
+# One drone's companion. Values marked (paper) are the paper's; the others the paper leaves open,
+# and each says how its default was chosen. Unknown keys are errors.
+strategy: goalswarm          # allocation strategy by name: goalswarm | greedy | random | no_shared_map | single
+
+map:
+  size_m: 24.0               # (paper) L
+  cell_m: 0.05               # (paper) r
+  z_res_m: 0.05              # r_z: same as r, so the 0.25..1.91 m band is 33 voxels
+  n_semantic: 16             # (paper) K
+  agent_height_m: 1.41       # (paper) h_a
+  band_min_m: 0.25           # (paper) bottom of the obstacle band
+  band_margin_m: 0.5         # (paper) top of band = h_a + 0.5 m
+  tau_map: 1                 # tau_map: >1 hit voxel in the band; 1 rejects single-pixel depth speckle
+  origin_enu_m: null         # map centre; null = the scene's centre (the mission sets it for all drones)
+  floor_z_m: 0.0
+
+camera:
+  height_px: 360             # (paper)
+  width_px: 640              # (paper)
+  hfov_deg: 42.0             # (paper)
+  depth_min_m: 0.5           # (paper)
+  depth_max_m: 5.0           # (paper)
+  mount_offset_m: 0.0        # DESIGN §3: the camera sits at the vehicle position
+  pitch_step_deg: 30.0       # (paper) LOOK_UP / LOOK_DOWN
+  pitch_min_deg: -90.0
+  pitch_max_deg: 30.0
+
+value_map:
+  mu0: 0.5                   # (paper)
+  var0: 0.5                  # (paper)
+  c_min: 0.25                # (paper)
+  eps: 1.0e-6                # (paper: epsilon -> 0+)
+  depth_falloff_m: 5.0       # confidence falls linearly to c_min at the depth limit of the camera
+
+perception:
+  endpoint: tcp://127.0.0.1:5555
+  query_every_ticks: 3       # (paper)
+  tau_gate: 0.3              # (paper)
+  confirm_count: 2           # (paper) consecutive detections
+  confirm_window: 3          # sliding window of 3 queries: 2 of them consecutive
+  timeout_ms: 250            # one tick: a slow server never delays the loop more than this
+  retries: 1                 # lazy pirate: one reconnect+resend, then "no detection"
+  jpeg_quality: 90
+  min_mask_px: 20
+
+frontier:
+  min_size_cells: 8          # 40 cm of boundary at 5 cm: drops speckle frontiers
+  ucb_beta: 1.7              # (paper) beta
+  ucb_radius_m: 0.5          # R: about one drone footprint plus margin
+
+bidding:
+  w_utility: 1.0             # w1: utility U is O(1)
+  w_cost: 0.1                # w2: 10 m of geodesic cost weighs as much as U = 1
+  w_size: 0.005              # w3: a 100-cell (5 m) frontier adds 0.5
+  sep_lambda: 0.5            # lambda per metre inside d_min
+  d_min_m: 3.0               # about one room width
+  tau_goal: 0.6              # mu~ above the prior 0.5 plus a clear margin
+  claim_timeout_s: 5.0
+
+planner:
+  plan_cell_m: 0.10          # planning on 10 cm cells (DESIGN §4 allows a coarser grid)
+  airframe_radius_m: 0.17    # (paper) UAV radius
+  inflate_margin_m: 0.08
+  stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
+  viewpoint_radius_m: 1.0    # (paper) success radius
+  waypoint_lookahead_m: 0.75
+  unknown_is_free: true
+
+navigation:
+  n_sectors: 5               # (paper)
+  d_safe_m: 1.0              # (paper)
+  d_safe_exploit_m: 0.5      # DESIGN §4: closer approach when exploiting a confirmed goal
+  min_valid_fraction: 0.2
+  stuck_ticks: 10            # (paper)
+  stuck_eps_m: 0.05
+  escape_ticks: 4
+  max_step_m: 0.25           # (paper) MOVE_FORWARD
+  max_turn_deg: 30.0         # (paper) TURN_LEFT / TURN_RIGHT
+  heading_gain: 1.0
+  forward_cone_deg: 45.0
+
+altitude:
+  survey_m: 3.0              # (paper)
+  room_m: 2.0                # (paper)
+  inspect_m: 1.5             # (paper)
+  takeoff_m: 1.31            # (paper) camera height
+  ceiling_margin_m: 0.4      # DESIGN §3
+  survey_ticks: 8
+  kp: 1.2                    # PID on vz, designed with python-control (tests/unit/test_altitude.py)
+  ki: 0.1
+  kd: 0.15
+  vz_max_m_s: 1.0
+  integral_limit: 1.0
+  vertical_tau_s: 0.3
+  survey_pitch_deg: -30.0
+  room_pitch_deg: -30.0
+  inspect_pitch_deg: 0.0
+
+timing:
+  dt_s: 0.25
+  sync_every_ticks: 25       # (paper)
+  subtask_budget_ticks: 500  # (paper)
+  setpoint_rate_hz: 10.0
+
+swarm:
+  pub_endpoint_template: tcp://127.0.0.1:{port}
+  pub_base_port: 7000        # drone i publishes on 7000 + i
+  gcs_endpoint: tcp://127.0.0.1:7100
+  peers: []
+  heartbeat_hz: 2.0
+  peer_timeout_s: 3.0
+  curve_keys_dir: null

@@ -1,0 +1,61 @@
+# The simulated world. Unknown keys are errors.
+camera_rate_hz: 4.0
+
+camera:                      # same intrinsics as the companion's camera
+  height_px: 360
+  width_px: 640
+  hfov_deg: 42.0
+  depth_min_m: 0.5
+  depth_max_m: 5.0
+
+camera_noise:
+  enabled: false
+  sigma_m_per_m2: 0.001
+  dropout: 0.0
+
+scene:
+  rooms_min: 4
+  rooms_max: 12
+  extent_min_m: 10.0
+  extent_max_m: 22.0         # fits the 24 m map
+  wall_height_min_m: 2.5
+  wall_height_max_m: 3.0
+  wall_thickness_m: 0.12
+  door_width_m: 1.0
+  min_passage_m: 0.5
+
+vehicle:
+  tau_s: 0.15
+  tau_z_s: 0.3
+  tau_yaw_s: 0.1
+  max_speed_m_s: 1.0         # 0.25 m per 0.25 s tick
+  max_vz_m_s: 1.0
+  max_accel_m_s2: 4.0
+  max_yaw_rate_rad_s: 2.0944 # 30 deg per tick
+  radius_m: 0.17             # (paper)
+  height_m: 0.2
+  physics_dt_s: 0.05
+  gimbal_rate_rad_s: 3.0
+
+detector:
+  enabled: true
+  miss_base: 0.05
+  miss_per_m: 0.06
+  miss_small_area_frac: 0.004
+  miss_small: 0.5
+  score_sigma: 0.08
+  confusion_rate: 0.05
+  ghost_rate: 0.01
+  latency_ms: 0.0
+  match_threshold: 0.45
+
+autopilot:
+  flavor: ardupilot
+  origin_lat_deg: 47.397742
+  origin_lon_deg: 8.545594
+  origin_alt_m: 488.0
+  gps_enabled: false
+  setpoint_timeout_s: 0.5
+  geofence_margin_m: 0.5
+  max_alt_m: 3.5
+  battery_capacity_s: 1200.0

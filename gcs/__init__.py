@@ -1,0 +1,1 @@
+"""Ground station: web swarm monitor."""

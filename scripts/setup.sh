@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# One command on a fresh machine: create .venv, install GoalSwarm with everything it needs, then
+#   scripts/setup.sh demo   -> run `goalswarm demo`
+#   scripts/setup.sh test   -> run the whole test suite
+set -euo pipefail
+cd "$(dirname "$0")/.."
+what="${1:-demo}"
+export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
+PY="${PYTHON:-python3}"
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+.venv/bin/python -m pip install -q --upgrade pip
+# torch first and pinned: 2.13.0 is the local CPU build; an unpinned torch is a multi-GB CUDA download.
+.venv/bin/python -m pip install -q torch==2.13.0
+.venv/bin/python -m pip install -q -e '.[test]'
+case "$what" in
+  demo) exec .venv/bin/goalswarm demo ;;
+  test) exec .venv/bin/python -m pytest -q -p no:cacheprovider tests ;;
+  *) echo "setup.sh: unknown target '$what' (demo or test)" >&2; exit 2 ;;
+esac

@@ -1,0 +1,1 @@
+"""Simulated world: procedural houses, raycast camera, vehicle dynamics, MAVLink autopilot, evaluation."""

@@ -1,0 +1,142 @@
+"""Typed configuration of the simulated world: scenes, vehicles, camera noise, detector emulation, autopilot.
+
+Loaded from ``configs/sitl.yaml`` with :func:`companion.config.load_config`; the camera
+intrinsics are the companion's :class:`~companion.config.CameraConfig` so both sides agree.
+"""
+
+from __future__ import annotations
+
+from pydantic import Field, model_validator
+
+from companion.config import CameraConfig, StrictModel
+
+__all__ = [
+    "DEFAULT_CATEGORIES",
+    "AutopilotConfig",
+    "CameraNoiseConfig",
+    "DetectorNoiseConfig",
+    "SceneConfig",
+    "SitlConfig",
+    "VehicleConfig",
+]
+
+DEFAULT_CATEGORIES: tuple[str, ...] = (
+    "chair",
+    "table",
+    "sofa",
+    "bed",
+    "toilet",
+    "tv",
+    "plant",
+    "refrigerator",
+    "sink",
+    "bathtub",
+    "mirror",
+    "statue",
+    "bookshelf",
+    "cabinet",
+    "lamp",
+    "oven",
+)
+
+
+class SceneConfig(StrictModel):
+    """Procedural house generator."""
+
+    categories: list[str] = Field(
+        default_factory=lambda: list(DEFAULT_CATEGORIES), min_length=1, max_length=64
+    )
+    rooms_min: int = Field(4, ge=1)
+    rooms_max: int = Field(12, ge=1)
+    extent_min_m: float = Field(10.0, gt=0, description="house footprint, longer side, m")
+    extent_max_m: float = Field(22.0, gt=0, le=24.0, description="must fit the 24 m map")
+    wall_height_min_m: float = Field(2.5, gt=0)
+    wall_height_max_m: float = Field(3.0, gt=0)
+    wall_thickness_m: float = Field(0.12, gt=0)
+    door_width_m: float = Field(1.0, ge=0.9, description="door gap width (>= 0.9 m)")
+    min_passage_m: float = Field(0.5, gt=0, description="every instance reachable by a path this wide")
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SceneConfig:
+        if self.rooms_max < self.rooms_min:
+            raise ValueError("rooms_max must be >= rooms_min")
+        if self.extent_max_m < self.extent_min_m:
+            raise ValueError("extent_max_m must be >= extent_min_m")
+        if self.wall_height_max_m < self.wall_height_min_m:
+            raise ValueError("wall_height_max_m must be >= wall_height_min_m")
+        if len(set(self.categories)) != len(self.categories):
+            raise ValueError("categories must be unique")
+        return self
+
+
+class VehicleConfig(StrictModel):
+    """Multirotor model: first-order velocity tracking with limits and a cylinder airframe."""
+
+    tau_s: float = Field(0.15, gt=0, description="first-order lag of horizontal velocity tracking")
+    tau_z_s: float = Field(0.3, gt=0, description="first-order lag of vertical velocity tracking")
+    tau_yaw_s: float = Field(0.1, gt=0, description="first-order lag of yaw-rate tracking")
+    max_speed_m_s: float = Field(1.0, gt=0, description="horizontal speed limit (0.25 m per 0.25 s tick)")
+    max_vz_m_s: float = Field(1.0, gt=0)
+    max_accel_m_s2: float = Field(4.0, gt=0)
+    max_yaw_rate_rad_s: float = Field(2.0944, gt=0, description="30 deg per 0.25 s tick")
+    radius_m: float = Field(0.17, gt=0, description="airframe cylinder radius")
+    height_m: float = Field(0.2, gt=0, description="airframe cylinder height, centred on the position")
+    physics_dt_s: float = Field(0.05, gt=0, description="integration step")
+    gimbal_rate_rad_s: float = Field(3.0, gt=0, description="camera pitch slew rate")
+
+
+class CameraNoiseConfig(StrictModel):
+    """Optional seeded depth noise of the simulated camera."""
+
+    enabled: bool = False
+    sigma_m_per_m2: float = Field(
+        0.001, ge=0, description="depth noise std = k * d^2 (structured-light style)"
+    )
+    dropout: float = Field(0.0, ge=0, le=1, description="fraction of pixels reported invalid (0)")
+
+
+class DetectorNoiseConfig(StrictModel):
+    """Seeded noise model of the SITL detector backend (docs/protocol.md describes it)."""
+
+    enabled: bool = True
+    miss_base: float = Field(0.05, ge=0, le=1, description="miss probability of a large near object")
+    miss_per_m: float = Field(0.06, ge=0, description="added miss probability per metre of distance")
+    miss_small_area_frac: float = Field(
+        0.004, ge=0, le=1, description="masks below this image fraction are missed more often"
+    )
+    miss_small: float = Field(0.5, ge=0, le=1, description="extra miss probability of a small mask")
+    score_sigma: float = Field(0.08, ge=0, description="Gaussian noise on the score")
+    confusion_rate: float = Field(
+        0.05, ge=0, le=1, description="chance a semantically close category is reported"
+    )
+    ghost_rate: float = Field(0.01, ge=0, le=1, description="chance per frame of a ghost detection")
+    latency_ms: float = Field(0.0, ge=0, description="added server latency")
+    match_threshold: float = Field(
+        0.45, ge=-1, le=1, description="prompt/description cosine similarity to count"
+    )
+
+
+class AutopilotConfig(StrictModel):
+    """MAVLink autopilot emulation."""
+
+    flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
+    origin_lat_deg: float = Field(47.397742, ge=-90, le=90)
+    origin_lon_deg: float = Field(8.545594, ge=-180, le=180)
+    origin_alt_m: float = Field(488.0)
+    gps_enabled: bool = Field(False, description="indoors: no GPS; readiness from the local position")
+    setpoint_timeout_s: float = Field(0.5, gt=0, description="hold after this long without a setpoint")
+    geofence_margin_m: float = Field(0.5, ge=0)
+    max_alt_m: float = Field(3.5, gt=0)
+    battery_capacity_s: float = Field(1200.0, gt=0, description="hover endurance for the battery model")
+
+
+class SitlConfig(StrictModel):
+    """Everything the simulated world needs (configs/sitl.yaml)."""
+
+    camera: CameraConfig = Field(default_factory=CameraConfig)
+    camera_noise: CameraNoiseConfig = Field(default_factory=CameraNoiseConfig)
+    scene: SceneConfig = Field(default_factory=SceneConfig)
+    vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
+    detector: DetectorNoiseConfig = Field(default_factory=DetectorNoiseConfig)
+    autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
+    camera_rate_hz: float = Field(4.0, gt=0, description="camera stream rate per vehicle")

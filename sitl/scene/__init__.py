@@ -1,0 +1,1 @@
+"""Procedural houses, mesh loading and object annotations."""

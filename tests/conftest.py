@@ -1,0 +1,44 @@
+"""Shared fixtures: how tests start GoalSwarm processes (real processes on loopback)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def goalswarm_argv(*args: str) -> list[str]:
+    """argv that runs the ``goalswarm`` CLI of this checkout with this interpreter."""
+    return [sys.executable, "-m", "companion.cli", *args]
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    """Environment for child processes: this checkout importable, BLAS single-threaded, no hub access."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    env.update(
+        OPENBLAS_NUM_THREADS="1",
+        OMP_NUM_THREADS="1",
+        MKL_NUM_THREADS="1",
+        HF_HUB_OFFLINE="1",
+        TRANSFORMERS_OFFLINE="1",
+    )
+    env.update(extra)
+    return env
+
+
+def free_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A currently free loopback port."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def repo_root() -> Path:
+    return ROOT
