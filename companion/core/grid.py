@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["GridGeometry"]
+__all__ = ["GridGeometry", "geometry_from_map_config"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,3 +71,8 @@ class GridGeometry:
         return GridGeometry(
             self.width_cells // factor, self.cell_m * factor, self.origin_x_m, self.origin_y_m
         )
+
+
+def geometry_from_map_config(width_cells: int, cell_m: float, origin_xy_m: tuple[float, float]) -> GridGeometry:
+    """The map grid for a mission: ``MapConfig.width_cells`` cells of ``cell_m`` centred on ``origin_xy_m``."""
+    return GridGeometry(int(width_cells), float(cell_m), float(origin_xy_m[0]), float(origin_xy_m[1]))
