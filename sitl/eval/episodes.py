@@ -1,0 +1,156 @@
+"""GOAT-style episodes: a scene seed, start poses for the swarm and a sequence of object subtasks.
+
+An episode is a pure function of (scene seed, episode index) and the scene's ground truth, so every
+configuration of a comparison flies the same episode list. All randomness of an episode (its layout,
+the world, the detector noise, the swarm bus and each agent) comes from one numpy ``SeedSequence``
+tree rooted at ``(scene_seed, index)`` (:class:`RngTree`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.core.types import Pose
+from sitl.eval.groundtruth import GroundTruth
+
+__all__ = ["Episode", "EpisodeError", "RngTree", "generate_episode", "parse_seed_range"]
+
+logger = logging.getLogger(__name__)
+
+
+class EpisodeError(ValueError):
+    """An episode cannot be generated for this scene (one-line message)."""
+
+
+class RngTree:
+    """Independent generators for every random part of one episode, from ``SeedSequence((seed, index))``.
+
+    Children have fixed spawn keys, so a drone's stream does not depend on how many drones fly:
+    0 = episode layout, 1 = world, 2 = detector noise, 3 = swarm bus, 100 + i = drone i (1-based),
+    200 + i = drone i's detector.
+    """
+
+    def __init__(self, scene_seed: int, index: int) -> None:
+        self.entropy = (int(scene_seed), int(index))
+
+    def _child(self, key: int) -> np.random.Generator:
+        return np.random.default_rng(np.random.SeedSequence(entropy=self.entropy, spawn_key=(key,)))
+
+    def episode(self) -> np.random.Generator:
+        return self._child(0)
+
+    def world(self) -> np.random.Generator:
+        return self._child(1)
+
+    def detector(self, agent_id: int | None = None) -> np.random.Generator:
+        return self._child(2 if agent_id is None else 200 + int(agent_id))
+
+    def hub(self) -> np.random.Generator:
+        return self._child(3)
+
+    def agent(self, agent_id: int) -> np.random.Generator:
+        return self._child(100 + int(agent_id))
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode: ``starts`` holds ``max_agents`` start poses (a run with n drones uses the first n)."""
+
+    scene_seed: int
+    index: int
+    starts: tuple[Pose, ...]
+    subtasks: tuple[str, ...]
+
+    def starts_for(self, n_agents: int) -> list[Pose]:
+        """The first ``n_agents`` start poses."""
+        if n_agents > len(self.starts):
+            raise EpisodeError(f"episode has {len(self.starts)} starts, {n_agents} drones asked for")
+        return list(self.starts[:n_agents])
+
+
+def _draw_starts(
+    truth: GroundTruth,
+    start_xy: tuple[float, float],
+    n: int,
+    radius_m: float,
+    min_sep_m: float,
+    z_m: float,
+    rng: np.random.Generator,
+) -> tuple[Pose, ...]:
+    geo = truth.geometry
+    rows, cols = np.nonzero(truth.free)
+    xs, ys = geo.cell_to_world(rows, cols)
+    d = np.hypot(xs - start_xy[0], ys - start_xy[1])
+    # widen the start area until it holds enough separated cells (small houses, cluttered halls)
+    for grow in (1.0, 1.5, 2.0, 3.0, 4.0):
+        near = np.nonzero(d <= radius_m * grow)[0]
+        if near.size >= n:
+            break
+    if near.size < n:
+        raise EpisodeError(f"start area around {start_xy} has only {near.size} free cells for {n} drones")
+    order = rng.permutation(near)
+    chosen: list[tuple[float, float]] = []
+    for k in order:
+        p = (float(xs[k]), float(ys[k]))
+        if all(math.hypot(p[0] - q[0], p[1] - q[1]) >= min_sep_m for q in chosen):
+            chosen.append(p)
+            if len(chosen) == n:
+                break
+    if len(chosen) < n:
+        raise EpisodeError(f"cannot place {n} drones {min_sep_m} m apart near {start_xy}")
+    yaws = rng.uniform(-math.pi, math.pi, size=n)
+    return tuple(Pose(x, y, z_m, float(yaw)) for (x, y), yaw in zip(chosen, yaws, strict=True))
+
+
+def _draw_subtasks(categories: list[str], n: int, rng: np.random.Generator) -> tuple[str, ...]:
+    if not categories:
+        raise EpisodeError("scene has no category with a reachable viewpoint")
+    out: list[str] = []
+    while len(out) < n:
+        # without replacement while categories last, then a fresh permutation (no immediate repeat)
+        perm = [categories[i] for i in rng.permutation(len(categories))]
+        if out and len(perm) > 1 and perm[0] == out[-1]:
+            perm.append(perm.pop(0))
+        out.extend(perm[: n - len(out)])
+    return tuple(out)
+
+
+def generate_episode(
+    truth: GroundTruth,
+    start_xy: tuple[float, float],
+    scene_seed: int,
+    index: int,
+    n_subtasks: int,
+    max_agents: int,
+    start_radius_m: float,
+    start_min_sep_m: float,
+    start_z_m: float,
+) -> Episode:
+    """The episode ``index`` of scene ``scene_seed``: starts in free space near ``start_xy``, subtasks
+    drawn from the categories with a reachable viewpoint. Starts are at height ``start_z_m`` (m),
+    at least ``start_min_sep_m`` apart, within ``start_radius_m`` of the start point (widened if needed).
+    """
+    rng = RngTree(scene_seed, index).episode()
+    starts = _draw_starts(truth, start_xy, max_agents, start_radius_m, start_min_sep_m, start_z_m, rng)
+    subtasks = _draw_subtasks(truth.categories(), n_subtasks, rng)
+    return Episode(int(scene_seed), int(index), starts, subtasks)
+
+
+def parse_seed_range(text: str) -> list[int]:
+    """``"A-B"`` (inclusive) or ``"A"`` -> list of seeds; raises ValueError with one line."""
+    s = text.strip()
+    try:
+        if "-" in s:
+            a, b = s.split("-", 1)
+            first, last = int(a), int(b)
+        else:
+            first = last = int(s)
+    except ValueError:
+        raise ValueError(f"bad seed range {text!r} (expected A-B or A)") from None
+    if first < 0 or last < first:
+        raise ValueError(f"bad seed range {text!r} (need 0 <= A <= B)")
+    return list(range(first, last + 1))
