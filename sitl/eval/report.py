@@ -1,0 +1,187 @@
+"""Aggregate episode records into ``results.json`` (DESIGN §6) and ``table.md``.
+
+Per configuration: success rate with its Wilson 95 % interval, SPL with a bootstrap interval,
+average steps per subtask, false STOPs, collisions, coverage. Per configuration other than the
+baseline: the paired difference in SR (and SPL) against the baseline over the subtasks both ran,
+with a paired bootstrap 95 % interval and the exact McNemar p-value. Plots are in :mod:`sitl.eval.plots`.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import subprocess
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sitl.eval.config import EvalConfig
+from sitl.eval.metrics import mcnemar_exact_p, paired_bootstrap_diff, wilson_interval
+
+__all__ = ["aggregate", "coverage_curve", "git_describe", "write_results", "write_table"]
+
+logger = logging.getLogger(__name__)
+
+SubtaskKey = tuple[int, int, int]
+
+
+def git_describe(cwd: Path | None = None) -> str:
+    """Short commit of the checkout (``-dirty`` if modified); ``unknown`` outside git."""
+    here = cwd or Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "describe", "--always", "--dirty", "--abbrev=12"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
+        )
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _subtasks(records: Iterable[dict[str, Any]]) -> dict[SubtaskKey, dict[str, Any]]:
+    out: dict[SubtaskKey, dict[str, Any]] = {}
+    for rec in records:
+        for st in rec["subtasks"]:
+            out[(int(rec["seed"]), int(rec["episode"]), int(st["index"]))] = st
+    return out
+
+
+def coverage_curve(records: list[dict[str, Any]], ticks: np.ndarray) -> np.ndarray:
+    """Mean team coverage (fraction) at ``ticks`` over episodes; an episode that ended early holds its last value."""
+    curves = []
+    for rec in records:
+        cov = np.asarray(rec.get("coverage") or [], dtype=np.float64).reshape(-1, 2)
+        if cov.size == 0:
+            continue
+        idx = np.searchsorted(cov[:, 0], ticks, side="right") - 1
+        curves.append(np.where(idx >= 0, cov[np.clip(idx, 0, None), 1], 0.0))
+    if not curves:
+        return np.zeros_like(ticks, dtype=np.float64)
+    return np.mean(curves, axis=0)
+
+
+def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: int) -> dict[str, Any]:
+    sts = [st for r in recs for st in r["subtasks"]]
+    n = len(sts)
+    succ = np.array([st["success"] for st in sts], dtype=bool)
+    spl = np.array([st["spl"] for st in sts], dtype=np.float64)
+    k = int(succ.sum())
+    lo, hi = wilson_interval(k, n)
+    if n:
+        boot = spl[rng.integers(0, n, size=(n_boot, n))].mean(axis=1)
+        spl_ci = [float(np.quantile(boot, 0.025)), float(np.quantile(boot, 0.975))]
+    else:
+        spl_ci = [0.0, 0.0]
+    final_cov = [r["coverage"][-1][1] for r in recs if r.get("coverage")]
+    false_stops = int(sum(st["false_stop"] for st in sts))
+    collisions = int(sum(st["collisions"] for st in sts))
+    return {
+        "sr": k / n if n else 0.0,
+        "sr_ci95": [lo, hi],
+        "spl": float(spl.mean()) if n else 0.0,
+        "spl_ci95": spl_ci,
+        "avg_steps": float(np.mean([st["steps"] for st in sts])) if n else 0.0,
+        "n_subtasks": n,
+        "n_episodes": len(recs),
+        "successes": k,
+        "false_stops": false_stops,
+        "false_stop_rate": false_stops / n if n else 0.0,
+        "no_stop": int(sum(not st["stopped"] for st in sts)),
+        "collisions": collisions,
+        "collisions_per_subtask": collisions / n if n else 0.0,
+        "coverage_final": float(np.mean(final_cov)) if final_cov else None,
+        "strategy": recs[0]["strategy"] if recs else None,
+        "n_agents": recs[0]["n_agents"] if recs else None,
+        "wall_s_per_episode": float(np.mean([r.get("wall_s", 0.0) for r in recs])) if recs else 0.0,
+    }
+
+
+def aggregate(
+    records: list[dict[str, Any]], eval_cfg: EvalConfig, seeds: list[int], episodes: int
+) -> dict[str, Any]:
+    """The results document of DESIGN §6 from episode records (any order)."""
+    rng = np.random.default_rng(eval_cfg.stats_seed)
+    by_cfg: dict[str, list[dict[str, Any]]] = {}
+    for rec in records:
+        by_cfg.setdefault(rec["config"], []).append(rec)
+    for recs in by_cfg.values():
+        recs.sort(key=lambda r: (r["seed"], r["episode"]))
+    names = [n for n in eval_cfg.configs if n in by_cfg]
+    configs = {n: _config_stats(by_cfg[n], rng, eval_cfg.bootstrap_samples) for n in names}
+    paired: dict[str, Any] = {}
+    base = eval_cfg.baseline
+    if base in by_cfg:
+        base_st = _subtasks(by_cfg[base])
+        for n in names:
+            if n == base:
+                continue
+            other = _subtasks(by_cfg[n])
+            keys = sorted(set(base_st) & set(other))
+            a = np.array([other[k]["success"] for k in keys], dtype=float)
+            b = np.array([base_st[k]["success"] for k in keys], dtype=float)
+            d, lo, hi = paired_bootstrap_diff(a, b, rng, eval_cfg.bootstrap_samples)
+            sa = np.array([other[k]["spl"] for k in keys], dtype=float)
+            sb = np.array([base_st[k]["spl"] for k in keys], dtype=float)
+            ds, slo, shi = paired_bootstrap_diff(sa, sb, rng, eval_cfg.bootstrap_samples)
+            paired[n] = {
+                "sr_diff_vs_goalswarm": d,
+                "ci95": [lo, hi],
+                "mcnemar_p": mcnemar_exact_p(a.astype(bool), b.astype(bool)),
+                "spl_diff_vs_goalswarm": ds,
+                "spl_ci95": [slo, shi],
+                "n_pairs": len(keys),
+                "baseline": base,
+            }
+    return {
+        "configs": configs,
+        "paired": paired,
+        "seeds": sorted({int(s) for s in seeds}),
+        "episodes_per_seed": int(episodes),
+        "subtasks_per_episode": eval_cfg.subtasks_per_episode,
+        "git": git_describe(),
+        "created": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "baseline": base,
+    }
+
+
+def write_results(results: dict[str, Any], out_dir: Path) -> Path:
+    """``DIR/results.json``."""
+    path = Path(out_dir) / "results.json"
+    path.write_text(json.dumps(results, indent=2, sort_keys=True) + "\n", encoding="utf-8")
+    return path
+
+
+def _pct(x: float) -> str:
+    return f"{100.0 * x:.1f}"
+
+
+def write_table(results: dict[str, Any], out_dir: Path) -> Path:
+    """``DIR/table.md``: one row per configuration, paired SR difference against the baseline."""
+    base = results.get("baseline", "goalswarm")
+    lines = [
+        f"Seeds {results['seeds'][0] if results['seeds'] else '-'}-{results['seeds'][-1] if results['seeds'] else '-'}"
+        f" ({len(results['seeds'])} scenes x {results['episodes_per_seed']} episode(s) x "
+        f"{results['subtasks_per_episode']} subtasks), git {results['git']}.",
+        "",
+        f"| config | strategy | drones | SR % [95% CI] | SPL [95% CI] | avg steps | false STOPs | collisions | ΔSR vs {base} [95% CI] | McNemar p | n |",
+        "|---|---|---:|---|---|---:|---:|---:|---|---:|---:|",
+    ]
+    for name, c in results["configs"].items():
+        p = results["paired"].get(name)
+        diff = f"{_pct(p['sr_diff_vs_goalswarm'])} [{_pct(p['ci95'][0])}, {_pct(p['ci95'][1])}]" if p else "—"
+        mp = f"{p['mcnemar_p']:.3f}" if p else "—"
+        lines.append(
+            f"| {name} | {c['strategy']} | {c['n_agents']} | {_pct(c['sr'])} [{_pct(c['sr_ci95'][0])}, "
+            f"{_pct(c['sr_ci95'][1])}] | {c['spl']:.3f} [{c['spl_ci95'][0]:.3f}, {c['spl_ci95'][1]:.3f}] | "
+            f"{c['avg_steps']:.1f} | {c['false_stops']} | {c['collisions']} | {diff} | {mp} | {c['n_subtasks']} |"
+        )
+    path = Path(out_dir) / "table.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path

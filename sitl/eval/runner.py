@@ -1,0 +1,258 @@
+"""Lockstep, in-process episode runner: the companion Agent flies the simulated world, no sockets.
+
+Per tick, for each drone in id order: render its camera (``World.render``), register the frame's
+ground truth with the drone's detector adapter, ``Agent.step`` on the observation, and apply the
+command to the vehicle (velocity setpoint + gimbal pitch); then ``World.step(dt)`` and advance the
+simulated swarm bus clock. A STOP ends the subtask at once (right or wrong); the next subtask
+starts where the drones are. Everything random comes from the episode's :class:`RngTree`, so the
+same (configuration, seed, episode) gives identical records.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.config import CompanionConfig
+from companion.core.grid import GridGeometry, geometry_from_map_config
+from sitl.eval.backends import FrameDetector, SimBackends
+from sitl.eval.config import EvalConfig
+from sitl.eval.episodes import Episode, RngTree, generate_episode
+from sitl.eval.groundtruth import GroundTruth
+from sitl.eval.metrics import path_length_m, spl_term
+
+__all__ = ["EpisodeOutcome", "SceneCache", "run_episode", "run_unit"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class EpisodeOutcome:
+    """A finished episode: the JSON-able ``record`` and, when asked for, the fused map and trajectories."""
+
+    record: dict[str, Any]
+    fused_map: np.ndarray | None = None
+    trajectories: list[np.ndarray] = field(default_factory=list)
+    geometry: GridGeometry | None = None
+
+
+class SceneCache:
+    """Scenes and their ground truth by seed, a few at a time (configurations of one seed share them)."""
+
+    def __init__(self, backends: SimBackends, size: int = 2) -> None:
+        self._backends = backends
+        self._size = int(size)
+        self._items: OrderedDict[int, tuple[Any, GroundTruth, GridGeometry]] = OrderedDict()
+
+    def get(
+        self, seed: int, eval_cfg: EvalConfig, cfg: CompanionConfig
+    ) -> tuple[Any, GroundTruth, GridGeometry]:
+        """(scene, ground truth, mission grid) of scene ``seed``; the grid is centred on the scene."""
+        if seed in self._items:
+            self._items.move_to_end(seed)
+            return self._items[seed]
+        scene = self._backends.scene(seed, eval_cfg.sitl_config())
+        origin = cfg.map.origin_enu_m if cfg.map.origin_enu_m is not None else tuple(scene.center_xy())
+        geometry = geometry_from_map_config(cfg.map.width_cells, cfg.map.cell_m, origin)
+        truth = self._backends.truth(scene, geometry, eval_cfg, cfg)
+        self._items[seed] = (scene, truth, geometry)
+        while len(self._items) > self._size:
+            self._items.popitem(last=False)
+        return self._items[seed]
+
+
+def _fused(agents: list[Any]) -> np.ndarray | None:
+    """Element-wise max of the agents' semantic maps (uint8 (C, W, W)); None if they have none."""
+    maps = [getattr(getattr(a, "semantic_map", None), "data", None) for a in agents]
+    maps = [m for m in maps if isinstance(m, np.ndarray)]
+    if not maps:
+        return None
+    out = maps[0].copy()
+    for m in maps[1:]:
+        if m.shape == out.shape:
+            np.maximum(out, m, out=out)
+    return out
+
+
+def _coverage(agents: list[Any], truth: GroundTruth) -> float | None:
+    """Fraction of the true free space explored by the team (channel 1 of any agent's map)."""
+    w = truth.geometry.width_cells
+    explored = np.zeros((w, w), dtype=bool)
+    seen = False
+    for a in agents:
+        data = getattr(getattr(a, "semantic_map", None), "data", None)
+        if isinstance(data, np.ndarray) and data.ndim == 3 and data.shape[1:] == (w, w):
+            explored |= data[1] > 0
+            seen = True
+    return truth.coverage(explored) if seen else None
+
+
+def run_episode(
+    name: str,
+    cfg: CompanionConfig,
+    n_agents: int,
+    episode: Episode,
+    scene: Any,
+    truth: GroundTruth,
+    eval_cfg: EvalConfig,
+    backends: SimBackends,
+    keep_artifacts: bool = False,
+) -> EpisodeOutcome:
+    """Fly one episode with ``n_agents`` drones under companion config ``cfg``; returns its record.
+
+    The record holds one entry per subtask (success, STOP, false STOP, steps, l*, l, SPL, collisions)
+    and the team's coverage over the episode's ticks.
+    """
+    t_wall = time.perf_counter()
+    if cfg.map.origin_enu_m is None:
+        g = truth.geometry
+        cfg = cfg.model_copy(deep=True)
+        cfg.map.origin_enu_m = (g.origin_x_m, g.origin_y_m)
+    sitl_cfg = eval_cfg.sitl_config()
+    tree = RngTree(episode.scene_seed, episode.index)
+    world = backends.world(scene, sitl_cfg, episode.starts_for(n_agents), tree.world())
+    hub = backends.hub(n_agents, eval_cfg.bus, tree.hub())
+    ids = list(range(1, n_agents + 1))
+    detectors = {i: FrameDetector(backends.detector(scene, sitl_cfg, tree.detector(i))) for i in ids}
+    agents = {i: backends.agent(i, cfg, detectors[i], hub.bus(i), tree.agent(i), n_agents) for i in ids}
+    dt_s = cfg.timing.dt_s
+    budget = cfg.timing.subtask_budget_ticks
+    tick = 0
+    coverage: list[list[float]] = []
+    trajectories: dict[int, list[tuple[float, float]]] = {i: [] for i in ids}
+    for i in ids:
+        p = world.pose(i)
+        trajectories[i].append((p.x_m, p.y_m))
+    subtasks: list[dict[str, Any]] = []
+    agent_list = [agents[i] for i in ids]
+    for k, category in enumerate(episode.subtasks):
+        for i in ids:
+            agents[i].set_goal(category)
+        start_xy = {i: (world.pose(i).x_m, world.pose(i).y_m) for i in ids}
+        paths: dict[int, list[tuple[float, float]]] = {i: [start_xy[i]] for i in ids}
+        coll0 = {i: int(world.vehicle(i).state.collisions) for i in ids}
+        shortest = truth.shortest_m(category, start_xy.values())
+        stopper: int | None = None
+        steps = 0
+        while steps < budget and stopper is None:
+            time_s = float(world.time_s)
+            for i in ids:
+                frame = world.render(i)
+                detectors[i].put(tick, frame.instance_id, frame.depth_m)
+                obs = backends.observation(frame.rgb, frame.depth_m, world.pose(i), tick, time_s)
+                cmd = agents[i].step(obs)
+                vel = cmd.velocity
+                veh = world.vehicle(i)
+                if cmd.stop or vel.stop:
+                    veh.command(0.0, 0.0, 0.0, 0.0)
+                    stopper = i
+                    break
+                veh.command(vel.vx_m_s, vel.vy_m_s, vel.vz_m_s, vel.yaw_rate_rad_s)
+                veh.set_gimbal_pitch(vel.cam_pitch_rad)
+            steps += 1
+            if stopper is None:
+                world.step(dt_s)
+                hub.advance(float(world.time_s))
+                for i in ids:
+                    p = world.pose(i)
+                    paths[i].append((p.x_m, p.y_m))
+                    trajectories[i].append((p.x_m, p.y_m))
+            tick += 1
+            if tick % eval_cfg.coverage_every_ticks == 0:
+                cov = _coverage(agent_list, truth)
+                if cov is not None:
+                    coverage.append([tick, cov])
+        subtasks.append(_score(k, category, stopper, steps, paths, shortest, truth, world, ids, coll0))
+    cov = _coverage(agent_list, truth)
+    if cov is not None and (not coverage or coverage[-1][0] != tick):
+        coverage.append([tick, cov])
+    record = {
+        "config": name,
+        "seed": episode.scene_seed,
+        "episode": episode.index,
+        "strategy": cfg.strategy,
+        "n_agents": n_agents,
+        "subtasks": subtasks,
+        "ticks": tick,
+        "coverage": coverage,
+        "free_area_m2": truth.free_area_m2,
+        "detector_queries": int(sum(d.queries for d in detectors.values())),
+        "wall_s": time.perf_counter() - t_wall,
+    }
+    out = EpisodeOutcome(record)
+    if keep_artifacts:
+        out.fused_map = _fused(agent_list)
+        out.trajectories = [np.asarray(trajectories[i], dtype=np.float64) for i in ids]
+        out.geometry = truth.geometry
+    return out
+
+
+def _score(
+    k: int,
+    category: str,
+    stopper: int | None,
+    steps: int,
+    paths: dict[int, list[tuple[float, float]]],
+    shortest: float,
+    truth: GroundTruth,
+    world: Any,
+    ids: list[int],
+    coll0: dict[int, int],
+) -> dict[str, Any]:
+    """The record of one subtask (see docs/evaluation.md for each field)."""
+    success = False
+    path_m: float | None = None
+    if stopper is not None:
+        p = world.pose(stopper)
+        success = truth.is_success(category, p.x_m, p.y_m)
+        path_m = path_length_m(np.asarray(paths[stopper]))
+    scorable = math.isfinite(shortest)
+    spl = spl_term(success, shortest, path_m or 0.0) if scorable else 0.0
+    return {
+        "index": k,
+        "category": category,
+        "success": bool(success),
+        "stopped": stopper is not None,
+        "false_stop": stopper is not None and not success,
+        "stop_agent": stopper,
+        "steps": int(steps),
+        "shortest_m": float(shortest) if scorable else None,
+        "path_m": path_m,
+        "spl": float(spl),
+        "collisions": int(sum(int(world.vehicle(i).state.collisions) - coll0[i] for i in ids)),
+        "team_path_m": float(sum(path_length_m(np.asarray(paths[i])) for i in ids)),
+    }
+
+
+def run_unit(
+    eval_cfg: EvalConfig,
+    name: str,
+    seed: int,
+    index: int,
+    backends: SimBackends,
+    cache: SceneCache,
+    keep_artifacts: bool = False,
+) -> EpisodeOutcome:
+    """Generate episode ``index`` of scene ``seed`` and fly it under configuration ``name``."""
+    cfg = eval_cfg.companion_config(name)
+    spec = eval_cfg.configs[name]
+    scene, truth, _ = cache.get(seed, eval_cfg, cfg)
+    start_z_m = cfg.altitude.takeoff_m + cfg.map.floor_z_m
+    episode = generate_episode(
+        truth,
+        tuple(scene.start_xy),
+        seed,
+        index,
+        n_subtasks=eval_cfg.subtasks_per_episode,
+        max_agents=eval_cfg.max_agents,
+        start_radius_m=eval_cfg.start_radius_m,
+        start_min_sep_m=eval_cfg.start_min_sep_m,
+        start_z_m=start_z_m,
+    )
+    return run_episode(name, cfg, spec.n_agents, episode, scene, truth, eval_cfg, backends, keep_artifacts)
