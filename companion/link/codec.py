@@ -1,0 +1,405 @@
+"""Swarm bus wire format: message types, ``encode`` / ``decode``, and map-delta coding.
+
+Every message is one ZMQ frame: a fixed 26-byte little-endian header, a compact JSON object with
+the message's fields, then (map messages only) a zstd-compressed binary body::
+
+    magic "GS" | version u8 | type u8 | sender u16 | epoch u32 | geom_crc u32 | seq u64 | json_len u32
+    JSON (UTF-8, json_len bytes) | body (rest of the frame)
+
+``sender`` is the drone id (0 = ground station), ``seq`` a per-sender counter that grows by one per
+message, ``epoch`` a per-process random number (a restarted sender starts a new sequence) and
+``geom_crc`` the CRC32 of the map geometry (:func:`geometry_checksum`), so that peers whose maps
+have another origin, size, resolution or channel count are rejected. The bus stamps these four;
+code that builds messages leaves them 0. The full description is ``docs/notes/bus-protocol.md``.
+:func:`decode` raises :class:`CodecError` (one line) for anything that is not a valid message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import struct
+from typing import Any
+
+import numpy as np
+import zstandard
+from numpy.typing import NDArray
+
+from companion.link import cellcode
+from companion.link.cellcode import CellCodeError
+from companion.link.messages import (
+    GCS_COMMANDS,
+    Claim,
+    FullMap,
+    GcsCommand,
+    GoalFound,
+    Heartbeat,
+    LabelTable,
+    MapDelta,
+    MapRequest,
+    Message,
+    geometry_checksum,
+)
+
+__all__ = [
+    "FORMAT_VERSION",
+    "MapDeltaEncoder",
+    "PeerValueLayers",
+    "fuse_map",
+    "MAX_FRAME_BYTES",
+    "Claim",
+    "CodecError",
+    "FullMap",
+    "GcsCommand",
+    "GoalFound",
+    "Heartbeat",
+    "LabelTable",
+    "MapDelta",
+    "MapRequest",
+    "Message",
+    "VersionError",
+    "decode",
+    "encode",
+    "geometry_checksum",
+]
+
+FORMAT_VERSION = 1
+MAGIC = b"GS"
+HEADER = struct.Struct("<2sBBHIIQI")
+MAX_FRAME_BYTES = 32 * 1024 * 1024
+MAX_WIDTH_CELLS = 8192
+MAX_CHANNELS = 255
+ZSTD_LEVEL = 10
+
+
+class CodecError(ValueError):
+    """Bytes that are not a valid swarm message; ``str()`` is one line."""
+
+
+class VersionError(CodecError):
+    """A well-formed header with a format version this build does not speak."""
+
+
+_TYPES: dict[int, type[Message]] = {
+    cls.TYPE: cls
+    for cls in (Heartbeat, Claim, GoalFound, MapDelta, FullMap, MapRequest, GcsCommand, LabelTable)
+}
+_BASE_FIELDS = frozenset(f.name for f in dataclasses.fields(Message))
+_MAP_FIELDS = ("map_index", "map_value", "value_index", "mean_q", "var_q")
+
+
+def _check_value(name: str, hint: str, value: Any) -> Any:
+    """Validate one JSON field against its annotation string; returns the value to store."""
+    optional = hint.endswith(" | None")
+    base = hint.removesuffix(" | None")
+    if value is None:
+        if optional:
+            return None
+        raise CodecError(f"field {name!r} is null")
+    if base == "float":
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+            raise CodecError(f"field {name!r} is not a finite number")
+        return float(value)
+    if base == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise CodecError(f"field {name!r} is not an integer")
+        return value
+    if base == "str":
+        if not isinstance(value, str):
+            raise CodecError(f"field {name!r} is not a string")
+        return value
+    if base == "bool":
+        if not isinstance(value, bool):
+            raise CodecError(f"field {name!r} is not a boolean")
+        return value
+    if base == "dict[str, int]":
+        if not isinstance(value, dict) or not all(
+            isinstance(k, str) and isinstance(v, int) and not isinstance(v, bool) for k, v in value.items()
+        ):
+            raise CodecError(f"field {name!r} is not a str -> int table")
+        return dict(value)
+    raise CodecError(f"field {name!r} has unsupported type {hint}")
+
+
+def _plain_fields(cls: type[Message]) -> list[dataclasses.Field[Any]]:
+    return [f for f in dataclasses.fields(cls) if f.name not in _BASE_FIELDS and f.name not in _MAP_FIELDS]
+
+
+def _encode_map(msg: MapDelta) -> tuple[dict[str, Any], bytes]:
+    n = int(msg.map_index.size)
+    nv = int(msg.value_index.size)
+    if msg.map_value.size != n or msg.mean_q.size != nv or msg.var_q.size != nv:
+        raise CodecError("map message arrays have mismatched lengths")
+    try:
+        ic, ib = cellcode.encode_indices(msg.map_index)
+        vc, vb = cellcode.encode_indices(msg.value_index)
+    except CellCodeError as err:
+        raise CodecError(f"map message: {err}") from None
+    raw = b"".join(
+        (
+            ib,
+            np.asarray(msg.map_value, np.uint8).tobytes(),
+            vb,
+            np.asarray(msg.mean_q, np.uint8).tobytes(),
+            np.asarray(msg.var_q, np.uint8).tobytes(),
+        )
+    )
+    meta = {
+        "w": msg.width_cells,
+        "c": msg.n_channels,
+        "snap": msg.snapshot,
+        "n": n,
+        "ic": ic,
+        "ib": len(ib),
+        "nv": nv,
+        "vc": vc,
+        "vb": len(vb),
+    }
+    return meta, zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
+
+
+def encode(msg: Message) -> bytes:
+    """The wire bytes of a message (header + JSON + optional zstd body); raises :class:`CodecError`."""
+    cls = type(msg)
+    if cls not in _TYPES.values():
+        raise CodecError(f"not a swarm message: {cls.__name__}")
+    body = b""
+    if isinstance(msg, MapDelta):
+        meta, body = _encode_map(msg)
+    else:
+        meta = {f.name: getattr(msg, f.name) for f in _plain_fields(cls)}
+    try:
+        text = json.dumps(meta, separators=(",", ":"), allow_nan=False).encode("utf-8")
+        header = HEADER.pack(
+            MAGIC, FORMAT_VERSION, cls.TYPE, msg.sender, msg.epoch, msg.geom_crc, msg.seq, len(text)
+        )
+    except (ValueError, TypeError, struct.error) as err:
+        raise CodecError(f"cannot encode {cls.__name__}: {err}") from None
+    return header + text + body
+
+
+def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dict[str, int]) -> MapDelta:
+    try:
+        w, c, n, nv = (int(meta[k]) for k in ("w", "c", "n", "nv"))
+        ib, vb, snap = int(meta["ib"]), int(meta["vb"]), int(meta["snap"])
+        ic, vc = str(meta["ic"]), str(meta["vc"])
+    except (KeyError, TypeError, ValueError):
+        raise CodecError("map message: bad or missing header fields") from None
+    if not (1 <= w <= MAX_WIDTH_CELLS and 1 <= c <= MAX_CHANNELS):
+        raise CodecError(f"map message: geometry {c}x{w}x{w} out of range")
+    if not (0 <= n <= c * w * w and 0 <= nv <= w * w and 0 <= ib <= 5 * n and 0 <= vb <= 5 * nv):
+        raise CodecError("map message: counts out of range")
+    expected = ib + n + vb + 2 * nv
+    try:
+        raw = zstandard.ZstdDecompressor().decompress(body, max_output_size=expected) if body else b""
+    except zstandard.ZstdError as err:
+        raise CodecError(f"map message: bad zstd body: {err}") from None
+    if len(raw) != expected:
+        raise CodecError(f"map message: body is {len(raw)} bytes, expected {expected}")
+    try:
+        map_index = cellcode.decode_indices(ic, raw[:ib], n, c * w * w)
+        o = ib + n
+        value_index = cellcode.decode_indices(vc, raw[o : o + vb], nv, w * w)
+    except CellCodeError as err:
+        raise CodecError(f"map message: {err}") from None
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    o = ib + n + vb
+    return cls(  # type: ignore[return-value]
+        **base,
+        width_cells=w,
+        n_channels=c,
+        snapshot=snap,
+        map_index=map_index,
+        map_value=buf[ib : ib + n].copy(),
+        value_index=value_index,
+        mean_q=buf[o : o + nv].copy(),
+        var_q=buf[o + nv : o + 2 * nv].copy(),
+    )
+
+
+def decode(data: bytes) -> Message:
+    """Parse wire bytes into a message; raises :class:`CodecError` (or :class:`VersionError`)."""
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise CodecError(f"expected bytes, got {type(data).__name__}")
+    data = bytes(data)
+    if len(data) > MAX_FRAME_BYTES:
+        raise CodecError(f"frame of {len(data)} bytes exceeds {MAX_FRAME_BYTES}")
+    if len(data) < HEADER.size:
+        raise CodecError(f"frame of {len(data)} bytes is shorter than the header")
+    magic, version, mtype, sender, epoch, geom, seq, jlen = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise CodecError("bad magic")
+    if version != FORMAT_VERSION:
+        raise VersionError(f"format version {version}, this build speaks {FORMAT_VERSION}")
+    cls = _TYPES.get(mtype)
+    if cls is None:
+        raise CodecError(f"unknown message type {mtype}")
+    if HEADER.size + jlen > len(data):
+        raise CodecError("JSON section runs past the end of the frame")
+    try:
+        meta = json.loads(data[HEADER.size : HEADER.size + jlen].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise CodecError("JSON section is not valid UTF-8 JSON") from None
+    if not isinstance(meta, dict):
+        raise CodecError("JSON section is not an object")
+    body = data[HEADER.size + jlen :]
+    base = {"sender": sender, "seq": seq, "epoch": epoch, "geom_crc": geom}
+    if issubclass(cls, MapDelta):
+        return _decode_map(cls, meta, body, base)
+    if body:
+        raise CodecError(f"{cls.__name__} has trailing bytes")
+    fields = _plain_fields(cls)
+    names = {f.name for f in fields}
+    unknown = set(meta) - names
+    if unknown:
+        raise CodecError(f"{cls.__name__}: unknown field {sorted(unknown)[0]!r}")
+    kwargs: dict[str, Any] = {}
+    for f in fields:
+        if f.name in meta:
+            kwargs[f.name] = _check_value(f.name, str(f.type), meta[f.name])
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise CodecError(f"{cls.__name__}: missing field {f.name!r}")
+    if cls is GcsCommand and kwargs["command"] not in GCS_COMMANDS:
+        raise CodecError(f"unknown ground-station command {kwargs['command']!r}")
+    return cls(**base, **kwargs)
+
+
+def _check_layers(map_data: NDArray[np.uint8], mean: NDArray[np.floating], var: NDArray[np.floating]) -> None:
+    if map_data.ndim != 3 or map_data.dtype != np.uint8 or map_data.shape[1] != map_data.shape[2]:
+        raise ValueError(f"map_data must be uint8 (C, W, W), got {map_data.dtype} {map_data.shape}")
+    w = map_data.shape[1]
+    if mean.shape != (w, w) or var.shape != (w, w):
+        raise ValueError(f"value layers must be ({w}, {w}), got {mean.shape} and {var.shape}")
+
+
+class MapDeltaEncoder:
+    """Sender side of map sync: remembers the last published snapshot and codes what changed.
+
+    The map is the uint8 (C, W, W) semantic map; ``value_mean`` / ``value_var`` are the sender's
+    *own* value-map layers (float32 (W, W)), quantised as in :mod:`companion.link.cellcode`.
+    ``mu0`` / ``var0`` is the value-map prior: cells still at the prior are never sent.
+    """
+
+    def __init__(self, n_channels: int, width_cells: int, mu0: float, var0: float) -> None:
+        self.n_channels = int(n_channels)
+        self.width_cells = int(width_cells)
+        w = self.width_cells
+        self._last_map = np.zeros((self.n_channels, w, w), dtype=np.uint8)
+        self._prior_mean_q = int(cellcode.quantise_mean(np.float32(mu0)))
+        self._prior_var_q = int(cellcode.quantise_var(np.float32(var0)))
+        self._last_mean_q = np.full((w, w), self._prior_mean_q, dtype=np.uint8)
+        self._last_var_q = np.full((w, w), self._prior_var_q, dtype=np.uint8)
+        self.snapshot = 0
+
+    def _check(
+        self, map_data: NDArray[np.uint8], mean: NDArray[np.floating], var: NDArray[np.floating]
+    ) -> None:
+        _check_layers(map_data, mean, var)
+        if map_data.shape != self._last_map.shape:
+            raise ValueError(f"map_data shape {map_data.shape}, encoder expects {self._last_map.shape}")
+
+    def encode_delta(
+        self, map_data: NDArray[np.uint8], value_mean: NDArray[np.floating], value_var: NDArray[np.floating]
+    ) -> MapDelta:
+        """Cells changed since the previous call (or since the empty map), and take a new snapshot."""
+        self._check(map_data, value_mean, value_var)
+        map_index = np.flatnonzero(map_data.ravel() != self._last_map.ravel())
+        mean_q = cellcode.quantise_mean(value_mean)
+        var_q = cellcode.quantise_var(value_var)
+        changed = (mean_q != self._last_mean_q) | (var_q != self._last_var_q)
+        value_index = np.flatnonzero(changed.ravel())
+        self._last_map[...] = map_data
+        self._last_mean_q = mean_q
+        self._last_var_q = var_q
+        self.snapshot += 1
+        return MapDelta(
+            width_cells=self.width_cells,
+            n_channels=self.n_channels,
+            snapshot=self.snapshot,
+            map_index=map_index.astype(np.int64),
+            map_value=map_data.ravel()[map_index].copy(),
+            value_index=value_index.astype(np.int64),
+            mean_q=mean_q.ravel()[value_index].copy(),
+            var_q=var_q.ravel()[value_index].copy(),
+        )
+
+    def full_map(
+        self, map_data: NDArray[np.uint8], value_mean: NDArray[np.floating], value_var: NDArray[np.floating]
+    ) -> FullMap:
+        """Every non-zero map cell and every value cell off the prior; the snapshot is not changed."""
+        self._check(map_data, value_mean, value_var)
+        map_index = np.flatnonzero(map_data.ravel())
+        mean_q = cellcode.quantise_mean(value_mean)
+        var_q = cellcode.quantise_var(value_var)
+        off_prior = (mean_q != self._prior_mean_q) | (var_q != self._prior_var_q)
+        value_index = np.flatnonzero(off_prior.ravel())
+        return FullMap(
+            width_cells=self.width_cells,
+            n_channels=self.n_channels,
+            snapshot=self.snapshot,
+            map_index=map_index.astype(np.int64),
+            map_value=map_data.ravel()[map_index].copy(),
+            value_index=value_index.astype(np.int64),
+            mean_q=mean_q.ravel()[value_index].copy(),
+            var_q=var_q.ravel()[value_index].copy(),
+        )
+
+
+def fuse_map(msg: MapDelta, map_data: NDArray[np.uint8]) -> int:
+    """Max-fuse a delta's (or full map's) cells into ``map_data`` in place; returns cells raised.
+
+    Raises ``ValueError`` (one line) when the message's shape does not match ``map_data``.
+    """
+    shape = (msg.n_channels, msg.width_cells, msg.width_cells)
+    if map_data.shape != shape or map_data.dtype != np.uint8:
+        raise ValueError(f"map message is {shape}, map is {map_data.dtype} {map_data.shape}")
+    flat = map_data.reshape(-1)
+    old = flat[msg.map_index]
+    new = np.maximum(old, msg.map_value)
+    flat[msg.map_index] = new
+    return int(np.count_nonzero(new != old))
+
+
+class PeerValueLayers:
+    """Receiver side of the value layers: each peer's own (mean, var) layers, never merged in place.
+
+    Cells a peer never sent hold the exact prior (``mu0``, ``var0``); the others hold the
+    dequantised values of the latest message. :meth:`layers` feeds ``ValueMap.combined``.
+    """
+
+    def __init__(self, width_cells: int, mu0: float, var0: float) -> None:
+        self.width_cells = int(width_cells)
+        self.mu0 = float(mu0)
+        self.var0 = float(var0)
+        self._layers: dict[int, tuple[NDArray[np.float32], NDArray[np.float32]]] = {}
+
+    def _fresh(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        w = self.width_cells
+        return np.full((w, w), self.mu0, np.float32), np.full((w, w), self.var0, np.float32)
+
+    def apply(self, msg: MapDelta) -> None:
+        """Overwrite the sender's layers at the message's cells (a FullMap resets them first)."""
+        if msg.width_cells != self.width_cells:
+            raise ValueError(f"value layers are {msg.width_cells} wide, expected {self.width_cells}")
+        if isinstance(msg, FullMap) or msg.sender not in self._layers:
+            self._layers[msg.sender] = self._fresh()
+        mean, var = self._layers[msg.sender]
+        mean.reshape(-1)[msg.value_index] = cellcode.dequantise_mean(msg.mean_q)
+        var.reshape(-1)[msg.value_index] = cellcode.dequantise_var(msg.var_q)
+
+    def drop(self, peer: int) -> None:
+        """Forget a peer's layers."""
+        self._layers.pop(peer, None)
+
+    def peers(self) -> list[int]:
+        """Ids whose layers are held."""
+        return sorted(self._layers)
+
+    def layer(self, peer: int) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """(mean, var) float32 (W, W) of one peer (the prior if nothing was received)."""
+        return self._layers.get(peer) or self._fresh()
+
+    def layers(self) -> list[tuple[NDArray[np.float32], NDArray[np.float32]]]:
+        """(mean, var) of every peer, in id order."""
+        return [self._layers[p] for p in sorted(self._layers)]
