@@ -234,6 +234,19 @@ class SwarmConfig(StrictModel):
     heartbeat_hz: float = Field(2.0, gt=0)
     peer_timeout_s: float = Field(3.0, gt=0)
     curve_keys_dir: str | None = Field(None, description="directory of CURVE keys; None = plain TCP")
+    map_request_retry_s: float = Field(
+        1.0, gt=0, description="resend a MapRequest to a newly met peer this often until its FullMap arrives"
+    )
+    max_receive_per_call: int = Field(
+        2000, ge=1, description="most frames one receive() drains, so a flood cannot stall the loop"
+    )
+    hwm_messages: int = Field(1000, ge=1, description="ZMQ send/receive high-water mark per socket, messages")
+    sim_latency_ticks: int = Field(
+        1, ge=1, description="in-memory bus (lockstep eval): a message sent at tick t arrives at t + this"
+    )
+    sim_loss_prob: float = Field(
+        0.0, ge=0, lt=1, description="in-memory bus: probability that one delivery to one peer is lost"
+    )
 
 
 class CompanionConfig(StrictModel):

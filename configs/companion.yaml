@@ -109,4 +109,9 @@ swarm:
   peers: []
   heartbeat_hz: 2.0
   peer_timeout_s: 3.0
-  curve_keys_dir: null
+  curve_keys_dir: null        # directory of CURVE keys (goalswarm keys generate); null = plain TCP
+  map_request_retry_s: 1.0   # PUB/SUB slow joiner: re-ask a new peer for its full map until it arrives
+  max_receive_per_call: 2000 # bounds the time one receive() can take under a flood
+  hwm_messages: 1000         # ZMQ high-water mark; a full queue drops (counted), never blocks the loop
+  sim_latency_ticks: 1       # lockstep eval bus: delivery one tick later, as a real bus between ticks
+  sim_loss_prob: 0.0         # lockstep eval bus: per-delivery loss (issue 10 runs 0.3)

@@ -1,0 +1,171 @@
+"""ZMQ CURVE keys for the swarm bus and a ZAP handler that admits only listed public keys.
+
+Key directory layout (written by ``goalswarm keys generate``), ZMQ certificate files:
+``drone-<id>.key`` (public key) and ``drone-<id>.key_secret`` (public + secret), and the ground
+station's ``gcs.key`` / ``gcs.key_secret``. Every drone's directory holds every public key of the
+swarm and its own secret file. A peer is admitted when its public key is one of the ``*.key``
+files of the directory; anything else is refused, logged and counted.
+
+:class:`ZapHandler` answers ZAP requests (RFC 27) without a thread: the bus polls its socket in
+the same loop as its subscribers, so a handshake completes within one ``receive()`` call.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import zmq
+import zmq.auth
+import zmq.utils.z85
+
+__all__ = [
+    "ZAP_ENDPOINT",
+    "CurveError",
+    "KeyPair",
+    "ZapHandler",
+    "generate_keys",
+    "key_name",
+    "list_keys",
+    "load_keypair",
+    "load_public_key",
+]
+
+log = logging.getLogger(__name__)
+
+ZAP_ENDPOINT = "inproc://zeromq.zap.01"
+ZAP_DOMAIN = "goalswarm"
+
+
+class CurveError(ValueError):
+    """A missing or unreadable key; ``str()`` is one line."""
+
+
+KeyPair = tuple[bytes, bytes]
+"""(public, secret) Z85-encoded 40-byte keys."""
+
+
+def key_name(node_id: int | str) -> str:
+    """File stem of a node's keys: ``drone-<id>`` for an int id, the name itself (e.g. ``gcs``) otherwise."""
+    return f"drone-{node_id}" if isinstance(node_id, int) else str(node_id)
+
+
+def generate_keys(keys_dir: Path, node_id: int | str, overwrite: bool = False) -> tuple[Path, Path]:
+    """Create a CURVE keypair for one node (zmq.curve_keypair); returns (public file, secret file)."""
+    keys_dir.mkdir(parents=True, exist_ok=True)
+    name = key_name(node_id)
+    pub = keys_dir / f"{name}.key"
+    sec = keys_dir / f"{name}.key_secret"
+    if not overwrite and (pub.exists() or sec.exists()):
+        raise CurveError(f"keys for {name} already exist in {keys_dir} (use --force to replace them)")
+    public, secret = zmq.auth.create_certificates(str(keys_dir), name)
+    Path(secret).chmod(0o600)
+    return Path(public), Path(secret)
+
+
+def _load(path: Path) -> tuple[bytes, bytes | None]:
+    try:
+        public, secret = zmq.auth.load_certificate(str(path))
+    except (OSError, ValueError) as err:
+        raise CurveError(f"cannot read CURVE key {path}: {err}") from None
+    return public, secret
+
+
+def load_public_key(keys_dir: Path, node_id: int | str) -> bytes:
+    """Z85 public key of a node; raises :class:`CurveError` if its ``.key`` file is missing."""
+    path = keys_dir / f"{key_name(node_id)}.key"
+    if not path.is_file():
+        raise CurveError(f"no public key {path.name} in {keys_dir}")
+    return _load(path)[0]
+
+
+def load_keypair(keys_dir: Path, node_id: int | str) -> KeyPair:
+    """(public, secret) of a node from its ``.key_secret`` file."""
+    path = keys_dir / f"{key_name(node_id)}.key_secret"
+    if not path.is_file():
+        raise CurveError(f"no secret key {path.name} in {keys_dir}")
+    public, secret = _load(path)
+    if secret is None:
+        raise CurveError(f"{path} holds no secret key")
+    return public, secret
+
+
+def list_keys(keys_dir: Path) -> list[tuple[str, bytes, bool]]:
+    """(name, public key, has secret file) for every ``*.key`` file, sorted by name."""
+    if not keys_dir.is_dir():
+        raise CurveError(f"{keys_dir} is not a directory")
+    out = []
+    for path in sorted(keys_dir.glob("*.key")):
+        public, _ = _load(path)
+        out.append((path.stem, public, path.with_suffix(".key_secret").is_file()))
+    return out
+
+
+class ZapHandler:
+    """ZAP responder for one ZMQ context: CURVE clients whose public key is listed are admitted.
+
+    ``refused`` / ``admitted`` count handshakes; each refusal is logged with the peer address.
+    """
+
+    def __init__(self, context: zmq.Context, allowed: dict[bytes, str]) -> None:
+        self._allowed = {zmq.utils.z85.decode(k): name for k, name in allowed.items()}
+        self.socket = context.socket(zmq.REP)
+        self.socket.linger = 0
+        try:
+            self.socket.bind(ZAP_ENDPOINT)
+        except zmq.ZMQError as err:
+            self.socket.close()
+            raise CurveError(f"cannot start the ZAP handler: {err}") from None
+        self.refused = 0
+        self.admitted = 0
+
+    @classmethod
+    def from_dir(cls, context: zmq.Context, keys_dir: Path) -> ZapHandler:
+        """Admit every public key found in ``keys_dir``."""
+        return cls(context, {public: name for name, public, _ in list_keys(keys_dir)})
+
+    def handle(self) -> int:
+        """Answer every pending ZAP request (non-blocking); returns how many were answered."""
+        n = 0
+        while True:
+            try:
+                frames = self.socket.recv_multipart(zmq.NOBLOCK)
+            except zmq.Again:
+                return n
+            n += 1
+            self._answer(frames)
+
+    def _answer(self, frames: list[bytes]) -> None:
+        if len(frames) < 6:
+            log.warning("malformed ZAP request (%d frames)", len(frames))
+            self.refused += 1
+            self.socket.send_multipart([b"1.0", b"", b"400", b"malformed request", b"", b""])
+            return
+        version, request_id, _domain, address, _identity, mechanism = frames[:6]
+        credentials = frames[6:]
+        name = None
+        if mechanism == b"CURVE" and credentials:
+            name = self._allowed.get(credentials[0])
+        if name is None:
+            self.refused += 1
+            key = (
+                zmq.utils.z85.encode(credentials[0]).decode()
+                if mechanism == b"CURVE" and credentials
+                else "-"
+            )
+            log.warning(
+                "refused a %s connection from %s (key %s not authorised)",
+                mechanism.decode(errors="replace"),
+                address.decode(errors="replace"),
+                key,
+            )
+            reply = [version, request_id, b"400", b"key not authorised", b"", b""]
+        else:
+            self.admitted += 1
+            log.info("admitted %s from %s", name, address.decode(errors="replace"))
+            reply = [version, request_id, b"200", b"OK", name.encode(), b""]
+        self.socket.send_multipart(reply)
+
+    def close(self) -> None:
+        """Close the ZAP socket."""
+        self.socket.close(0)
