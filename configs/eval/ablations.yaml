@@ -12,9 +12,9 @@ truth_z_m: null                # null = altitude.inspect_m (1.5 m), the height a
 coverage_every_ticks: 25       # one map-sync period
 bootstrap_samples: 2000
 stats_seed: 0
-bus:
-  latency_s: 0.05              # one-way, typical Wi-Fi mesh
-  loss: 0.0
+bus:                           # simulated swarm bus (InMemoryHub)
+  latency_ticks: null          # null = companion swarm.sim_latency_ticks (1 tick = 0.25 s)
+  loss_prob: null              # null = companion swarm.sim_loss_prob (0)
 companion: {}                  # overrides of configs/companion.yaml for every run
 sitl: {}                       # overrides of configs/sitl.yaml
 dev_seeds: {first: 0, last: 999}             # tune here

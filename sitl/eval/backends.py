@@ -73,7 +73,7 @@ class SimBackends:
     - ``truth(scene, geometry, eval_cfg, companion_cfg) -> GroundTruth``
     - ``world(scene, sitl_cfg, starts, rng) -> World``
     - ``detector(scene, sitl_cfg, rng) -> backend`` with ``detect(prompt, instance_id, depth_m)``
-    - ``hub(n_agents, bus_cfg, rng) -> hub`` with ``bus(agent_id)`` and ``advance(time_s)``
+    - ``hub(n_agents, cfg, geometry, bus_cfg, rng) -> hub`` with ``bus(agent_id)`` and ``advance()`` (one tick)
     - ``agent(agent_id, cfg, detector, bus, rng, n_agents) -> Agent``
     - ``observation(rgb, depth_m, pose, tick, time_s) -> Observation``
     """
@@ -82,7 +82,7 @@ class SimBackends:
     truth: Callable[[Any, GridGeometry, EvalConfig, CompanionConfig], GroundTruth]
     world: Callable[[Any, SitlConfig, list[Pose], np.random.Generator], Any]
     detector: Callable[[Any, SitlConfig, np.random.Generator], Any]
-    hub: Callable[[int, BusSimConfig, np.random.Generator], Any]
+    hub: Callable[[int, CompanionConfig, GridGeometry, BusSimConfig, np.random.Generator], Any]
     agent: Callable[..., Any]
     observation: Callable[..., Any]
 
@@ -126,22 +126,36 @@ def _detector(scene: Any, sitl_cfg: SitlConfig, rng: np.random.Generator) -> Any
 
 
 class _HubAdapter:
-    """Gives the runner ``bus(agent_id)`` and ``advance(time_s)`` on top of ``companion.link.bus.InMemoryHub``."""
+    """Gives the runner ``bus(agent_id)`` and ``advance()`` on top of ``companion.link.bus.InMemoryHub``."""
 
-    def __init__(self, n_agents: int, bus_cfg: BusSimConfig, rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        n_agents: int,
+        cfg: CompanionConfig,
+        geometry: GridGeometry,
+        bus_cfg: BusSimConfig,
+        rng: np.random.Generator,
+    ) -> None:
         from companion.link.bus import InMemoryHub
+        from companion.link.messages import geometry_checksum
 
-        self._time_s = 0.0
-        self._hub = InMemoryHub(
-            latency_s=bus_cfg.latency_s, loss=bus_cfg.loss, rng=rng, clock=lambda: self._time_s
+        self.hub = InMemoryHub(
+            cfg.swarm,
+            geometry_checksum(geometry, cfg.map.n_channels),
+            rng,
+            cfg.timing.dt_s,
+            latency_ticks=bus_cfg.latency_ticks,
+            loss_prob=bus_cfg.loss_prob,
         )
-        self._buses = {i: self._hub.bus(i) for i in range(1, n_agents + 1)}
+        self._buses = {i: self.hub.endpoint(i) for i in range(1, n_agents + 1)}
 
     def bus(self, agent_id: int) -> Any:
+        """Drone ``agent_id``'s endpoint."""
         return self._buses[agent_id]
 
-    def advance(self, time_s: float) -> None:
-        self._time_s = float(time_s)
+    def advance(self) -> None:
+        """One tick of hub time."""
+        self.hub.step()
 
 
 def _agent(agent_id: int, cfg: CompanionConfig, detector: Any, bus: Any, rng: Any, n_agents: int) -> Any:

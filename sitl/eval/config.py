@@ -42,8 +42,12 @@ class RunSpec(StrictModel):
 class BusSimConfig(StrictModel):
     """Simulated swarm bus of the lockstep runner (InMemoryHub)."""
 
-    latency_s: float = Field(0.05, ge=0, description="one-way delivery latency, s")
-    loss: float = Field(0.0, ge=0, le=1, description="independent message loss probability")
+    latency_ticks: int | None = Field(
+        None, ge=1, description="a message sent at tick t arrives at t + this; None = swarm.sim_latency_ticks"
+    )
+    loss_prob: float | None = Field(
+        None, ge=0, lt=1, description="loss probability of one delivery; None = swarm.sim_loss_prob"
+    )
 
 
 class SeedSplit(StrictModel):

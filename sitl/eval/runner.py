@@ -117,7 +117,7 @@ def run_episode(
     sitl_cfg = eval_cfg.sitl_config()
     tree = RngTree(episode.scene_seed, episode.index)
     world = backends.world(scene, sitl_cfg, episode.starts_for(n_agents), tree.world())
-    hub = backends.hub(n_agents, eval_cfg.bus, tree.hub())
+    hub = backends.hub(n_agents, cfg, truth.geometry, eval_cfg.bus, tree.hub())
     ids = list(range(1, n_agents + 1))
     detectors = {i: FrameDetector(backends.detector(scene, sitl_cfg, tree.detector(i))) for i in ids}
     agents = {i: backends.agent(i, cfg, detectors[i], hub.bus(i), tree.agent(i), n_agents) for i in ids}
@@ -158,7 +158,7 @@ def run_episode(
             steps += 1
             if stopper is None:
                 world.step(dt_s)
-                hub.advance(float(world.time_s))
+                hub.advance()
                 for i in ids:
                     p = world.pose(i)
                     paths[i].append((p.x_m, p.y_m))

@@ -198,13 +198,13 @@ class FakeDetectorBackend:
 
 
 class FakeHub:
-    def __init__(self, n: int, _cfg: Any, rng: np.random.Generator) -> None:
+    def __init__(self, n: int, _cfg: Any, _geo: Any, _bus: Any, rng: np.random.Generator) -> None:
         self.n = n
 
     def bus(self, i: int) -> Any:
         return None
 
-    def advance(self, time_s: float) -> None:
+    def advance(self) -> None:
         return None
 
 
@@ -322,3 +322,20 @@ def test_straight_flight_to_viewpoint_succeeds_with_high_spl() -> None:
     assert st["success"] and not st["false_stop"]
     assert st["spl"] > 0.85
     assert st["path_m"] == pytest.approx(d[k], abs=0.2)
+
+
+def test_default_hub_delivers_with_latency() -> None:
+    """The runner's adapter over InMemoryHub: a heartbeat from drone 1 reaches drone 2 one tick later."""
+    from companion.config import CompanionConfig
+    from companion.link.messages import Heartbeat
+    from sitl.eval.backends import default_backends
+    from sitl.eval.config import BusSimConfig
+
+    cfg = CompanionConfig()
+    geo = GridGeometry(cfg.map.width_cells, cfg.map.cell_m, 0.0, 0.0)
+    hub = default_backends().hub(2, cfg, geo, BusSimConfig(latency_ticks=1), np.random.default_rng(0))
+    hub.bus(1).send(Heartbeat(sender=1, seq=0, x_m=1.0, y_m=2.0, z_m=1.3, yaw_rad=0.0))
+    assert hub.bus(2).receive() == []
+    hub.advance()
+    got = hub.bus(2).receive()
+    assert len(got) == 1 and got[0].x_m == 1.0 and got[0].sender == 1
