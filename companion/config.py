@@ -138,7 +138,14 @@ class PerceptionConfig(StrictModel):
     timeout_ms: int = Field(250, ge=1, description="per-request reply timeout")
     retries: int = Field(1, ge=0, description="lazy-pirate retries per query before 'no detection'")
     jpeg_quality: int = Field(90, ge=10, le=100)
+    encoding: str = Field("jpeg", pattern="^(jpeg|png)$", description="image encoding on the wire")
     min_mask_px: int = Field(20, ge=0, description="masks smaller than this are dropped")
+    gate_area_ref_frac: float = Field(
+        0.02,
+        gt=0,
+        le=1,
+        description="gate on score * min(1, mask fraction / this); 1.0 = eq. 5 as written (see notes)",
+    )
 
 
 class FrontierConfig(StrictModel):

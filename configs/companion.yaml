@@ -41,7 +41,9 @@ perception:
   timeout_ms: 250            # one tick: a slow server never delays the loop more than this
   retries: 1                 # lazy pirate: one reconnect+resend, then "no detection"
   jpeg_quality: 90
+  encoding: jpeg             # jpeg or png (OpenCV) on the wire
   min_mask_px: 20
+  gate_area_ref_frac: 0.02   # gate on s*min(1, |m|/(HW)/0.02): masks >= 2 % of the frame count fully; 1.0 = eq. 5 literally
 
 frontier:
   min_size_cells: 8          # 40 cm of boundary at 5 cm: drops speckle frontiers

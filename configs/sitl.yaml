@@ -48,6 +48,20 @@ detector:
   ghost_rate: 0.01
   latency_ms: 0.0
   match_threshold: 0.45
+  category_margin: 0.1       # "couch" (sofa 0.86, chair 0.56 with MiniLM) matches only the sofa
+  sim_full: 0.85             # mean of category and description similarity giving the full score
+  score_max: 0.95
+  full_visibility_area_frac: 0.01   # masks under 1 % of the frame score lower (sqrt)
+  hard_categories: [mirror, statue] # weak SAM3 signal (paper, failure modes)
+  hard_score_factor: 0.45    # chosen so far/small mirrors and statues often stay under tau = 0.3
+  confusion_min_sim: 0.5
+  confusion_score: 0.45
+  ghost_score_min: 0.2
+  ghost_score_max: 0.6
+  ghost_area_min_frac: 0.005
+  ghost_area_max_frac: 0.05
+  report_threshold: 0.1      # the server's own output threshold (below the companion's gate)
+  depth_unknown_m: 5.0       # = depth_max_m: no valid depth means far
 
 autopilot:
   flavor: ardupilot

@@ -96,7 +96,7 @@ class CameraNoiseConfig(StrictModel):
 
 
 class DetectorNoiseConfig(StrictModel):
-    """Seeded noise model of the SITL detector backend (docs/protocol.md describes it)."""
+    """Seeded noise model of the SITL detector backend (sitl/detector.py and docs/protocol.md describe it)."""
 
     enabled: bool = True
     miss_base: float = Field(0.05, ge=0, le=1, description="miss probability of a large near object")
@@ -114,6 +114,36 @@ class DetectorNoiseConfig(StrictModel):
     match_threshold: float = Field(
         0.45, ge=-1, le=1, description="prompt/description cosine similarity to count"
     )
+    category_margin: float = Field(
+        0.1, ge=0, le=2, description="a match must be within this of the best category's similarity"
+    )
+    sim_full: float = Field(0.85, gt=-1, le=1, description="similarity that gives the full score")
+    score_max: float = Field(0.95, gt=0, le=1, description="score of a perfect, fully visible match")
+    full_visibility_area_frac: float = Field(
+        0.01, gt=0, le=1, description="visibility = min(1, sqrt(mask fraction / this))"
+    )
+    hard_categories: list[str] = Field(
+        default_factory=lambda: ["mirror", "statue"], description="categories SAM3 scores low"
+    )
+    hard_score_factor: float = Field(0.45, ge=0, le=1, description="score scale of hard categories")
+    confusion_min_sim: float = Field(
+        0.5, ge=-1, le=1, description="non-matching categories at least this similar can be confused"
+    )
+    confusion_score: float = Field(0.45, ge=0, le=1, description="mean score of a confusion")
+    ghost_score_min: float = Field(0.2, ge=0, le=1)
+    ghost_score_max: float = Field(0.6, ge=0, le=1)
+    ghost_area_min_frac: float = Field(0.005, gt=0, le=1, description="ghost rectangle area, image fraction")
+    ghost_area_max_frac: float = Field(0.05, gt=0, le=1)
+    report_threshold: float = Field(0.1, ge=0, le=1, description="detections under this are not reported")
+    depth_unknown_m: float = Field(5.0, gt=0, description="distance assumed when a mask has no valid depth")
+
+    @model_validator(mode="after")
+    def _detector_ranges(self) -> DetectorNoiseConfig:
+        if self.sim_full <= self.match_threshold:
+            raise ValueError("sim_full must be greater than match_threshold")
+        if self.ghost_score_max < self.ghost_score_min or self.ghost_area_max_frac < self.ghost_area_min_frac:
+            raise ValueError("ghost_*_max must be >= ghost_*_min")
+        return self
 
 
 class AutopilotConfig(StrictModel):

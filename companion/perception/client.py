@@ -1,0 +1,182 @@
+"""ZMQ detector client with the lazy-pirate pattern: a down or slow server never blocks the loop.
+
+Each query sends one request on a REQ socket and polls for the reply for ``timeout_ms``. On a
+timeout the socket is closed (linger 0, so nothing queued survives) and reopened, and the request is
+sent again, at most ``retries`` times; then :meth:`DetectorClient.detect` returns None ("no
+answer"). A call therefore never takes longer than about ``timeout_ms * (retries + 1)``. An error
+reply or a malformed reply also gives None; every outcome is counted in :attr:`DetectorClient.stats`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import zmq
+
+from companion.config import PerceptionConfig
+from companion.perception.protocol import (
+    DetectRequest,
+    Detection,
+    ProtocolError,
+    decode_reply,
+    encode_request,
+)
+
+__all__ = ["ClientStats", "Detector", "DetectorClient"]
+
+log = logging.getLogger(__name__)
+
+
+class Detector(Protocol):
+    """What the Agent needs from a detector: detections for the prompt, or None for no answer."""
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list[Detection] | None: ...
+
+
+@dataclass(slots=True)
+class ClientStats:
+    """Counters of a client: requests sent, replies used, timeouts, error replies, bad replies, reconnects."""
+
+    requests: int = 0
+    replies: int = 0
+    timeouts: int = 0
+    errors: int = 0
+    bad_replies: int = 0
+    reconnects: int = 0
+    last_rtt_ms: float = 0.0
+    last_server_ms: float = 0.0
+
+
+class DetectorClient:
+    """Lazy-pirate REQ client of the detector server (wire format in :mod:`.protocol`).
+
+    ``endpoint`` e.g. ``tcp://127.0.0.1:5555``; ``timeout_ms`` per attempt; ``retries`` re-sends
+    after a timeout; ``context`` a shared :class:`zmq.Context` (a private one when None).
+    """
+
+    def __init__(
+        self,
+        endpoint: str,
+        timeout_ms: int,
+        retries: int,
+        context: zmq.Context | None = None,
+        encoding: str = "jpeg",
+        jpeg_quality: int = 90,
+        min_mask_px: int = 0,
+    ) -> None:
+        if timeout_ms < 1 or retries < 0:
+            raise ValueError(f"timeout_ms must be >= 1 and retries >= 0, got {timeout_ms}, {retries}")
+        self.endpoint = endpoint
+        self.timeout_ms = int(timeout_ms)
+        self.retries = int(retries)
+        self.encoding = encoding
+        self.jpeg_quality = int(jpeg_quality)
+        self.min_mask_px = int(min_mask_px)
+        self._own_context = context is None
+        self._ctx = zmq.Context() if context is None else context
+        self._sock: zmq.Socket | None = None
+        self._req_id = 0
+        self.stats = ClientStats()
+        self.last_error: str | None = None
+
+    @classmethod
+    def from_config(cls, cfg: PerceptionConfig, context: zmq.Context | None = None) -> DetectorClient:
+        """A client with the endpoint, timeout, retries, encoding and mask floor of ``cfg``."""
+        return cls(
+            cfg.endpoint,
+            cfg.timeout_ms,
+            cfg.retries,
+            context=context,
+            encoding=cfg.encoding,
+            jpeg_quality=cfg.jpeg_quality,
+            min_mask_px=cfg.min_mask_px,
+        )
+
+    def _socket(self) -> zmq.Socket:
+        if self._sock is None:
+            sock = self._ctx.socket(zmq.REQ)
+            sock.setsockopt(zmq.LINGER, 0)
+            sock.connect(self.endpoint)
+            self._sock = sock
+        return self._sock
+
+    def _drop_socket(self) -> None:
+        if self._sock is not None:
+            self._sock.close(linger=0)
+            self._sock = None
+
+    def detect(
+        self, prompt: str, frame_id: int, rgb: np.ndarray, camera_meta: dict[str, Any] | None = None
+    ) -> list[Detection] | None:
+        """Detections of ``prompt`` in ``rgb`` uint8 (H, W, 3), or None when no usable answer came in time."""
+        self._req_id += 1
+        req = DetectRequest(prompt, int(frame_id), rgb, dict(camera_meta or {}), req_id=self._req_id)
+        try:
+            frames = encode_request(req, self.encoding, self.jpeg_quality)
+        except ProtocolError as err:
+            self.last_error = str(err)
+            self.stats.errors += 1
+            log.warning("detector request not sent: %s", err)
+            return None
+        t0 = time.perf_counter()
+        for attempt in range(self.retries + 1):
+            sock = self._socket()
+            self.stats.requests += 1
+            try:
+                sock.send_multipart(frames, copy=False)
+            except zmq.ZMQError as err:
+                log.warning("detector send failed: %s", err)
+                self._reconnect()
+                continue
+            if sock.poll(self.timeout_ms, zmq.POLLIN):
+                reply_frames = sock.recv_multipart()
+                return self._handle(reply_frames, t0)
+            self.stats.timeouts += 1
+            log.info("detector %s: no reply in %d ms (attempt %d)", self.endpoint, self.timeout_ms, attempt + 1)
+            self._reconnect()
+        self.last_error = "timeout"
+        return None
+
+    def _reconnect(self) -> None:
+        self._drop_socket()
+        self.stats.reconnects += 1
+
+    def _handle(self, frames: list[bytes], t0: float) -> list[Detection] | None:
+        self.stats.last_rtt_ms = (time.perf_counter() - t0) * 1000.0
+        try:
+            reply = decode_reply(frames)
+        except ProtocolError as err:
+            self.stats.bad_replies += 1
+            self.last_error = str(err)
+            log.warning("bad detector reply dropped: %s", err)
+            return None
+        if reply.req_id != self._req_id:
+            self.stats.bad_replies += 1
+            self.last_error = f"reply to request {reply.req_id}, expected {self._req_id}"
+            log.warning("detector reply dropped: %s", self.last_error)
+            return None
+        self.stats.last_server_ms = reply.server_ms
+        if reply.error is not None:
+            self.stats.errors += 1
+            self.last_error = reply.error
+            log.warning("detector error: %s", reply.error)
+            return None
+        self.stats.replies += 1
+        self.last_error = None
+        return [d for d in reply.detections if d.area_px >= self.min_mask_px]
+
+    def close(self) -> None:
+        """Close the socket (and the context if this client made it)."""
+        self._drop_socket()
+        if self._own_context:
+            self._ctx.term()
+
+    def __enter__(self) -> DetectorClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
