@@ -1,0 +1,161 @@
+"""``goalswarm detector``: the zero-shot detector server (SITL ground-truth backend or SAM3).
+
+    goalswarm detector --backend sitl --bind tcp://127.0.0.1:5555 --scene 7
+    goalswarm detector --backend sitl --instances labels.json
+    goalswarm detector --backend sam3 --weights /models/sam3 --bind tcp://0.0.0.0:5555
+
+The SITL backend needs the ground truth of each frame: requests carry the frame's instance-id image
+(and depth) as ``camera_meta`` arrays (docs/protocol.md); the scene (``--scene SEED|FILE``, or just
+its labels with ``--instances FILE``, a JSON list of ``{"id", "category", "description"}``) gives
+the instances' categories and descriptions. Prints one ``serving`` line when ready; stops on
+SIGTERM/SIGINT.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import signal
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from companion.cli import CliError
+from companion.config import load_config
+from sitl.config import SitlConfig
+
+__all__ = ["LabelledInstance", "LabelledScene", "build_parser", "load_instances", "run"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_BIND = "tcp://127.0.0.1:5555"
+
+
+@dataclass(frozen=True, slots=True)
+class LabelledInstance:
+    """The part of a scene instance the SITL backend reads: id, category, description."""
+
+    id: int
+    category: str
+    description: str
+
+
+@dataclass(frozen=True, slots=True)
+class LabelledScene:
+    """A scene known only by its instance labels (``--instances FILE``)."""
+
+    instances: list[LabelledInstance]
+    categories: list[str]
+
+
+def load_instances(path: Path) -> LabelledScene:
+    """Read a JSON list of ``{"id": int >= 1, "category": str, "description": str}``; CliError if bad."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise CliError(f"{path}: cannot read: {err.strerror or err}") from None
+    except json.JSONDecodeError as err:
+        raise CliError(f"{path}: not JSON: {err.msg} (line {err.lineno})") from None
+    if not isinstance(data, list):
+        raise CliError(f"{path}: expected a JSON list of instances")
+    out: list[LabelledInstance] = []
+    for n, item in enumerate(data):
+        ok = (
+            isinstance(item, dict)
+            and isinstance(item.get("id"), int)
+            and item["id"] >= 1
+            and isinstance(item.get("category"), str)
+        )
+        if not ok:
+            raise CliError(f"{path}: entry {n} needs an integer 'id' >= 1 and a string 'category'")
+        out.append(LabelledInstance(item["id"], item["category"], str(item.get("description", item["category"]))))
+    return LabelledScene(out, list(dict.fromkeys(i.category for i in out)))
+
+
+def build_parser(prog: str) -> argparse.ArgumentParser:
+    """Arguments of ``goalswarm detector``."""
+    p = argparse.ArgumentParser(prog=prog, description="Zero-shot detector server over ZMQ REQ/REP.")
+    p.add_argument("--backend", choices=("sitl", "sam3"), required=True, help="detection backend")
+    p.add_argument("--bind", default=DEFAULT_BIND, help=f"ZMQ address to bind (default {DEFAULT_BIND})")
+    p.add_argument("--scene", help="sitl: scene seed (integer) or scene file")
+    p.add_argument("--instances", type=Path, help="sitl: JSON list of instance labels instead of --scene")
+    p.add_argument("--config", type=Path, help="sitl: sitl.yaml for the detector noise model")
+    p.add_argument("--seed", type=int, default=0, help="sitl: seed of the noise model (default 0)")
+    p.add_argument("--no-noise", action="store_true", help="sitl: deterministic scores, no misses/ghosts")
+    p.add_argument("--weights", type=Path, help="sam3: local directory of the SAM3 weights")
+    p.add_argument("--device", default="auto", help="sam3: auto, cpu or cuda[:N] (default auto)")
+    p.add_argument("--score-threshold", type=float, default=0.1, help="sam3: output score threshold")
+    p.add_argument("--max-requests", type=int, default=None, help="exit after this many requests")
+    return p
+
+
+def _scene(args: argparse.Namespace) -> object:
+    if args.instances is not None:
+        return load_instances(args.instances)
+    if args.scene is None:
+        raise CliError("--backend sitl needs --scene SEED|FILE or --instances FILE")
+    if args.scene.isdigit():
+        from sitl.scene.generate import generate_house
+
+        return generate_house(int(args.scene))
+    from sitl.scene.io import load_scene
+
+    try:
+        return load_scene(args.scene)
+    except ValueError as err:
+        raise CliError(str(err)) from None
+
+
+def _backend(args: argparse.Namespace) -> object:
+    if args.backend == "sitl":
+        from sitl.detector import SitlDetectorBackend
+        from sitl.textmatch import TextMatcher, TextMatchError
+
+        cfg = load_config(args.config, SitlConfig).detector
+        if args.no_noise:
+            cfg = cfg.model_copy(update={"enabled": False})
+        scene = _scene(args)
+        try:
+            matcher = TextMatcher()
+        except TextMatchError as err:
+            raise CliError(str(err)) from None
+        return SitlDetectorBackend(scene, cfg, np.random.default_rng(args.seed), matcher)  # type: ignore[arg-type]
+    if args.weights is None:
+        raise CliError("--backend sam3 needs --weights DIR (a local SAM3 checkpoint)")
+    from sitl.sam3_backend import Sam3Backend, Sam3Error
+
+    try:
+        return Sam3Backend.from_pretrained(args.weights, device=args.device, score_threshold=args.score_threshold)
+    except Sam3Error as err:
+        raise CliError(str(err)) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Start the backend and serve until stopped; returns the exit status."""
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    import zmq
+
+    from sitl.detector_server import DetectorServer
+
+    backend = _backend(args)
+    server = DetectorServer(backend, args.bind)  # type: ignore[arg-type]
+    try:
+        server.open()
+    except zmq.ZMQError as err:
+        server.close()
+        raise CliError(f"cannot bind {args.bind}: {err}") from None
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"detector: serving backend {args.backend} on {args.bind}", flush=True)
+    try:
+        served = server.serve(stop=stop, max_requests=args.max_requests)
+    finally:
+        server.close()
+    print(f"detector: stopped after {served} requests ({server.stats.errors} errors)", flush=True)
+    return 0
