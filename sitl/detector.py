@@ -34,7 +34,7 @@ from typing import Protocol
 
 import numpy as np
 
-from companion.perception.protocol import DetectRequest, Detection, box_from_mask
+from companion.perception.protocol import Detection, DetectRequest, box_from_mask
 from sitl.config import DetectorNoiseConfig
 
 __all__ = ["BackendError", "InstanceLike", "SceneLike", "SitlDetectorBackend", "TextSimilarity"]
@@ -108,7 +108,9 @@ class SitlDetectorBackend:
         if cached is not None:
             return cached
         ids = list(self._instances)
-        sim_cat = dict(zip(self.categories, self.matcher.similarity(key, self.categories).tolist(), strict=True))
+        sim_cat = dict(
+            zip(self.categories, self.matcher.similarity(key, self.categories).tolist(), strict=True)
+        )
         descs = [self._instances[i].description or self._instances[i].category for i in ids]
         sim_desc = self.matcher.similarity(key, descs).tolist() if ids else []
         scores = _PromptScores(

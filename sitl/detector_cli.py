@@ -72,7 +72,9 @@ def load_instances(path: Path) -> LabelledScene:
         )
         if not ok:
             raise CliError(f"{path}: entry {n} needs an integer 'id' >= 1 and a string 'category'")
-        out.append(LabelledInstance(item["id"], item["category"], str(item.get("description", item["category"]))))
+        out.append(
+            LabelledInstance(item["id"], item["category"], str(item.get("description", item["category"])))
+        )
     return LabelledScene(out, list(dict.fromkeys(i.category for i in out)))
 
 
@@ -129,7 +131,9 @@ def _backend(args: argparse.Namespace) -> object:
     from sitl.sam3_backend import Sam3Backend, Sam3Error
 
     try:
-        return Sam3Backend.from_pretrained(args.weights, device=args.device, score_threshold=args.score_threshold)
+        return Sam3Backend.from_pretrained(
+            args.weights, device=args.device, score_threshold=args.score_threshold
+        )
     except Sam3Error as err:
         raise CliError(str(err)) from None
 

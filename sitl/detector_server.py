@@ -18,9 +18,9 @@ from typing import Protocol
 import zmq
 
 from companion.perception.protocol import (
+    Detection,
     DetectReply,
     DetectRequest,
-    Detection,
     ProtocolError,
     decode_request,
     encode_reply,
@@ -90,7 +90,10 @@ class DetectorServer:
             dets, error = [], str(err).splitlines()[0] if str(err) else type(err).__name__
         except Exception as err:  # a backend bug must not stop the server
             log.exception("backend failed")
-            dets, error = [], f"backend failure: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+            dets, error = (
+                [],
+                f"backend failure: {type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}",
+            )
         latency = float(self.backend.latency_ms)
         if latency > 0:
             time.sleep(latency / 1000.0)

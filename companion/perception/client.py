@@ -19,8 +19,8 @@ import zmq
 
 from companion.config import PerceptionConfig
 from companion.perception.protocol import (
-    DetectRequest,
     Detection,
+    DetectRequest,
     ProtocolError,
     decode_reply,
     encode_request,
@@ -136,7 +136,9 @@ class DetectorClient:
                 reply_frames = sock.recv_multipart()
                 return self._handle(reply_frames, t0)
             self.stats.timeouts += 1
-            log.info("detector %s: no reply in %d ms (attempt %d)", self.endpoint, self.timeout_ms, attempt + 1)
+            log.info(
+                "detector %s: no reply in %d ms (attempt %d)", self.endpoint, self.timeout_ms, attempt + 1
+            )
             self._reconnect()
         self.last_error = "timeout"
         return None

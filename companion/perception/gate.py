@@ -132,7 +132,9 @@ class ConfirmationGate:
             return GateResult(answered=False, gated=False, confirmed=self._confirmed())
         gated = float(v) >= self.tau_gate
         self._window.append(gated)
-        return GateResult(answered=True, gated=gated, confirmed=self._confirmed(), v_t=float(v), v_gate=float(v))
+        return GateResult(
+            answered=True, gated=gated, confirmed=self._confirmed(), v_t=float(v), v_gate=float(v)
+        )
 
     def observe(self, detections: Sequence[Detection] | None, height_px: int, width_px: int) -> GateResult:
         """Feed one query's detections (None = no answer): gate on ``v_gate``, report eq. 5 ``v_t``."""

@@ -326,5 +326,9 @@ def _decode_detection(d: Any) -> Detection:
         raise ProtocolError("'label' must be a string and 'instance_id' an integer")
     mask = rle_decode(m.get("counts", []), size[0], size[1])
     return Detection(
-        score=float(score), box_xyxy=(box[0], box[1], box[2], box[3]), mask=mask, label=label, instance_id=inst
+        score=float(score),
+        box_xyxy=(box[0], box[1], box[2], box[3]),
+        mask=mask,
+        label=label,
+        instance_id=inst,
     )

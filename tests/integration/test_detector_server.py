@@ -1,0 +1,158 @@
+"""Detector server (``goalswarm detector --backend sitl``) and client as separate processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import queue
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zmq
+
+from companion.perception.client import DetectorClient
+from companion.perception.protocol import DetectRequest, decode_reply, encode_request
+from tests.conftest import child_env, free_port, goalswarm_argv
+
+pytestmark = pytest.mark.slow  # each server start loads torch and the text model
+
+INSTANCES = [
+    {"id": 1, "category": "sofa", "description": "grey fabric sofa"},
+    {"id": 2, "category": "chair", "description": "red wooden chair"},
+    {"id": 3, "category": "chair", "description": "blue plastic chair"},
+    {"id": 4, "category": "refrigerator", "description": "white steel refrigerator"},
+    {"id": 5, "category": "tv", "description": "black flat screen tv"},
+]
+START_TIMEOUT_S = 90.0
+
+
+class Server:
+    """A ``goalswarm detector`` child process; ``start()`` waits for its 'serving' line."""
+
+    def __init__(self, labels: Path, port: int, tmp: Path) -> None:
+        self.argv = goalswarm_argv(
+            "detector", "--backend", "sitl", "--instances", str(labels), "--no-noise",
+            "--bind", f"tcp://127.0.0.1:{port}",
+        )  # fmt: skip
+        self.port = port
+        self.tmp = tmp
+        self.proc: subprocess.Popen[str] | None = None
+
+    def start(self) -> None:
+        err = (self.tmp / f"server-{time.monotonic_ns()}.err").open("w")
+        self.proc = subprocess.Popen(
+            self.argv, env=child_env(), stdout=subprocess.PIPE, stderr=err, text=True
+        )
+        lines: queue.Queue[str] = queue.Queue()
+        stdout = self.proc.stdout
+        assert stdout is not None
+        threading.Thread(target=lambda: [lines.put(ln) for ln in stdout], daemon=True).start()
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            try:
+                if "serving" in lines.get(timeout=0.5):
+                    return
+            except queue.Empty:
+                if self.proc.poll() is not None:
+                    break
+        self.stop()
+        pytest.fail(f"detector server did not start: {err.name}")
+
+    def kill(self) -> None:
+        if self.proc is not None:
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+
+    def stop(self) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.kill()
+
+
+@pytest.fixture
+def server(tmp_path: Path):
+    labels = tmp_path / "labels.json"
+    labels.write_text(json.dumps(INSTANCES))
+    srv = Server(labels, free_port(), tmp_path)
+    srv.start()
+    yield srv
+    srv.stop()
+
+
+def _frame() -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    ids = np.zeros((360, 640), dtype=np.int32)
+    for k in range(1, 6):
+        ids[100:250, (k - 1) * 120 : (k - 1) * 120 + 100] = k
+    rgb = np.random.default_rng(0).integers(0, 256, (360, 640, 3), dtype=np.uint8)
+    return rgb, {"instance_id": ids, "depth_m": np.full((360, 640), 2.0, dtype=np.float32)}
+
+
+def test_synonyms_hit_the_right_category(server: Server) -> None:
+    """couch -> sofa, fridge -> refrigerator, tv and television -> tv, red chair -> the red one, over loopback."""
+    rgb, meta = _frame()
+    with DetectorClient(f"tcp://127.0.0.1:{server.port}", timeout_ms=5000, retries=0) as client:
+        for frame_id, (prompt, want) in enumerate(
+            [("couch", 1), ("fridge", 4), ("tv", 5), ("television", 5), ("red chair", 2)]
+        ):
+            dets = client.detect(prompt, frame_id, rgb, meta)
+            assert dets, prompt
+            assert dets[0].instance_id == want, prompt
+            assert np.array_equal(dets[0].mask, meta["instance_id"] == want)
+        assert client.stats.timeouts == 0 and client.stats.errors == 0
+
+
+def test_corrupt_image_gets_error_reply_and_server_keeps_serving(server: Server) -> None:
+    """Garbage image bytes and an unknown version each get an error reply; the next good request is answered."""
+    rgb, meta = _frame()
+    frames = encode_request(DetectRequest("chair", 1, rgb, meta, req_id=1), "jpeg")
+    ctx = zmq.Context()
+    sock = ctx.socket(zmq.REQ)
+    sock.setsockopt(zmq.LINGER, 0)
+    sock.setsockopt(zmq.RCVTIMEO, 20000)
+    sock.connect(f"tcp://127.0.0.1:{server.port}")
+    try:
+        sock.send_multipart([frames[0], b"\xff\xd8\xff corrupt", *frames[2:]])
+        bad = decode_reply(sock.recv_multipart())
+        assert bad.error is not None and "decoded" in bad.error and bad.req_id == 1
+        head = json.loads(frames[0])
+        sock.send_multipart([json.dumps({**head, "v": 7}).encode(), *frames[1:]])
+        assert "version" in (decode_reply(sock.recv_multipart()).error or "")
+        sock.send_multipart(frames)
+        good = decode_reply(sock.recv_multipart())
+        assert good.error is None and {d.instance_id for d in good.detections} == {2, 3}
+    finally:
+        sock.close()
+        ctx.term()
+    assert server.proc is not None and server.proc.poll() is None
+
+
+def test_killed_server_gives_no_detection_then_recovers(server: Server) -> None:
+    """After SIGKILL the client returns None after its retries (never hangs); once restarted it detects again.
+
+    The elapsed-time check is not a speed target: it only proves the call is bounded by
+    timeout_ms * (retries + 1) (with a wide margin) instead of blocking on a dead server.
+    """
+    rgb, meta = _frame()
+    timeout_ms, retries = 300, 1
+    with DetectorClient(f"tcp://127.0.0.1:{server.port}", timeout_ms, retries) as client:
+        first = client.detect("sofa", 1, rgb, meta)
+        assert first and first[0].instance_id == 1
+        server.kill()
+        t0 = time.monotonic()
+        assert client.detect("sofa", 2, rgb, meta) is None
+        elapsed_s = time.monotonic() - t0
+        assert client.stats.timeouts == retries + 1 and client.last_error == "timeout"
+        assert elapsed_s < timeout_ms * (retries + 1) / 1000.0 + 2.0
+        server.start()
+        got = None
+        for frame_id in range(3, 40):  # the restarted server needs a moment to accept connections
+            got = client.detect("sofa", frame_id, rgb, meta)
+            if got is not None:
+                break
+        assert got and got[0].instance_id == 1
