@@ -65,6 +65,15 @@ class MapConfig(StrictModel):
         None, description="world position of the map centre; None = the scene's centre (set by the mission)"
     )
     floor_z_m: float = Field(0.0, description="floor height in the world frame, m")
+    pixel_stride: int = Field(
+        2, ge=1, le=16, description="project every n-th depth pixel in u and v (speed; 1 = all pixels)"
+    )
+    ray_stride: int = Field(
+        4, ge=1, le=32, description="trace the free space of every n-th depth pixel in u and v (speed)"
+    )
+    azimuth_bins: int = Field(
+        720, ge=36, le=7200, description="angular bins of the per-frame polar free-space raster (0.5 deg)"
+    )
 
     @property
     def width_cells(self) -> int:

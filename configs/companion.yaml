@@ -13,6 +13,9 @@ map:
   tau_map: 1                 # tau_map: >1 hit voxel in the band; 1 rejects single-pixel depth speckle
   origin_enu_m: null         # map centre; null = the scene's centre (the mission sets it for all drones)
   floor_z_m: 0.0
+  pixel_stride: 2            # project every 2nd pixel in u and v: 4x faster, >= 4 points per cell at 5 m
+  ray_stride: 4              # free space from every 4th pixel: 0.26 deg apart, two rays per azimuth bin
+  azimuth_bins: 720          # 0.5 deg free-space rays: 4.4 cm arc at 5 m, under one 5 cm cell
 
 camera:
   height_px: 360             # (paper)
