@@ -154,7 +154,9 @@ class LocalObservation:
 
 def _empty_observation(n_invalid: int, n_points: int = 0, n_outside: int = 0) -> LocalObservation:
     z = np.zeros((0, 0), dtype=bool)
-    return LocalObservation((0, 0, 0, 0), z, z.copy(), np.zeros((0, 0), np.float32), n_points, n_invalid, n_outside)
+    return LocalObservation(
+        (0, 0, 0, 0), z, z.copy(), np.zeros((0, 0), np.float32), n_points, n_invalid, n_outside
+    )
 
 
 def _check_pose(pose: Pose) -> None:
@@ -241,7 +243,9 @@ def project_depth(
     off = (rot32 @ _pixel_rays(camera.height_px, camera.width_px, camera.focal_px, stride)) * ds
     h = off[2] + np.float32(cam_h)
     low = valid & (h < top_m)
-    rows, cols = geometry.world_to_cell(off[0][low] + np.float32(pose.x_m), off[1][low] + np.float32(pose.y_m))
+    rows, cols = geometry.world_to_cell(
+        off[0][low] + np.float32(pose.x_m), off[1][low] + np.float32(pose.y_m)
+    )
     h_low = h[low]
 
     # free space (every ray_stride-th pixel): t in [t0, t1] of cam + t * off is below the band top
@@ -296,7 +300,9 @@ def project_depth(
     dx = np.broadcast_to((xs - pose.x_m).astype(np.float32)[None, :], (win_h, win_w))
     dy = np.broadcast_to((ys - pose.y_m).astype(np.float32)[:, None], (win_h, win_w))
     if sel.size:
-        _raster_segments(explored, dx, dy, sx, sy, t0, t1, axis, pose.yaw_rad, map_cfg.azimuth_bins, geometry.cell_m)
+        _raster_segments(
+            explored, dx, dy, sx, sy, t0, t1, axis, pose.yaw_rad, map_cfg.azimuth_bins, geometry.cell_m
+        )
 
     conf = np.zeros((win_h, win_w), dtype=np.float32)
     conf[explored] = _cone_confidence(

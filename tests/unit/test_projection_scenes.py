@@ -36,7 +36,9 @@ def camera_axes(pose: Pose) -> tuple[NDArray[np.float64], NDArray[np.float64], N
     return fwd, right, -up
 
 
-def render_depth(boxes: list[Box], pose: Pose, camera: CameraConfig, floor: bool = True) -> NDArray[np.float32]:
+def render_depth(
+    boxes: list[Box], pose: Pose, camera: CameraConfig, floor: bool = True
+) -> NDArray[np.float32]:
     """z-depth image (H, W) float32 of the boxes and the floor z = 0; 0 outside the valid range."""
     if abs(pose.roll_rad) > 0:
         raise ValueError("the analytic renderer has no roll")
