@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
         title=f"demo: {args.target!r}, {'found' if st['success'] else 'not found'} (o start, x end)",
     )
     if out.fused_map is not None:
-        plt.imsave(out_dir / "map.png", map_image(out.fused_map)[::-1])
+        plt.imsave(out_dir / "map.png", map_image(out.fused_map, out.geometry))
     cov = out.record["coverage"][-1][1] if out.record["coverage"] else None
     summary = {
         "target": args.target,

@@ -71,18 +71,22 @@ def plot_coverage(records: list[dict[str, Any]], names: list[str], out_dir: Path
     return path
 
 
-def map_image(fused_map: np.ndarray) -> np.ndarray:
-    """RGB (W, W, 3) of a uint8 (C, W, W) map: unknown white, explored grey, obstacles black, goal red.
+def map_image(fused_map: np.ndarray, geometry: GridGeometry | None = None) -> np.ndarray:
+    """RGB (W, W, 3) picture of a uint8 (C, W, W) map, north up (row 0 = north edge).
 
-    Row 0 of the map is the south edge, so callers draw it with ``origin="lower"``.
+    Drawn by the companion's ``companion.core.render.to_image`` (obstacles, explored, semantic slots).
     """
-    _, w, _ = fused_map.shape
-    img = np.full((w, w, 3), 255, dtype=np.uint8)
-    img[fused_map[1] > 0] = (200, 200, 200)
-    img[fused_map[0] > 0] = (30, 30, 30)
-    if fused_map.shape[0] > 2:
-        img[fused_map[2] > 127] = (220, 40, 40)
-    return img
+    from companion.config import MapConfig
+    from companion.core.render import to_image
+    from companion.core.semantic_map import SemanticMap
+
+    c, w, _ = fused_map.shape
+    geo = geometry or GridGeometry(w, 0.05, 0.0, 0.0)
+    smap = SemanticMap(MapConfig(size_m=w * geo.cell_m, cell_m=geo.cell_m, n_semantic=max(1, c - 2)), geo)
+    if smap.data.shape != fused_map.shape:
+        raise ValueError(f"map_image: map is {fused_map.shape}, expected {smap.data.shape}")
+    smap.data[...] = fused_map
+    return to_image(smap)
 
 
 def plot_trajectories(
@@ -97,7 +101,7 @@ def plot_trajectories(
     if fused_map is not None and geometry is not None:
         g = geometry
         extent = (g.min_x_m, g.min_x_m + g.size_m, g.min_y_m, g.min_y_m + g.size_m)
-        ax.imshow(map_image(fused_map), origin="lower", extent=extent, interpolation="nearest")
+        ax.imshow(map_image(fused_map, g), origin="upper", extent=extent, interpolation="nearest")
     for i, traj in enumerate(trajectories):
         t = np.asarray(traj)
         if t.size:
