@@ -1,5 +1,6 @@
 # The simulated world. Unknown keys are errors.
 camera_rate_hz: 4.0
+render_threads: 0            # raycast threads per camera (0 = cores, at most 4)
 
 camera:                      # same intrinsics as the companion's camera
   height_px: 360
@@ -22,7 +23,14 @@ scene:
   wall_height_max_m: 3.0
   wall_thickness_m: 0.12
   door_width_m: 1.0
-  min_passage_m: 0.5
+  min_passage_m: 0.5         # every instance reachable by a path this wide
+  min_room_side_m: 2.6       # no room narrower than this
+  reach_m: 0.8               # "reachable" = the path gets this close to the instance
+  door_clear_m: 0.9          # furniture-free depth on both sides of a door
+  start_clear_m: 2.0         # furniture-free square around the start (room for 8 vehicles)
+  truth_cell_m: 0.1          # reachability check grid
+  truth_z_min_m: 0.05        # reachability check band: everything from ankle height ...
+  truth_z_max_m: 2.2         # ... to just below the lowest ceiling
 
 vehicle:
   tau_s: 0.15
@@ -36,6 +44,7 @@ vehicle:
   height_m: 0.2
   physics_dt_s: 0.05
   gimbal_rate_rad_s: 3.0
+  collision_voxel_m: 0.05    # collision grid; the airframe stops up to ~1.9 voxels early, never inside
 
 detector:
   enabled: true

@@ -55,6 +55,15 @@ class SceneConfig(StrictModel):
     wall_thickness_m: float = Field(0.12, gt=0)
     door_width_m: float = Field(1.0, ge=0.9, description="door gap width (>= 0.9 m)")
     min_passage_m: float = Field(0.5, gt=0, description="every instance reachable by a path this wide")
+    min_room_side_m: float = Field(2.6, gt=0, description="no room narrower than this, m")
+    reach_m: float = Field(
+        0.8, gt=0, description="an instance counts as reachable if the path gets this close to it, m"
+    )
+    door_clear_m: float = Field(0.9, ge=0, description="furniture-free depth on both sides of a door, m")
+    start_clear_m: float = Field(2.0, gt=0, description="side of the furniture-free square at the start, m")
+    truth_cell_m: float = Field(0.1, gt=0, description="cell of the reachability check grid, m")
+    truth_z_min_m: float = Field(0.05, ge=0, description="reachability check: obstacles from this height")
+    truth_z_max_m: float = Field(2.2, gt=0, description="... up to this height (below every ceiling), m")
 
     @model_validator(mode="after")
     def _ranges(self) -> SceneConfig:
@@ -64,6 +73,8 @@ class SceneConfig(StrictModel):
             raise ValueError("extent_max_m must be >= extent_min_m")
         if self.wall_height_max_m < self.wall_height_min_m:
             raise ValueError("wall_height_max_m must be >= wall_height_min_m")
+        if self.truth_z_max_m >= self.wall_height_min_m:
+            raise ValueError("truth_z_max_m must be below wall_height_min_m")
         if len(set(self.categories)) != len(self.categories):
             raise ValueError("categories must be unique")
         return self
@@ -83,6 +94,9 @@ class VehicleConfig(StrictModel):
     height_m: float = Field(0.2, gt=0, description="airframe cylinder height, centred on the position")
     physics_dt_s: float = Field(0.05, gt=0, description="integration step")
     gimbal_rate_rad_s: float = Field(3.0, gt=0, description="camera pitch slew rate")
+    collision_voxel_m: float = Field(
+        0.05, gt=0, le=0.2, description="voxel of the collision grid (stops <= ~1.9 voxels early)"
+    )
 
 
 class CameraNoiseConfig(StrictModel):
@@ -140,3 +154,4 @@ class SitlConfig(StrictModel):
     detector: DetectorNoiseConfig = Field(default_factory=DetectorNoiseConfig)
     autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
     camera_rate_hz: float = Field(4.0, gt=0, description="camera stream rate per vehicle")
+    render_threads: int = Field(0, ge=0, le=64, description="raycast threads per camera (0 = cores, max 4)")
