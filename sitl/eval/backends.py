@@ -105,10 +105,22 @@ def _truth(scene: Any, geometry: GridGeometry, eval_cfg: EvalConfig, cfg: Compan
     )
 
 
+_COLLIDERS: OrderedDict[int, tuple[Any, float, Any]] = OrderedDict()
+
+
 def _world(scene: Any, sitl_cfg: SitlConfig, starts: list[Pose], rng: np.random.Generator) -> Any:
+    """A World of ``scene``; the voxel collider (deterministic, ~0.5 s to build) is shared per scene."""
+    from sitl.collision import VoxelCollider
     from sitl.world import World
 
-    return World(scene, sitl_cfg, starts, rng)
+    voxel_m = sitl_cfg.vehicle.collision_voxel_m
+    hit = _COLLIDERS.get(id(scene))
+    if hit is None or hit[0] is not scene or hit[1] != voxel_m:
+        hit = (scene, voxel_m, VoxelCollider(scene, voxel_m))
+        _COLLIDERS[id(scene)] = hit
+        while len(_COLLIDERS) > 2:
+            _COLLIDERS.popitem(last=False)
+    return World(scene, sitl_cfg, starts, rng, collider=hit[2])
 
 
 @functools.lru_cache(maxsize=1)

@@ -117,6 +117,43 @@ def run_episode(
     sitl_cfg = eval_cfg.sitl_config()
     tree = RngTree(episode.scene_seed, episode.index)
     world = backends.world(scene, sitl_cfg, episode.starts_for(n_agents), tree.world())
+    try:
+        return _fly(
+            name,
+            cfg,
+            n_agents,
+            episode,
+            truth,
+            eval_cfg,
+            backends,
+            keep_artifacts,
+            world,
+            scene,
+            tree,
+            t_wall,
+        )
+    finally:
+        close = getattr(world, "close", None)
+        if callable(close):
+            close()
+
+
+def _fly(
+    name: str,
+    cfg: CompanionConfig,
+    n_agents: int,
+    episode: Episode,
+    truth: GroundTruth,
+    eval_cfg: EvalConfig,
+    backends: SimBackends,
+    keep_artifacts: bool,
+    world: Any,
+    scene: Any,
+    tree: RngTree,
+    t_wall: float,
+) -> EpisodeOutcome:
+    """The tick loop of :func:`run_episode` on a built world."""
+    sitl_cfg = eval_cfg.sitl_config()
     hub = backends.hub(n_agents, cfg, truth.geometry, eval_cfg.bus, tree.hub())
     ids = list(range(1, n_agents + 1))
     detectors = {i: FrameDetector(backends.detector(scene, sitl_cfg, tree.detector(i))) for i in ids}

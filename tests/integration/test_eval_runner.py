@@ -339,3 +339,12 @@ def test_default_hub_delivers_with_latency() -> None:
     hub.advance()
     got = hub.bus(2).receive()
     assert len(got) == 1 and got[0].x_m == 1.0 and got[0].sender == 1
+
+
+def scripted_backends() -> SimBackends:
+    """The real world, SITL detector backend and in-memory bus, flown by the scripted harness agent."""
+    import dataclasses
+
+    from sitl.eval.backends import default_backends
+
+    return dataclasses.replace(default_backends(), agent=ScriptedAgent, observation=FakeObservation)

@@ -120,3 +120,46 @@ def test_ray_local_cluster(tmp_path: Path) -> None:
     for n in a["configs"]:
         for k in ("sr", "spl", "avg_steps", "false_stops", "collisions"):
             assert a["configs"][n][k] == b["configs"][n][k]
+
+
+def _real_backends_ref() -> str:
+    """The real Agent when it is merged, else the scripted agent, on the real world."""
+    for mod in ("sitl.world", "sitl.detector", "sitl.scene.generate"):
+        pytest.importorskip(mod, reason=f"{mod} not merged yet")
+    try:
+        import companion.agent  # noqa: F401
+
+        return "sitl.eval.backends:default_backends"
+    except ImportError:
+        return "test_eval_runner:scripted_backends"
+
+
+@pytest.mark.slow
+def test_small_eval_real_world(tmp_path: Path) -> None:
+    """configs/eval/smoke.yaml (2 subtasks of 15 ticks, 90x160 camera) on 2 procedural houses x all
+    configurations with the real world, detector backend and bus writes a valid results.json."""
+    from companion.config import load_config
+    from sitl.eval.config import EvalConfig
+
+    cfg = load_config(HERE.parents[1] / "configs" / "eval" / "smoke.yaml", EvalConfig)
+    res = evaluate(cfg, [0, 1], 1, tmp_path, workers=2, backends_ref=_real_backends_ref())
+    assert res["units"]["failed"] == 0, (tmp_path / "errors.jsonl").read_text()
+    _check_results(tmp_path, 2)
+
+
+@pytest.mark.slow
+def test_real_world_is_deterministic(tmp_path: Path) -> None:
+    """The same (config, seed, episode) on the real world twice gives identical records."""
+    from companion.config import load_config
+    from sitl.eval.config import EvalConfig
+    from sitl.eval.parallel import resolve_backends
+    from sitl.eval.runner import SceneCache, run_unit
+
+    b = resolve_backends(_real_backends_ref())
+    cfg = load_config(HERE.parents[1] / "configs" / "eval" / "smoke.yaml", EvalConfig)
+    recs = []
+    for _ in range(2):
+        rec = run_unit(cfg, "goalswarm", 3, 0, b, SceneCache(b)).record
+        rec.pop("wall_s")
+        recs.append(rec)
+    assert recs[0] == recs[1]
