@@ -159,6 +159,10 @@ class BiddingConfig(StrictModel):
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
     tau_goal: float = Field(0.6, ge=0, le=1, description="mu~ above which a goal counts as localized")
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
+    claim_radius_m: float = Field(
+        1.0, ge=0, description="two claims closer than this are the same frontier (a conflict)"
+    )
+    reached_m: float = Field(0.5, gt=0, description="a frontier target closer than this counts as reached")
 
 
 class PlannerConfig(StrictModel):
@@ -173,6 +177,12 @@ class PlannerConfig(StrictModel):
     )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
+    window_margin_m: float = Field(
+        1.0, ge=0, description="cost fields cover the explored bounding box plus this margin"
+    )
+    max_range_m: float | None = Field(
+        None, gt=0, description="narrow band: cells farther than this are unreachable; None = no limit"
+    )
 
 
 class NavigationConfig(StrictModel):
@@ -191,6 +201,12 @@ class NavigationConfig(StrictModel):
     max_turn_deg: float = Field(30.0, gt=0, description="most heading change per tick")
     heading_gain: float = Field(1.0, gt=0, description="yaw rate = gain * heading error / dt, clipped")
     forward_cone_deg: float = Field(45.0, gt=0, description="move forward only when |heading error| < this")
+    band_fraction: float = Field(
+        0.5, gt=0, le=1, description="sectors use this central fraction of the image rows"
+    )
+    escape_speed_fraction: float = Field(
+        0.5, gt=0, le=1, description="back-off speed during an escape, as a fraction of the speed limit"
+    )
 
 
 class AltitudeConfig(StrictModel):
@@ -213,6 +229,10 @@ class AltitudeConfig(StrictModel):
     survey_pitch_deg: float = Field(-30.0, ge=-90, le=30)
     room_pitch_deg: float = Field(-30.0, ge=-90, le=30)
     inspect_pitch_deg: float = Field(0.0, ge=-90, le=30)
+    min_alt_m: float = Field(0.5, gt=0, description="lowest altitude target whatever the ceiling")
+    inspect_hold_ticks: int = Field(
+        12, ge=0, description="stay in inspect this many ticks after the last gated detection"
+    )
 
 
 class TimingConfig(StrictModel):

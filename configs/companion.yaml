@@ -56,6 +56,8 @@ bidding:
   d_min_m: 3.0               # about one room width
   tau_goal: 0.6              # mu~ above the prior 0.5 plus a clear margin
   claim_timeout_s: 5.0
+  claim_radius_m: 1.0        # claims closer than this are the same frontier
+  reached_m: 0.5             # the random strategy re-picks when its target is this close
 
 planner:
   plan_cell_m: 0.10          # planning on 10 cm cells (DESIGN §4 allows a coarser grid)
@@ -65,6 +67,8 @@ planner:
   viewpoint_radius_m: 1.0    # (paper) success radius
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
+  window_margin_m: 1.0       # fields cover the explored box + 1 m: frontiers lie on explored cells
+  max_range_m: null          # no narrow band by default (the window already bounds the work)
 
 navigation:
   n_sectors: 5               # (paper)
@@ -78,6 +82,8 @@ navigation:
   max_turn_deg: 30.0         # (paper) TURN_LEFT / TURN_RIGHT
   heading_gain: 1.0
   forward_cone_deg: 45.0
+  band_fraction: 0.5         # middle half of the rows: ignores floor and ceiling at the image edges
+  escape_speed_fraction: 0.5 # back off at half the speed limit
 
 altitude:
   survey_m: 3.0              # (paper)
@@ -95,6 +101,8 @@ altitude:
   survey_pitch_deg: -30.0
   room_pitch_deg: -30.0
   inspect_pitch_deg: 0.0
+  min_alt_m: 0.5             # never below the obstacle band bottom + margin
+  inspect_hold_ticks: 12     # 3 s at dt = 0.25 s: four detector queries without a gated hit
 
 timing:
   dt_s: 0.25

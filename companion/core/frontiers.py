@@ -1,0 +1,148 @@
+"""Frontier extraction and UCB utility (paper §III-D, eq. 9).
+
+A frontier cell is an explored, obstacle-free map cell with at least one 4-neighbour that is not
+explored. Frontier cells are grouped into 8-connected clusters (OpenCV connected components);
+clusters smaller than ``min_size_cells`` are dropped. All indices are map cells (row, col) of the
+5 cm map grid (:mod:`companion.core.grid`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Frontier", "disc_offsets", "extract_frontiers", "frontier_mask", "score_ucb"]
+
+logger = logging.getLogger(__name__)
+
+_CROSS = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+
+
+@dataclass(frozen=True, slots=True)
+class Frontier:
+    """One frontier cluster.
+
+    ``cells_rc``: int64 (N, 2) map cells; ``centroid_rc``: mean (row, col) of the cells (may lie off
+    the frontier, e.g. inside a wall for a curved frontier); ``target_rc``: the frontier cell nearest
+    the centroid, the point a drone flies to; ``size``: S(f), the number of cells; ``utility``: U(f)
+    of eq. 9 (0 until :func:`score_ucb`); ``mean``/``var``: the medians mu~ and sigma~^2 behind it.
+    """
+
+    id: int
+    cells_rc: NDArray[np.int64]
+    centroid_rc: tuple[float, float]
+    size: int
+    utility: float = 0.0
+    target_rc: tuple[int, int] = (0, 0)
+    mean: float = 0.0
+    var: float = 0.0
+
+
+def _check_pair(explored: NDArray[np.bool_], obstacle: NDArray[np.bool_]) -> None:
+    if explored.ndim != 2 or explored.shape != obstacle.shape:
+        raise ValueError(
+            f"explored and obstacle must be 2-D arrays of the same shape, got {explored.shape} and {obstacle.shape}"
+        )
+
+
+def frontier_mask(explored: NDArray[np.bool_], obstacle: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Bool (W, W): explored free cells with an unexplored 4-neighbour (cells off the map do not count)."""
+    explored = np.asarray(explored, dtype=bool)
+    obstacle = np.asarray(obstacle, dtype=bool)
+    _check_pair(explored, obstacle)
+    unknown = (~explored).astype(np.uint8)
+    near_unknown = cv2.dilate(unknown, _CROSS, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+    return explored & ~obstacle & near_unknown
+
+
+def extract_frontiers(
+    explored: NDArray[np.bool_], obstacle: NDArray[np.bool_], min_size_cells: int
+) -> list[Frontier]:
+    """Frontier clusters of at least ``min_size_cells`` cells, ids 0.. in raster order of their first cell.
+
+    ``explored`` and ``obstacle`` are bool (W, W) map channels. Utilities are 0; see :func:`score_ucb`.
+    The result depends only on the inputs (deterministic order).
+    """
+    if min_size_cells < 1:
+        raise ValueError(f"min_size_cells must be >= 1, got {min_size_cells}")
+    mask = frontier_mask(explored, obstacle)
+    n_labels, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    if n_labels <= 1:
+        return []
+    rows, cols = np.nonzero(labels)  # raster order
+    lab = labels[rows, cols]
+    order = np.argsort(lab, kind="stable")
+    lab_sorted = lab[order]
+    starts = np.searchsorted(lab_sorted, np.arange(1, n_labels), side="left")
+    ends = np.searchsorted(lab_sorted, np.arange(1, n_labels), side="right")
+    cells_all = np.stack([rows[order], cols[order]], axis=1).astype(np.int64)
+    clusters: list[tuple[int, NDArray[np.int64]]] = []
+    for s, e in zip(starts, ends, strict=True):
+        if e - s >= min_size_cells:
+            cells = cells_all[s:e]
+            clusters.append((int(cells[0, 0]) * labels.shape[1] + int(cells[0, 1]), cells))
+    clusters.sort(key=lambda item: item[0])
+    out: list[Frontier] = []
+    for fid, (_, cells) in enumerate(clusters):
+        centroid = cells.mean(axis=0)
+        d2 = ((cells - centroid) ** 2).sum(axis=1)
+        tr, tc = cells[int(np.argmin(d2))]
+        out.append(
+            Frontier(
+                id=fid,
+                cells_rc=cells,
+                centroid_rc=(float(centroid[0]), float(centroid[1])),
+                size=int(cells.shape[0]),
+                target_rc=(int(tr), int(tc)),
+            )
+        )
+    return out
+
+
+def disc_offsets(radius_cells: float) -> NDArray[np.int64]:
+    """Int64 (K, 2) (drow, dcol) offsets of the cells whose centres lie within ``radius_cells``."""
+    r = max(0, int(np.floor(radius_cells)))
+    d = np.arange(-r, r + 1)
+    dr, dc = np.meshgrid(d, d, indexing="ij")
+    keep = dr**2 + dc**2 <= radius_cells**2 + 1e-9
+    return np.stack([dr[keep], dc[keep]], axis=1).astype(np.int64)
+
+
+def score_ucb(
+    frontiers: Sequence[Frontier],
+    mean: NDArray[np.floating],
+    var: NDArray[np.floating],
+    radius_cells: float,
+    beta: float,
+) -> list[Frontier]:
+    """Frontiers with ``utility = mu~ + beta * sqrt(max(0, sigma~^2))`` (eq. 9).
+
+    mu~ and sigma~^2 are the medians of ``mean`` and ``var`` (float (W, W), the value map) over the
+    cells within ``radius_cells`` of the rounded centroid, clipped to the grid.
+    """
+    mean = np.asarray(mean)
+    var = np.asarray(var)
+    if mean.ndim != 2 or mean.shape != var.shape:
+        raise ValueError(f"mean and var must be 2-D arrays of the same shape, got {mean.shape} and {var.shape}")
+    h, w = mean.shape
+    offs = disc_offsets(radius_cells)
+    out: list[Frontier] = []
+    for f in frontiers:
+        cr = int(round(f.centroid_rc[0]))
+        cc = int(round(f.centroid_rc[1]))
+        rr = offs[:, 0] + cr
+        cc_ = offs[:, 1] + cc
+        ok = (rr >= 0) & (rr < h) & (cc_ >= 0) & (cc_ < w)
+        if not ok.any():
+            rr, cc_ = np.array([min(max(cr, 0), h - 1)]), np.array([min(max(cc, 0), w - 1)])
+            ok = np.ones(1, dtype=bool)
+        mu = float(np.median(mean[rr[ok], cc_[ok]]))
+        sig2 = float(np.median(var[rr[ok], cc_[ok]]))
+        utility = mu + beta * float(np.sqrt(max(0.0, sig2)))
+        out.append(replace(f, utility=utility, mean=mu, var=sig2))
+    return out

@@ -1,0 +1,302 @@
+"""Geodesic planning with the fast marching method (scikit-fmm) on a coarse grid.
+
+The planning grid is the map grid coarsened by ``k = plan_cell_m / map cell_m`` (10 cm from 5 cm):
+a coarse cell is an obstacle when any of its map cells is (max-pooling). Obstacles are inflated
+by the airframe radius plus a margin (OpenCV dilate with a disc); unknown cells are free when
+``unknown_is_free`` (optimistic planning), otherwise blocked. A cost field is the geodesic
+distance in metres from one start position to every coarse cell (``inf`` where unreachable);
+one field per drone gives its cost to every frontier. Paths are read back by 8-neighbour steepest
+descent on the field. To keep a replan fast the field can be computed in a window (the explored
+bounding box plus a margin) and within an optional narrow band.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Sequence
+
+import cv2
+import numpy as np
+import skfmm
+from numpy.typing import NDArray
+
+from companion.config import PlannerConfig
+from companion.core.frontiers import Frontier, disc_offsets
+from companion.core.grid import GridGeometry
+
+__all__ = ["Planner", "Window"]
+
+logger = logging.getLogger(__name__)
+
+Window = tuple[int, int, int, int]
+"""(r0, r1, c0, c1) half-open row/column range of the coarse grid."""
+
+_NEIGHBOURS = ((-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
+
+
+class Planner:
+    """FMM planner on the coarse grid derived from the map grid ``geometry`` (5 cm cells)."""
+
+    def __init__(self, cfg: PlannerConfig, geometry: GridGeometry) -> None:
+        factor = int(round(cfg.plan_cell_m / geometry.cell_m))
+        if factor < 1 or abs(factor * geometry.cell_m - cfg.plan_cell_m) > 1e-6:
+            raise ValueError(
+                f"plan_cell_m {cfg.plan_cell_m} must be a whole multiple of the map cell {geometry.cell_m}"
+            )
+        self.cfg = cfg
+        self.map_geometry = geometry
+        self.factor = factor
+        self.geometry = geometry.coarsen(factor)
+        self.inflate_cells = (cfg.airframe_radius_m + cfg.inflate_margin_m) / cfg.plan_cell_m
+        r = int(math.floor(self.inflate_cells))
+        kernel = np.zeros((2 * r + 1, 2 * r + 1), dtype=np.uint8)
+        offs = disc_offsets(self.inflate_cells)
+        kernel[offs[:, 0] + r, offs[:, 1] + r] = 1
+        self._kernel = kernel
+
+    # ------------------------------------------------------------------ grids
+    def _pool(self, fine: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        fine = np.asarray(fine, dtype=bool)
+        w = self.map_geometry.width_cells
+        if fine.shape != (w, w):
+            raise ValueError(f"map array must be ({w}, {w}), got {fine.shape}")
+        k = self.factor
+        wc = self.geometry.width_cells
+        return fine[: wc * k, : wc * k].reshape(wc, k, wc, k).any(axis=(1, 3))
+
+    def coarse_obstacle(self, obstacle: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """Bool (Wc, Wc): coarse cells containing any obstacle map cell (not inflated)."""
+        return self._pool(obstacle)
+
+    def traversable(self, obstacle: NDArray[np.bool_], explored: NDArray[np.bool_]) -> NDArray[np.bool_]:
+        """Bool (Wc, Wc) coarse grid: True where the airframe centre may go.
+
+        ``obstacle`` and ``explored`` are the bool (W, W) map channels.
+        """
+        blocked = self._pool(obstacle).astype(np.uint8)
+        blocked = cv2.dilate(blocked, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        if not self.cfg.unknown_is_free:
+            blocked |= ~self._pool(explored)
+        return ~blocked
+
+    def window(self, explored: NDArray[np.bool_], points_xy: Iterable[tuple[float, float]] = ()) -> Window:
+        """Coarse window covering the explored cells and ``points_xy`` plus ``window_margin_m``.
+
+        Frontiers lie on explored cells, so their costs are exact as long as the best path does
+        not leave the window through unknown space.
+        """
+        pooled = self._pool(explored)
+        rows = np.nonzero(pooled.any(axis=1))[0]
+        cols = np.nonzero(pooled.any(axis=0))[0]
+        wc = self.geometry.width_cells
+        rs: list[int] = [int(rows[0]), int(rows[-1])] if rows.size else []
+        cs: list[int] = [int(cols[0]), int(cols[-1])] if cols.size else []
+        for x, y in points_xy:
+            r, c = self.geometry.world_to_cell(x, y)
+            rs.append(int(np.clip(r, 0, wc - 1)))
+            cs.append(int(np.clip(c, 0, wc - 1)))
+        if not rs:
+            return (0, wc, 0, wc)
+        m = int(math.ceil(self.cfg.window_margin_m / self.cfg.plan_cell_m))
+        return (max(0, min(rs) - m), min(wc, max(rs) + m + 1), max(0, min(cs) - m), min(wc, max(cs) + m + 1))
+
+    # ------------------------------------------------------------ cost fields
+    def _start_cell(self, xy: tuple[float, float]) -> tuple[int, int]:
+        r, c = self.geometry.world_to_cell(xy[0], xy[1])
+        if not bool(self.geometry.in_bounds(r, c)):
+            raise ValueError(f"position ({xy[0]:.2f}, {xy[1]:.2f}) m is outside the planning grid")
+        return int(r), int(c)
+
+    def _free_start(self, trav: NDArray[np.bool_], rc: tuple[int, int]) -> None:
+        """Open a 4-connected corridor from a blocked start to the nearest traversable cell nearby."""
+        h, w = trav.shape
+        reach = int(math.ceil(self.inflate_cells)) + 2
+        r0, r1 = max(0, rc[0] - reach), min(h, rc[0] + reach + 1)
+        c0, c1 = max(0, rc[1] - reach), min(w, rc[1] + reach + 1)
+        rr, cc = np.nonzero(trav[r0:r1, c0:c1])
+        if rr.size:
+            d2 = (rr + r0 - rc[0]) ** 2 + (cc + c0 - rc[1]) ** 2
+            i = int(np.argmin(d2))
+            canvas = trav.view(np.uint8)
+            cv2.line(canvas, (rc[1], rc[0]), (int(cc[i]) + c0, int(rr[i]) + r0), 1, 1, lineType=4)
+        trav[rc] = True
+
+    def cost_field(
+        self, traversable: NDArray[np.bool_], start_xy: tuple[float, float], window: Window | None = None
+    ) -> NDArray[np.float64]:
+        """Float64 (Wc, Wc): geodesic distance in metres from ``start_xy``; ``inf`` where unreachable.
+
+        A start inside the inflated obstacles is connected to the nearest free cell. With
+        ``window`` only that part of the grid is computed (the rest is ``inf``); with
+        ``cfg.max_range_m`` cells beyond that distance are ``inf`` too.
+        """
+        wc = self.geometry.width_cells
+        trav = np.asarray(traversable, dtype=bool)
+        if trav.shape != (wc, wc):
+            raise ValueError(f"traversable must be ({wc}, {wc}), got {trav.shape}")
+        sr, sc = self._start_cell(start_xy)
+        r0, r1, c0, c1 = window if window is not None else (0, wc, 0, wc)
+        r0, r1 = min(r0, sr), max(r1, sr + 1)
+        c0, c1 = min(c0, sc), max(c1, sc + 1)
+        sub = trav[r0:r1, c0:c1].copy()
+        s = (sr - r0, sc - c0)
+        if not sub[s]:
+            self._free_start(sub, s)
+        phi = np.ones(sub.shape, dtype=np.float64)
+        phi[s] = 0.0
+        field = np.full((wc, wc), np.inf, dtype=np.float64)
+        kwargs: dict[str, float] = {}
+        if self.cfg.max_range_m is not None:
+            kwargs["narrow"] = self.cfg.max_range_m
+        try:
+            dist = skfmm.distance(np.ma.MaskedArray(phi, ~sub), dx=self.cfg.plan_cell_m, **kwargs)
+        except ValueError:  # isolated start: nothing to march into
+            field[sr, sc] = 0.0
+            return field
+        field[r0:r1, c0:c1] = np.ma.filled(np.abs(dist).astype(np.float64), np.inf)
+        field[sr, sc] = 0.0
+        return field
+
+    # ----------------------------------------------------------------- lookups
+    def coarse_cells(self, x_m: NDArray[np.float64], y_m: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+        """Coarse (row, col) of world points."""
+        return self.geometry.world_to_cell(x_m, y_m)
+
+    def costs_at(self, field: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Float64 (N,): field values at world points ``xy`` (N, 2); ``inf`` off the grid."""
+        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+        r, c = self.geometry.world_to_cell(xy[:, 0], xy[:, 1])
+        ok = self.geometry.in_bounds(r, c)
+        out = np.full(xy.shape[0], np.inf)
+        out[ok] = field[r[ok], c[ok]]
+        return out
+
+    def cost_at(self, field: NDArray[np.float64], xy: tuple[float, float]) -> float:
+        """Geodesic cost in metres at a world point (``inf`` if unreachable or off the grid)."""
+        return float(self.costs_at(field, np.array([xy]))[0])
+
+    def map_cells_to_xy(self, rc: NDArray[np.int64]) -> NDArray[np.float64]:
+        """World xy (N, 2) of map (5 cm) cells (N, 2)."""
+        rc = np.asarray(rc).reshape(-1, 2)
+        x, y = self.map_geometry.cell_to_world(rc[:, 0], rc[:, 1])
+        return np.stack([x, y], axis=1)
+
+    def frontier_targets(
+        self, field: NDArray[np.float64], frontiers: Sequence[Frontier]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Goal points xy (F, 2) and geodesic costs (F,) m of each frontier for the drone of ``field``.
+
+        The goal is the frontier's ``target_rc`` when reachable, else its reachable cell nearest
+        the centroid; a frontier with no reachable cell gets cost ``inf`` (and its ``target_rc``).
+        """
+        xy_out = np.zeros((len(frontiers), 2))
+        cost_out = np.full(len(frontiers), np.inf)
+        for i, f in enumerate(frontiers):
+            txy = self.map_cells_to_xy(np.array([f.target_rc]))
+            c = self.costs_at(field, txy)[0]
+            xy_out[i] = txy[0]
+            if np.isfinite(c):
+                cost_out[i] = c
+                continue
+            cells_xy = self.map_cells_to_xy(f.cells_rc)
+            costs = self.costs_at(field, cells_xy)
+            ok = np.isfinite(costs)
+            if ok.any():
+                d2 = ((f.cells_rc[ok] - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
+                j = int(np.argmin(d2))
+                xy_out[i] = cells_xy[ok][j]
+                cost_out[i] = costs[ok][j]
+        return xy_out, cost_out
+
+    # ------------------------------------------------------------------ paths
+    def path(self, field: NDArray[np.float64], goal_xy: tuple[float, float]) -> NDArray[np.float64]:
+        """World xy (N, 2) from the field's start to ``goal_xy``; (0, 2) when the goal is unreachable.
+
+        8-neighbour steepest descent from the goal cell; a diagonal step needs both orthogonal
+        neighbours reachable (no corner cutting). The last point is ``goal_xy`` itself.
+        """
+        wc = self.geometry.width_cells
+        r, c = self.geometry.world_to_cell(goal_xy[0], goal_xy[1])
+        if not bool(self.geometry.in_bounds(r, c)) or not np.isfinite(field[r, c]):
+            return np.zeros((0, 2))
+        cells = [(int(r), int(c))]
+        cur = (int(r), int(c))
+        for _ in range(4 * wc * wc):
+            v = field[cur]
+            if v <= 0.0:
+                break
+            best, best_v = None, v
+            for dr, dc in _NEIGHBOURS:
+                nr, nc = cur[0] + dr, cur[1] + dc
+                if not (0 <= nr < wc and 0 <= nc < wc):
+                    continue
+                if dr and dc and not (np.isfinite(field[cur[0] + dr, cur[1]]) and np.isfinite(field[cur[0], cur[1] + dc])):
+                    continue
+                nv = field[nr, nc]
+                if nv < best_v:
+                    best, best_v = (nr, nc), nv
+            if best is None:
+                break
+            cur = best
+            cells.append(cur)
+        cells.reverse()
+        arr = np.asarray(cells)
+        x, y = self.geometry.cell_to_world(arr[:, 0], arr[:, 1])
+        pts = np.stack([x, y], axis=1)
+        return np.vstack([pts, np.asarray([goal_xy], dtype=np.float64)])
+
+    def waypoint(
+        self, field: NDArray[np.float64], start_xy: tuple[float, float], goal_xy: tuple[float, float]
+    ) -> tuple[float, float] | None:
+        """The point ``waypoint_lookahead_m`` along the path from ``start_xy`` (the goal if nearer); None if unreachable."""
+        pts = self.path(field, goal_xy)
+        if pts.shape[0] == 0:
+            return None
+        pts = np.vstack([np.asarray([start_xy], dtype=np.float64), pts])
+        seg = np.hypot(np.diff(pts[:, 0]), np.diff(pts[:, 1]))
+        acc = np.concatenate([[0.0], np.cumsum(seg)])
+        look = self.cfg.waypoint_lookahead_m
+        if acc[-1] <= look:
+            return (float(goal_xy[0]), float(goal_xy[1]))
+        i = int(np.searchsorted(acc, look, side="right")) - 1
+        t = (look - acc[i]) / max(seg[i], 1e-12)
+        p = pts[i] + t * (pts[i + 1] - pts[i])
+        return (float(p[0]), float(p[1]))
+
+    def viewpoint(self, field: NDArray[np.float64], object_rc: NDArray[np.int64]) -> tuple[float, float] | None:
+        """Goal point for an object: the reachable coarse cell nearest the object, within ``viewpoint_radius_m``.
+
+        ``object_rc`` are the object's map (5 cm) cells; cells holding any of them are never chosen.
+        Ties in distance go to the lower geodesic cost. None when no reachable cell is near enough.
+        """
+        obj = np.asarray(object_rc, dtype=np.int64).reshape(-1, 2)
+        if obj.shape[0] == 0:
+            return None
+        oxy = self.map_cells_to_xy(obj)
+        orr, occ = self.geometry.world_to_cell(oxy[:, 0], oxy[:, 1])
+        ok = self.geometry.in_bounds(orr, occ)
+        if not ok.any():
+            return None
+        orr, occ = orr[ok], occ[ok]
+        wc = self.geometry.width_cells
+        m = int(math.ceil(self.cfg.viewpoint_radius_m / self.cfg.plan_cell_m)) + 1
+        r0, r1 = max(0, int(orr.min()) - m), min(wc, int(orr.max()) + m + 1)
+        c0, c1 = max(0, int(occ.min()) - m), min(wc, int(occ.max()) + m + 1)
+        objmask = np.zeros((r1 - r0, c1 - c0), dtype=np.uint8)
+        objmask[orr - r0, occ - c0] = 1
+        dist_m = cv2.distanceTransform(1 - objmask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * self.cfg.plan_cell_m
+        sub = field[r0:r1, c0:c1]
+        cand = np.isfinite(sub) & (objmask == 0) & (dist_m <= self.cfg.viewpoint_radius_m)
+        if not cand.any():
+            return None
+        rr, cc = np.nonzero(cand)
+        key = np.lexsort((sub[rr, cc], np.round(dist_m[rr, cc], 6)))
+        i = int(key[0])
+        x, y = self.geometry.cell_to_world(rr[i] + r0, cc[i] + c0)
+        return (float(x), float(y))
+
+    def at_goal(self, xy: tuple[float, float], goal_xy: tuple[float, float]) -> bool:
+        """True when ``xy`` is within ``stop_cells`` map cells of ``goal_xy`` (the STOP rule)."""
+        d = math.hypot(xy[0] - goal_xy[0], xy[1] - goal_xy[1])
+        return d <= self.cfg.stop_cells * self.map_geometry.cell_m + 1e-9
