@@ -1,0 +1,86 @@
+"""Frontier extraction and UCB scoring (paper §III-D, eq. 9)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.core.frontiers import extract_frontiers, frontier_mask, score_ucb
+
+
+def _room() -> tuple[np.ndarray, np.ndarray]:
+    """A 480^2 map: an explored 2 m x 2 m room with walls, open on its east side."""
+    explored = np.zeros((480, 480), dtype=bool)
+    obstacle = np.zeros_like(explored)
+    explored[200:241, 200:241] = True
+    obstacle[200, 200:241] = True
+    obstacle[240, 200:241] = True
+    obstacle[200:241, 200] = True
+    return explored, obstacle
+
+
+def test_frontier_cells_are_explored_free_next_to_unknown() -> None:
+    """Frontier cells: explored, not obstacle, with an unexplored 4-neighbour; walls are never frontier."""
+    explored, obstacle = _room()
+    mask = frontier_mask(explored, obstacle)
+    rows, cols = np.nonzero(mask)
+    assert set(cols.tolist()) == {240}  # only the open east edge
+    assert rows.min() == 201 and rows.max() == 239  # the wall cells at rows 200 / 240 are excluded
+
+
+def test_clusters_min_size_centroid_and_target() -> None:
+    """Clusters below the minimum size are dropped; centroid, size and target cell are right."""
+    explored, obstacle = _room()
+    explored[100:103, 100:103] = True  # a 3x3 speck: 8 frontier cells
+    fronts = extract_frontiers(explored, obstacle, min_size_cells=9)
+    assert len(fronts) == 1
+    f = fronts[0]
+    assert f.size == 39 == f.cells_rc.shape[0]
+    assert f.centroid_rc == pytest.approx((220.0, 240.0))
+    assert f.target_rc == (220, 240)
+    assert len(extract_frontiers(explored, obstacle, min_size_cells=8)) == 2
+
+
+def test_target_of_curved_frontier_lies_on_the_frontier() -> None:
+    """For a ring-shaped frontier the centroid is off the frontier; the target is a frontier cell."""
+    explored = np.zeros((480, 480), dtype=bool)
+    yy, xx = np.mgrid[:480, :480]
+    explored[(yy - 240) ** 2 + (xx - 240) ** 2 <= 40**2] = True
+    obstacle = np.zeros_like(explored)
+    obstacle[(yy - 240) ** 2 + (xx - 240) ** 2 <= 10**2] = True
+    explored[:, :240] = False  # half disc: frontier is an arc plus the cut
+    fronts = extract_frontiers(explored, obstacle, 8)
+    assert fronts
+    mask = frontier_mask(explored, obstacle)
+    off = [f for f in fronts if not mask[int(round(f.centroid_rc[0])), int(round(f.centroid_rc[1]))]]
+    assert off  # the arc's centroid is off the frontier
+    for f in fronts:
+        assert mask[f.target_rc]
+
+
+def test_ucb_uses_medians_over_disc() -> None:
+    """U = median(mean) + beta * sqrt(median(var)) over the disc; an outlier cell does not move the median."""
+    explored, obstacle = _room()
+    fronts = extract_frontiers(explored, obstacle, 8)
+    mean = np.full((480, 480), 0.5, dtype=np.float32)
+    var = np.full((480, 480), 0.25, dtype=np.float32)
+    mean[220, 240] = 1.0  # one outlier at the centroid
+    scored = score_ucb(fronts, mean, var, radius_cells=10, beta=1.7)
+    assert scored[0].utility == pytest.approx(0.5 + 1.7 * 0.5)
+    var[:] = -0.1  # negative variance is clipped to 0
+    assert score_ucb(fronts, mean, var, 10, 1.7)[0].utility == pytest.approx(0.5)
+    mean[200:241, 230:251] = 0.9
+    assert score_ucb(fronts, mean, np.zeros_like(var), 10, 1.7)[0].mean == pytest.approx(0.9)
+
+
+def test_deterministic_and_bad_shapes() -> None:
+    """Same map, same frontiers; mismatched shapes are a one-line ValueError."""
+    explored, obstacle = _room()
+    a = extract_frontiers(explored, obstacle, 8)
+    b = extract_frontiers(explored.copy(), obstacle.copy(), 8)
+    assert [f.target_rc for f in a] == [f.target_rc for f in b]
+    with pytest.raises(ValueError, match="same shape"):
+        extract_frontiers(explored, obstacle[:10], 8)
+    assert not math.isnan(score_ucb(a, np.zeros((480, 480)), np.zeros((480, 480)), 5, 1.7)[0].utility)
