@@ -19,6 +19,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 __all__ = [
+    "AgentConfig",
     "AltitudeConfig",
     "BiddingConfig",
     "CameraConfig",
@@ -285,6 +286,18 @@ class SwarmConfig(StrictModel):
     )
 
 
+class AgentConfig(StrictModel):
+    """How the Agent strings the parts together (choices the paper leaves open)."""
+
+    replan_every_ticks: int = Field(4, ge=1, description="frontiers + allocation every this many ticks")
+    approach_m: float = Field(0.6, gt=0, description="inside this distance of the goal point fly straight at it")
+    ceiling_m: float | None = Field(
+        None, gt=0, description="ceiling height above the floor if the mission knows it; None = estimated"
+    )
+    default_ceiling_m: float = Field(2.5, gt=0, description="assumed ceiling until one is measured")
+    goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
+
+
 class CompanionConfig(StrictModel):
     """Everything one drone's companion needs (configs/companion.yaml)."""
 
@@ -300,6 +313,7 @@ class CompanionConfig(StrictModel):
     altitude: AltitudeConfig = Field(default_factory=AltitudeConfig)
     timing: TimingConfig = Field(default_factory=TimingConfig)
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
+    agent: AgentConfig = Field(default_factory=AgentConfig)
 
 
 M = TypeVar("M", bound=BaseModel)

@@ -128,3 +128,10 @@ swarm:
   hwm_messages: 1000         # ZMQ high-water mark; a full queue drops (counted), never blocks the loop
   sim_latency_ticks: 1       # lockstep eval bus: delivery one tick later, as a real bus between ticks
   sim_loss_prob: 0.0         # lockstep eval bus: per-delivery loss (issue 10 runs 0.3)
+
+agent:
+  replan_every_ticks: 4      # 1 s at dt = 0.25 s: frontiers change little faster than that
+  approach_m: 0.6            # last 0.6 m to the goal point flown straight, slowing to stop within 15 cm
+  ceiling_m: null            # the mission may give the building's ceiling height
+  default_ceiling_m: 2.5     # lowest ceiling of the houses we fly: survey flies at 2.1 m until measured
+  goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
