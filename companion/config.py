@@ -218,9 +218,11 @@ class AltitudeConfig(StrictModel):
     takeoff_m: float = Field(1.31, gt=0, description="hover height after takeoff")
     ceiling_margin_m: float = Field(0.4, ge=0)
     survey_ticks: int = Field(8, ge=0, description="ticks spent in survey after start/each subtask")
-    kp: float = Field(1.2, ge=0)
-    ki: float = Field(0.1, ge=0)
-    kd: float = Field(0.15, ge=0)
+    kp: float = Field(1.3, ge=0, description="vz per m of altitude error, 1/s")
+    ki: float = Field(
+        0.0, ge=0, description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)"
+    )
+    kd: float = Field(0.15, ge=0, description="derivative on the measured altitude, dimensionless")
     vz_max_m_s: float = Field(1.0, gt=0)
     integral_limit: float = Field(1.0, gt=0)
     vertical_tau_s: float = Field(

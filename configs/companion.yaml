@@ -92,9 +92,9 @@ altitude:
   takeoff_m: 1.31            # (paper) camera height
   ceiling_margin_m: 0.4      # DESIGN §3
   survey_ticks: 8
-  kp: 1.2                    # PID on vz, designed with python-control (tests/unit/test_altitude.py)
-  ki: 0.1
-  kd: 0.15
+  kp: 1.3                    # PID on vz, designed with python-control (tests/unit/test_altitude.py):
+  ki: 0.0                    #   plant 1/(s(0.3 s + 1)) sampled at dt = 0.25 s: overshoot ~1 %, settling ~2 s;
+  kd: 0.15                   #   any ki >= 0.1 leaves a slow tail (settling > 3 s), and the plant integrates anyway
   vz_max_m_s: 1.0
   integral_limit: 1.0
   vertical_tau_s: 0.3
