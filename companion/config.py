@@ -19,6 +19,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 __all__ = [
+    "AgentConfig",
     "AltitudeConfig",
     "BiddingConfig",
     "CameraConfig",
@@ -175,6 +176,10 @@ class BiddingConfig(StrictModel):
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
     tau_goal: float = Field(0.6, ge=0, le=1, description="mu~ above which a goal counts as localized")
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
+    claim_radius_m: float = Field(
+        1.0, ge=0, description="two claims closer than this are the same frontier (a conflict)"
+    )
+    reached_m: float = Field(0.5, gt=0, description="a frontier target closer than this counts as reached")
 
 
 class PlannerConfig(StrictModel):
@@ -189,6 +194,12 @@ class PlannerConfig(StrictModel):
     )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
+    window_margin_m: float = Field(
+        1.0, ge=0, description="cost fields cover the explored bounding box plus this margin"
+    )
+    max_range_m: float | None = Field(
+        None, gt=0, description="narrow band: cells farther than this are unreachable; None = no limit"
+    )
 
 
 class NavigationConfig(StrictModel):
@@ -207,6 +218,12 @@ class NavigationConfig(StrictModel):
     max_turn_deg: float = Field(30.0, gt=0, description="most heading change per tick")
     heading_gain: float = Field(1.0, gt=0, description="yaw rate = gain * heading error / dt, clipped")
     forward_cone_deg: float = Field(45.0, gt=0, description="move forward only when |heading error| < this")
+    band_fraction: float = Field(
+        0.5, gt=0, le=1, description="sectors use this central fraction of the image rows"
+    )
+    escape_speed_fraction: float = Field(
+        0.5, gt=0, le=1, description="back-off speed during an escape, as a fraction of the speed limit"
+    )
 
 
 class AltitudeConfig(StrictModel):
@@ -218,9 +235,11 @@ class AltitudeConfig(StrictModel):
     takeoff_m: float = Field(1.31, gt=0, description="hover height after takeoff")
     ceiling_margin_m: float = Field(0.4, ge=0)
     survey_ticks: int = Field(8, ge=0, description="ticks spent in survey after start/each subtask")
-    kp: float = Field(1.2, ge=0)
-    ki: float = Field(0.1, ge=0)
-    kd: float = Field(0.15, ge=0)
+    kp: float = Field(1.3, ge=0, description="vz per m of altitude error, 1/s")
+    ki: float = Field(
+        0.0, ge=0, description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)"
+    )
+    kd: float = Field(0.15, ge=0, description="derivative on the measured altitude, dimensionless")
     vz_max_m_s: float = Field(1.0, gt=0)
     integral_limit: float = Field(1.0, gt=0)
     vertical_tau_s: float = Field(
@@ -229,6 +248,10 @@ class AltitudeConfig(StrictModel):
     survey_pitch_deg: float = Field(-30.0, ge=-90, le=30)
     room_pitch_deg: float = Field(-30.0, ge=-90, le=30)
     inspect_pitch_deg: float = Field(0.0, ge=-90, le=30)
+    min_alt_m: float = Field(0.5, gt=0, description="lowest altitude target whatever the ceiling")
+    inspect_hold_ticks: int = Field(
+        12, ge=0, description="stay in inspect this many ticks after the last gated detection"
+    )
 
 
 class TimingConfig(StrictModel):
@@ -265,6 +288,18 @@ class SwarmConfig(StrictModel):
     )
 
 
+class AgentConfig(StrictModel):
+    """How the Agent strings the parts together (choices the paper leaves open)."""
+
+    replan_every_ticks: int = Field(4, ge=1, description="frontiers + allocation every this many ticks")
+    approach_m: float = Field(0.6, gt=0, description="inside this distance of the goal point fly straight at it")
+    ceiling_m: float | None = Field(
+        None, gt=0, description="ceiling height above the floor if the mission knows it; None = estimated"
+    )
+    default_ceiling_m: float = Field(2.5, gt=0, description="assumed ceiling until one is measured")
+    goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
+
+
 class CompanionConfig(StrictModel):
     """Everything one drone's companion needs (configs/companion.yaml)."""
 
@@ -280,6 +315,7 @@ class CompanionConfig(StrictModel):
     altitude: AltitudeConfig = Field(default_factory=AltitudeConfig)
     timing: TimingConfig = Field(default_factory=TimingConfig)
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
+    agent: AgentConfig = Field(default_factory=AgentConfig)
 
 
 M = TypeVar("M", bound=BaseModel)
