@@ -19,7 +19,7 @@ from sitl.eval.backends import default_backends
 from sitl.eval.config import EvalConfig, RunSpec
 from sitl.eval.episodes import generate_episode
 from sitl.eval.runner import SceneCache, run_episode
-from sitl.eval.scripted import ScriptedAgent
+from sitl.eval.scripted import ScriptedAgent, ScriptedObservation
 
 THREADS_USED = {"sim_agent_steps_per_s": 1, "companion_tick_ms_p50": 1}
 
@@ -59,6 +59,8 @@ def _loop(ticks: int, scripted: bool) -> tuple[float, list[float]]:
         return _Timed(make(*args), tick_s)
 
     backends = dataclasses.replace(base, scene=lambda _s, _c: default_house(), agent=agent)
+    if scripted:
+        backends = dataclasses.replace(backends, observation=ScriptedObservation)
     cfg = eval_cfg.companion_config("bench")
     scene, truth, _ = SceneCache(backends).get(0, eval_cfg, cfg)
     ep = generate_episode(truth, tuple(scene.start_xy), 0, 0, 1, 8, 1.5, 0.6, cfg.altitude.takeoff_m)
@@ -67,6 +69,9 @@ def _loop(ticks: int, scripted: bool) -> tuple[float, list[float]]:
     from sitl.eval.backends import _matcher
 
     _matcher()  # load the text matcher outside the timed loop
+    backends.world(
+        scene, eval_cfg.sitl_config(), ep.starts_for(2), np.random.default_rng(0)
+    ).close()  # collider
     t0 = time.perf_counter()
     run_episode("bench", cfg, 2, ep, scene, truth, eval_cfg, backends)
     wall = time.perf_counter() - t0

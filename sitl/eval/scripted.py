@@ -21,9 +21,20 @@ from companion.config import CompanionConfig
 from companion.core.grid import geometry_from_map_config
 from companion.core.types import VelocityCommand, wrap_angle
 
-__all__ = ["ScriptedAgent", "ScriptedCommand", "ScriptedMap"]
+__all__ = ["ScriptedAgent", "ScriptedCommand", "ScriptedMap", "ScriptedObservation"]
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ScriptedObservation:
+    """Same fields as ``companion.agent.Observation``: rgb uint8 (H, W, 3), depth float32 (H, W) m."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    pose: Any
+    tick: int
+    time_s: float
 
 
 @dataclass(frozen=True)

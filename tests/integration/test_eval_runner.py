@@ -20,7 +20,7 @@ from sitl.eval.backends import SimBackends
 from sitl.eval.config import EvalConfig, RunSpec
 from sitl.eval.groundtruth import GroundTruth, footprint_mask
 from sitl.eval.runner import SceneCache, run_unit
-from sitl.eval.scripted import ScriptedAgent, ScriptedCommand
+from sitl.eval.scripted import ScriptedAgent, ScriptedCommand, ScriptedObservation
 
 
 @dataclass
@@ -347,4 +347,4 @@ def scripted_backends() -> SimBackends:
 
     from sitl.eval.backends import default_backends
 
-    return dataclasses.replace(default_backends(), agent=ScriptedAgent, observation=FakeObservation)
+    return dataclasses.replace(default_backends(), agent=ScriptedAgent, observation=ScriptedObservation)
