@@ -115,6 +115,9 @@ def aggregate(
         recs.sort(key=lambda r: (r["seed"], r["episode"]))
     names = [n for n in eval_cfg.configs if n in by_cfg]
     configs = {n: _config_stats(by_cfg[n], rng, eval_cfg.bootstrap_samples) for n in names}
+    for n in names:
+        configs[n]["strategy"] = eval_cfg.configs[n].strategy
+        configs[n]["n_agents"] = eval_cfg.configs[n].n_agents
     paired: dict[str, Any] = {}
     base = eval_cfg.baseline
     if base in by_cfg:

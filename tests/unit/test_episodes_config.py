@@ -1,0 +1,66 @@
+"""The eval configs: shipped YAML files load, overrides reach the companion config, bad input is one line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from companion.config import ConfigError, load_config
+from sitl.eval.config import EvalConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+TABLE_I = {"goalswarm": 2, "single": 1, "greedy": 2, "no_shared_map": 2, "random": 2}
+SWEEP = {"goalswarm_n1": 1, "goalswarm_n4": 4, "goalswarm_n8": 8}
+
+
+@pytest.mark.parametrize("name", ["ablations.yaml", "smoke.yaml"])
+def test_shipped_eval_configs(name: str) -> None:
+    """Both files name the paper's Table I configurations and the agent-count sweep."""
+    cfg = load_config(ROOT / "configs" / "eval" / name, EvalConfig)
+    assert {n: s.n_agents for n, s in cfg.configs.items()} == {**TABLE_I, **SWEEP}
+    assert cfg.baseline == "goalswarm"
+    for n, spec in cfg.configs.items():
+        assert cfg.companion_config(n).strategy == spec.strategy
+
+
+def test_ablations_defaults() -> None:
+    """The benchmark config keeps the paper's budget and the documented seed splits."""
+    cfg = load_config(ROOT / "configs" / "eval" / "ablations.yaml", EvalConfig)
+    assert cfg.subtasks_per_episode == 5
+    assert cfg.companion_config("goalswarm").timing.subtask_budget_ticks == 500
+    assert (cfg.dev_seeds.first, cfg.dev_seeds.last) == (0, 999)
+    assert (cfg.val_unseen_seeds.first, cfg.val_unseen_seeds.last) == (10000, 10024)
+
+
+def test_overrides_merge() -> None:
+    """Global then per-configuration overrides are deep-merged into the companion config."""
+    cfg = EvalConfig(
+        configs={"a": {"strategy": "greedy", "n_agents": 2, "overrides": {"navigation": {"d_safe_m": 0.7}}}},
+        baseline="a",
+        companion={"timing": {"subtask_budget_ticks": 40}, "navigation": {"stuck_ticks": 5}},
+    )
+    c = cfg.companion_config("a")
+    assert c.strategy == "greedy"
+    assert c.timing.subtask_budget_ticks == 40 and c.timing.dt_s == 0.25
+    assert c.navigation.d_safe_m == 0.7 and c.navigation.stuck_ticks == 5
+
+
+def test_bad_eval_config_is_one_line(tmp_path: Path) -> None:
+    """Unknown keys, an unknown baseline, a bad override or an unknown --configs name are one-line errors."""
+    f = tmp_path / "e.yaml"
+    f.write_text("configs:\n  a: {strategy: goalswarm, n_agents: 2, colour: red}\n")
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_config(f, EvalConfig)
+    f.write_text("baseline: zzz\nconfigs:\n  a: {strategy: goalswarm, n_agents: 2}\n")
+    with pytest.raises(ConfigError, match="baseline"):
+        load_config(f, EvalConfig)
+    cfg = EvalConfig(
+        configs={"a": {"strategy": "goalswarm", "n_agents": 2, "overrides": {"map": {"cell_m": -1}}}},
+        baseline="a",
+    )
+    with pytest.raises(ConfigError) as info:
+        cfg.companion_config("a")
+    assert "\n" not in str(info.value) and "cell_m" in str(info.value)
+    with pytest.raises(ConfigError, match="unknown configuration"):
+        cfg.select(["b"])

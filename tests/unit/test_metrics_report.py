@@ -1,0 +1,74 @@
+"""Aggregation into results.json on hand-built records: SR, Wilson interval, SPL, paired differences."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from sitl.eval.config import EvalConfig
+from sitl.eval.report import aggregate, coverage_curve, write_table
+
+
+def _rec(config: str, seed: int, wins: list[bool], spl: float = 0.5) -> dict:
+    return {
+        "config": config,
+        "seed": seed,
+        "episode": 0,
+        "strategy": config,
+        "n_agents": 2,
+        "ticks": 10 * len(wins),
+        "coverage": [[10, 0.2], [20, 0.5]],
+        "subtasks": [
+            {
+                "index": k,
+                "category": "chair",
+                "success": w,
+                "stopped": True,
+                "false_stop": not w,
+                "steps": 10,
+                "spl": spl if w else 0.0,
+                "collisions": 1,
+            }
+            for k, w in enumerate(wins)
+        ],
+    }
+
+
+def test_aggregate_paired(tmp_path: Path) -> None:
+    """goalswarm 6/10 vs single 3/10 on the same subtasks: SR, Wilson bounds, paired difference -0.3."""
+    cfg = EvalConfig(
+        configs={
+            "goalswarm": {"strategy": "goalswarm", "n_agents": 2},
+            "single": {"strategy": "single", "n_agents": 1},
+        },
+        bootstrap_samples=500,
+    )
+    recs = [
+        _rec("goalswarm", 0, [True] * 5),
+        _rec("goalswarm", 1, [True, False, False, False, False]),
+        _rec("single", 0, [True, True, True, False, False]),
+        _rec("single", 1, [False] * 5),
+    ]
+    res = aggregate(recs, cfg, [0, 1], 1)
+    g, s = res["configs"]["goalswarm"], res["configs"]["single"]
+    assert g["sr"] == pytest.approx(0.6) and s["sr"] == pytest.approx(0.3)
+    assert g["sr_ci95"] == pytest.approx([0.3127, 0.8318], abs=1e-3)
+    assert g["spl"] == pytest.approx(0.3) and g["false_stops"] == 4 and g["collisions"] == 10
+    assert g["n_subtasks"] == 10 and g["avg_steps"] == 10.0
+    p = res["paired"]["single"]
+    assert p["sr_diff_vs_goalswarm"] == pytest.approx(-0.3)
+    assert p["ci95"][0] <= -0.3 <= p["ci95"][1] and p["n_pairs"] == 10
+    assert "goalswarm" not in res["paired"]
+    assert res["seeds"] == [0, 1]
+    text = write_table(res, tmp_path).read_text()
+    assert "| single | single | 1 | 30.0 [" in text
+
+
+def test_coverage_curve_holds_last_value() -> None:
+    """An episode that ended at tick 20 keeps its last coverage; before the first sample it is 0."""
+    import numpy as np
+
+    recs = [{"coverage": [[10, 0.2], [20, 0.5]]}, {"coverage": [[10, 0.4], [20, 0.6], [30, 0.9]]}]
+    got = coverage_curve(recs, np.array([0, 10, 20, 30]))
+    assert got == pytest.approx([0.0, 0.3, 0.55, 0.7])
