@@ -235,3 +235,38 @@ def test_project_mask_lands_on_the_object() -> None:
     tol = 1.5 * MAP.cell_m
     assert np.all((x >= 1.5 - tol) & (x <= 1.9 + tol) & (y >= -0.3 - tol) & (y <= 0.3 + tol))
     assert len({tuple(v) for v in rc.tolist()}) == rc.shape[0]
+
+
+@pytest.mark.parametrize("height_m", [1.31, 1.5, 2.0, 3.0])
+@pytest.mark.parametrize("pitch_deg", [0.0, -30.0, -60.0, -90.0])
+def test_wall_at_every_height_and_pitch(height_m: float, pitch_deg: float) -> None:
+    """Wall 2 m ahead over a floor, every phase height x pitch: obstacles exactly when the renderer shows wall inside the band, always at 2.0 m +- 1 cell; nothing explored beyond the wall or where the view cannot reach below the band top."""
+    from tests.unit.test_projection_scenes import camera_axes
+
+    pose = Pose(X0, Y0, height_m, cam_pitch_rad=math.radians(pitch_deg))
+    depth = render_depth([WALL], pose, CAM)
+    fwd, right, down = camera_axes(pose)
+    f = CAM.focal_px
+    u = (np.arange(CAM.width_px) - (CAM.width_px - 1) / 2.0) / f
+    v = (np.arange(CAM.height_px) - (CAM.height_px - 1) / 2.0) / f
+    uu, vv = np.meshgrid(u, v)
+    z = height_m + depth * (fwd[2] + uu * right[2] + vv * down[2])
+    x = X0 + depth * (fwd[0] + uu * right[0] + vv * down[0])
+    lo, top = band_limits_m(MAP)
+    wall_in_band = np.count_nonzero(
+        (depth > 0) & (np.abs(x - 2.0) < 0.01) & (z >= lo + 0.05) & (z < top - 0.05)
+    )
+    obs = project_depth(depth, pose, CAM, MAP, GEOM)
+    ox, _ = _xy(obs.obstacle_rc)
+    if wall_in_band >= 200:
+        assert ox.size >= 10
+    elif wall_in_band == 0:
+        assert ox.size == 0
+    assert np.all(np.abs(ox - 2.0) <= 1.5 * MAP.cell_m)
+    if obs.explored_rc.shape[0]:
+        ex, ey = _xy(obs.explored_rc)
+        assert np.all(ex <= 2.0 + 1.5 * MAP.cell_m)
+        lowest = min(math.radians(-pitch_deg) + math.radians(CAM.vfov_deg) / 2.0, math.pi / 2)
+        if height_m > top and lowest < math.pi / 2 - 1e-6:
+            blind = (height_m - top) / math.tan(lowest) - 2 * MAP.cell_m
+            assert np.all(np.hypot(ex, ey) >= blind)
