@@ -122,26 +122,35 @@ class ValueMap:
         return self.mean, self.var
 
     def combined(
-        self, peers: Iterable[tuple[ArrayLike, ArrayLike]] = ()
+        self,
+        peers: Iterable[tuple[ArrayLike, ArrayLike]] = (),
+        window: Window | None = None,
     ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Precision-weighted fusion of this layer and the peers' independent layers (module doc).
 
         Each peer layer is (mean, var), float (W, W). Variances are clipped to [eps, sigma0^2]
-        (a layer never holds less than the prior's information). Returns new float32 arrays.
+        (a layer never holds less than the prior's information). With ``window = (r0, r1, c0, c1)``
+        only that part is fused and returned (cheaper when a caller reads a few footprints).
+        Returns new float32 arrays.
         """
         cfg = self.cfg
+        r0, r1, c0, c1 = window if window is not None else (0, self.width_cells, 0, self.width_cells)
+        if not (0 <= r0 <= r1 <= self.width_cells and 0 <= c0 <= c1 <= self.width_cells):
+            raise ValueError(f"window {window} is not inside a {self.width_cells}-cell map")
         p0 = 1.0 / cfg.var0
-        info = np.zeros(self.mean.shape, dtype=np.float64)
-        evid = np.zeros(self.mean.shape, dtype=np.float64)
+        shape = (r1 - r0, c1 - c0)
+        info = np.zeros(shape, dtype=np.float64)
+        evid = np.zeros(shape, dtype=np.float64)
         layers = [(self.mean, self.var), *peers]
         for i, (m, v) in enumerate(layers):
-            m_a = np.asarray(m, dtype=np.float64)
-            v_a = np.asarray(v, dtype=np.float64)
+            m_a = np.asarray(m)
+            v_a = np.asarray(v)
             if m_a.shape != self.mean.shape or v_a.shape != self.mean.shape:
                 raise ValueError(f"value layer {i} is {m_a.shape}/{v_a.shape}, map is {self.mean.shape}")
-            prec = 1.0 / np.clip(v_a, cfg.eps, cfg.var0)
+            m_w = m_a[r0:r1, c0:c1].astype(np.float64)
+            prec = 1.0 / np.clip(v_a[r0:r1, c0:c1].astype(np.float64), cfg.eps, cfg.var0)
             info += prec - p0
-            evid += m_a * prec - cfg.mu0 * p0
+            evid += m_w * prec - cfg.mu0 * p0
         var = 1.0 / (p0 + info)
         mean = (cfg.mu0 * p0 + evid) * var
         return mean.astype(np.float32), var.astype(np.float32)

@@ -123,6 +123,8 @@ def test_peer_fusion_equals_one_map_with_all_observations(mine: list, theirs: li
     assert np.allclose(mean, both.mean, atol=2e-3)
     mean_ba, var_ba = b.combined([a.layer()])
     assert np.allclose(mean, mean_ba, atol=1e-6) and np.allclose(var, var_ba, atol=1e-7)
+    mean_w, var_w = a.combined([b.layer()], window=(1, 4, 2, 6))
+    assert np.array_equal(mean_w, mean[1:4, 2:6]) and np.array_equal(var_w, var[1:4, 2:6])
 
 
 def test_peer_fusion_is_not_a_max_and_counts_the_prior_once() -> None:
