@@ -3,6 +3,8 @@
 Frames are rendered analytically (tests/unit/test_projection_scenes.py: a furnished 6 x 5 m room)
 from poses that cover the altitude phases and camera pitches, before timing starts. One update =
 ``project_depth`` + ``SemanticMap.integrate`` + ``ValueMap.update_window``, single thread.
+``map_update_ms_*`` are wall-clock; ``map_update_cpu_ms_*`` count this thread's CPU time only, so
+on a shared machine they show the work without the time spent descheduled.
 """
 
 from __future__ import annotations
@@ -43,22 +45,27 @@ def run(quick: bool = False) -> dict[str, float]:
     vmap = ValueMap(vcfg, mcfg.width_cells)
     frames = _frames(cam)
     reps = 3 if quick else 25
-    total, proj = [], []
+    total, proj, cpu = [], [], []
     for rep in range(reps + 1):
         for depth, pose in frames:
+            c0 = time.thread_time()
             t0 = time.perf_counter()
             obs = project_depth(depth, pose, cam, mcfg, geom, vcfg)
             t1 = time.perf_counter()
             smap.integrate(obs)
             vmap.update_window(obs.window, obs.conf_win, 0.2, in_view=obs.explored_win)
             t2 = time.perf_counter()
-            if rep:  # the first pass warms caches
+            c2 = time.thread_time()
+            if rep:
+                cpu.append((c2 - c0) * 1e3)  # the first pass warms caches
                 total.append((t2 - t0) * 1e3)
                 proj.append((t1 - t0) * 1e3)
     return {
         "map_update_ms_p50": float(np.percentile(total, 50)),
         "map_update_ms_p99": float(np.percentile(total, 99)),
         "map_project_ms_p50": float(np.percentile(proj, 50)),
+        "map_update_cpu_ms_p50": float(np.percentile(cpu, 50)),
+        "map_update_cpu_ms_p99": float(np.percentile(cpu, 99)),
     }
 
 
