@@ -174,7 +174,9 @@ class BiddingConfig(StrictModel):
     w_size: float = Field(0.005, ge=0, description="w3, per frontier cell")
     sep_lambda: float = Field(0.5, ge=0, description="lambda of the separation penalty, per metre")
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
-    tau_goal: float = Field(0.6, ge=0, le=1, description="mu~ above which a goal counts as localized")
+    tau_goal: float = Field(
+        0.5, ge=0, le=1, description="mu~ (value map or goal-channel confidence) above which a goal is localized"
+    )
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
     claim_radius_m: float = Field(
         1.0, ge=0, description="two claims closer than this are the same frontier (a conflict)"

@@ -59,7 +59,7 @@ bidding:
   w_size: 0.005              # w3: a 100-cell (5 m) frontier adds 0.5
   sep_lambda: 0.5            # lambda per metre inside d_min
   d_min_m: 3.0               # about one room width
-  tau_goal: 0.6              # mu~ above the prior 0.5 plus a clear margin
+  tau_goal: 0.5              # confirmed detections' median confidence on the goal blob (gate tau = 0.3 lets candidates in)
   claim_timeout_s: 5.0
   claim_radius_m: 1.0        # claims closer than this are the same frontier
   reached_m: 0.5             # the random strategy re-picks when its target is this close

@@ -1,0 +1,451 @@
+"""One drone's decision loop (DESIGN §4): observation in, command out, every boundary injected.
+
+``Agent.step`` runs one tick: perceive (every N-th tick), map, value map, swarm exchange,
+frontiers + allocation (every ``agent.replan_every_ticks``), geodesic path, reactive navigation and
+the altitude phase. The detector, the swarm bus and the RNG are constructor arguments, so the
+same class flies a drone (``companion/app.py``, real ZMQ and MAVLink) and runs in the lockstep
+evaluation (in-process detector and bus). Nothing here knows whether it is simulated.
+
+Choices the paper leaves open, made here (docs/architecture.md):
+
+* The value-map observation is the gate value of :mod:`companion.perception.gate` (eq. 5 with
+  the mask area normalised to ``gate_area_ref_frac``), not eq. 5 as written: the raw area-weighted
+  score of a chair at 3 m is ~0.02 and would pull the mean *below* the prior where the goal is.
+* A goal is planned to once confirmed (2 consecutive gated answers) and projected onto at least
+  ``goal_min_cells`` cells of the goal channel; it is exploited by the nearest drone when the
+  median combined value-map mean around it exceeds ``tau_goal`` (eq. 10's exploit rule). A goal a
+  peer announced is exploited the same way once its cells arrive with the map.
+* The drone sends only its *own* observations on the bus; peers' map channels are max-fused into
+  the map it plans on, their value layers kept apart and combined at read time.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.agent_swarm import SwarmView
+from companion.config import CompanionConfig
+from companion.core.allocation import AllocationContext, Assignment, GoalTarget, make_strategy
+from companion.core.altitude import AltitudeManager
+from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb
+from companion.core.grid import GridGeometry
+from companion.core.navigation import DepthSectorController, OccupancyView
+from companion.core.planner import Planner
+from companion.core.projection import project_depth, project_mask
+from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
+from companion.core.types import Pose, VelocityCommand, wrap_angle
+from companion.core.value_map import ValueMap
+from companion.link.bus import Bus
+from companion.link.codec import GoalFound, Heartbeat, MapDeltaEncoder, PeerValueLayers
+from companion.perception.client import Detector
+from companion.perception.gate import ConfirmationGate, filter_small
+
+__all__ = ["Agent", "AgentCommand", "Observation"]
+
+log = logging.getLogger(__name__)
+
+GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
+
+
+@dataclass(frozen=True, slots=True)
+class Observation:
+    """One tick's input: rgb uint8 (H, W, 3), z-depth float32 (H, W) m (0 = invalid), pose, tick, time s."""
+
+    rgb: NDArray[np.uint8]
+    depth_m: NDArray[np.float32]
+    pose: Pose
+    tick: int
+    time_s: float
+    frame_id: int = -1
+
+
+@dataclass(frozen=True, slots=True)
+class AgentCommand:
+    """One tick's output: world-frame velocity + yaw rate + gimbal pitch, STOP, and what led to it."""
+
+    velocity: VelocityCommand
+    stop: bool
+    phase: str
+    mode: str
+    goal_xy: tuple[float, float] | None = None
+    target_xy: tuple[float, float] | None = None
+
+
+class Agent:
+    """The companion's brain for drone ``agent_id`` (1-based) in a swarm of ``n_agents``.
+
+    ``origin_xy_m`` is the mission's map centre (identical for every drone), used when
+    ``cfg.map.origin_enu_m`` is not set. ``detector`` may be None (no perception: pure exploration)
+    and ``bus`` None (alone).
+    """
+
+    def __init__(
+        self,
+        agent_id: int,
+        cfg: CompanionConfig,
+        detector: Detector | None,
+        bus: Bus | None,
+        rng: np.random.Generator,
+        n_agents: int = 1,
+        origin_xy_m: tuple[float, float] = (0.0, 0.0),
+    ) -> None:
+        self.id = int(agent_id)
+        self.cfg = cfg
+        self.n_agents = int(n_agents)
+        self.detector = detector
+        self.rng = rng
+        origin = cfg.map.origin_enu_m if cfg.map.origin_enu_m is not None else origin_xy_m
+        self.geometry = GridGeometry(cfg.map.width_cells, cfg.map.cell_m, float(origin[0]), float(origin[1]))
+        self.own_map = SemanticMap(cfg.map, self.geometry)
+        self.semantic_map = SemanticMap(cfg.map, self.geometry)  # own + peers: what we plan on
+        self.value_map = ValueMap(cfg.value_map, self.geometry.width_cells)
+        self.strategy = make_strategy(cfg.strategy, cfg.bidding, rng)
+        shared = self.strategy.uses_shared_map
+        self.swarm = SwarmView(
+            self.id,
+            bus,
+            MapDeltaEncoder(
+                cfg.map.n_channels, self.geometry.width_cells, cfg.value_map.mu0, cfg.value_map.var0
+            ),
+            PeerValueLayers(self.geometry.width_cells, cfg.value_map.mu0, cfg.value_map.var0),
+            shared_map=shared,
+        )
+        p = cfg.perception
+        self.gate = ConfirmationGate(p.tau_gate, p.confirm_count, p.confirm_window, p.gate_area_ref_frac)
+        self.planner = Planner(cfg.planner, self.geometry)
+        self.nav = DepthSectorController(cfg.navigation, cfg.timing.dt_s, rng, cfg.camera)
+        self.altitude = AltitudeManager(cfg.altitude, cfg.timing.dt_s, cfg.camera)
+        self.prompt: str | None = None
+        self.stats: Counter[str] = Counter()
+        self._subtask_tick = 0
+        self._assignment: Assignment | None = None
+        self._field: NDArray[np.float64] | None = None
+        self._frontiers: list[Frontier] = []
+        self._goal_xy: tuple[float, float] | None = None
+        self._confirmed = False
+        self._announced = False
+        self._returning: tuple[float, float] | None = None
+        self._last: AgentCommand | None = None
+        self._gated_now = False
+        self._candidate: tuple[tuple[float, float], int] | None = None  # unconfirmed detection, expiry tick
+        self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
+
+    # ------------------------------------------------------------------ mission control
+    def set_goal(self, prompt: str) -> None:
+        """Start a subtask: search for ``prompt`` (free text). Maps are kept; goal state is reset."""
+        prompt = prompt.strip()
+        if not prompt:
+            raise ValueError("goal prompt must not be empty")
+        self.prompt = prompt
+        self.own_map.set_goal(prompt)
+        self.semantic_map.set_goal(prompt)
+        self.value_map.reset()
+        self.gate.reset()
+        self.strategy.reset()
+        self.nav.reset()
+        self.altitude.start_subtask()
+        self._subtask_tick = 0
+        self._assignment = None
+        self._goal_xy = None
+        self._confirmed = False
+        self._announced = False
+        self._returning = None
+        self._candidate = None
+        self.swarm.goals.clear()
+
+    def return_to(self, xy_m: tuple[float, float]) -> None:
+        """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b)."""
+        self._returning = (float(xy_m[0]), float(xy_m[1]))
+        self._assignment = None
+
+    # ------------------------------------------------------------------ the tick
+    def step(self, obs: Observation) -> AgentCommand:
+        """One tick of DESIGN §4; never raises for bad sensor data (it hovers and counts instead)."""
+        pose = obs.pose
+        depth = np.asarray(obs.depth_m)
+        cam = self.cfg.camera
+        if depth.shape != (cam.height_px, cam.width_px) or not all(
+            math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad)
+        ):
+            self.stats["bad_observation"] += 1
+            return self._hover(pose, "bad_observation")
+        self.swarm.receive(self.semantic_map)
+        self._perceive_and_map(obs)
+        self._exchange(obs)
+        if self._returning is not None:
+            return self._fly_home(obs)
+        if self.prompt is None:
+            return self._hover(pose, "idle")
+        replan = self._assignment is None or (self._subtask_tick % self.cfg.agent.replan_every_ticks == 0)
+        self._field = self._cost_field(pose)
+        if replan:
+            self._allocate(obs)
+        cmd = self._navigate(obs)
+        self._subtask_tick += 1
+        self._last = cmd
+        return cmd
+
+    # ------------------------------------------------------------------ perceive + map
+    def _perceive_and_map(self, obs: Observation) -> None:
+        cfg = self.cfg
+        pose = obs.pose
+        try:
+            local = project_depth(obs.depth_m, pose, cfg.camera, cfg.map, self.geometry, cfg.value_map)
+        except ValueError as err:
+            self.stats["projection_error"] += 1
+            log.warning("depth frame dropped: %s", err)
+            return
+        self.own_map.integrate(local)
+        self.semantic_map.integrate(local)
+        query = (
+            self.detector is not None
+            and self.prompt is not None
+            and self._subtask_tick % cfg.perception.query_every_ticks == 0
+        )
+        self._gated_now = False
+        if not query:
+            return
+        assert self.detector is not None and self.prompt is not None
+        frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
+        try:
+            dets = self.detector.detect(self.prompt, frame_id, obs.rgb)
+        except Exception as err:  # a detector adapter that raises is treated as no answer
+            self.stats["detector_error"] += 1
+            log.warning("detector failed: %s", err)
+            dets = None
+        if dets is not None:
+            dets = filter_small(dets, cfg.perception.min_mask_px)
+        res = self.gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)
+        self.stats["queries"] += 1
+        if not res.answered:
+            self.stats["no_answer"] += 1
+            return
+        self.value_map.update_window(
+            local.window, local.conf_win, min(1.0, max(0.0, res.v_gate)), local.explored_win
+        )
+        self._gated_now = res.gated
+        if res.gated and res.best is not None:
+            self.stats["gated"] += 1
+            try:
+                rc = project_mask(res.best.mask, obs.depth_m, pose, cfg.camera, cfg.map, self.geometry)
+            except ValueError as err:
+                self.stats["mask_error"] += 1
+                log.warning("detection mask dropped: %s", err)
+                return
+            if rc.shape[0] > 0 and not res.confirmed:
+                cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
+                self._candidate = (
+                    (float(cx), float(cy)),
+                    self._subtask_tick + cfg.altitude.inspect_hold_ticks,
+                )
+            if res.confirmed and rc.shape[0] > 0:
+                self._candidate = None
+                value = int(round(255 * min(1.0, res.v_gate)))
+                self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
+                self.semantic_map.integrate_cells(GOAL_CHANNEL, rc, value)
+                self._confirmed = True
+
+    def _exchange(self, obs: Observation) -> None:
+        sw = self.swarm
+        if sw.bus is None:
+            return
+        pose = obs.pose
+        if sw.bus.heartbeat_due():
+            a = self._assignment
+            tgt = a.target_xy if a is not None and a.mode == "explore" else None
+            sw.send(
+                Heartbeat(
+                    x_m=pose.x_m,
+                    y_m=pose.y_m,
+                    z_m=pose.z_m,
+                    yaw_rad=pose.yaw_rad,
+                    phase=self.altitude.phase.value,
+                    mode=a.mode if a is not None else "idle",
+                    claim_frontier_id=a.frontier_id if a is not None else None,
+                    claim_x_m=tgt[0] if tgt else None,
+                    claim_y_m=tgt[1] if tgt else None,
+                )
+            )
+        if sw.bus.full_map_requested():
+            sw.publish_map(self.own_map, self.value_map, full=True)
+        elif obs.tick > 0 and obs.tick % self.cfg.timing.sync_every_ticks == 0:
+            self.stats["sync_cells"] += sw.publish_map(self.own_map, self.value_map, full=False)
+
+    # ------------------------------------------------------------------ coordinate
+    def _cost_field(self, pose: Pose) -> NDArray[np.float64]:
+        m = self.semantic_map
+        trav = self.planner.traversable(m.obstacle(), m.explored())
+        window = self.planner.window(m.explored(), [(pose.x_m, pose.y_m)])
+        return self.planner.cost_field(trav, (pose.x_m, pose.y_m), window)
+
+    def _combined_value(self) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        layers = self.swarm.value_layers()
+        if not layers:
+            return self.value_map.mean, self.value_map.var
+        return self.value_map.combined(layers)
+
+    def _goal_target(self, mean: NDArray[np.float32]) -> GoalTarget | None:
+        """The goal to exploit, if one is localized: its viewpoint and its confidence mu~.
+
+        mu~ is the larger of the median combined value-map mean over the disc of radius R around
+        the goal blob, and the median confidence the goal channel holds on the blob (confirmed
+        detections write their gate value there; a peer's blob arrives with its map).
+        """
+        goal_u8 = self.semantic_map.data[GOAL_CHANNEL]
+        goal = goal_u8 > 0
+        if (
+            not (self._confirmed or self.swarm.goals)
+            or int(np.count_nonzero(goal)) < self.cfg.agent.goal_min_cells
+        ):
+            return None
+        _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
+        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))  # largest blob: ghosts are small
+        rc = np.argwhere(labels == best)
+        assert self._field is not None
+        vp = self.planner.viewpoint(self._field, rc)
+        if vp is None:
+            self.stats["goal_unreachable"] += 1
+            return None
+        cr, cc = int(round(cents[best][1])), int(round(cents[best][0]))
+        offs = disc_offsets(self._ucb_radius_cells)
+        rr, ccs = offs[:, 0] + cr, offs[:, 1] + cc
+        ok = self.geometry.in_bounds(rr, ccs)
+        mu_bvm = float(np.median(mean[rr[ok], ccs[ok]])) if ok.any() else 0.0
+        mu_det = float(np.median(goal_u8[rc[:, 0], rc[:, 1]])) / 255.0
+        return GoalTarget(vp, max(mu_bvm, mu_det))
+
+    def _allocate(self, obs: Observation) -> None:
+        assert self._field is not None
+        pose = obs.pose
+        m = self.semantic_map
+        mean, var = self._combined_value()
+        frontiers = extract_frontiers(m.explored(), m.obstacle(), self.cfg.frontier.min_size_cells)
+        frontiers = score_ucb(frontiers, mean, var, self._ucb_radius_cells, self.cfg.frontier.ucb_beta)
+        targets, costs = self.planner.frontier_targets(self._field, frontiers)
+        ctx = AllocationContext(
+            my_id=self.id,
+            my_xy=(pose.x_m, pose.y_m),
+            time_s=obs.time_s,
+            frontiers=frontiers,
+            target_xy=targets.reshape(-1, 2),
+            cost_m=costs.reshape(-1),
+            peers=self.swarm.peers(obs.time_s),
+            goal=self._goal_target(mean),
+        )
+        a = self.strategy.allocate(ctx)
+        self._frontiers = frontiers
+        self._assignment = a
+        if a.mode == "exploit" and a.target_xy is not None:
+            self._goal_xy = a.target_xy
+            if not self._announced and self.prompt is not None:
+                self.swarm.send(
+                    GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
+                )
+                self._announced = True
+        elif a.mode == "explore" and a.target_xy is not None and a.frontier_id is not None:
+            self.swarm.claim(a.frontier_id, a.target_xy, a.score, self.cfg.bidding.claim_timeout_s)
+
+    # ------------------------------------------------------------------ navigate
+    def _navigate(self, obs: Observation) -> AgentCommand:
+        assert self._field is not None
+        pose = obs.pose
+        a = self._assignment
+        xy = (pose.x_m, pose.y_m)
+        exploit = a is not None and a.mode == "exploit"
+        target = a.target_xy if a is not None else None
+        if exploit and target is not None and self.planner.at_goal(xy, target):
+            self.stats["stops"] += 1
+            return self._hover(pose, "stop", stop=True, goal=target)
+        cand = self._candidate
+        if not exploit and cand is not None and self._subtask_tick <= cand[1]:
+            return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0])
+        waypoint = self.planner.waypoint(self._field, xy, target) if target is not None else None
+        occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
+        horiz = self.nav.step(obs.depth_m, pose, waypoint, exploit, occ)
+        if exploit and target is not None and math.dist(xy, target) <= self.cfg.agent.approach_m:
+            horiz = self._approach(pose, target)
+        return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
+
+    def _face(self, pose: Pose, xy: tuple[float, float]) -> VelocityCommand:
+        """Hover and turn toward ``xy`` (keep a candidate detection in view until it is confirmed)."""
+        dt = self.cfg.timing.dt_s
+        err = wrap_angle(math.atan2(xy[1] - pose.y_m, xy[0] - pose.x_m) - pose.yaw_rad)
+        max_turn = math.radians(self.cfg.navigation.max_turn_deg)
+        return VelocityCommand(0.0, 0.0, 0.0, max(-max_turn, min(max_turn, err)) / dt, pose.cam_pitch_rad)
+
+    def _approach(self, pose: Pose, target: tuple[float, float]) -> VelocityCommand:
+        """Straight at the goal point, slowing so the last tick lands within the STOP radius."""
+        dt = self.cfg.timing.dt_s
+        dx, dy = target[0] - pose.x_m, target[1] - pose.y_m
+        d = math.hypot(dx, dy)
+        speed = min(self.cfg.navigation.max_step_m, 0.7 * d) / dt
+        return VelocityCommand(
+            speed * dx / max(d, 1e-9), speed * dy / max(d, 1e-9), 0.0, 0.0, pose.cam_pitch_rad
+        )
+
+    def _fly_home(self, obs: Observation) -> AgentCommand:
+        assert self._returning is not None
+        pose = obs.pose
+        home = self._returning
+        self._field = self._cost_field(pose)
+        if math.dist((pose.x_m, pose.y_m), home) <= self.cfg.planner.stop_cells * self.cfg.map.cell_m * 2:
+            return self._hover(pose, "home", stop=True, goal=home)
+        waypoint = self.planner.waypoint(self._field, (pose.x_m, pose.y_m), home)
+        if waypoint is None:
+            return self._hover(pose, "home_unreachable", stop=True, goal=None)
+        occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
+        horiz = self.nav.step(obs.depth_m, pose, waypoint, False, occ)
+        if math.dist((pose.x_m, pose.y_m), home) <= self.cfg.agent.approach_m:
+            horiz = self._approach(pose, home)
+        vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, 0.0, horiz.yaw_rate_rad_s, pose.cam_pitch_rad)
+        return AgentCommand(vel, False, self.altitude.phase.value, "return", None, home)
+
+    def _ceiling_m(self) -> float:
+        a = self.cfg.agent
+        return a.ceiling_m if a.ceiling_m is not None else a.default_ceiling_m
+
+    def _with_altitude(
+        self, obs: Observation, horiz: VelocityCommand, mode: str, target: tuple[float, float] | None
+    ) -> AgentCommand:
+        alt_m = obs.pose.z_m + self.cfg.camera.mount_offset_m - self.cfg.map.floor_z_m
+        alt = self.altitude.step(
+            alt_m, self._ceiling_m(), gated=self._gated_now, exploit=mode in ("exploit", "inspect")
+        )
+        vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, alt.vz_m_s, horiz.yaw_rate_rad_s, alt.cam_pitch_rad)
+        goal = self._goal_xy if mode == "exploit" else None
+        return AgentCommand(vel, False, alt.phase.value, mode, goal, target)
+
+    def _hover(
+        self, pose: Pose, mode: str, stop: bool = False, goal: tuple[float, float] | None = None
+    ) -> AgentCommand:
+        vel = VelocityCommand(0.0, 0.0, 0.0, 0.0, pose.cam_pitch_rad, stop)
+        return AgentCommand(vel, stop, self.altitude.phase.value, mode, goal, goal)
+
+    # ------------------------------------------------------------------ introspection
+    def frontiers(self) -> list[Frontier]:
+        """Frontiers of the last allocation (for display)."""
+        return list(self._frontiers)
+
+    def snapshot(self) -> dict[str, object]:
+        """A JSON-able summary of the agent's state (mission log, ground station)."""
+        a = self._assignment
+        return {
+            "id": self.id,
+            "prompt": self.prompt,
+            "mode": a.mode if a is not None else "idle",
+            "target_xy": list(a.target_xy) if a is not None and a.target_xy is not None else None,
+            "frontier_id": a.frontier_id if a is not None else None,
+            "goal_xy": list(self._goal_xy) if self._goal_xy is not None else None,
+            "confirmed": self._confirmed,
+            "phase": self.altitude.phase.value,
+            "n_frontiers": len(self._frontiers),
+            "explored_cells": int(np.count_nonzero(self.semantic_map.data[1])),
+            "stats": dict(self.stats) | {f"swarm_{k}": v for k, v in self.swarm.stats.items()},
+        }
