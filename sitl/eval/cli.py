@@ -39,6 +39,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--configs", help="comma-separated subset of configuration names")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="write results.json/table.md/plots from what DIR holds (seeds complete for every config), run nothing",
+    )
+    p.add_argument(
         "--backends",
         default="sitl.eval.backends:default_backends",
         help="module:function building the simulated parts (default: the real world and Agent)",
@@ -114,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
                 backends_ref=args.backends,
                 on_start=on_start,
                 on_done=on_done,
+                report_only=args.report_only,
             )
     except RunDirError as err:
         raise CliError(str(err)) from None

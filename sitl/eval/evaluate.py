@@ -59,10 +59,13 @@ def evaluate(
     backends_ref: str = "sitl.eval.backends:default_backends",
     on_start: Callable[[int, int], None] | None = None,
     on_done: Callable[[UnitKey, bool], None] | None = None,
+    report_only: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) the evaluation into ``out_dir`` and write its outputs; returns the results document.
 
     ``on_start(total, already_done)`` is called once before running, ``on_done(key, ok)`` per finished unit.
+    ``report_only`` writes the outputs from the records already in ``out_dir`` without running anything
+    (e.g. after an interrupted run); only (seed, episode) pairs recorded for every configuration count.
     """
     out_dir = Path(out_dir)
     _check_run_dir(out_dir, eval_cfg)
@@ -71,9 +74,18 @@ def evaluate(
     have = store.load()
     if on_start is not None:
         on_start(len(keys), sum(1 for k in keys if k in have))
-    ran, failed = execute(eval_cfg, keys, store, workers, ray_address, backends_ref, on_done)
+    ran = failed = 0
+    if not report_only:
+        ran, failed = execute(eval_cfg, keys, store, workers, ray_address, backends_ref, on_done)
     wanted = set(keys)
     records = [r for k, r in store.load().items() if k in wanted]
+    if report_only:
+        have = {(r["config"], r["seed"], r["episode"]) for r in records}
+        complete = {
+            (s, e) for s in seeds for e in range(episodes) if all((n, s, e) in have for n in eval_cfg.configs)
+        }
+        records = [r for r in records if (r["seed"], r["episode"]) in complete]
+        seeds = sorted({s for s, _ in complete})
     results = aggregate(records, eval_cfg, seeds, episodes)
     results["units"] = {"planned": len(keys), "recorded": len(records), "ran": ran, "failed": failed}
     write_results(results, out_dir)

@@ -155,13 +155,15 @@ def _iter_pool(
             yield _work(job)
         return
     ctx = mp.get_context("spawn")
-    with ctx.Pool(
-        workers, initializer=_init_worker, initargs=(ref, eval_json), maxtasksperchild=None
-    ) as pool:
-        try:
-            yield from pool.imap_unordered(_work, jobs, chunksize=1)
-        finally:
-            pool.terminate()
+    pool = ctx.Pool(workers, initializer=_init_worker, initargs=(ref, eval_json))
+    try:
+        yield from pool.imap_unordered(_work, jobs, chunksize=1)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
 
 
 def _iter_ray(

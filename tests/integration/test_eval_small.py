@@ -62,8 +62,9 @@ def _check_results(out: Path, n_seeds: int) -> dict:
 
 
 def test_small_eval_two_workers_and_resume(tmp_path: Path) -> None:
-    """2 houses x 2 subtasks x all configurations on 2 worker processes; a rerun skips everything recorded,
-    and after losing records (an interrupted run) only the missing episodes are flown again."""
+    """2 houses x 2 subtasks x all configurations on 2 worker processes; a rerun skips everything recorded;
+    after losing records (an interrupted run) --report-only counts only complete seeds, and a rerun flies
+    only the missing episodes."""
     cfg = small_eval_config()
     res = evaluate(cfg, [0, 1], 1, tmp_path, workers=2, backends_ref=REF)
     _check_results(tmp_path, 2)
@@ -76,6 +77,9 @@ def test_small_eval_two_workers_and_resume(tmp_path: Path) -> None:
     (tmp_path / "episodes.jsonl").write_text("\n".join(lines[:10]) + "\n" + lines[10][:40])
     store = EpisodeStore(tmp_path)
     assert len(store.load()) == 10 and store.bad_lines == 1
+    partial = evaluate(cfg, [0, 1], 1, tmp_path, report_only=True, backends_ref=REF)
+    assert partial["units"]["ran"] == 0 and partial["seeds"] == [0]  # seed 1 lacks configurations
+    assert all(c["n_subtasks"] == 2 for c in partial["configs"].values())
     resumed = evaluate(cfg, [0, 1], 1, tmp_path, workers=1, backends_ref=REF)
     assert resumed["units"]["ran"] == 6
     assert _stats(resumed) == _stats(res)  # same seeds -> the same records again
