@@ -180,6 +180,7 @@ def _iter_ray(
         if address == "local":
             ray.init(
                 num_cpus=max(1, workers),
+                _node_ip_address="127.0.0.1",  # a throw-away cluster on loopback
                 include_dashboard=False,
                 runtime_env=runtime_env,
                 log_to_driver=False,

@@ -61,6 +61,7 @@ def _check_results(out: Path, n_seeds: int) -> dict:
     return res
 
 
+@pytest.mark.slow
 def test_small_eval_two_workers_and_resume(tmp_path: Path) -> None:
     """2 houses x 2 subtasks x all configurations on 2 worker processes; a rerun skips everything recorded;
     after losing records (an interrupted run) --report-only counts only complete seeds, and a rerun flies
