@@ -10,6 +10,7 @@ harness agent instead of the companion (the simulator's share of the cost).
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from typing import Any
 
@@ -21,7 +22,12 @@ from sitl.eval.episodes import generate_episode
 from sitl.eval.runner import SceneCache, run_episode
 from sitl.eval.scripted import ScriptedAgent, ScriptedObservation
 
-THREADS_USED = {"sim_agent_steps_per_s": 1, "companion_tick_ms_p50": 1}
+# the raycast camera uses render_threads = 0 (= the cores, at most 4); the companion and BLAS one thread
+THREADS_USED = {
+    "sim_agent_steps_per_s": min(4, os.cpu_count() or 1),
+    "sim_scripted_agent_steps_per_s": min(4, os.cpu_count() or 1),
+    "companion_tick_ms_p50": 1,
+}
 
 
 class _Timed:
