@@ -28,7 +28,7 @@ def plot_sr_spl(results: dict[str, Any], out_dir: Path) -> Path:
     names = list(results["configs"])
     cfgs = [results["configs"][n] for n in names]
     x = np.arange(len(names))
-    fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 1.1 * len(names) * 2), 3.6))
+    fig, axes = plt.subplots(1, 2, figsize=(min(12.0, max(6.0, 1.5 * len(names))), 3.8))
     for ax, key, ci, title in (
         (axes[0], "sr", "sr_ci95", "success rate"),
         (axes[1], "spl", "spl_ci95", "SPL"),
