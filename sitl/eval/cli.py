@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
 
     def on_start(total: int, done: int) -> None:
         state["task"] = progress.add_task(f"{len(eval_cfg.configs)} configs", total=total, completed=done)
-        if done:
+        if done and not args.report_only:
             print(f"resuming: {done}/{total} episodes already in {args.out}", file=sys.stderr)
 
     def on_done(key: tuple[str, int, int], ok: bool) -> None:
