@@ -1,6 +1,6 @@
 """Ground truth on a top-down grid: occupancy of a height band, free space for an airframe, reachability.
 
-Occupancy comes from points sampled densely on every triangle (spacing a third of a cell), so a cell
+Occupancy comes from points sampled densely on every triangle (spacing half a cell), so a cell
 is occupied when some surface in the height band passes through it. The cell <-> world conversion is
 :class:`companion.core.grid.GridGeometry`'s, the same as the companion's map.
 """
@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Iterator
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +21,8 @@ from sitl.scene.model import Scene
 
 __all__ = [
     "free_space",
+    "instance_min_over_cells",
+    "iter_indexed_samples",
     "iter_triangle_samples",
     "instance_cells",
     "occupancy",
@@ -34,9 +37,37 @@ logger = logging.getLogger(__name__)
 _MAX_SUBDIV = 4096
 
 
+_STEPS = np.array(
+    sorted({min(_MAX_SUBDIV, m << k) for k in range(11) for m in (4, 5, 6, 7)} | {1, 2, 3}), dtype=np.int64
+)
+
+
+def _round_up_steps(n: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Step counts rounded up to 1, 2, 3, 4, 5, 6, 7, 8, 10, 12, 14, 16, 20, ... (few distinct
+    lattices, at most 1.25x more steps than needed)."""
+    n = np.clip(n, 1, _MAX_SUBDIV)
+    return _STEPS[np.searchsorted(_STEPS, n)]
+
+
+@lru_cache(maxsize=512)
+def _lattice(k1: int, k2: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Barycentric lattice (1, P, 1) arrays u, v with u*k1, v*k2 integers and u + v <= 1."""
+    i, j = np.meshgrid(np.arange(k1 + 1), np.arange(k2 + 1), indexing="ij")
+    keep = (i * k2 + j * k1) <= k1 * k2
+    return (i[keep] / k1)[None, :, None], (j[keep] / k2)[None, :, None]
+
+
 def iter_triangle_samples(
     tris: NDArray[np.float64], spacing_m: float, max_points: int = 1 << 20
 ) -> Iterator[NDArray[np.float64]]:
+    """Points on triangles (T,3,3); see :func:`iter_indexed_samples`."""
+    for pts, _ in iter_indexed_samples(tris, spacing_m, max_points):
+        yield pts
+
+
+def iter_indexed_samples(
+    tris: NDArray[np.float64], spacing_m: float, max_points: int = 1 << 20
+) -> Iterator[tuple[NDArray[np.float64], NDArray[np.int64]]]:
     """Points on triangles (T,3,3), in batches of about ``max_points``.
 
     Each triangle is sampled on a lattice spanned by its two edges at the vertex opposite the longest
@@ -57,21 +88,19 @@ def iter_triangle_samples(
     a = tris[idx, apex]
     b = tris[idx, (apex + 1) % 3]
     c = tris[idx, (apex + 2) % 3]
-    n1 = np.clip(np.ceil(np.linalg.norm(b - a, axis=1) / spacing_m), 1, _MAX_SUBDIV).astype(np.int64)
-    n2 = np.clip(np.ceil(np.linalg.norm(c - a, axis=1) / spacing_m), 1, _MAX_SUBDIV).astype(np.int64)
+    n1 = _round_up_steps(np.ceil(np.linalg.norm(b - a, axis=1) / spacing_m))
+    n2 = _round_up_steps(np.ceil(np.linalg.norm(c - a, axis=1) / spacing_m))
     key = n1 * (_MAX_SUBDIV + 1) + n2
     for k in np.unique(key):
         k1, k2 = int(k // (_MAX_SUBDIV + 1)), int(k % (_MAX_SUBDIV + 1))
         sel = np.nonzero(key == k)[0]
-        i, j = np.meshgrid(np.arange(k1 + 1), np.arange(k2 + 1), indexing="ij")
-        keep = (i * k2 + j * k1) <= k1 * k2
-        u = (i[keep] / k1)[None, :, None]
-        v = (j[keep] / k2)[None, :, None]
+        u, v = _lattice(k1, k2)
         per = max(1, max_points // int(u.shape[1]))
         for s0 in range(0, sel.shape[0], per):
             ss = sel[s0 : s0 + per]
             aa, bb, cc = a[ss][:, None, :], b[ss][:, None, :], c[ss][:, None, :]
-            yield (aa + u * (bb - aa) + v * (cc - aa)).reshape(-1, 3)
+            pts = (aa + u * (bb - aa) + v * (cc - aa)).reshape(-1, 3)
+            yield pts, np.repeat(ss, u.shape[1])
 
 
 def sample_triangles(tris: NDArray[np.float64], spacing_m: float) -> NDArray[np.float64]:
@@ -92,7 +121,7 @@ def occupancy_of_triangles(
     tris = tris[(zhi >= z_min_m) & (zlo <= z_max_m)]
     if tris.shape[0] == 0:
         return occ
-    for pts in iter_triangle_samples(tris, geometry.cell_m / 3.0):
+    for pts in iter_triangle_samples(tris, geometry.cell_m / 2.0):
         pts = pts[(pts[:, 2] >= z_min_m) & (pts[:, 2] <= z_max_m)]
         row, col = geometry.world_to_cell(pts[:, 0], pts[:, 1])
         ok = geometry.in_bounds(row, col)
@@ -117,6 +146,26 @@ def instance_cells(
     inst = scene.instance(instance_id)
     sel = slice(inst.tri_start, inst.tri_start + inst.tri_count)
     return occupancy_of_triangles(_triangles(scene, sel), geometry, z_min_m, z_max_m)
+
+
+def instance_min_over_cells(
+    scene: Scene, values: NDArray[np.float64], geometry: GridGeometry, z_min_m: float, z_max_m: float
+) -> dict[int, float]:
+    """For every instance, the smallest ``values`` (W,W) over the cells its triangles cover in the
+    band (inf where it covers none); one pass over all triangles, for checks over many instances."""
+    n_inst = int(scene.face_instance.max()) + 1 if scene.n_triangles else 1
+    best = np.full(n_inst, np.inf)
+    tris = _triangles(scene)
+    in_band = (tris[:, :, 2].max(axis=1) >= z_min_m) & (tris[:, :, 2].min(axis=1) <= z_max_m)
+    sel = np.nonzero(in_band)[0]
+    for pts, tri_local in iter_indexed_samples(tris[sel], geometry.cell_m / 2.0):
+        tri = sel[tri_local]
+        keep = (pts[:, 2] >= z_min_m) & (pts[:, 2] <= z_max_m)
+        pts, tri = pts[keep], tri[keep]
+        row, col = geometry.world_to_cell(pts[:, 0], pts[:, 1])
+        ok = geometry.in_bounds(row, col)
+        np.minimum.at(best, scene.face_instance[tri[ok]], values[row[ok], col[ok]])
+    return {inst.id: float(best[inst.id]) for inst in scene.instances}
 
 
 def _disc_clear(occ: NDArray[np.bool_], radius_m: float, cell_m: float) -> NDArray[np.bool_]:
