@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 from sitl.scene.furniture import Part
 
-__all__ = ["CYL_SECTIONS", "MeshBuilder", "place_transform"]
+__all__ = ["CYL_SECTIONS", "MeshBuilder", "place_transform", "quarter_turns_facing", "rotated_footprint"]
 
 logger = logging.getLogger(__name__)
 
