@@ -376,8 +376,8 @@ BUILDERS: dict[str, tuple[Builder, tuple[str, ...], tuple[str, ...], str]] = {
     "mirror": (
         _mirror,
         ("black", "white", "brown", "silver", "gold"),
-        ("wooden", "metal"),
-        "wall mirror with a {c} {m} frame",
+        ("glass",),
+        "wall mirror with a {c} frame",
     ),
     "statue": (
         _statue,

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from companion.core.grid import GridGeometry
 from sitl.config import SceneConfig
 from sitl.scene.furnish import Placed, door_zones, furnish_room
+from sitl.scene.furniture import BUILDERS
 from sitl.scene.layout import Layout, Rect, make_layout, wall_segments
 from sitl.scene.mesh import MeshBuilder, place_transform
 from sitl.scene.model import STRUCTURE_ID, Instance, Room, Scene
@@ -144,6 +145,9 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
         door_rc.append((int(r), int(c)))
     blocked = door_zones(lay.doors, cfg.door_clear_m, 0.15) + [start_zone]
     cats = set(cfg.categories)
+    unknown = sorted(cats - set(BUILDERS))
+    if unknown:
+        logger.warning("no furniture builder for categories %s: they get no instances", ", ".join(unknown))
     passage = cfg.min_passage_m + cfg.truth_cell_m  # one cell of margin over what the test demands
     kept: list[tuple[Placed, str, tuple, NDArray[np.bool_]]] = []
     t2 = cfg.wall_thickness_m / 2 + 0.01
