@@ -13,6 +13,7 @@ from companion.config import load_config
 from sitl.config import SitlConfig
 from sitl.scene.generate import generate_house
 from sitl.scene.io import SceneError, load_scene, save_scene
+from sitl.scene.layout import LayoutError
 from sitl.scene.model import Scene
 
 __all__ = ["build_parser", "run", "summary"]
@@ -99,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             _print_summary(args.file, s)
         return 0
-    except (SceneError, CliError) as err:
+    except (SceneError, LayoutError, CliError) as err:
         # printed here rather than re-raised: under ``python -m companion.cli`` the entry point's
         # CliError is ``__main__.CliError``, a different class from the one importable here
         print(f"goalswarm scene: {err}", file=sys.stderr)

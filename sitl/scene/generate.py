@@ -30,7 +30,7 @@ __all__ = ["DEFAULT_HOUSE_SEED", "MAP_SIZE_M", "check_geometry", "default_house"
 logger = logging.getLogger(__name__)
 
 DEFAULT_HOUSE_SEED = 7
-"""Seed of :func:`default_house` (the demo's house: 8 rooms with a kitchen table and chairs)."""
+"""Seed of :func:`default_house`, the demo house: 11 rooms, 58 instances (11 chairs), 17.7 x 16.5 m."""
 
 MAP_SIZE_M = 24.0
 """Side of the square map the houses must fit (DESIGN §3)."""
@@ -59,8 +59,8 @@ def _assign_kinds(rooms: list[Rect]) -> list[str]:
             hall = max(cand, key=lambda i: (aspect[i], -i))
             kinds[hall] = "hallway"
             order.remove(hall)
-    n_bath = 1 + (n >= 8)
-    for i in order[len(order) - n_bath :]:
+    n_bath = 0 if n < 3 else 1 + (n >= 8)
+    for i in order[len(order) - n_bath :] if n_bath else []:
         kinds[i] = "bathroom"
     cycle = ["living room", "kitchen", "bedroom", "office", "bedroom", "office", "bedroom", "bedroom"]
     for k, i in enumerate(order[: len(order) - n_bath]):
@@ -128,7 +128,10 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
     ceiling_m = round(float(rng.uniform(cfg.wall_height_min_m, cfg.wall_height_max_m)), 2)
     kinds = _assign_kinds(lay.rooms)
     names = _room_names(kinds)
-    start_i = kinds.index("hallway") if "hallway" in kinds else kinds.index("living room")
+    start_i = next(
+        (kinds.index(k) for k in ("hallway", "living room") if k in kinds),
+        max(range(len(kinds)), key=lambda i: (lay.rooms[i].area, -i)),
+    )
     sr = lay.rooms[start_i]
     start_xy = (round(0.5 * (sr.x0 + sr.x1), 2), round(0.5 * (sr.y0 + sr.y1), 2))
     half = cfg.start_clear_m / 2

@@ -109,7 +109,7 @@ def _touching(nodes: list[_Node], subtree: int, axis: str, c: float) -> list[tup
 
 def _try_layout(cfg: SceneConfig, rng: np.random.Generator, min_side_m: float) -> Layout | None:
     long_m = _snap(float(rng.uniform(cfg.extent_min_m, cfg.extent_max_m)) / 2) * 2
-    short_lo = max(min(cfg.extent_min_m, long_m) * 0.6, 2 * min_side_m)
+    short_lo = min(max(min(cfg.extent_min_m, long_m) * 0.6, 2 * min_side_m), long_m)
     short_m = _snap(float(rng.uniform(short_lo, long_m)) / 2) * 2
     if rng.random() < 0.5:
         long_m, short_m = short_m, long_m

@@ -11,7 +11,7 @@ from sitl.camera import RaycastCamera
 from sitl.config import DEFAULT_CATEGORIES, SceneConfig
 from sitl.scene.furniture import BUILDERS, PALETTE, make_item
 from sitl.scene.generate import DEFAULT_HOUSE_SEED, MAP_SIZE_M, default_house, generate_house
-from sitl.scene.layout import make_layout, wall_segments
+from sitl.scene.layout import LayoutError, make_layout, wall_segments
 
 SEEDS = range(0, 50, 7)
 
@@ -137,3 +137,12 @@ def test_furniture_shapes_have_real_sizes(category: str) -> None:
         assert lo[0] >= -item.w_m / 2 - 0.05 and hi[0] <= item.w_m / 2 + 0.05
         assert lo[1] >= -item.d_m / 2 - 0.05 and hi[1] <= item.d_m / 2 + 0.05
         assert lo[2] >= -1e-9 and hi[2] <= item.h_m + 1e-6
+
+
+def test_small_and_impossible_configs() -> None:
+    """A one-room config gives a furnished living room; an impossible one is a one-line LayoutError."""
+    s = generate_house(0, SceneConfig(rooms_min=1, rooms_max=1, extent_min_m=6.0, extent_max_m=6.0))
+    assert [r.kind for r in s.rooms] == ["living room"] and s.instances
+    with pytest.raises(LayoutError) as err:
+        generate_house(0, SceneConfig(rooms_min=9, rooms_max=12, extent_min_m=6.0, extent_max_m=7.0))
+    assert "\n" not in str(err.value) and "no floor plan" in str(err.value)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from companion.cli import main
 from sitl.scene.generate import generate_house
 from sitl.scene.io import SceneError, load_scene, save_scene
 from tests.conftest import child_env, goalswarm_argv
@@ -117,36 +118,29 @@ def test_external_obj(tmp_path: Path) -> None:
     assert [i.category for i in s.instances] == ["toilet"]
 
 
-def test_cli_generate_and_info(tmp_path: Path) -> None:
-    """`goalswarm scene generate` writes a GLB, `scene info --json` summarises it, a bad file exits 2
-    with one line on stderr."""
+def test_cli_generate_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`goalswarm scene generate` (a real subprocess) writes a GLB and `scene info --json` summarises
+    it; a bad file exits 2 with one line on stderr."""
     out = tmp_path / "h.glb"
-    env = child_env()
     r = subprocess.run(
         goalswarm_argv("scene", "generate", "--seed", "3", "--out", str(out)),
-        env=env,
+        env=child_env(),
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert r.returncode == 0, r.stderr
     assert out.is_file() and "instances" in r.stdout
-    r = subprocess.run(
-        goalswarm_argv("scene", "info", str(out), "--json"),
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert r.returncode == 0, r.stderr
-    info = json.loads(r.stdout)
+    assert main(["scene", "info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
     ref = generate_house(3)
     assert info["triangles"] == ref.n_triangles and info["instances"] == len(ref.instances)
     assert info["per_category"] == dict(sorted(ref.category_counts().items()))
     assert len(info["rooms"]) == len(ref.rooms) and len(info["bounds_m"]) == 2
+    assert main(["scene", "info", str(out)]) == 0
+    assert "triangles" in capsys.readouterr().out
     bad = tmp_path / "bad.glb"
     bad.write_bytes(b"nope")
-    r = subprocess.run(
-        goalswarm_argv("scene", "info", str(bad)), env=env, capture_output=True, text=True, timeout=120
-    )
-    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "not a GLB" in r.stderr
+    assert main(["scene", "info", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "not a GLB" in err

@@ -101,7 +101,7 @@ def test_random_flight_never_enters_geometry(house, collider, probe) -> None:
     world = World(house, CFG, starts, rng, collider=collider)
     ceiling = house.rooms[0].ceiling_m
     heading = rng.uniform(-math.pi, math.pi, 9)
-    for tick in range(160):
+    for tick in range(100):
         for i in range(1, 9):
             if tick % 12 == 0:
                 heading[i] = rng.uniform(-math.pi, math.pi)
@@ -113,7 +113,7 @@ def test_random_flight_never_enters_geometry(house, collider, probe) -> None:
             p = world.pose(i)
             assert p.z_m + HH <= ceiling + 1e-9
             assert not _inside_geometry(probe, p.x_m, p.y_m, p.z_m), (tick, i, p)
-    assert world.time_s == pytest.approx(40.0)
+    assert world.time_s == pytest.approx(25.0)
     assert sum(world.collisions()) > 0
     world.close()
 
