@@ -17,10 +17,9 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 from sitl.scene.model import Scene
-from sitl.scene.truth import iter_triangle_samples
+from sitl.scene.truth import distance_cells, iter_triangle_samples
 
 __all__ = ["VoxelCollider"]
 
@@ -66,7 +65,7 @@ class VoxelCollider:
             return None
         d = self._layers[k]
         if d is None:
-            cm = ndimage.distance_transform_edt(~self._occ[k]) * (self.voxel_m * 100.0)
+            cm = distance_cells(~self._occ[k]) * (self.voxel_m * 100.0)
             d = np.minimum(np.floor(cm), 255).astype(np.uint8)
             self._layers[k] = d
         return d

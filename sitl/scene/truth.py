@@ -12,14 +12,15 @@ import math
 from collections.abc import Iterator
 from functools import lru_cache
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 from companion.core.grid import GridGeometry
 from sitl.scene.model import Scene
 
 __all__ = [
+    "distance_cells",
     "free_space",
     "instance_min_over_cells",
     "iter_indexed_samples",
@@ -168,12 +169,19 @@ def instance_min_over_cells(
     return {inst.id: float(best[inst.id]) for inst in scene.instances}
 
 
+def distance_cells(free: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """Exact Euclidean distance (in cells, centre to centre) from every cell to the nearest cell that
+    is not ``free`` (OpenCV's precise transform; far larger than the grid if every cell is free)."""
+    if free.all():
+        return np.full(free.shape, np.float32(1e9))
+    return cv2.distanceTransform(free.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
 def _disc_clear(occ: NDArray[np.bool_], radius_m: float, cell_m: float) -> NDArray[np.bool_]:
     """Cells whose centre is at least radius + half a cell from every occupied cell centre."""
     if not occ.any():
         return np.ones_like(occ)
-    dist_m = ndimage.distance_transform_edt(~occ) * cell_m
-    return dist_m >= radius_m + 0.5 * cell_m
+    return distance_cells(~occ) * cell_m >= radius_m + 0.5 * cell_m
 
 
 def free_space(
@@ -200,7 +208,7 @@ def reachable(free: NDArray[np.bool_], start_rc: tuple[int, int]) -> NDArray[np.
     r, c = int(start_rc[0]), int(start_rc[1])
     if not (0 <= r < free.shape[0] and 0 <= c < free.shape[1]) or not free[r, c]:
         return np.zeros_like(free)
-    labels, _ = ndimage.label(free)
+    _, labels = cv2.connectedComponents(free.astype(np.uint8), connectivity=4)
     return labels == labels[r, c]
 
 
@@ -227,7 +235,7 @@ def reachable_instances(
     reach = reachable(free, (int(r), int(c)))
     if not reach.any():
         return reach, [False] * (len(inst_masks) + len(points_rc))
-    dist_m = ndimage.distance_transform_edt(~reach) * geometry.cell_m
+    dist_m = distance_cells(~reach) * geometry.cell_m
     limit = reach_m + 0.5 * math.sqrt(2.0) * geometry.cell_m
     flags = [bool(m.any() and float(dist_m[m].min()) <= limit) for m in inst_masks]
     flags += [bool(reach[r, c]) for r, c in points_rc]
