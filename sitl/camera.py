@@ -144,6 +144,9 @@ class RaycastCamera:
     def render(self, pose: Pose) -> Frame:
         """Render from ``pose``: the camera sits ``mount_offset_m`` above the pose position, heading
         ``yaw_rad``, pitched by ``cam_pitch_rad + pitch_rad`` and rolled by ``roll_rad``."""
+        vals = (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.roll_rad, pose.pitch_rad, pose.cam_pitch_rad)
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"cannot render from a non-finite pose {pose}")
         rot = camera_rotation(pose.yaw_rad, pose.cam_pitch_rad + pose.pitch_rad, pose.roll_rad)
         pos = (pose.x_m, pose.y_m, pose.z_m + self.camera.mount_offset_m)
         rgb = np.empty((self._h * self._w, 3), dtype=np.uint8)

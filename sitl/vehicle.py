@@ -87,14 +87,19 @@ class Multirotor:
         self._gimbal_target = float(initial.cam_pitch_rad)
         self._in_contact = False
         self._path_m = 0.0
+        self.bad_commands = 0
         self._state = self._grounded(initial)
 
     # -- inputs -------------------------------------------------------------------------------
     def command(self, vx_m_s: float, vy_m_s: float, vz_m_s: float, yaw_rate_rad_s: float) -> None:
         """Set the world-frame ENU velocity setpoint (m/s) and yaw rate (rad/s); clipped to the limits.
 
-        Non-finite values are treated as zero (a bad setpoint must not crash the simulation)."""
-        vals = [v if math.isfinite(v) else 0.0 for v in (vx_m_s, vy_m_s, vz_m_s, yaw_rate_rad_s)]
+        Non-finite values are treated as zero and counted in ``bad_commands`` (a bad setpoint must
+        not crash the simulation)."""
+        raw = (vx_m_s, vy_m_s, vz_m_s, yaw_rate_rad_s)
+        vals = [float(v) if math.isfinite(v) else 0.0 for v in raw]
+        if not all(math.isfinite(v) for v in raw):
+            self.bad_commands += 1
         vx, vy = _clip_norm(vals[0], vals[1], self.cfg.max_speed_m_s)
         vz = float(np.clip(vals[2], -self.cfg.max_vz_m_s, self.cfg.max_vz_m_s))
         wz = float(np.clip(vals[3], -self.cfg.max_yaw_rate_rad_s, self.cfg.max_yaw_rate_rad_s))

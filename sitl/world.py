@@ -113,7 +113,10 @@ class World:
         return self.camera.render(self.pose(i))
 
     def step(self, dt_s: float) -> None:
-        """Advance every vehicle by ``dt_s`` seconds (lockstep) and the clock with them."""
+        """Advance every vehicle by ``dt_s`` seconds (lockstep) and the clock with them;
+        ValueError for a non-positive or non-finite step."""
+        if not (dt_s > 0 and math.isfinite(dt_s)):
+            raise ValueError(f"world step must be a positive number of seconds, got {dt_s!r}")
         for v in self._vehicles:
             v.step(dt_s)
         self._time_s += dt_s

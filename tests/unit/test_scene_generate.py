@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,12 @@ from sitl.scene.generate import DEFAULT_HOUSE_SEED, MAP_SIZE_M, default_house, g
 from sitl.scene.layout import LayoutError, make_layout, wall_segments
 
 SEEDS = range(0, 50, 7)
+
+
+@cache
+def _house(seed: int):
+    """Default-config house of a seed, generated once per test session."""
+    return generate_house(seed)
 
 
 def _same(a, b) -> bool:
@@ -45,7 +53,7 @@ def test_house_within_limits(seed: int) -> None:
     """4-12 rooms, a footprint of 10-22 m on its longer side that fits the 24 m map, a ceiling of
     2.5-3 m, floor at z = 0, rooms covering the footprint, start inside a room."""
     cfg = SceneConfig()
-    s = generate_house(seed)
+    s = _house(seed)
     assert cfg.rooms_min <= len(s.rooms) <= cfg.rooms_max
     lo = np.array([min(r.min_xy[k] for r in s.rooms) for k in (0, 1)])
     hi = np.array([max(r.max_xy[k] for r in s.rooms) for k in (0, 1)])
@@ -82,7 +90,7 @@ def test_doors_and_walls(seed: int) -> None:
 def test_instances_are_annotated_consistently(seed: int) -> None:
     """Ids 1..N, contiguous triangle ranges that match face_instance, bboxes that hold the triangles,
     categories from the config, descriptions naming a real colour word and the object."""
-    s = generate_house(seed)
+    s = _house(seed)
     assert [i.id for i in s.instances] == list(range(1, len(s.instances) + 1))
     assert len(s.instances) >= 12
     assert (s.face_instance[: s.instances[0].tri_start] == 0).all()
@@ -107,7 +115,7 @@ def test_all_categories_appear_and_default_house_has_a_chair() -> None:
     """Across seeds every one of the 16 categories is furnished; the demo house has a chair."""
     seen: set[str] = set()
     for seed in range(6):
-        seen |= set(generate_house(seed).category_counts())
+        seen |= set(_house(seed).category_counts())
     assert seen == set(DEFAULT_CATEGORIES)
     house = default_house()
     assert house.seed == DEFAULT_HOUSE_SEED

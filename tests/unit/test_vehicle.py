@@ -66,11 +66,12 @@ def test_acceleration_limit() -> None:
 
 
 def test_non_finite_command_is_ignored_as_zero() -> None:
-    """A NaN setpoint is treated as zero, never propagated into the state."""
+    """A NaN setpoint is treated as zero and counted, never propagated into the state."""
     v = Multirotor(VehicleConfig(), None, _flying())
     v.command(float("nan"), 0.0, float("inf"), 0.0)
     s = v.step(1.0)
     assert all(math.isfinite(x) for x in (s.x_m, s.y_m, s.z_m, s.vx_m_s, s.vz_m_s))
+    assert v.bad_commands == 1
 
 
 def test_ground_contact_landed_and_takeoff() -> None:

@@ -180,6 +180,10 @@ def test_world_api_lockstep_and_render(house, collider) -> None:
     starts = start_poses(house, 3, z_m=1.2, yaw_rad=0.5)
     world = World(house, CFG, starts, np.random.default_rng(0), collider=collider)
     assert world.n_vehicles == 3
+    with pytest.raises(ValueError, match="positive"):
+        world.step(0.0)
+    with pytest.raises(ValueError, match="non-finite"):
+        world.camera.render(Pose(float("nan"), 0.0, 1.0))
     with pytest.raises(IndexError):
         world.vehicle(0)
     with pytest.raises(IndexError):
