@@ -127,6 +127,7 @@ class Agent:
         self._subtask_tick = 0
         self._assignment: Assignment | None = None
         self._field: NDArray[np.float64] | None = None
+        self._path: NDArray[np.float64] = np.zeros((0, 2))  # world xy (N, 2) of the last replan
         self._frontiers: list[Frontier] = []
         self._goal_xy: tuple[float, float] | None = None
         self._confirmed = False
@@ -184,9 +185,12 @@ class Agent:
         if self.prompt is None:
             return self._hover(pose, "idle")
         replan = self._assignment is None or (self._subtask_tick % self.cfg.agent.replan_every_ticks == 0)
-        self._field = self._cost_field(pose)
         if replan:
+            self._field = self._cost_field(pose)
             self._allocate(obs)
+            a = self._assignment
+            target = a.target_xy if a is not None else None
+            self._path = self.planner.path(self._field, target) if target is not None else np.zeros((0, 2))
         cmd = self._navigate(obs)
         self._subtask_tick += 1
         self._last = cmd
@@ -354,7 +358,6 @@ class Agent:
 
     # ------------------------------------------------------------------ navigate
     def _navigate(self, obs: Observation) -> AgentCommand:
-        assert self._field is not None
         pose = obs.pose
         a = self._assignment
         xy = (pose.x_m, pose.y_m)
@@ -366,12 +369,26 @@ class Agent:
         cand = self._candidate
         if not exploit and cand is not None and self._subtask_tick <= cand[1]:
             return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0])
-        waypoint = self.planner.waypoint(self._field, xy, target) if target is not None else None
+        waypoint = self._path_waypoint(xy)
         occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
         horiz = self.nav.step(obs.depth_m, pose, waypoint, exploit, occ)
         if exploit and target is not None and math.dist(xy, target) <= self.cfg.agent.approach_m:
             horiz = self._approach(pose, target)
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
+
+    def _path_waypoint(self, xy: tuple[float, float]) -> tuple[float, float] | None:
+        """The point ``waypoint_lookahead_m`` ahead along the last planned path, from its point nearest ``xy``."""
+        path = self._path
+        if path.shape[0] == 0:
+            return None
+        i = int(np.argmin(np.hypot(path[:, 0] - xy[0], path[:, 1] - xy[1])))
+        rest = np.vstack([np.asarray([xy]), path[i:]])
+        seg = np.hypot(np.diff(rest[:, 0]), np.diff(rest[:, 1]))
+        acc = np.cumsum(seg)
+        look = self.cfg.planner.waypoint_lookahead_m
+        j = int(np.searchsorted(acc, look))
+        p = rest[min(j + 1, rest.shape[0] - 1)]
+        return (float(p[0]), float(p[1]))
 
     def _face(self, pose: Pose, xy: tuple[float, float]) -> VelocityCommand:
         """Hover and turn toward ``xy`` (keep a candidate detection in view until it is confirmed)."""

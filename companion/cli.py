@@ -105,4 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # run the imported module's main, so sub-commands' ``companion.cli.CliError`` is the class caught
+    from companion.cli import main as _main
+
+    sys.exit(_main())
