@@ -24,6 +24,7 @@ import dataclasses
 import json
 import math
 import struct
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -170,6 +171,8 @@ def _encode_map(msg: MapDelta) -> tuple[dict[str, Any], bytes]:
         "vc": vc,
         "vb": len(vb),
     }
+    if msg.labels:
+        meta["labels"] = msg.labels
     return meta, zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
 
 
@@ -200,6 +203,7 @@ def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dic
         ic, vc = str(meta["ic"]), str(meta["vc"])
     except (KeyError, TypeError, ValueError):
         raise CodecError("map message: bad or missing header fields") from None
+    labels = _check_value("labels", "dict[str, int]", meta.get("labels", {}))
     if not (1 <= w <= MAX_WIDTH_CELLS and 1 <= c <= MAX_CHANNELS):
         raise CodecError(f"map message: geometry {c}x{w}x{w} out of range")
     if not (0 <= n <= c * w * w and 0 <= nv <= w * w and 0 <= ib <= 5 * n and 0 <= vb <= 5 * nv):
@@ -224,6 +228,7 @@ def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dic
         width_cells=w,
         n_channels=c,
         snapshot=snap,
+        labels=labels,
         map_index=map_index,
         map_value=_undiff(buf[ib : ib + n]),
         value_index=value_index,
@@ -314,9 +319,16 @@ class MapDeltaEncoder:
             raise ValueError(f"map_data shape {map_data.shape}, encoder expects {self._last_map.shape}")
 
     def encode_delta(
-        self, map_data: NDArray[np.uint8], value_mean: NDArray[np.floating], value_var: NDArray[np.floating]
+        self,
+        map_data: NDArray[np.uint8],
+        value_mean: NDArray[np.floating],
+        value_var: NDArray[np.floating],
+        labels: Mapping[str, int] | None = None,
     ) -> MapDelta:
-        """Cells changed since the previous call (or since the empty map), and take a new snapshot."""
+        """Cells changed since the previous call (or since the empty map), and take a new snapshot.
+
+        ``labels`` (the map's label -> slot table) travels with the delta when given.
+        """
         self._check(map_data, value_mean, value_var)
         map_index = np.flatnonzero(map_data.ravel() != self._last_map.ravel())
         mean_q = cellcode.quantise_mean(value_mean)
@@ -331,6 +343,7 @@ class MapDeltaEncoder:
             width_cells=self.width_cells,
             n_channels=self.n_channels,
             snapshot=self.snapshot,
+            labels=dict(labels or {}),
             map_index=map_index.astype(np.int64),
             map_value=map_data.ravel()[map_index].copy(),
             value_index=value_index.astype(np.int64),
@@ -339,7 +352,11 @@ class MapDeltaEncoder:
         )
 
     def full_map(
-        self, map_data: NDArray[np.uint8], value_mean: NDArray[np.floating], value_var: NDArray[np.floating]
+        self,
+        map_data: NDArray[np.uint8],
+        value_mean: NDArray[np.floating],
+        value_var: NDArray[np.floating],
+        labels: Mapping[str, int] | None = None,
     ) -> FullMap:
         """Every non-zero map cell and every value cell off the prior; the snapshot is not changed."""
         self._check(map_data, value_mean, value_var)
@@ -352,6 +369,7 @@ class MapDeltaEncoder:
             width_cells=self.width_cells,
             n_channels=self.n_channels,
             snapshot=self.snapshot,
+            labels=dict(labels or {}),
             map_index=map_index.astype(np.int64),
             map_value=map_data.ravel()[map_index].copy(),
             value_index=value_index.astype(np.int64),

@@ -108,7 +108,8 @@ class MapDelta(Message):
     ``map_index`` are strictly increasing flat indices into the (C, W, W) uint8 map, ``map_value``
     their new values; ``value_index`` flat indices into (W, W) with the quantised own-value layers
     ``mean_q`` / ``var_q`` (see :mod:`companion.link.cellcode`). ``snapshot`` counts the sender's
-    snapshots. Receivers fuse map channels by element-wise max and overwrite that peer's layers.
+    snapshots; ``labels`` is the sender's label -> slot table (empty = not sent). Receivers fuse map
+    channels by element-wise max (remapping semantic slots by label) and overwrite that peer's layers.
     """
 
     TYPE: ClassVar[int] = 4
@@ -120,6 +121,7 @@ class MapDelta(Message):
     value_index: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64))
     mean_q: NDArray[np.uint8] = field(default_factory=lambda: np.zeros(0, np.uint8))
     var_q: NDArray[np.uint8] = field(default_factory=lambda: np.zeros(0, np.uint8))
+    labels: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)

@@ -68,12 +68,13 @@ def test_map_delta_round_trip_is_identity_on_quantised_values() -> None:
     rng = np.random.default_rng(1)
     idx = np.unique(rng.integers(0, 18 * 480 * 480, 5000))
     vidx = np.unique(rng.integers(0, 480 * 480, 3000))
-    msg = MapDelta(sender=2, seq=3, width_cells=480, n_channels=18, snapshot=4, map_index=idx,
+    msg = MapDelta(sender=2, seq=3, width_cells=480, n_channels=18, snapshot=4, map_index=idx, labels={"chair": 0, "red sofa": 3},
                    map_value=rng.integers(0, 256, idx.size, dtype=np.uint8), value_index=vidx,
                    mean_q=rng.integers(0, 256, vidx.size, dtype=np.uint8),
                    var_q=rng.integers(0, 256, vidx.size, dtype=np.uint8))  # fmt: skip
     out = decode(encode(msg))
     assert type(out) is MapDelta and out.snapshot == 4 and out.sender == 2
+    assert out.labels == {"chair": 0, "red sofa": 3}
     for name in ("map_index", "map_value", "value_index", "mean_q", "var_q"):
         assert np.array_equal(getattr(out, name), getattr(msg, name)), name
 
