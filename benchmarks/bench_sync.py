@@ -6,7 +6,8 @@ a 16 m x 12 m house of six rooms (walls 10 cm thick, 1 m doors) with furniture, 
 walls, with seeded heading noise) and each tick sees a 5 m x 42 degree fan of rays that stop at
 the first wall. Seen cells become explored (255), hit cells obstacles (255), hit furniture also
 raises its semantic channel; every third tick the value map is updated over the view with a
-cone confidence (eqs. 6-8). The encoder then runs every 25 ticks, as in the loop.
+cone confidence (eqs. 6-8) and a detection score v_t that is non-zero (uniform 0.2..0.6) only
+while a goal object (2 of the 12) is in view. The encoder runs every 25 ticks, as in the loop.
 
 Metrics: ``sync_bytes_p50`` / ``sync_bytes_max`` (bytes of one encoded 25-tick delta),
 ``sync_full_bytes`` (a FullMap at the end of the run), ``sync_encode_ms_p50``,
@@ -80,7 +81,7 @@ class SyntheticExplorer:
             rr = int(self.rng.integers(r0 + 2 * t, r1 - 2 * t - sr))
             cc = int(self.rng.integers(c0 + 2 * t, c1 - 2 * t - sc))
             walls[rr : rr + sr, cc : cc + sc] = True
-            labels[rr : rr + sr, cc : cc + sc] = i % self.cfg.map.n_semantic
+            labels[rr : rr + sr, cc : cc + sc] = i % 6  # 6 kinds; kind 0 (2 of 12 objects) is the goal
         r, c = self._cell(0.0, 0.0)
         walls[r - 10 : r + 10, c - 10 : c + 10] = False  # the start is free
         labels[r - 10 : r + 10, c - 10 : c + 10] = -1
@@ -128,7 +129,7 @@ class SyntheticExplorer:
             ch = 2 + lab[obj].astype(np.int64)
             self.map_data[ch, hr[obj], hc[obj]] = np.maximum(self.map_data[ch, hr[obj], hc[obj]], conf)
         if self.tick % self.cfg.perception.query_every_ticks == 0:
-            self._update_value(seen, angles, dists, rows, cols, bool(obj.any()))
+            self._update_value(seen, angles, dists, rows, cols, bool((lab == 0).any()))
 
     def _update_value(
         self,
@@ -137,7 +138,7 @@ class SyntheticExplorer:
         dists: NDArray[np.float64],
         rows: NDArray[np.int64],
         cols: NDArray[np.int64],
-        object_in_view: bool,
+        goal_in_view: bool,
     ) -> None:
         vm = self.cfg.value_map
         half_fov = math.radians(self.cfg.camera.hfov_deg) / 2
@@ -148,7 +149,7 @@ class SyntheticExplorer:
         flat = rows[seen] * self.w + cols[seen]
         flat, first_idx = np.unique(flat, return_index=True)
         conf = conf[first_idx]
-        v_t = float(self.rng.uniform(0.2, 0.6)) if object_in_view else 0.0
+        v_t = float(self.rng.uniform(0.2, 0.6)) if goal_in_view else 0.0
         sig2 = 1.0 - conf + vm.eps
         m = self.mean.reshape(-1)
         v = self.var.reshape(-1)
