@@ -31,6 +31,7 @@ from companion.link.codec import (
     FullMap,
     GcsCommand,
     Heartbeat,
+    MapDelta,
     MapRequest,
     Message,
     VersionError,
@@ -88,13 +89,22 @@ class BusCore:
     ``stats`` counts (all ints): ``sent``, ``bytes_sent``, ``received``, ``bytes_received``,
     ``malformed``, ``wrong_version``, ``wrong_geometry``, ``stale``, ``own``, ``peers_lost``,
     ``claims_released``, ``claims_expired``, ``map_requests_sent``, ``full_maps_received``
-    (adapters add their own, e.g. ``send_dropped``, ``auth_refused``).
+    (adapters add their own, e.g. ``send_dropped``, ``auth_refused``). With ``map_shape``
+    = (n_channels, width_cells), map messages of another shape count as ``wrong_geometry``
+    (the header checksum alone cannot vouch for the body's own size fields).
     """
 
     def __init__(
-        self, my_id: int, cfg: SwarmConfig, geom_crc: int, clock: Callable[[], float], epoch: int = 0
+        self,
+        my_id: int,
+        cfg: SwarmConfig,
+        geom_crc: int,
+        clock: Callable[[], float],
+        epoch: int = 0,
+        map_shape: tuple[int, int] | None = None,
     ) -> None:
         self.my_id = int(my_id)
+        self.map_shape = map_shape
         self.cfg = cfg
         self.geom_crc = int(geom_crc)
         self.epoch = int(epoch) & 0xFFFFFFFF
@@ -168,6 +178,13 @@ class BusCore:
         if msg.geom_crc != self.geom_crc and not (isinstance(msg, GcsCommand) and msg.geom_crc == 0):
             self.stats["wrong_geometry"] += 1
             return None
+        if (
+            self.map_shape is not None
+            and isinstance(msg, MapDelta)
+            and (msg.n_channels, msg.width_cells) != self.map_shape
+        ):
+            self.stats["wrong_geometry"] += 1
+            return None
         if msg.sender == self.my_id:
             self.stats["own"] += 1
             return None
@@ -236,7 +253,9 @@ class HubEndpoint:
     def __init__(self, hub: InMemoryHub, my_id: int) -> None:
         self._hub = hub
         self.my_id = my_id
-        self.core = BusCore(my_id, hub.cfg, hub.geom_crc, lambda: hub.time_s, epoch=0)
+        self.core = BusCore(
+            my_id, hub.cfg, hub.geom_crc, lambda: hub.time_s, epoch=0, map_shape=hub.map_shape
+        )
         self._inbox: list[tuple[int, int, bytes]] = []  # (deliver tick, order, frame)
 
     @property
@@ -288,7 +307,8 @@ class InMemoryHub:
     """N bus endpoints in one process with seeded latency (ticks) and loss; for lockstep runs.
 
     Call :meth:`step` once per tick; endpoints read time as ``tick * dt_s``. ``latency_ticks`` and
-    ``loss_prob`` default to ``cfg.sim_latency_ticks`` / ``cfg.sim_loss_prob``.
+    ``loss_prob`` default to ``cfg.sim_latency_ticks`` / ``cfg.sim_loss_prob``. ``map_shape``
+    (n_channels, width_cells), when given, drops map messages of another shape.
     """
 
     def __init__(
@@ -299,8 +319,10 @@ class InMemoryHub:
         dt_s: float,
         latency_ticks: int | None = None,
         loss_prob: float | None = None,
+        map_shape: tuple[int, int] | None = None,
     ) -> None:
         self.cfg = cfg
+        self.map_shape = map_shape
         self.geom_crc = int(geom_crc)
         self.dt_s = float(dt_s)
         self.latency_ticks = cfg.sim_latency_ticks if latency_ticks is None else int(latency_ticks)

@@ -45,7 +45,8 @@ class SwarmBus:
     ``peer_endpoints`` maps peer id -> its PUB endpoint; ``gcs_endpoint`` (optional) is the
     ground-station command PUB. ``clock`` gives seconds (monotonic); ``epoch`` defaults to a
     random 32-bit number so a restarted drone starts a fresh sequence. ``curve_keys_dir``
-    overrides ``cfg.curve_keys_dir``.
+    overrides ``cfg.curve_keys_dir``. ``map_shape`` = (n_channels, width_cells) drops map
+    messages of another shape (pass it: the Agent's fuse would reject them anyway).
     """
 
     def __init__(
@@ -61,11 +62,17 @@ class SwarmBus:
         context: zmq.Context | None = None,
         epoch: int | None = None,
         curve_keys_dir: str | Path | None = None,
+        map_shape: tuple[int, int] | None = None,
     ) -> None:
         self.my_id = int(my_id)
         self.cfg = cfg
         self.core = BusCore(
-            self.my_id, cfg, geom_crc, clock, epoch=secrets.randbits(32) if epoch is None else epoch
+            self.my_id,
+            cfg,
+            geom_crc,
+            clock,
+            epoch=secrets.randbits(32) if epoch is None else epoch,
+            map_shape=map_shape,
         )
         self._own_context = context is None
         self._ctx = zmq.Context() if context is None else context

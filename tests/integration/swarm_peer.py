@@ -43,7 +43,14 @@ def main() -> int:
     peers = {int(k): v for k, v in (p.split("=", 1) for p in args.peer)}
     swarm = SwarmConfig(heartbeat_hz=10.0, peer_timeout_s=2.0, map_request_retry_s=0.3)
     bus = SwarmBus(
-        args.id, args.pub, peers, cfg=swarm, geom_crc=crc, clock=time.monotonic, curve_keys_dir=args.curve_dir
+        args.id,
+        args.pub,
+        peers,
+        cfg=swarm,
+        geom_crc=crc,
+        clock=time.monotonic,
+        curve_keys_dir=args.curve_dir,
+        map_shape=(cfg.map.n_channels, cfg.map.width_cells),
     )
     explorer = SyntheticExplorer(args.seed, cfg)
     enc = MapDeltaEncoder(cfg.map.n_channels, cfg.map.width_cells, cfg.value_map.mu0, cfg.value_map.var0)

@@ -110,6 +110,7 @@ def _run_sync(helper_proc: Callable[..., subprocess.Popen[str]], tmp_path: Path,
         cfg=_swarm_cfg(),
         geom_crc=CRC,
         clock=time.monotonic,
+        map_shape=(CFG.map.n_channels, GEOM.width_cells),
     )
     rx = Receiver(bus)
     try:

@@ -213,3 +213,14 @@ def test_hub_rejects_bad_parameters() -> None:
         _hub(latency_ticks=0)
     with pytest.raises(ValueError, match="loss_prob"):
         _hub(loss_prob=1.0)
+
+
+def test_map_message_of_another_shape_is_dropped() -> None:
+    """With map_shape set, a map message whose own size fields disagree is counted as wrong_geometry."""
+    hub = InMemoryHub(SwarmConfig(), CRC, np.random.default_rng(0), 0.25, map_shape=(2, 4))
+    ep = hub.endpoint(1)
+    ok = FullMap(sender=2, seq=1, geom_crc=CRC, width_cells=4, n_channels=2, snapshot=1)
+    bad = FullMap(sender=2, seq=2, geom_crc=CRC, width_cells=5, n_channels=2, snapshot=1)
+    ep.inject(encode(ok))
+    ep.inject(encode(bad))
+    assert [m.seq for m in ep.receive()] == [1] and ep.stats["wrong_geometry"] == 1
