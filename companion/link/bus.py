@@ -195,7 +195,10 @@ class BusCore:
             return None
         self._seen[msg.sender] = (msg.epoch, msg.seq)
         self.stats["received"] += 1
-        if not isinstance(msg, GcsCommand):
+        if msg.sender == GCS_ID:  # the ground station is not a peer; it may ask for our map
+            if isinstance(msg, MapRequest) and msg.target in (-1, self.my_id):
+                self._full_requested = True
+        elif not isinstance(msg, GcsCommand):
             self._note_peer(msg, new_epoch)
         return msg
 

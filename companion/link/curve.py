@@ -46,8 +46,10 @@ KeyPair = tuple[bytes, bytes]
 
 
 def key_name(node_id: int | str) -> str:
-    """File stem of a node's keys: ``drone-<id>`` for an int id, the name itself (e.g. ``gcs``) otherwise."""
-    return f"drone-{node_id}" if isinstance(node_id, int) else str(node_id)
+    """File stem of a node's keys: ``drone-<id>`` for a drone id, ``gcs`` for id 0, else the name itself."""
+    if isinstance(node_id, int):
+        return "gcs" if node_id == 0 else f"drone-{node_id}"
+    return str(node_id)
 
 
 def generate_keys(keys_dir: Path, node_id: int | str, overwrite: bool = False) -> tuple[Path, Path]:

@@ -127,3 +127,34 @@ def test_authorised_peer_talks_unauthorised_peer_is_refused(tmp_path: Path) -> N
         for p in procs:
             p.kill()
             p.wait(timeout=10)
+
+
+@pytest.mark.parametrize("curve", [False, True], ids=["plain", "curve"])
+def test_ground_station_command_reaches_drone(tmp_path: Path, curve: bool) -> None:
+    """A ground-station bus (id 0, gcs keys) publishes a GcsCommand; the drone receives it, with or without CURVE."""
+    from companion.link.codec import GcsCommand
+
+    keys = None
+    if curve:
+        keys = tmp_path / "keys"
+        for node in (1, "gcs"):
+            generate_keys(keys, node)
+    pg, p1 = free_port(), free_port()
+    gcs = SwarmBus(0, f"tcp://127.0.0.1:{pg}", {1: f"tcp://127.0.0.1:{p1}"}, cfg=_swarm_cfg(), geom_crc=CRC,
+                   clock=time.monotonic, curve_keys_dir=keys)  # fmt: skip
+    drone = SwarmBus(1, f"tcp://127.0.0.1:{p1}", {}, cfg=_swarm_cfg(), geom_crc=CRC, clock=time.monotonic,
+                     gcs_endpoint=f"tcp://127.0.0.1:{pg}", curve_keys_dir=keys)  # fmt: skip
+    got: list[GcsCommand] = []
+
+    def step() -> None:
+        gcs.receive()
+        gcs.send(GcsCommand(command="set_prompt", prompt="fridge"))
+        got.extend(m for m in drone.receive() if isinstance(m, GcsCommand))
+
+    try:
+        assert _wait(lambda: bool(got), step)
+        assert got[0].prompt == "fridge" and got[0].sender == 0
+        assert 0 not in drone.peers()
+    finally:
+        gcs.close()
+        drone.close()

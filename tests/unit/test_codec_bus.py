@@ -192,6 +192,11 @@ def test_gcs_command_reaches_drones_and_is_not_a_peer() -> None:
         ("GcsCommand", "chair")
     ]
     assert GCS_ID not in a.peers()
+    gcs.send(MapRequest(target=-1))  # the monitor asks for maps: we answer, it still is no peer
+    gcs.send(_hb())
+    hub.step()
+    a.receive()
+    assert a.full_map_requested() and GCS_ID not in a.peers()
 
 
 def test_heartbeat_due_follows_rate() -> None:
