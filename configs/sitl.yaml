@@ -1,5 +1,6 @@
 # The simulated world. Unknown keys are errors.
 camera_rate_hz: 4.0
+render_threads: 0            # raycast threads per camera (0 = cores, at most 4)
 
 camera:                      # same intrinsics as the companion's camera
   height_px: 360
@@ -22,7 +23,14 @@ scene:
   wall_height_max_m: 3.0
   wall_thickness_m: 0.12
   door_width_m: 1.0
-  min_passage_m: 0.5
+  min_passage_m: 0.5         # every instance reachable by a path this wide
+  min_room_side_m: 2.6       # no room narrower than this
+  reach_m: 0.8               # "reachable" = the path gets this close to the instance
+  door_clear_m: 0.9          # furniture-free depth on both sides of a door
+  start_clear_m: 2.0         # furniture-free square around the start (room for 8 vehicles)
+  truth_cell_m: 0.1          # reachability check grid
+  truth_z_min_m: 0.05        # reachability check band: everything from ankle height ...
+  truth_z_max_m: 2.2         # ... to just below the lowest ceiling
 
 vehicle:
   tau_s: 0.15
@@ -36,6 +44,7 @@ vehicle:
   height_m: 0.2
   physics_dt_s: 0.05
   gimbal_rate_rad_s: 3.0
+  collision_voxel_m: 0.05    # collision grid; the airframe stops up to ~1.9 voxels early, never inside
 
 detector:
   enabled: true
@@ -48,6 +57,20 @@ detector:
   ghost_rate: 0.01
   latency_ms: 0.0
   match_threshold: 0.45
+  category_margin: 0.1       # "couch" (sofa 0.86, chair 0.56 with MiniLM) matches only the sofa
+  sim_full: 0.85             # mean of category and description similarity giving the full score
+  score_max: 0.95
+  full_visibility_area_frac: 0.01   # masks under 1 % of the frame score lower (sqrt)
+  hard_categories: [mirror, statue] # weak SAM3 signal (paper, failure modes)
+  hard_score_factor: 0.45    # chosen so far/small mirrors and statues often stay under tau = 0.3
+  confusion_min_sim: 0.5
+  confusion_score: 0.45
+  ghost_score_min: 0.2
+  ghost_score_max: 0.6
+  ghost_area_min_frac: 0.005
+  ghost_area_max_frac: 0.05
+  report_threshold: 0.1      # the server's own output threshold (below the companion's gate)
+  depth_unknown_m: 5.0       # = depth_max_m: no valid depth means far
 
 autopilot:
   flavor: ardupilot
