@@ -164,13 +164,98 @@ class SyntheticExplorer:
         self._sense()
 
 
-def run(quick: bool = False) -> dict[str, float]:
-    """Encode a 25-tick delta through a synthetic exploration; returns the byte and time metrics."""
-    cfg = CompanionConfig()
-    explorer = SyntheticExplorer(seed=7, cfg=cfg)
+class HouseExplorer:
+    """A drone exploring the built-in rendered house: Embree depth -> projection -> SemanticMap/ValueMap.
+
+    The drone flies at the room altitude with the room camera pitch, 0.25 m a tick on free cells
+    of the ground-truth free space (seeded heading noise, ±30° turns at obstacles). Every third
+    tick its value map takes v_t = 0.8 |mask| / (H W) of the largest goal-category instance in
+    view (eq. 5 with a fixed score), and the goal masks go into semantic slot 0.
+    """
+
+    def __init__(self, seed: int, cfg: CompanionConfig | None = None, goal: str = "chair") -> None:
+        from companion.core.grid import geometry_from_map_config
+        from companion.core.semantic_map import SemanticMap
+        from companion.core.value_map import ValueMap
+        from sitl.camera import RaycastCamera
+        from sitl.scene.generate import default_house
+        from sitl.scene.truth import free_space
+
+        self.cfg = cfg or CompanionConfig()
+        m = self.cfg.map
+        self.scene = default_house()
+        self.geometry = geometry_from_map_config(m.width_cells, m.cell_m, self.scene.center_xy())
+        self.camera = RaycastCamera(self.scene, self.cfg.camera, threads=1)
+        self.z_m = self.cfg.altitude.room_m
+        self.free = free_space(self.scene, self.geometry, 0.3, self.z_m)
+        self.smap = SemanticMap(m, self.geometry)
+        self.smap.set_goal(goal)
+        self.vmap = ValueMap(self.cfg.value_map, m.width_cells)
+        self.goal_ids = [i.id for i in self.scene.instances_of(goal)]
+        self.rng = np.random.default_rng(seed)
+        self.x_m, self.y_m = (float(v) for v in self.scene.start_xy)
+        self.yaw_rad = float(self.rng.uniform(-math.pi, math.pi))
+        self.tick = 0
+
+    @property
+    def map_data(self) -> NDArray[np.uint8]:
+        return self.smap.data
+
+    @property
+    def mean(self) -> NDArray[np.float32]:
+        return self.vmap.mean
+
+    @property
+    def var(self) -> NDArray[np.float32]:
+        return self.vmap.var
+
+    def _is_free(self, x_m: float, y_m: float) -> bool:
+        r, c = self.geometry.world_to_cell(x_m, y_m)
+        return bool(self.geometry.in_bounds(r, c) and self.free[int(r), int(c)])
+
+    def step(self) -> None:
+        """One tick: move on free space, render, project, fuse, update the value map."""
+        from companion.core.projection import project_depth, project_mask
+        from companion.core.types import Pose
+
+        self.tick += 1
+        step = self.cfg.navigation.max_step_m
+        self.yaw_rad += float(self.rng.normal(0.0, math.radians(10.0)))
+        for _ in range(12):
+            nx, ny = self.x_m + step * math.cos(self.yaw_rad), self.y_m + step * math.sin(self.yaw_rad)
+            if self._is_free(nx, ny):
+                self.x_m, self.y_m = nx, ny
+                break
+            self.yaw_rad += math.radians(float(self.rng.choice([-1.0, 1.0])) * 30.0)
+        pose = Pose(
+            self.x_m,
+            self.y_m,
+            self.z_m,
+            self.yaw_rad,
+            cam_pitch_rad=math.radians(self.cfg.altitude.room_pitch_deg),
+        )
+        frame = self.camera.render(pose)
+        c = self.cfg
+        obs = project_depth(frame.depth_m, pose, c.camera, c.map, self.geometry, c.value_map)
+        self.smap.integrate(obs)
+        if self.tick % c.perception.query_every_ticks == 0:
+            h, w = frame.depth_m.shape
+            v_t = 0.0
+            for gid in self.goal_ids:
+                mask = frame.instance_id == gid
+                area = int(mask.sum())
+                if area >= c.perception.min_mask_px:
+                    v_t = max(v_t, 0.8 * area / (h * w))
+                    rc = project_mask(mask, frame.depth_m, pose, c.camera, c.map, self.geometry)
+                    self.smap.integrate_cells(2, rc, round(255 * 0.8))
+            self.vmap.update_window(obs.window, obs.conf_win, v_t)
+
+
+def _measure(
+    explorer: SyntheticExplorer | HouseExplorer, cfg: CompanionConfig, ticks: int
+) -> dict[str, float]:
     enc = MapDeltaEncoder(cfg.map.n_channels, cfg.map.width_cells, cfg.value_map.mu0, cfg.value_map.var0)
     every = cfg.timing.sync_every_ticks
-    ticks = 150 if quick else cfg.timing.subtask_budget_ticks
     sizes: list[int] = []
     enc_ms: list[float] = []
     dec_ms: list[float] = []
@@ -187,14 +272,25 @@ def run(quick: bool = False) -> dict[str, float]:
             dec_ms.append(1e3 * (t2 - t1))
     full = encode(enc.full_map(explorer.map_data, explorer.mean, explorer.var))
     return {
-        "sync_bytes_p50": float(np.median(sizes)),
-        "sync_bytes_max": float(np.max(sizes)),
-        "sync_full_bytes": float(len(full)),
-        "sync_encode_ms_p50": float(np.median(enc_ms)),
-        "sync_decode_ms_p50": float(np.median(dec_ms)),
-        "sync_raw_map_bytes": float(explorer.map_data.size * 4),
-        "sync_explored_m2": float(np.count_nonzero(explorer.map_data[1]) * cfg.map.cell_m**2),
+        "bytes_p50": float(np.median(sizes)),
+        "bytes_max": float(np.max(sizes)),
+        "full_bytes": float(len(full)),
+        "encode_ms_p50": float(np.median(enc_ms)),
+        "decode_ms_p50": float(np.median(dec_ms)),
+        "explored_m2": float(np.count_nonzero(explorer.map_data[1]) * cfg.map.cell_m**2),
     }
+
+
+def run(quick: bool = False) -> dict[str, float]:
+    """25-tick deltas and a final FullMap on the rendered built-in house and on the synthetic one."""
+    cfg = CompanionConfig()
+    ticks = 150 if quick else cfg.timing.subtask_budget_ticks
+    house = _measure(HouseExplorer(seed=7, cfg=cfg), cfg, ticks)
+    synth = _measure(SyntheticExplorer(seed=7, cfg=cfg), cfg, ticks)
+    out = {f"sync_{k}": v for k, v in house.items()}
+    out.update({f"sync_synth_{k}": v for k, v in synth.items()})
+    out["sync_raw_map_bytes"] = float(cfg.map.n_channels * cfg.map.width_cells**2 * 4)
+    return out
 
 
 if __name__ == "__main__":
