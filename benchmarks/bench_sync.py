@@ -1,17 +1,20 @@
-"""Map-sync bandwidth: bytes of a 25-tick MapDelta and of a FullMap on a synthetic house.
+"""Map-sync bandwidth: bytes of a 25-tick MapDelta and of a FullMap, on a rendered and a synthetic house.
 
-Until a rendered house is wired in, the map growth is synthesised (:class:`SyntheticExplorer`):
-a 16 m x 12 m house of six rooms (walls 10 cm thick, 1 m doors) with furniture, inside the
-24 m / 5 cm / 18-channel map of the paper; one drone flies 0.25 m per tick (turning away from
-walls, with seeded heading noise) and each tick sees a 5 m x 42 degree fan of rays that stop at
-the first wall. Seen cells become explored (255), hit cells obstacles (255), hit furniture also
-raises its semantic channel; every third tick the value map is updated over the view with a
-cone confidence (eqs. 6-8) and a detection score v_t that is non-zero (uniform 0.2..0.6) only
-while a goal object (2 of the 12) is in view. The encoder runs every 25 ticks, as in the loop.
+``HouseExplorer`` flies one drone through the built-in rendered house (``sitl.scene.default_house``,
+Embree depth, ``companion.core.projection``, ``SemanticMap`` / ``ValueMap``): the ``sync_*``
+metrics. ``SyntheticExplorer`` needs no sitl and is also the map source of the bus tests: a 16 m x
+12 m house of six rooms (walls 10 cm thick, 1 m doors) with furniture, inside the 24 m / 5 cm /
+18-channel map of the paper. One drone flies 0.25 m per tick (turning away from walls, with seeded
+heading noise) and each tick sees a 5 m x 42 degree fan of rays that stop at the first wall. Seen
+cells become explored (255), hit cells obstacles (255), hit furniture also raises its semantic
+channel; every third tick the value map is updated over the view with a cone confidence
+(eqs. 6-8) and a detection score v_t that is non-zero (uniform 0.2..0.6) only while a goal object
+(2 of the 12) is in view: the ``sync_synth_*`` metrics. The encoder runs every 25 ticks, as in
+the loop.
 
-Metrics: ``sync_bytes_p50`` / ``sync_bytes_max`` (bytes of one encoded 25-tick delta),
-``sync_full_bytes`` (a FullMap at the end of the run), ``sync_encode_ms_p50``,
-``sync_decode_ms_p50``, ``sync_raw_map_bytes`` (the same map as float32, for comparison).
+Metrics (prefix ``sync_`` / ``sync_synth_``): ``bytes_p50`` / ``bytes_max`` (bytes of one encoded
+25-tick delta), ``full_bytes`` (a FullMap at the end of the run), ``encode_ms_p50``,
+``decode_ms_p50``, ``explored_m2``; and ``sync_raw_map_bytes`` (the map as float32, for comparison).
 """
 
 from __future__ import annotations
