@@ -103,9 +103,15 @@ def _check_value(name: str, hint: str, value: Any) -> Any:
             return None
         raise CodecError(f"field {name!r} is null")
     if base == "float":
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        try:
+            number = (
+                float(value) if isinstance(value, int | float) and not isinstance(value, bool) else math.nan
+            )
+        except OverflowError:
+            number = math.nan
+        if not math.isfinite(number):
             raise CodecError(f"field {name!r} is not a finite number")
-        return float(value)
+        return number
     if base == "int":
         if isinstance(value, bool) or not isinstance(value, int):
             raise CodecError(f"field {name!r} is not an integer")
@@ -201,7 +207,7 @@ def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dic
         w, c, n, nv = (int(meta[k]) for k in ("w", "c", "n", "nv"))
         ib, vb, snap = int(meta["ib"]), int(meta["vb"]), int(meta["snap"])
         ic, vc = str(meta["ic"]), str(meta["vc"])
-    except (KeyError, TypeError, ValueError):
+    except (KeyError, TypeError, ValueError, OverflowError):
         raise CodecError("map message: bad or missing header fields") from None
     labels = _check_value("labels", "dict[str, int]", meta.get("labels", {}))
     if not (1 <= w <= MAX_WIDTH_CELLS and 1 <= c <= MAX_CHANNELS):
@@ -258,7 +264,7 @@ def decode(data: bytes) -> Message:
         raise CodecError("JSON section runs past the end of the frame")
     try:
         meta = json.loads(data[HEADER.size : HEADER.size + jlen].decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         raise CodecError("JSON section is not valid UTF-8 JSON") from None
     if not isinstance(meta, dict):
         raise CodecError("JSON section is not an object")

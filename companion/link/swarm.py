@@ -22,7 +22,7 @@ import zmq
 
 from companion.config import SwarmConfig
 from companion.link.bus import BusCore, PeerInfo
-from companion.link.codec import Claim, CodecError, Message
+from companion.link.codec import MAX_FRAME_BYTES, Claim, CodecError, Message
 from companion.link.curve import ZAP_DOMAIN, CurveError, ZapHandler, load_keypair, load_public_key
 
 __all__ = ["BusError", "SwarmBus", "peer_endpoint"]
@@ -147,6 +147,7 @@ class SwarmBus:
         sub = self._ctx.socket(zmq.SUB)
         sub.linger = 0
         sub.rcvhwm = self.cfg.hwm_messages
+        sub.maxmsgsize = MAX_FRAME_BYTES  # a peer sending more is disconnected by ZMQ
         if mine is not None and server_key is not None:
             sub.curve_serverkey = server_key
             sub.curve_publickey, sub.curve_secretkey = mine

@@ -190,7 +190,11 @@ def test_geometry_checksum_distinguishes_maps() -> None:
         (_frame(7, {"command": "selfdestruct"}), "unknown ground-station command"),
         (_frame(8, {"labels": {"a": "b"}}), "str -> int table"),
         (_frame(6, {"target": 1}, b"junk"), "trailing bytes"),
+        (_frame(1, {"x_m": 10**400, "y_m": 2, "z_m": 3, "yaw_rad": 0}), "'x_m' is not a finite number"),
+        (HEADER.pack(MAGIC, FORMAT_VERSION, 1, 1, 0, 0, 1, 200000) + b"[" * 100000 + b"]" * 100000, "not valid"),
         (_frame(4, {"w": 480}), "bad or missing header fields"),
+        (_frame(4, {"w": float("inf"), "c": 1, "n": 0, "nv": 0, "ib": 0, "vb": 0, "snap": 0, "ic": "var",
+                    "vc": "var"}), "bad or missing header fields"),
         (_frame(4, {"w": 480, "c": 18, "n": 1, "nv": 0, "ib": 1, "vb": 0, "snap": 0, "ic": "var", "vc": "var"},
                 b"notzstd"), "bad zstd body"),
     ],
@@ -242,3 +246,35 @@ def test_fuzzed_frames_only_raise_codec_error(noise: bytes, pos: int, byte: int)
             decode(bytes(data))
         except CodecError:
             pass
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=4), kids, max_size=3),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, len(SMALL) + 1), st.text(max_size=10), _JSON)
+def test_fuzzed_json_fields_only_raise_codec_error(which: int, key: str, value: object) -> None:
+    """Any JSON value in any (or an extra) field of any message type decodes or raises CodecError only."""
+    if which < len(SMALL):
+        frame = encode(SMALL[which])
+        mtype = frame[3]
+        meta = json.loads(frame[HEADER.size :].decode())
+    else:  # a map message header
+        msg = decode(encode(MapDelta(width_cells=4, n_channels=2, snapshot=1)))
+        assert isinstance(msg, MapDelta)
+        mtype = 4
+        meta = {"w": 4, "c": 2, "n": 0, "nv": 0, "ib": 0, "vb": 0, "snap": 0, "ic": "var", "vc": "var"}
+    target = key if not meta or key.startswith("x") else list(meta)[len(key) % len(meta)]
+    meta[target] = value
+    try:
+        text = json.dumps(meta)
+    except ValueError:
+        return
+    try:
+        decode(_frame(mtype, json.loads(text)))
+    except CodecError:
+        pass
