@@ -278,3 +278,30 @@ def test_fuzzed_json_fields_only_raise_codec_error(which: int, key: str, value: 
         decode(_frame(mtype, json.loads(text)))
     except CodecError:
         pass
+
+
+def test_semantic_map_fuses_a_decoded_delta_with_label_remap() -> None:
+    """SemanticMap.fuse of a decoded delta (with the sender's label table) puts each label in the receiver's slot."""
+    from companion.core.grid import geometry_from_map_config
+    from companion.core.semantic_map import SemanticMap
+
+    geom = geometry_from_map_config(CFG.map.width_cells, CFG.map.cell_m, (0.0, 0.0))
+    sender, receiver = SemanticMap(CFG.map, geom), SemanticMap(CFG.map, geom)
+    sender.set_goal("chair")
+    receiver.set_goal("chair")
+    sofa_tx, lamp_rx = sender.slot_for("sofa"), receiver.slot_for("lamp")
+    sofa_rx = receiver.slot_for("sofa")
+    assert sofa_tx == lamp_rx != sofa_rx  # the same label sits in different slots
+    rng = np.random.default_rng(4)
+    rc = rng.integers(0, CFG.map.width_cells, (500, 2))
+    for ch, value in ((0, 255), (1, 255), (2, 200), (2 + sofa_tx, 150)):
+        sender.integrate_cells(ch, rc[ch * 100 : ch * 100 + 120], value)
+    enc = MapDeltaEncoder(CFG.map.n_channels, CFG.map.width_cells, CFG.value_map.mu0, CFG.value_map.var0)
+    w = CFG.map.width_cells
+    prior = np.full((w, w), 0.5, np.float32)
+    msg = decode(encode(enc.encode_delta(sender.data, prior, prior, labels=sender.labels)))
+    assert isinstance(msg, MapDelta) and msg.labels == sender.labels
+    receiver.fuse((msg.map_index, msg.map_value), peer_labels=msg.labels)
+    assert np.array_equal(receiver.data[:3], sender.data[:3])  # obstacle, explored, goal slot
+    assert np.array_equal(receiver.data[2 + sofa_rx], sender.data[2 + sofa_tx])
+    assert not receiver.data[2 + lamp_rx].any()
