@@ -116,6 +116,7 @@ class BusCore:
         self._claims: dict[int, tuple[Claim, float]] = {}  # peer -> (claim, expiry s)
         self._awaiting_full: dict[int, float] = {}  # peer -> next MapRequest time s
         self._full_requested = False
+        self._last_full_answer_s: float | None = None
         self.stats: Counter[str] = Counter()
 
     # --- sending -------------------------------------------------------------------------
@@ -245,9 +246,20 @@ class BusCore:
         }
 
     def full_map_requested(self) -> bool:
-        """True once after a MapRequest for us (or everybody) arrived; clears the flag."""
-        flag, self._full_requested = self._full_requested, False
-        return flag
+        """True once after a MapRequest for us (or everybody) arrived, then clears the flag.
+
+        At most once per ``map_request_retry_s``: requests arriving sooner after the last answer
+        stay pending until then (so a peer asking every tick cannot make us send a map every tick).
+        """
+        if not self._full_requested:
+            return False
+        now = self._clock()
+        last = self._last_full_answer_s
+        if last is not None and now - last < self.cfg.map_request_retry_s:
+            return False
+        self._full_requested = False
+        self._last_full_answer_s = now
+        return True
 
 
 class HubEndpoint:

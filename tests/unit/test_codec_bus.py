@@ -229,3 +229,17 @@ def test_map_message_of_another_shape_is_dropped() -> None:
     ep.inject(encode(ok))
     ep.inject(encode(bad))
     assert [m.seq for m in ep.receive()] == [1] and ep.stats["wrong_geometry"] == 1
+
+
+def test_full_map_answers_are_rate_limited() -> None:
+    """Requests every tick get at most one full-map answer per map_request_retry_s; none is lost."""
+    t = [0.0]
+    core = BusCore(1, SwarmConfig(map_request_retry_s=1.0, peer_timeout_s=100.0), CRC, clock=lambda: t[0])
+    answers = []
+    for k in range(1, 13):  # a request every 0.25 s for 3 s
+        t[0] = 0.25 * k
+        core.accept(encode(MapRequest(sender=2, seq=k, geom_crc=CRC, target=1)))
+        answers.append(core.full_map_requested())
+    assert sum(answers) == 3 and answers[0]
+    t[0] = 10.0
+    assert core.full_map_requested() and not core.full_map_requested()
