@@ -159,7 +159,7 @@ def test_garbage_is_counted_not_raised() -> None:
     )  # fmt: skip
     got: list[object] = []
     try:
-        seqs = iter(range(1, 900))
+        seqs = iter(range(1, 10**6))
 
         def probe() -> None:
             seq = next(seqs)
@@ -171,9 +171,11 @@ def test_garbage_is_counted_not_raised() -> None:
         time.sleep(0.1)
         bus.receive()
         rng = np.random.default_rng(0)
-        good = encode(Heartbeat(sender=2, seq=1000, geom_crc=CRC, x_m=1.0, y_m=2.0, z_m=1.0, yaw_rad=0.0))
+        good = encode(Heartbeat(sender=2, seq=10**7, geom_crc=CRC, x_m=1.0, y_m=2.0, z_m=1.0, yaw_rad=0.0))
         wrong_version = good[:2] + bytes([FORMAT_VERSION + 1]) + good[3:]
-        wrong_geom = encode(Heartbeat(sender=2, seq=1001, geom_crc=CRC ^ 1, x_m=1, y_m=2, z_m=1, yaw_rad=0))
+        wrong_geom = encode(
+            Heartbeat(sender=2, seq=10**7 + 1, geom_crc=CRC ^ 1, x_m=1, y_m=2, z_m=1, yaw_rad=0)
+        )
         frames = [rng.integers(0, 256, int(n), dtype=np.uint8).tobytes() for n in rng.integers(0, 300, 50)]
         frames += [good[:k] for k in (0, 5, 20, 30)] + [wrong_version, wrong_geom, good, good]
         base = dict(bus.stats)
@@ -187,7 +189,7 @@ def test_garbage_is_counted_not_raised() -> None:
         assert _wait(
             lambda: delta("received") >= 1 and delta("stale") >= 1, lambda: msgs.extend(bus.receive())
         )
-        assert [m.seq for m in msgs if isinstance(m, Heartbeat)] == [1000]
+        assert [m.seq for m in msgs if isinstance(m, Heartbeat)] == [10**7]
         assert delta("malformed") == 54  # 50 random frames + 4 truncated ones
         assert delta("wrong_version") == 1 and delta("wrong_geometry") == 1 and delta("stale") == 1
     finally:
