@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -37,7 +38,14 @@ import numpy as np
 from companion.perception.protocol import Detection, DetectRequest, box_from_mask
 from sitl.config import DetectorNoiseConfig
 
-__all__ = ["BackendError", "InstanceLike", "SceneLike", "SitlDetectorBackend", "TextSimilarity"]
+__all__ = [
+    "BackendError",
+    "InstanceLike",
+    "SceneLike",
+    "SitlDetectorBackend",
+    "SitlFrameDetector",
+    "TextSimilarity",
+]
 
 log = logging.getLogger(__name__)
 
@@ -208,3 +216,36 @@ class SitlDetectorBackend:
         mask[y0 : y0 + bh, x0 : x0 + bw] = True
         score = float(self.rng.uniform(cfg.ghost_score_min, cfg.ghost_score_max))
         return Detection(score, (x0, y0, x0 + bw, y0 + bh), mask, prompt, instance_id=-1)
+
+
+class SitlFrameDetector:
+    """In-process :class:`~companion.perception.client.Detector` over a SITL backend, keyed by frame id.
+
+    The simulator :meth:`put` s each rendered frame's instance ids and depth under its frame id (the
+    last ``capacity`` are kept); :meth:`detect` answers for a frame id it holds, None otherwise
+    (counted in ``unknown_frames``). The lockstep evaluation uses it with no sockets.
+    """
+
+    def __init__(self, backend: SitlDetectorBackend, capacity: int = 16) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.backend = backend
+        self.capacity = int(capacity)
+        self._frames: OrderedDict[int, tuple[np.ndarray, np.ndarray | None]] = OrderedDict()
+        self.unknown_frames = 0
+
+    def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray | None) -> None:
+        """Remember a frame's ground truth (instance ids int (H, W), depth float32 (H, W) m)."""
+        self._frames[int(frame_id)] = (instance_id, depth_m)
+        self._frames.move_to_end(int(frame_id))
+        while len(self._frames) > self.capacity:
+            self._frames.popitem(last=False)
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list[Detection] | None:
+        """Detections for a remembered frame; None (no answer) for an unknown frame id."""
+        frame = self._frames.get(int(frame_id))
+        if frame is None:
+            self.unknown_frames += 1
+            log.debug("no ground truth for frame %d", frame_id)
+            return None
+        return self.backend.detect(prompt, frame[0], frame[1])

@@ -116,3 +116,42 @@ def test_bad_parameters_raise() -> None:
         ConfirmationGate(0.3, 4, 3)
     with pytest.raises(ValueError):
         ConfirmationGate(0.3, 2, 3, area_ref_frac=0.0)
+
+
+class _Scripted:
+    """A Detector that plays back a script of answers (lists of detections or None)."""
+
+    def __init__(self, script: list[list[Detection] | None]) -> None:
+        self.script = list(script)
+        self.calls: list[tuple[str, int]] = []
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list[Detection] | None:
+        self.calls.append((prompt, frame_id))
+        return self.script.pop(0)
+
+
+def test_perception_queries_every_third_tick_and_confirms() -> None:
+    """Perception asks on ticks 0, 3, 6, ...; drops masks under min_mask_px; confirms after 2 gated answers."""
+    from companion.perception.pipeline import Perception
+
+    chair, speck = _det(0.9, 0.05), _det(0.99, 0.00002)
+    det = _Scripted([[chair], None, [speck], [chair], [chair]])
+    p = Perception(det, PerceptionConfig())
+    rgb = np.zeros((H, W, 3), dtype=np.uint8)
+    assert p.step(0, 0, rgb) is None  # no prompt yet
+    p.set_prompt(" chair ")
+    results = {t: p.step(t, 100 + t, rgb) for t in range(13)}
+    asked = [t for t, r in results.items() if r is not None]
+    assert asked == [0, 3, 6, 9, 12]
+    assert [c[1] for c in det.calls] == [100, 103, 106, 109, 112] and det.calls[0][0] == "chair"
+    seq = [(results[t].answered, results[t].gated, results[t].confirmed) for t in asked]
+    assert seq == [
+        (True, True, False),
+        (False, False, False),
+        (True, False, False),
+        (True, True, False),
+        (True, True, True),
+    ]
+    assert p.unanswered == 1 and p.queries == 5
+    p.set_prompt("tv")
+    assert p.gate.history == ()

@@ -159,3 +159,19 @@ def test_unknown_instance_ids_are_ignored() -> None:
     """Pixels of ids the scene does not know (e.g. structure 0, stale ids) are never detected."""
     ids, depth = _frame({9: 0.3}, 2.0)
     assert _backend(enabled=False).detect("chair", ids, depth) == []
+
+
+def test_frame_detector_keys_ground_truth_by_frame_id() -> None:
+    """SitlFrameDetector answers for frames it holds (the last `capacity`) and None for unknown ids."""
+    from sitl.detector import SitlFrameDetector
+
+    fd = SitlFrameDetector(_backend(enabled=False), capacity=2)
+    rgb = np.zeros((H, W, 3), dtype=np.uint8)
+    ids_sofa, depth = _frame({1: 0.2}, 2.0)
+    ids_chair, _ = _frame({2: 0.2}, 2.0)
+    fd.put(1, ids_sofa, depth)
+    fd.put(2, ids_chair, depth)
+    assert [d.instance_id for d in fd.detect("chair", 2, rgb) or []] == [2]
+    assert fd.detect("chair", 1, rgb) == []
+    fd.put(3, ids_chair, depth)
+    assert fd.detect("chair", 1, rgb) is None and fd.unknown_frames == 1
