@@ -64,3 +64,41 @@ def test_missing_model_dir_is_one_line(tmp_path) -> None:
     with pytest.raises(TextMatchError) as info:
         TextMatcher(tmp_path)
     assert "\n" not in str(info.value)
+
+
+def test_rendered_default_house_chair_is_found(matcher: TextMatcher) -> None:
+    """End to end on simulator ground truth: a rendered view of a chair in the default house, prompt 'chair'.
+
+    The camera stands 2 m from the chair and looks at its centre; without noise the chair is the top
+    detection, its mask is exactly its pixels, and the area-normalised gate value passes tau.
+    """
+    import math
+
+    from companion.config import CameraConfig, PerceptionConfig
+    from companion.core.types import Pose
+    from companion.perception.gate import gate_confidence
+    from sitl.camera import RaycastCamera
+    from sitl.scene.generate import default_house
+
+    scene = default_house()
+    chair = scene.instances_of("chair")[0]
+    cam = RaycastCamera(scene, CameraConfig(), threads=1)
+    cx, cy, cz = chair.center_xyz
+    best = None
+    for ang in np.linspace(0.0, 2.0 * math.pi, 12, endpoint=False):
+        px, py = cx + 2.0 * math.cos(ang), cy + 2.0 * math.sin(ang)
+        pose = Pose(px, py, 1.3, math.atan2(cy - py, cx - px), cam_pitch_rad=math.atan2(cz - 1.3, 2.0))
+        frame = cam.render(pose)
+        visible = int((frame.instance_id == chair.id).sum())
+        if best is None or visible > best[0]:
+            best = (visible, frame)
+    cam.close()
+    assert best is not None and best[0] > 0
+    frame = best[1]
+    backend = SitlDetectorBackend(scene, DetectorNoiseConfig(enabled=False), np.random.default_rng(0), matcher)
+    dets = backend.detect("chair", frame.instance_id, frame.depth_m)
+    assert dets and all(scene.instance(d.instance_id).category == "chair" for d in dets)
+    top = next(d for d in dets if d.instance_id == chair.id)
+    assert np.array_equal(top.mask, frame.instance_id == chair.id)
+    cfg = PerceptionConfig()
+    assert gate_confidence([top], 360, 640, cfg.gate_area_ref_frac) >= cfg.tau_gate
