@@ -50,12 +50,23 @@ detector:
   match_threshold: 0.45
 
 autopilot:
-  flavor: ardupilot
-  origin_lat_deg: 47.397742
+  flavor: ardupilot          # or px4
+  origin_lat_deg: 47.397742  # geodetic position of world (0, 0, 0) (PX4 SITL default home)
   origin_lon_deg: 8.545594
   origin_alt_m: 488.0
-  gps_enabled: false
-  setpoint_timeout_s: 0.5
+  gps_enabled: false         # indoors: readiness from the local position
+  setpoint_timeout_s: 1.0    # PX4 COM_OF_LOSS_T default
+  guided_timeout_s: 3.0      # ArduPilot GUID_TIMEOUT default
   geofence_margin_m: 0.5
   max_alt_m: 3.5
   battery_capacity_s: 1200.0
+  takeoff_alt_m: 1.31        # DESIGN hover height after takeoff
+  rtl_alt_m: 2.0             # under 2.5-3 m ceilings
+  land_speed_m_s: 0.5        # ArduPilot LAND_SPEED 50 cm/s
+  land_disarm_s: 2.0         # PX4 COM_DISARM_LAND default
+  preflight_disarm_s: 10.0   # ArduPilot DISARM_DELAY / PX4 COM_DISARM_PRFLT default
+  ekf_init_s: 1.0
+  pos_gain_1_s: 1.0
+  yaw_gain_1_s: 2.0
+  telemetry_rate_hz: 10.0
+  arrive_radius_m: 0.1

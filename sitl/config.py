@@ -117,17 +117,36 @@ class DetectorNoiseConfig(StrictModel):
 
 
 class AutopilotConfig(StrictModel):
-    """MAVLink autopilot emulation."""
+    """MAVLink autopilot emulation (sitl/autopilot.py; docs/notes/mavsitl.md)."""
 
     flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
-    origin_lat_deg: float = Field(47.397742, ge=-90, le=90)
+    origin_lat_deg: float = Field(47.397742, ge=-90, le=90, description="geodetic position of world (0, 0, 0)")
     origin_lon_deg: float = Field(8.545594, ge=-180, le=180)
-    origin_alt_m: float = Field(488.0)
+    origin_alt_m: float = Field(488.0, description="AMSL altitude of the floor, m")
     gps_enabled: bool = Field(False, description="indoors: no GPS; readiness from the local position")
-    setpoint_timeout_s: float = Field(0.5, gt=0, description="hold after this long without a setpoint")
-    geofence_margin_m: float = Field(0.5, ge=0)
-    max_alt_m: float = Field(3.5, gt=0)
+    setpoint_timeout_s: float = Field(
+        1.0, gt=0, description="PX4 COM_OF_LOSS_T: offboard setpoint loss -> failsafe after this long"
+    )
+    guided_timeout_s: float = Field(
+        3.0, gt=0, description="ArduPilot GUID_TIMEOUT: GUIDED velocity target stops after this long"
+    )
+    geofence_margin_m: float = Field(0.5, ge=0, description="fence = scene bounds grown by this")
+    max_alt_m: float = Field(3.5, gt=0, description="fence ceiling above the floor, m")
     battery_capacity_s: float = Field(1200.0, gt=0, description="hover endurance for the battery model")
+    takeoff_alt_m: float = Field(
+        1.31, gt=0, description="default takeoff height (PX4 MIS_TAKEOFF_ALT); DESIGN hover height"
+    )
+    rtl_alt_m: float = Field(2.0, gt=0, description="RTL_ALT / RTL_RETURN_ALT, kept under indoor ceilings")
+    land_speed_m_s: float = Field(0.5, gt=0, description="descent speed of LAND (ArduPilot LAND_SPEED)")
+    land_disarm_s: float = Field(2.0, ge=0, description="disarm this long after touchdown (COM_DISARM_LAND)")
+    preflight_disarm_s: float = Field(
+        10.0, ge=0, description="armed on the ground without takeoff -> disarm (DISARM_DELAY); 0 = never"
+    )
+    ekf_init_s: float = Field(1.0, ge=0, description="position estimate becomes valid this long after boot")
+    pos_gain_1_s: float = Field(1.0, gt=0, description="position controller P gain, (m/s) per m")
+    yaw_gain_1_s: float = Field(2.0, gt=0, description="yaw controller P gain, (rad/s) per rad")
+    telemetry_rate_hz: float = Field(10.0, gt=0, description="default rate of the position/attitude stream")
+    arrive_radius_m: float = Field(0.1, gt=0, description="takeoff/RTL legs count as reached within this")
 
 
 class SitlConfig(StrictModel):

@@ -1,0 +1,265 @@
+"""MAVLink transports of the SITL: TCP server (ArduPilot), UDP API link (PX4), UDP GCS output, tlogs.
+
+A :class:`VehicleLink` is one vehicle's MAVLink 2 endpoint set and its encoder (system id = vehicle
+id, component 1). Everything it sends goes to every connected client and into the vehicle's
+``.tlog``; incoming bytes are parsed per peer with ``robust_parsing`` so garbage, truncated frames
+and bad CRCs are dropped (and counted) without losing the stream. Sockets are non-blocking and
+registered on the caller's :class:`selectors.BaseSelector`; :meth:`VehicleLink.on_readable` is
+called when one is readable and returns the parsed messages.
+
+tlog format (pymavlink's, read by ``mavlogdump.py``): for every message, an 8-byte big-endian
+microsecond Unix timestamp followed by the raw MAVLink frame, both directions.
+"""
+
+from __future__ import annotations
+
+import logging
+import selectors
+import socket
+import struct
+import time
+from pathlib import Path
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+__all__ = ["TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
+
+logger = logging.getLogger(__name__)
+_MAX_UDP_PEERS = 8
+_MAX_TCP_CLIENTS = 8
+_RECV_BYTES = 65536
+
+
+def new_parser() -> mavlink.MAVLink:
+    """A pymavlink parser that skips bad bytes instead of raising."""
+    p = mavlink.MAVLink(None)
+    p.robust_parsing = True
+    return p
+
+
+class TlogWriter:
+    """Appends timestamped raw frames to a ``.tlog`` file."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._f = path.open("ab")
+
+    def write(self, frame: bytes) -> None:
+        """One frame with the current wall-clock time."""
+        self._f.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+
+    def flush(self) -> None:
+        """Flush to disk."""
+        self._f.flush()
+
+    def close(self) -> None:
+        """Flush and close."""
+        self._f.close()
+
+
+class _Peer:
+    """Parser state of one remote end."""
+
+    def __init__(self) -> None:
+        self.parser = new_parser()
+
+
+def _parse(peer: _Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
+    try:
+        msgs = peer.parser.parse_buffer(data) or []
+    except Exception as err:  # pymavlink raises assorted errors on hostile input
+        counters["bad_frames"] += 1
+        logger.debug("parse error: %s", err)
+        peer.parser = new_parser()
+        return []
+    good = []
+    for m in msgs:
+        if m.get_type() == "BAD_DATA":
+            counters["bad_frames"] += 1
+        else:
+            good.append(m)
+    return good
+
+
+class TcpServer:
+    """Listening TCP socket; every accepted client is a peer (ArduPilot SITL's serial0 style)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind((host, port))
+        self.sock.listen(4)
+        self.sock.setblocking(False)
+        self.clients: dict[socket.socket, _Peer] = {}
+        self.address = f"tcp:{host}:{port}"
+
+    def send(self, frame: bytes) -> None:
+        for c in list(self.clients):
+            try:
+                c.send(frame)
+            except BlockingIOError:
+                pass  # a client that does not read loses telemetry, as on a slow serial link
+            except OSError:
+                self._drop(c)
+
+    def _drop(self, c: socket.socket, sel: selectors.BaseSelector | None = None) -> None:
+        self.clients.pop(c, None)
+        if sel is not None:
+            try:
+                sel.unregister(c)
+            except (KeyError, ValueError):
+                pass
+        c.close()
+
+    def close(self) -> None:
+        for c in list(self.clients):
+            c.close()
+        self.clients.clear()
+        self.sock.close()
+
+
+class UdpEndpoint:
+    """UDP socket bound to ``bind``; sends to ``remote`` (if any) and to everyone who writes to it."""
+
+    def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(bind)
+        self.sock.setblocking(False)
+        self.peers: dict[tuple[str, int], _Peer] = {}
+        self.remote = remote
+        if remote is not None:
+            self.peers[remote] = _Peer()
+        host, port = self.sock.getsockname()
+        self.address = f"udp:{host}:{port}" + (f"->{remote[0]}:{remote[1]}" if remote else "")
+
+    def send(self, frame: bytes) -> None:
+        for addr in list(self.peers):
+            try:
+                self.sock.sendto(frame, addr)
+            except OSError:
+                pass  # nobody listening (ECONNREFUSED on loopback) or buffer full: datagram lost
+
+    def receive(self, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
+        out: list[mavlink.MAVLink_message] = []
+        for _ in range(64):
+            try:
+                data, addr = self.sock.recvfrom(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue  # ICMP port unreachable surfaces here on Linux
+            peer = self.peers.get(addr)
+            if peer is None:
+                if len(self.peers) >= _MAX_UDP_PEERS:
+                    # forget the oldest learnt peer, keep the configured remote
+                    for a in list(self.peers):
+                        if a != self.remote:
+                            del self.peers[a]
+                            break
+                peer = self.peers[addr] = _Peer()
+            out.extend(_parse(peer, data, counters))
+        return out
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class VehicleLink:
+    """All MAVLink endpoints of one vehicle plus its encoder; implements the autopilot's Outbox."""
+
+    def __init__(self, sysid: int, selector: selectors.BaseSelector, tlog: TlogWriter | None) -> None:
+        self.sysid = sysid
+        self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.selector = selector
+        self.tlog = tlog
+        self.tcp: list[TcpServer] = []
+        self.udp: list[UdpEndpoint] = []
+        self.counters: dict[str, int] = {"bad_frames": 0, "rx": 0, "tx": 0}
+
+    def add_tcp_server(self, host: str, port: int) -> TcpServer:
+        """Listen for TCP clients on ``host:port``."""
+        srv = TcpServer(host, port)
+        self.tcp.append(srv)
+        self.selector.register(srv.sock, selectors.EVENT_READ, (self, srv, "accept"))
+        return srv
+
+    def add_udp(self, bind: tuple[str, int], remote: tuple[str, int] | None) -> UdpEndpoint:
+        """A UDP endpoint bound to ``bind`` that also sends to ``remote``."""
+        ep = UdpEndpoint(bind, remote)
+        self.udp.append(ep)
+        self.selector.register(ep.sock, selectors.EVENT_READ, (self, ep, "udp"))
+        return ep
+
+    @property
+    def addresses(self) -> list[str]:
+        """Human-readable endpoint list."""
+        return [e.address for e in (*self.tcp, *self.udp)]
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        """Pack once, send everywhere, log to the tlog."""
+        frame = msg.pack(self.mav)
+        self.counters["tx"] += 1
+        for ep in (*self.tcp, *self.udp):
+            ep.send(frame)
+        if self.tlog is not None:
+            self.tlog.write(frame)
+
+    def on_readable(self, endpoint: TcpServer | UdpEndpoint, kind: str, sock: socket.socket) -> list[mavlink.MAVLink_message]:
+        """Handle a readable socket of this link; returns complete, valid messages from others."""
+        if kind == "accept":
+            assert isinstance(endpoint, TcpServer)
+            try:
+                conn, addr = endpoint.sock.accept()
+            except OSError:
+                return []
+            if len(endpoint.clients) >= _MAX_TCP_CLIENTS:
+                conn.close()
+                return []
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            endpoint.clients[conn] = _Peer()
+            self.selector.register(conn, selectors.EVENT_READ, (self, endpoint, "tcp"))
+            logger.info("vehicle %d: TCP client %s:%d connected", self.sysid, *addr)
+            return []
+        if kind == "tcp":
+            assert isinstance(endpoint, TcpServer)
+            peer = endpoint.clients.get(sock)
+            if peer is None:
+                return []
+            try:
+                data = sock.recv(_RECV_BYTES)
+            except (BlockingIOError, InterruptedError):
+                return []
+            except OSError:
+                data = b""
+            if not data:
+                endpoint._drop(sock, self.selector)
+                return []
+            msgs = _parse(peer, data, self.counters)
+        else:
+            assert isinstance(endpoint, UdpEndpoint)
+            msgs = endpoint.receive(self.counters)
+        msgs = [m for m in msgs if m.get_srcSystem() != self.sysid]
+        self.counters["rx"] += len(msgs)
+        if self.tlog is not None:
+            for m in msgs:
+                self.tlog.write(m.get_msgbuf())
+        return msgs
+
+    def close(self) -> None:
+        """Close every socket and the tlog."""
+        for ep in (*self.tcp, *self.udp):
+            try:
+                self.selector.unregister(ep.sock)
+            except (KeyError, ValueError):
+                pass
+            if isinstance(ep, TcpServer):
+                for c in list(ep.clients):
+                    try:
+                        self.selector.unregister(c)
+                    except (KeyError, ValueError):
+                        pass
+            ep.close()
+        if self.tlog is not None:
+            self.tlog.close()

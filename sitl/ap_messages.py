@@ -1,0 +1,260 @@
+"""Incoming MAVLink messages of the emulated autopilot, except commands (see :mod:`sitl.ap_commands`).
+
+Parameter protocol, mission protocol (no missions: count 0), TIMESYNC, PING, SET_MODE,
+REQUEST_DATA_STREAM, gimbal pitch, and the position-target setpoints with their type_mask and
+frame semantics. A message addressed to another system is ignored; a malformed one (non-finite or
+absurd values, unknown frame) is dropped and counted in ``Autopilot.counters``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from typing import TYPE_CHECKING
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.ap_control import Target
+from sitl.ap_frames import body_to_enu, ned_to_enu, yaw_ned_to_enu
+from sitl.ap_telemetry import DATA_STREAMS
+
+if TYPE_CHECKING:
+    from sitl.autopilot import Autopilot
+
+__all__ = ["dispatch", "parse_local_target"]
+
+logger = logging.getLogger(__name__)
+M = mavlink
+
+# POSITION_TARGET_TYPEMASK bits
+_IGN_X, _IGN_Y, _IGN_Z = 1, 2, 4
+_IGN_VX, _IGN_VY, _IGN_VZ = 8, 16, 32
+_IGN_ACC = 64 | 128 | 256
+_IGN_YAW, _IGN_YAW_RATE = 1024, 2048
+
+_LOCAL_FRAMES = {
+    M.MAV_FRAME_LOCAL_NED,
+    M.MAV_FRAME_LOCAL_OFFSET_NED,
+    M.MAV_FRAME_BODY_NED,
+    M.MAV_FRAME_BODY_OFFSET_NED,
+    M.MAV_FRAME_BODY_FRD,
+}
+_GLOBAL_FRAMES = {
+    M.MAV_FRAME_GLOBAL_INT,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+    M.MAV_FRAME_GLOBAL,
+    M.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+}
+_MAX_ABS_POS_M = 10_000.0
+_MAX_ABS_VEL_M_S = 100.0
+
+
+def _for_me(ap: Autopilot, msg: mavlink.MAVLink_message, any_component: bool = False) -> bool:
+    ts = getattr(msg, "target_system", 0)
+    tc = getattr(msg, "target_component", 0)
+    return ts in (0, ap.sysid) and (any_component or tc in (0, 1))
+
+
+def _finite(*xs: float) -> bool:
+    return all(math.isfinite(x) for x in xs)
+
+
+def parse_local_target(
+    ap: Autopilot, frame: int, mask: int, pos_ned: tuple[float, float, float], vel_ned: tuple[float, float, float],
+    yaw_ned: float, yaw_rate_ned: float,
+) -> Target | None:  # fmt: skip
+    """A SET_POSITION_TARGET_LOCAL_NED as a world-ENU :class:`Target`, or None if unusable."""
+    if frame not in _LOCAL_FRAMES:
+        return None
+    use_p = [not (mask & b) for b in (_IGN_X, _IGN_Y, _IGN_Z)]
+    use_v = [not (mask & b) for b in (_IGN_VX, _IGN_VY, _IGN_VZ)]
+    use_yaw, use_rate = not (mask & _IGN_YAW), not (mask & _IGN_YAW_RATE)
+    if not (any(use_p) or any(use_v) or use_yaw or use_rate):
+        return None  # acceleration-only or empty: not supported
+    used = [x for x, u in zip(pos_ned, use_p, strict=True) if u] + [x for x, u in zip(vel_ned, use_v, strict=True) if u]
+    used += [yaw_ned] if use_yaw else []
+    used += [yaw_rate_ned] if use_rate else []
+    if not _finite(*used):
+        return None
+    if any(abs(x) > _MAX_ABS_POS_M for x, u in zip(pos_ned, use_p, strict=True) if u):
+        return None
+    if any(abs(x) > _MAX_ABS_VEL_M_S for x, u in zip(vel_ned, use_v, strict=True) if u):
+        return None
+    s = ap.state
+    here = (s.x_m, s.y_m, s.z_m)
+    body = frame in (M.MAV_FRAME_BODY_NED, M.MAV_FRAME_BODY_OFFSET_NED, M.MAV_FRAME_BODY_FRD)
+    p = [0.0 if not u else x for x, u in zip(pos_ned, use_p, strict=True)]
+    v = [0.0 if not u else x for x, u in zip(vel_ned, use_v, strict=True)]
+    if body:
+        pe = body_to_enu(p[0], p[1], p[2], s.yaw_rad)
+        ve = body_to_enu(v[0], v[1], v[2], s.yaw_rad)
+    else:
+        pe = ned_to_enu(*p)
+        ve = ned_to_enu(*v)
+    if frame != M.MAV_FRAME_LOCAL_NED:
+        pe = tuple(a + b for a, b in zip(pe, here, strict=True))
+    # ENU axis k takes NED component: x <- east (1), y <- north (0), z <- down (2)
+    ned_axis = (1, 0, 2)
+    pos = tuple(pe[k] if use_p[ned_axis[k]] or (body and any(use_p[:2]) and k < 2) else None for k in range(3))
+    vel = tuple(ve[k] if use_v[ned_axis[k]] or (body and any(use_v[:2]) and k < 2) else None for k in range(3))
+    yaw = None
+    if use_yaw:
+        yaw = yaw_ned_to_enu(yaw_ned)
+        if frame == M.MAV_FRAME_BODY_OFFSET_NED:
+            yaw = s.yaw_rad - yaw_ned
+    rate = -yaw_rate_ned if use_rate else None
+    return Target(pos, vel, yaw, rate, ap.time_boot_s)  # type: ignore[arg-type]
+
+
+def _setpoint_local(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    t = parse_local_target(
+        ap, msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate
+    )
+    if t is None:
+        ap.counters["bad_setpoint"] += 1
+        return
+    ap.accept_setpoint(t)
+
+
+def _setpoint_global(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    if msg.coordinate_frame not in _GLOBAL_FRAMES:
+        ap.counters["bad_setpoint"] += 1
+        return
+    mask = msg.type_mask
+    pos_ned = (0.0, 0.0, 0.0)
+    if (mask & (_IGN_X | _IGN_Y | _IGN_Z)) != (_IGN_X | _IGN_Y | _IGN_Z):
+        lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+        alt = msg.alt
+        if msg.coordinate_frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+            alt += ap.geo.alt_m + float(ap.home_m[2])
+        elif msg.coordinate_frame == M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT:
+            alt += ap.geo.alt_m
+        if not (_finite(lat, lon, alt) and abs(lat) <= 90 and abs(lon) <= 180):
+            ap.counters["bad_setpoint"] += 1
+            return
+        x, y, z = ap.geo.to_enu(lat, lon, alt)
+        pos_ned = (y, x, -z)
+    t = parse_local_target(
+        ap, M.MAV_FRAME_LOCAL_NED, mask, pos_ned, (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate
+    )
+    if t is None:
+        ap.counters["bad_setpoint"] += 1
+        return
+    ap.accept_setpoint(t)
+
+
+def _param_value(ap: Autopilot, index: int) -> None:
+    p = ap.params.by_index(index)
+    if p is None:
+        return
+    ap.out.send(ap.mav.param_value_encode(p.name.encode(), ap.params.wire_value(p), p.mav_type, len(ap.params), index))
+
+
+def _param_request_read(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    if msg.param_index >= 0:
+        _param_value(ap, msg.param_index)
+        return
+    i = ap.params.index_of(_param_name(msg.param_id))
+    if i >= 0:
+        _param_value(ap, i)
+
+
+def _param_name(raw: str | bytes) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return raw.split("\x00", 1)[0].strip()
+
+
+def _param_set(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    name = _param_name(msg.param_id)
+    p = ap.params.set_from_wire(name, msg.param_value, msg.param_type)
+    if p is None:
+        logger.debug("vehicle %d: PARAM_SET of unknown %r ignored", ap.sysid, name)
+        return
+    _param_value(ap, ap.params.index_of(name))
+
+
+def _mission(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    mtype = getattr(msg, "mission_type", 0)
+    name = msg.get_type()
+    if name == "MISSION_REQUEST_LIST":
+        ap.out.send(ap.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0, mtype))
+        return
+    if name == "MISSION_CLEAR_ALL" or (name == "MISSION_COUNT" and msg.count == 0):
+        result = M.MAV_MISSION_ACCEPTED
+    elif name == "MISSION_COUNT":
+        result = M.MAV_MISSION_UNSUPPORTED
+    else:  # MISSION_REQUEST(_INT) for an item that does not exist
+        result = M.MAV_MISSION_INVALID_SEQUENCE
+    ap.out.send(ap.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mtype))
+
+
+def _timesync(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    if msg.tc1 == 0:
+        ap.out.send(ap.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+
+
+def _ping(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    if msg.target_system == 0:
+        ap.out.send(ap.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+
+
+def _set_mode(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    from sitl.ap_commands import ack, set_mode_from
+
+    result = set_mode_from(ap, msg.base_mode, msg.custom_mode, None)
+    ack(ap, msg, M.MAV_CMD_DO_SET_MODE, result)
+
+
+def _request_data_stream(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    streams = list(DATA_STREAMS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
+    rate = msg.req_message_rate
+    for sid in streams:
+        for mid in DATA_STREAMS.get(sid, ()):
+            ap.streams.set_interval(mid, (1.0 / rate) if (msg.start_stop and rate > 0) else 0.0)
+
+
+def _gimbal_pitchyaw(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    from sitl.ap_commands import set_gimbal_pitch_deg
+
+    if _finite(msg.pitch):
+        set_gimbal_pitch_deg(ap, math.degrees(msg.pitch))
+
+
+def dispatch(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    """Route one incoming message; exceptions from bad field values are caught and counted."""
+    from sitl.ap_commands import handle_command_int, handle_command_long
+
+    name = msg.get_type()
+    handlers = {
+        "COMMAND_LONG": (handle_command_long, True),
+        "COMMAND_INT": (handle_command_int, True),
+        "SET_POSITION_TARGET_LOCAL_NED": (_setpoint_local, False),
+        "SET_POSITION_TARGET_GLOBAL_INT": (_setpoint_global, False),
+        "PARAM_REQUEST_LIST": (lambda a, m: [_param_value(a, i) for i in range(len(a.params))], False),
+        "PARAM_REQUEST_READ": (_param_request_read, False),
+        "PARAM_SET": (_param_set, False),
+        "MISSION_REQUEST_LIST": (_mission, False),
+        "MISSION_COUNT": (_mission, False),
+        "MISSION_CLEAR_ALL": (_mission, False),
+        "MISSION_REQUEST_INT": (_mission, False),
+        "MISSION_REQUEST": (_mission, False),
+        "TIMESYNC": (_timesync, True),
+        "PING": (_ping, True),
+        "SET_MODE": (_set_mode, True),
+        "REQUEST_DATA_STREAM": (_request_data_stream, False),
+        "GIMBAL_MANAGER_SET_PITCHYAW": (_gimbal_pitchyaw, True),
+    }
+    entry = handlers.get(name)
+    if entry is None:
+        return
+    fn, any_component = entry
+    if not _for_me(ap, msg, any_component):
+        return
+    try:
+        fn(ap, msg)
+    except (ValueError, TypeError, OverflowError, AttributeError, KeyError) as err:
+        ap.counters["bad_message"] = ap.counters.get("bad_message", 0) + 1
+        logger.debug("vehicle %d: dropped %s: %s", ap.sysid, name, err)
