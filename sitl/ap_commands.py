@@ -44,7 +44,11 @@ def set_mode_from(ap: Autopilot, base_mode: float, custom_mode: float, sub_mode:
         return M.MAV_RESULT_DENIED
     if not int(base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
         return M.MAV_RESULT_UNSUPPORTED
-    sub = int(sub_mode) if sub_mode is not None and math.isfinite(sub_mode) else (0 if sub_mode is not None else None)
+    sub = (
+        int(sub_mode)
+        if sub_mode is not None and math.isfinite(sub_mode)
+        else (0 if sub_mode is not None else None)
+    )
     spec = ap.flavor.decode_custom_mode(int(custom_mode) & 0xFFFFFFFF, sub)
     if spec is None:
         ap.statustext(M.MAV_SEVERITY_WARNING, f"Unknown mode {int(custom_mode)}")
@@ -97,7 +101,11 @@ def _set_home(ap: Autopilot, p1: float, lat: float, lon: float, alt: float) -> i
         s = ap.state
         ap.home_m = np.array([s.x_m, s.y_m, s.z_m])
     else:
-        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or abs(lat) > 90 or abs(lon) > 180:
+        if (
+            not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt))
+            or abs(lat) > 90
+            or abs(lon) > 180
+        ):
             return M.MAV_RESULT_DENIED
         ap.home_m = np.array(ap.geo.to_enu(lat, lon, alt))
     ap.send_built(M.MAVLINK_MSG_ID_HOME_POSITION)

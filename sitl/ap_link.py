@@ -63,9 +63,41 @@ class _Peer:
 
     def __init__(self) -> None:
         self.parser = new_parser()
+        self.last_rx_s = time.monotonic()
+
+    def take_stale(
+        self, now_s: float, stale_s: float, counters: dict[str, int]
+    ) -> list[mavlink.MAVLink_message]:
+        """A partial frame pending for ``stale_s``: drop it and recover the frames it swallowed."""
+        p = self.parser
+        if p.buf_len() == 0 or now_s - self.last_rx_s < stale_s:
+            return []
+        pending = bytes(p.buf[p.buf_index :])
+        self.parser = new_parser()
+        counters["bad_frames"] += 1
+        return _rescan(pending, counters, 3)
+
+
+def _rescan(data: bytes, counters: dict[str, int], depth: int) -> list[mavlink.MAVLink_message]:
+    """Messages hidden inside a rejected frame (a corrupted length byte swallows the frames behind it)."""
+    if depth <= 0 or len(data) < 2:
+        return []
+    out: list[mavlink.MAVLink_message] = []
+    try:
+        msgs = new_parser().parse_buffer(data[1:]) or []
+    except Exception:
+        return []
+    for m in msgs:
+        if m.get_type() == "BAD_DATA":
+            if m.reason != "Bad prefix":
+                out.extend(_rescan(bytes(m.data), counters, depth - 1))
+        else:
+            out.append(m)
+    return out
 
 
 def _parse(peer: _Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
+    peer.last_rx_s = time.monotonic()
     try:
         msgs = peer.parser.parse_buffer(data) or []
     except Exception as err:  # pymavlink raises assorted errors on hostile input
@@ -77,6 +109,8 @@ def _parse(peer: _Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.M
     for m in msgs:
         if m.get_type() == "BAD_DATA":
             counters["bad_frames"] += 1
+            if m.reason != "Bad prefix":
+                good.extend(_rescan(bytes(m.data), counters, 3))
         else:
             good.append(m)
     return good
@@ -205,7 +239,9 @@ class VehicleLink:
         if self.tlog is not None:
             self.tlog.write(frame)
 
-    def on_readable(self, endpoint: TcpServer | UdpEndpoint, kind: str, sock: socket.socket) -> list[mavlink.MAVLink_message]:
+    def on_readable(
+        self, endpoint: TcpServer | UdpEndpoint, kind: str, sock: socket.socket
+    ) -> list[mavlink.MAVLink_message]:
         """Handle a readable socket of this link; returns complete, valid messages from others."""
         if kind == "accept":
             assert isinstance(endpoint, TcpServer)
@@ -246,6 +282,17 @@ class VehicleLink:
             for m in msgs:
                 self.tlog.write(m.get_msgbuf())
         return msgs
+
+    def flush_stale(self, now_s: float, stale_s: float = 0.3) -> list[mavlink.MAVLink_message]:
+        """Messages recovered from partial frames that stopped growing (a corrupted length byte)."""
+        out: list[mavlink.MAVLink_message] = []
+        for ep in self.tcp:
+            for peer in ep.clients.values():
+                out.extend(peer.take_stale(now_s, stale_s, self.counters))
+        for ep in self.udp:
+            for peer in ep.peers.values():
+                out.extend(peer.take_stale(now_s, stale_s, self.counters))
+        return [m for m in out if m.get_srcSystem() != self.sysid]
 
     def close(self) -> None:
         """Close every socket and the tlog."""

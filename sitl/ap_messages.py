@@ -73,7 +73,9 @@ def parse_local_target(
     use_yaw, use_rate = not (mask & _IGN_YAW), not (mask & _IGN_YAW_RATE)
     if not (any(use_p) or any(use_v) or use_yaw or use_rate):
         return None  # acceleration-only or empty: not supported
-    used = [x for x, u in zip(pos_ned, use_p, strict=True) if u] + [x for x, u in zip(vel_ned, use_v, strict=True) if u]
+    used = [x for x, u in zip(pos_ned, use_p, strict=True) if u] + [
+        x for x, u in zip(vel_ned, use_v, strict=True) if u
+    ]
     used += [yaw_ned] if use_yaw else []
     used += [yaw_rate_ned] if use_rate else []
     if not _finite(*used):
@@ -97,8 +99,12 @@ def parse_local_target(
         pe = tuple(a + b for a, b in zip(pe, here, strict=True))
     # ENU axis k takes NED component: x <- east (1), y <- north (0), z <- down (2)
     ned_axis = (1, 0, 2)
-    pos = tuple(pe[k] if use_p[ned_axis[k]] or (body and any(use_p[:2]) and k < 2) else None for k in range(3))
-    vel = tuple(ve[k] if use_v[ned_axis[k]] or (body and any(use_v[:2]) and k < 2) else None for k in range(3))
+    pos = tuple(
+        pe[k] if use_p[ned_axis[k]] or (body and any(use_p[:2]) and k < 2) else None for k in range(3)
+    )
+    vel = tuple(
+        ve[k] if use_v[ned_axis[k]] or (body and any(use_v[:2]) and k < 2) else None for k in range(3)
+    )
     yaw = None
     if use_yaw:
         yaw = yaw_ned_to_enu(yaw_ned)
@@ -110,7 +116,13 @@ def parse_local_target(
 
 def _setpoint_local(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     t = parse_local_target(
-        ap, msg.coordinate_frame, msg.type_mask, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate
+        ap,
+        msg.coordinate_frame,
+        msg.type_mask,
+        (msg.x, msg.y, msg.z),
+        (msg.vx, msg.vy, msg.vz),
+        msg.yaw,
+        msg.yaw_rate,
     )
     if t is None:
         ap.counters["bad_setpoint"] += 1
@@ -149,7 +161,9 @@ def _param_value(ap: Autopilot, index: int) -> None:
     p = ap.params.by_index(index)
     if p is None:
         return
-    ap.out.send(ap.mav.param_value_encode(p.name.encode(), ap.params.wire_value(p), p.mav_type, len(ap.params), index))
+    ap.out.send(
+        ap.mav.param_value_encode(p.name.encode(), ap.params.wire_value(p), p.mav_type, len(ap.params), index)
+    )
 
 
 def _param_request_read(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:

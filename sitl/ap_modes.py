@@ -136,7 +136,11 @@ def step_modes(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
         if ap.flown and ap.landed_at_s is None:
             ap.landed_at_s = ap.time_boot_s
         if preflight > 0 and ap.time_boot_s - since >= preflight:
-            ap.disarm("Disarming motors: not flown" if ap.flavor.name == "ardupilot" else "Auto disarm: not taken off")
+            ap.disarm(
+                "Disarming motors: not flown"
+                if ap.flavor.name == "ardupilot"
+                else "Auto disarm: not taken off"
+            )
             return _ZERO
     if behavior is Behavior.OFFBOARD:
         return _offboard(ap)

@@ -70,7 +70,9 @@ def heartbeat(ap: Autopilot) -> mavlink.MAVLink_message:
     if ap.armed:
         base |= M.MAV_MODE_FLAG_SAFETY_ARMED
     status = M.MAV_STATE_ACTIVE if ap.armed else M.MAV_STATE_STANDBY
-    return ap.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, ap.flavor.mav_autopilot, base, ap.mode.custom_mode, status, 3)
+    return ap.mav.heartbeat_encode(
+        M.MAV_TYPE_QUADROTOR, ap.flavor.mav_autopilot, base, ap.mode.custom_mode, status, 3
+    )
 
 
 def sys_status(ap: Autopilot) -> mavlink.MAVLink_message:
@@ -102,7 +104,9 @@ def attitude(ap: Autopilot) -> mavlink.MAVLink_message:
     """ATTITUDE: roll/pitch from the vehicle model (0 if it has none), NED yaw, yaw rate."""
     s = ap.state
     roll, pitch = ap.roll_pitch_rad
-    return ap.mav.attitude_encode(_ms(ap), roll, pitch, yaw_enu_to_ned(s.yaw_rad), 0.0, 0.0, -s.yaw_rate_rad_s)
+    return ap.mav.attitude_encode(
+        _ms(ap), roll, pitch, yaw_enu_to_ned(s.yaw_rad), 0.0, 0.0, -s.yaw_rate_rad_s
+    )
 
 
 def attitude_quaternion(ap: Autopilot) -> mavlink.MAVLink_message:
@@ -234,7 +238,9 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
     M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
     M.MAV_DATA_STREAM_EXTRA3: (
-        M.MAVLINK_MSG_ID_BATTERY_STATUS, M.MAVLINK_MSG_ID_SYSTEM_TIME, M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+        M.MAVLINK_MSG_ID_BATTERY_STATUS,
+        M.MAVLINK_MSG_ID_SYSTEM_TIME,
+        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
     ),  # fmt: skip
 }
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
@@ -121,6 +120,8 @@ class Autopilot:
         self.flight_s = 0.0
         self.speed_limit_m_s = vehicle_cfg.max_speed_m_s
         self.counters: dict[str, int] = {"bad_setpoint": 0, "ignored_setpoint": 0, "fence": 0}
+        self.setpoint_count = 0  # setpoints taken (lockstep gating)
+        self.setpoints_since_arm = 0
         self._fence_text_s = -math.inf
 
     @staticmethod
@@ -196,7 +197,9 @@ class Autopilot:
             return M.MAV_LANDED_STATE_ON_GROUND
         if self.takeoff_goal_z_m is not None:
             return M.MAV_LANDED_STATE_TAKEOFF
-        if self.mode.behavior is Behavior.LAND or (self.mode.behavior is Behavior.RTL and self.rtl_phase == "land"):
+        if self.mode.behavior is Behavior.LAND or (
+            self.mode.behavior is Behavior.RTL and self.rtl_phase == "land"
+        ):
             return M.MAV_LANDED_STATE_LANDING
         return M.MAV_LANDED_STATE_IN_AIR
 
@@ -271,9 +274,13 @@ class Autopilot:
                         "Arm: Mode not armable" if ap else f"Arming denied: not in {self.mode.name} mode"
                     )
                 if self.battery_remaining_frac <= 0.07:
-                    return M.MAV_RESULT_FAILED, "PreArm: Battery below minimum" if ap else "Preflight Fail: low battery"
+                    return (
+                        M.MAV_RESULT_FAILED,
+                        "PreArm: Battery below minimum" if ap else "Preflight Fail: low battery",
+                    )
             self.armed = True
             self.armed_at_s = self.time_boot_s
+            self.setpoints_since_arm = 0
             self.flown = not self.on_ground
             self.landed_at_s = None
             self.hold_m = self._pos().copy()
@@ -324,15 +331,21 @@ class Autopilot:
         """Store a setpoint: followed in GUIDED/OFFBOARD; PX4 also tracks the stream outside OFFBOARD."""
         clamped_pos = list(target.pos_m)
         if target.has_position:
-            full = np.array([p if p is not None else q for p, q in zip(target.pos_m, self._pos(), strict=True)])
+            full = np.array(
+                [p if p is not None else q for p, q in zip(target.pos_m, self._pos(), strict=True)]
+            )
             q, hit = self.fence.clamp(full)
             if hit:
                 clamped_pos = [float(q[k]) if target.pos_m[k] is not None else None for k in range(3)]
                 self._fence_breach("target outside fence, clamped")
-        target = Target(tuple(clamped_pos), target.vel_m_s, target.yaw_rad, target.yaw_rate_rad_s, target.received_s)  # type: ignore[arg-type]
+        target = Target(
+            tuple(clamped_pos), target.vel_m_s, target.yaw_rad, target.yaw_rate_rad_s, target.received_s
+        )  # type: ignore[arg-type]
         if self.mode.behavior is Behavior.OFFBOARD or self.flavor.offboard_needs_stream:
             self.last_setpoint_s = self.time_boot_s
             self.target = target
+            self.setpoint_count += 1
+            self.setpoints_since_arm += 1
         else:
             self.counters["ignored_setpoint"] += 1
 
@@ -360,14 +373,20 @@ class Autopilot:
 
     def hold_command(self) -> tuple[float, float, float, float]:
         """Velocity that holds :attr:`hold_m` (position hold)."""
-        vx, vy, vz = track_point(self.hold_m, self._pos(), self.speed_limit_m_s, self.vcfg.max_vz_m_s, self.cfg.pos_gain_1_s)
+        vx, vy, vz = track_point(
+            self.hold_m, self._pos(), self.speed_limit_m_s, self.vcfg.max_vz_m_s, self.cfg.pos_gain_1_s
+        )
         return vx, vy, vz, 0.0
 
     def target_command(self) -> tuple[float, float, float, float]:
         """Velocity that follows :attr:`target` (or holds when there is none)."""
         if self.target is None:
             return self.hold_command()
-        return track(self.target, self._pos(), self.state.yaw_rad, self.hold_m, self.cfg.pos_gain_1_s, self.cfg.yaw_gain_1_s)
-
-
-SendFn = Callable[[mavlink.MAVLink_message], None]
+        return track(
+            self.target,
+            self._pos(),
+            self.state.yaw_rad,
+            self.hold_m,
+            self.cfg.pos_gain_1_s,
+            self.cfg.yaw_gain_1_s,
+        )

@@ -120,7 +120,9 @@ class AutopilotConfig(StrictModel):
     """MAVLink autopilot emulation (sitl/autopilot.py; docs/notes/mavsitl.md)."""
 
     flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
-    origin_lat_deg: float = Field(47.397742, ge=-90, le=90, description="geodetic position of world (0, 0, 0)")
+    origin_lat_deg: float = Field(
+        47.397742, ge=-90, le=90, description="geodetic position of world (0, 0, 0)"
+    )
     origin_lon_deg: float = Field(8.545594, ge=-180, le=180)
     origin_alt_m: float = Field(488.0, description="AMSL altitude of the floor, m")
     gps_enabled: bool = Field(False, description="indoors: no GPS; readiness from the local position")

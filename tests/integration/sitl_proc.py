@@ -1,0 +1,47 @@
+"""Helpers of the SITL integration tests: start ``goalswarm sitl`` as a process and stop it."""
+
+from __future__ import annotations
+
+import contextlib
+import subprocess
+import time
+from collections.abc import Iterator
+
+from tests.conftest import child_env, goalswarm_argv
+
+
+@contextlib.contextmanager
+def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subprocess.Popen]:
+    """Run ``goalswarm sitl ARGS`` until the block ends; waits for its ``ready`` line."""
+    proc = subprocess.Popen(
+        goalswarm_argv("sitl", *args),
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + ready_timeout_s
+        assert proc.stdout is not None
+        while True:
+            line = proc.stdout.readline()
+            if line.strip() == "ready":
+                break
+            if not line and proc.poll() is not None:
+                err = proc.stderr.read() if proc.stderr else ""
+                raise RuntimeError(f"goalswarm sitl exited with {proc.returncode}: {err.strip()[-500:]}")
+            if time.monotonic() > deadline:
+                raise TimeoutError("goalswarm sitl did not become ready")
+        yield proc
+        assert proc.poll() is None, "goalswarm sitl died during the test"
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        for s in (proc.stdout, proc.stderr):
+            if s is not None:
+                s.close()
