@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
+import time
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,6 +42,7 @@ from sitl.config import DetectorNoiseConfig
 
 __all__ = [
     "BackendError",
+    "GroundTruthStore",
     "InstanceLike",
     "SceneLike",
     "SitlDetectorBackend",
@@ -95,8 +98,12 @@ class SitlDetectorBackend:
         rng: np.random.Generator,
         matcher: TextSimilarity,
         categories: Sequence[str] | None = None,
+        store: GroundTruthStore | None = None,
+        store_wait_ms: float = 100.0,
     ) -> None:
         self.noise = noise
+        self.store = store
+        self.store_wait_ms = float(store_wait_ms)
         self.rng = rng
         self.matcher = matcher
         self._instances = {int(i.id): i for i in scene.instances}
@@ -130,11 +137,25 @@ class SitlDetectorBackend:
         return scores
 
     def detect_request(self, req: DetectRequest) -> list[Detection]:
-        """Serve a wire request: ground truth from ``camera_meta['instance_id']`` (+ ``'depth_m'``)."""
+        """Serve a wire request.
+
+        Ground truth comes from the request's ``camera_meta`` arrays ``instance_id`` (+ ``depth_m``),
+        or else from ``store`` by (``camera_meta['vehicle_id']`` (default 0), ``frame_id``).
+        """
         ids = req.camera_meta.get("instance_id")
+        depth = req.camera_meta.get("depth_m")
+        if ids is None and self.store is not None:
+            vehicle = req.camera_meta.get("vehicle_id", 0)
+            if not isinstance(vehicle, int):
+                raise BackendError("camera_meta 'vehicle_id' must be an integer")
+            frame = self.store.get(req.frame_id, vehicle, self.store_wait_ms)
+            if frame is None:
+                raise BackendError(
+                    f"no ground truth for vehicle {vehicle} frame {req.frame_id} from the camera stream"
+                )
+            ids, depth = frame
         if not isinstance(ids, np.ndarray):
             raise BackendError("sitl backend needs camera_meta array 'instance_id' (H, W) for the frame")
-        depth = req.camera_meta.get("depth_m")
         if depth is not None and not isinstance(depth, np.ndarray):
             raise BackendError("camera_meta 'depth_m' must be an array")
         if ids.shape != req.rgb.shape[:2] or (depth is not None and depth.shape != ids.shape):
@@ -218,32 +239,76 @@ class SitlDetectorBackend:
         return Detection(score, (x0, y0, x0 + bw, y0 + bh), mask, prompt, instance_id=-1)
 
 
+class GroundTruthStore:
+    """Thread-safe store of recent frames' ground truth, keyed by (vehicle id, frame id).
+
+    Keeps the last ``capacity`` frames per vehicle. :meth:`get` can wait up to ``wait_ms`` for a frame
+    that has not arrived yet (the companion may ask before the detector's copy of the stream has it).
+    """
+
+    def __init__(self, capacity: int = 16) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.capacity = int(capacity)
+        self._frames: dict[int, OrderedDict[int, tuple[np.ndarray, np.ndarray | None]]] = {}
+        self._cond = threading.Condition()
+        self.received = 0
+
+    def put(
+        self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray | None, vehicle_id: int = 0
+    ) -> None:
+        """Remember a frame's instance ids int (H, W) and depth float32 (H, W), m."""
+        with self._cond:
+            frames = self._frames.setdefault(int(vehicle_id), OrderedDict())
+            frames[int(frame_id)] = (instance_id, depth_m)
+            frames.move_to_end(int(frame_id))
+            while len(frames) > self.capacity:
+                frames.popitem(last=False)
+            self.received += 1
+            self._cond.notify_all()
+
+    def get(
+        self, frame_id: int, vehicle_id: int = 0, wait_ms: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The frame's (instance ids, depth), or None if it is not (or no longer) held."""
+        key_v, key_f = int(vehicle_id), int(frame_id)
+        deadline = time.monotonic() + wait_ms / 1000.0
+        with self._cond:
+            while True:
+                frame = self._frames.get(key_v, OrderedDict()).get(key_f)
+                remaining = deadline - time.monotonic()
+                if frame is not None or remaining <= 0:
+                    return frame
+                self._cond.wait(remaining)
+
+
 class SitlFrameDetector:
     """In-process :class:`~companion.perception.client.Detector` over a SITL backend, keyed by frame id.
 
-    The simulator :meth:`put` s each rendered frame's instance ids and depth under its frame id (the
-    last ``capacity`` are kept); :meth:`detect` answers for a frame id it holds, None otherwise
-    (counted in ``unknown_frames``). The lockstep evaluation uses it with no sockets.
+    The simulator puts each rendered frame's instance ids and depth into ``store`` under its frame
+    id; :meth:`detect` answers for a frame id the store holds, None otherwise (counted in
+    ``unknown_frames``). The lockstep evaluation uses it with no sockets.
     """
 
-    def __init__(self, backend: SitlDetectorBackend, capacity: int = 16) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
+    def __init__(
+        self,
+        backend: SitlDetectorBackend,
+        capacity: int = 16,
+        vehicle_id: int = 0,
+        store: GroundTruthStore | None = None,
+    ) -> None:
         self.backend = backend
-        self.capacity = int(capacity)
-        self._frames: OrderedDict[int, tuple[np.ndarray, np.ndarray | None]] = OrderedDict()
+        self.vehicle_id = int(vehicle_id)
+        self.store = store if store is not None else GroundTruthStore(capacity)
         self.unknown_frames = 0
 
     def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray | None) -> None:
         """Remember a frame's ground truth (instance ids int (H, W), depth float32 (H, W) m)."""
-        self._frames[int(frame_id)] = (instance_id, depth_m)
-        self._frames.move_to_end(int(frame_id))
-        while len(self._frames) > self.capacity:
-            self._frames.popitem(last=False)
+        self.store.put(frame_id, instance_id, depth_m, self.vehicle_id)
 
     def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list[Detection] | None:
         """Detections for a remembered frame; None (no answer) for an unknown frame id."""
-        frame = self._frames.get(int(frame_id))
+        frame = self.store.get(frame_id, self.vehicle_id)
         if frame is None:
             self.unknown_frames += 1
             log.debug("no ground truth for frame %d", frame_id)

@@ -2,10 +2,13 @@
 
     goalswarm detector --backend sitl --bind tcp://127.0.0.1:5555 --scene 7
     goalswarm detector --backend sitl --instances labels.json
+    goalswarm detector --backend sitl --scene 7 --camera tcp://127.0.0.1:6001 --camera tcp://127.0.0.1:6002
     goalswarm detector --backend sam3 --weights /models/sam3 --bind tcp://0.0.0.0:5555
 
-The SITL backend needs the ground truth of each frame: requests carry the frame's instance-id image
-(and depth) as ``camera_meta`` arrays (docs/protocol.md); the scene (``--scene SEED|FILE``, or just
+The SITL backend needs the ground truth of each frame: either the requests carry the frame's
+instance-id image (and depth) as ``camera_meta`` arrays (docs/protocol.md), or the server
+subscribes to the SITL's camera streams (``--camera tcp://127.0.0.1:6001``, repeat per vehicle)
+and finds a request's frame by ``meta.vehicle_id`` and ``frame_id``. The scene (``--scene SEED|FILE``, or just
 its labels with ``--instances FILE``, a JSON list of ``{"id", "category", "description"}``) gives
 the instances' categories and descriptions. Prints one ``serving`` line when ready; stops on
 SIGTERM/SIGINT.
@@ -85,6 +88,13 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--bind", default=DEFAULT_BIND, help=f"ZMQ address to bind (default {DEFAULT_BIND})")
     p.add_argument("--scene", help="sitl: scene seed (integer) or scene file")
     p.add_argument("--instances", type=Path, help="sitl: JSON list of instance labels instead of --scene")
+    p.add_argument(
+        "--camera",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="sitl: subscribe to a SITL camera stream (repeat per vehicle) for frames' ground truth",
+    )
     p.add_argument("--config", type=Path, help="sitl: sitl.yaml for the detector noise model")
     p.add_argument("--seed", type=int, default=0, help="sitl: seed of the noise model (default 0)")
     p.add_argument("--no-noise", action="store_true", help="sitl: deterministic scores, no misses/ghosts")
@@ -104,17 +114,20 @@ def _scene(args: argparse.Namespace) -> object:
         from sitl.scene.generate import generate_house
 
         return generate_house(int(args.scene))
+    path = Path(args.scene)
+    if not path.is_file():
+        raise CliError(f"--scene {args.scene}: not a seed and no such file")
     from sitl.scene.io import load_scene
 
     try:
-        return load_scene(args.scene)
+        return load_scene(path)
     except ValueError as err:
         raise CliError(str(err)) from None
 
 
 def _backend(args: argparse.Namespace) -> object:
     if args.backend == "sitl":
-        from sitl.detector import SitlDetectorBackend
+        from sitl.detector import GroundTruthStore, SitlDetectorBackend
         from sitl.textmatch import TextMatcher, TextMatchError
 
         cfg = load_config(args.config, SitlConfig).detector
@@ -125,7 +138,9 @@ def _backend(args: argparse.Namespace) -> object:
             matcher = TextMatcher()
         except TextMatchError as err:
             raise CliError(str(err)) from None
-        return SitlDetectorBackend(scene, cfg, np.random.default_rng(args.seed), matcher)  # type: ignore[arg-type]
+        store = GroundTruthStore() if args.camera else None
+        rng = np.random.default_rng(args.seed)
+        return SitlDetectorBackend(scene, cfg, rng, matcher, store=store)  # type: ignore[arg-type]
     if args.weights is None:
         raise CliError("--backend sam3 needs --weights DIR (a local SAM3 checkpoint)")
     from sitl.sam3_backend import Sam3Backend, Sam3Error
@@ -153,6 +168,12 @@ def run(args: argparse.Namespace) -> int:
     except zmq.ZMQError as err:
         server.close()
         raise CliError(f"cannot bind {args.bind}: {err}") from None
+    subscriber = None
+    if args.backend == "sitl" and args.camera:
+        from sitl.detector_stream import CameraStreamSubscriber
+
+        subscriber = CameraStreamSubscriber(args.camera, backend.store)  # type: ignore[attr-defined]
+        subscriber.start()
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
@@ -161,5 +182,7 @@ def run(args: argparse.Namespace) -> int:
         served = server.serve(stop=stop, max_requests=args.max_requests)
     finally:
         server.close()
+        if subscriber is not None:
+            subscriber.stop()
     print(f"detector: stopped after {served} requests ({server.stats.errors} errors)", flush=True)
     return 0

@@ -55,7 +55,9 @@ class DetectorClient:
     """Lazy-pirate REQ client of the detector server (wire format in :mod:`.protocol`).
 
     ``endpoint`` e.g. ``tcp://127.0.0.1:5555``; ``timeout_ms`` per attempt; ``retries`` re-sends
-    after a timeout; ``context`` a shared :class:`zmq.Context` (a private one when None).
+    after a timeout; ``context`` a shared :class:`zmq.Context` (a private one when None);
+    ``default_meta`` is merged into every request's camera metadata (e.g. ``{"vehicle_id": 2}`` so a
+    SITL detector fed by the camera streams finds the drone's frames).
     """
 
     def __init__(
@@ -67,6 +69,7 @@ class DetectorClient:
         encoding: str = "jpeg",
         jpeg_quality: int = 90,
         min_mask_px: int = 0,
+        default_meta: dict[str, Any] | None = None,
     ) -> None:
         if timeout_ms < 1 or retries < 0:
             raise ValueError(f"timeout_ms must be >= 1 and retries >= 0, got {timeout_ms}, {retries}")
@@ -76,6 +79,7 @@ class DetectorClient:
         self.encoding = encoding
         self.jpeg_quality = int(jpeg_quality)
         self.min_mask_px = int(min_mask_px)
+        self.default_meta = dict(default_meta or {})
         self._own_context = context is None
         self._ctx = zmq.Context() if context is None else context
         self._sock: zmq.Socket | None = None
@@ -84,7 +88,12 @@ class DetectorClient:
         self.last_error: str | None = None
 
     @classmethod
-    def from_config(cls, cfg: PerceptionConfig, context: zmq.Context | None = None) -> DetectorClient:
+    def from_config(
+        cls,
+        cfg: PerceptionConfig,
+        context: zmq.Context | None = None,
+        default_meta: dict[str, Any] | None = None,
+    ) -> DetectorClient:
         """A client with the endpoint, timeout, retries, encoding and mask floor of ``cfg``."""
         return cls(
             cfg.endpoint,
@@ -94,6 +103,7 @@ class DetectorClient:
             encoding=cfg.encoding,
             jpeg_quality=cfg.jpeg_quality,
             min_mask_px=cfg.min_mask_px,
+            default_meta=default_meta,
         )
 
     def _socket(self) -> zmq.Socket:
@@ -114,7 +124,8 @@ class DetectorClient:
     ) -> list[Detection] | None:
         """Detections of ``prompt`` in ``rgb`` uint8 (H, W, 3), or None when no usable answer came in time."""
         self._req_id += 1
-        req = DetectRequest(prompt, int(frame_id), rgb, dict(camera_meta or {}), req_id=self._req_id)
+        meta = {**self.default_meta, **(camera_meta or {})}
+        req = DetectRequest(prompt, int(frame_id), rgb, meta, req_id=self._req_id)
         try:
             frames = encode_request(req, self.encoding, self.jpeg_quality)
         except ProtocolError as err:

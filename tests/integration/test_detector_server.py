@@ -7,6 +7,7 @@ import queue
 import subprocess
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,10 +33,10 @@ START_TIMEOUT_S = 90.0
 class Server:
     """A ``goalswarm detector`` child process; ``start()`` waits for its 'serving' line."""
 
-    def __init__(self, labels: Path, port: int, tmp: Path) -> None:
+    def __init__(self, labels: Path, port: int, tmp: Path, *extra: str) -> None:
         self.argv = goalswarm_argv(
             "detector", "--backend", "sitl", "--instances", str(labels), "--no-noise",
-            "--bind", f"tcp://127.0.0.1:{port}",
+            "--bind", f"tcp://127.0.0.1:{port}", *extra,
         )  # fmt: skip
         self.port = port
         self.tmp = tmp
@@ -75,6 +76,32 @@ class Server:
                 self.kill()
 
 
+@dataclass
+class Shared:
+    """One server for the tests that do not kill it, subscribed to a camera PUB the test owns."""
+
+    server: Server
+    pub: zmq.Socket
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory: pytest.TempPathFactory):
+    tmp = tmp_path_factory.mktemp("detector")
+    labels = tmp / "labels.json"
+    labels.write_text(json.dumps(INSTANCES))
+    cam_port = free_port()
+    ctx = zmq.Context()
+    pub = ctx.socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.bind(f"tcp://127.0.0.1:{cam_port}")
+    srv = Server(labels, free_port(), tmp, "--camera", f"tcp://127.0.0.1:{cam_port}")
+    srv.start()
+    yield Shared(srv, pub)
+    srv.stop()
+    pub.close()
+    ctx.term()
+
+
 @pytest.fixture
 def server(tmp_path: Path):
     labels = tmp_path / "labels.json"
@@ -93,10 +120,10 @@ def _frame() -> tuple[np.ndarray, dict[str, np.ndarray]]:
     return rgb, {"instance_id": ids, "depth_m": np.full((360, 640), 2.0, dtype=np.float32)}
 
 
-def test_synonyms_hit_the_right_category(server: Server) -> None:
+def test_synonyms_hit_the_right_category(shared: Shared) -> None:
     """couch -> sofa, fridge -> refrigerator, tv and television -> tv, red chair -> the red one, over loopback."""
     rgb, meta = _frame()
-    with DetectorClient(f"tcp://127.0.0.1:{server.port}", timeout_ms=5000, retries=0) as client:
+    with DetectorClient(f"tcp://127.0.0.1:{shared.server.port}", timeout_ms=5000, retries=0) as client:
         for frame_id, (prompt, want) in enumerate(
             [("couch", 1), ("fridge", 4), ("tv", 5), ("television", 5), ("red chair", 2)]
         ):
@@ -107,7 +134,7 @@ def test_synonyms_hit_the_right_category(server: Server) -> None:
         assert client.stats.timeouts == 0 and client.stats.errors == 0
 
 
-def test_corrupt_image_gets_error_reply_and_server_keeps_serving(server: Server) -> None:
+def test_corrupt_image_gets_error_reply_and_server_keeps_serving(shared: Shared) -> None:
     """Garbage image bytes and an unknown version each get an error reply; the next good request is answered."""
     rgb, meta = _frame()
     frames = encode_request(DetectRequest("chair", 1, rgb, meta, req_id=1), "jpeg")
@@ -115,7 +142,7 @@ def test_corrupt_image_gets_error_reply_and_server_keeps_serving(server: Server)
     sock = ctx.socket(zmq.REQ)
     sock.setsockopt(zmq.LINGER, 0)
     sock.setsockopt(zmq.RCVTIMEO, 20000)
-    sock.connect(f"tcp://127.0.0.1:{server.port}")
+    sock.connect(f"tcp://127.0.0.1:{shared.server.port}")
     try:
         sock.send_multipart([frames[0], b"\xff\xd8\xff corrupt", *frames[2:]])
         bad = decode_reply(sock.recv_multipart())
@@ -129,7 +156,7 @@ def test_corrupt_image_gets_error_reply_and_server_keeps_serving(server: Server)
     finally:
         sock.close()
         ctx.term()
-    assert server.proc is not None and server.proc.poll() is None
+    assert shared.server.proc is not None and shared.server.proc.poll() is None
 
 
 def test_killed_server_gives_no_detection_then_recovers(server: Server) -> None:
@@ -156,3 +183,44 @@ def test_killed_server_gives_no_detection_then_recovers(server: Server) -> None:
             if got is not None:
                 break
         assert got and got[0].instance_id == 1
+
+
+def test_ground_truth_from_the_sitl_camera_stream(shared: Shared) -> None:
+    """With --camera the server keys frames by (vehicle, frame id) from a camera PUB; requests carry no arrays.
+
+    The test process plays the SITL: it publishes vehicle 2's frame 7 with camera_codec until the
+    detector has it; a client with meta vehicle_id = 2 then gets the sofa for 'couch' on frame 7,
+    and an error (None, counted) for a frame that was never published.
+    """
+    from companion.core.types import Pose
+    from companion.link.camera_codec import CameraMessage, encode_frame
+
+    rgb, meta = _frame()
+    msg = CameraMessage(
+        2, 7, 1.0, time.time(), Pose(0.0, 0.0, 1.3), rgb, meta["depth_m"], meta["instance_id"]
+    )
+    stop = threading.Event()
+
+    def publish() -> None:
+        while not stop.is_set():
+            shared.pub.send_multipart(encode_frame(msg, compress=True))
+            stop.wait(0.05)
+
+    feeder = threading.Thread(target=publish, daemon=True)
+    feeder.start()
+    try:
+        endpoint = f"tcp://127.0.0.1:{shared.server.port}"
+        with DetectorClient(endpoint, 5000, 0, default_meta={"vehicle_id": 2}) as client:
+            dets = None
+            for _ in range(40):  # until the SUB has joined and received the frame
+                dets = client.detect("couch", 7, rgb)
+                if dets is not None:
+                    break
+            assert dets and dets[0].instance_id == 1
+            assert np.array_equal(dets[0].mask, meta["instance_id"] == 1)
+            errors = client.stats.errors
+            assert client.detect("couch", 999, rgb) is None
+            assert client.stats.errors == errors + 1 and "frame 999" in (client.last_error or "")
+    finally:
+        stop.set()
+        feeder.join(timeout=5)

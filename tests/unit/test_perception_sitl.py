@@ -175,3 +175,35 @@ def test_frame_detector_keys_ground_truth_by_frame_id() -> None:
     assert fd.detect("chair", 1, rgb) == []
     fd.put(3, ids_chair, depth)
     assert fd.detect("chair", 1, rgb) is None and fd.unknown_frames == 1
+
+
+def test_backend_reads_ground_truth_from_the_store_by_vehicle_and_frame() -> None:
+    """Without arrays in the request the backend looks up (meta vehicle_id, frame_id); a late frame is awaited."""
+    import threading
+
+    from sitl.detector import GroundTruthStore
+
+    store = GroundTruthStore(capacity=4)
+    b = SitlDetectorBackend(
+        SCENE,
+        DetectorNoiseConfig(enabled=False),
+        np.random.default_rng(0),
+        FakeMatcher(),
+        store=store,
+        store_wait_ms=2000,
+    )
+    rgb = np.zeros((H, W, 3), dtype=np.uint8)
+    ids_sofa, depth = _frame({1: 0.2}, 2.0)
+    ids_chair, _ = _frame({2: 0.2}, 2.0)
+    store.put(5, ids_sofa, depth, vehicle_id=1)
+    store.put(5, ids_chair, depth, vehicle_id=2)
+    got = b.detect_request(DetectRequest("chair", 5, rgb, {"vehicle_id": 2}))
+    assert [d.instance_id for d in got] == [2]
+    assert b.detect_request(DetectRequest("chair", 5, rgb, {"vehicle_id": 1})) == []
+    late = threading.Timer(0.05, lambda: store.put(6, ids_chair, depth, vehicle_id=2))
+    late.start()
+    assert [d.instance_id for d in b.detect_request(DetectRequest("chair", 6, rgb, {"vehicle_id": 2}))] == [2]
+    late.join()
+    b.store_wait_ms = 0.0
+    with pytest.raises(BackendError, match="vehicle 3 frame 5"):
+        b.detect_request(DetectRequest("chair", 5, rgb, {"vehicle_id": 3}))

@@ -95,7 +95,9 @@ def test_rendered_default_house_chair_is_found(matcher: TextMatcher) -> None:
     cam.close()
     assert best is not None and best[0] > 0
     frame = best[1]
-    backend = SitlDetectorBackend(scene, DetectorNoiseConfig(enabled=False), np.random.default_rng(0), matcher)
+    backend = SitlDetectorBackend(
+        scene, DetectorNoiseConfig(enabled=False), np.random.default_rng(0), matcher
+    )
     dets = backend.detect("chair", frame.instance_id, frame.depth_m)
     assert dets and all(scene.instance(d.instance_id).category == "chair" for d in dets)
     top = next(d for d in dets if d.instance_id == chair.id)
