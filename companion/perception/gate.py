@@ -21,6 +21,7 @@ from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from companion.config import PerceptionConfig
 from companion.perception.protocol import Detection
 
 __all__ = [
@@ -92,11 +93,21 @@ class GateResult:
 
 
 class ConfirmationGate:
-    """Confidence gate tau plus confirmation by consecutive gated answers in a sliding window."""
+    """Confidence gate tau plus confirmation by consecutive gated answers in a sliding window.
+
+    ``area_ref_frac`` of the gate value (None = ``PerceptionConfig``'s default; 1.0 = eq. 5 as written).
+    """
+
+    @classmethod
+    def from_config(cls, cfg: PerceptionConfig) -> ConfirmationGate:
+        """The gate with tau, count, window and area reference of ``cfg``."""
+        return cls(cfg.tau_gate, cfg.confirm_count, cfg.confirm_window, cfg.gate_area_ref_frac)
 
     def __init__(
-        self, tau_gate: float, confirm_count: int, confirm_window: int, area_ref_frac: float = 1.0
+        self, tau_gate: float, confirm_count: int, confirm_window: int, area_ref_frac: float | None = None
     ) -> None:
+        if area_ref_frac is None:
+            area_ref_frac = PerceptionConfig().gate_area_ref_frac
         if confirm_count < 1 or confirm_window < confirm_count:
             raise ValueError(
                 f"need 1 <= confirm_count <= confirm_window, got {confirm_count} and {confirm_window}"

@@ -60,13 +60,14 @@ class ProtocolError(ValueError):
     """A message does not follow the detector wire format; ``str()`` is one line."""
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, eq=False)
 class Detection:
     """One detected instance.
 
     ``score`` in [0, 1]; ``box_xyxy`` in pixels (x0, y0 inclusive, x1, y1 exclusive); ``mask`` a
     bool (H, W) image; ``label`` the prompt (or class) it answers; ``instance_id`` the ground-truth
     instance behind it where the backend knows one (SITL), -1 otherwise (SAM3, ghosts).
+    Compared by identity (the mask is an array).
     """
 
     score: float

@@ -155,3 +155,11 @@ def test_perception_queries_every_third_tick_and_confirms() -> None:
     assert p.unanswered == 1 and p.queries == 5
     p.set_prompt("tv")
     assert p.gate.history == ()
+
+
+def test_gate_defaults_come_from_the_config() -> None:
+    """Without an explicit area reference the gate uses PerceptionConfig's; from_config copies all four values."""
+    cfg = PerceptionConfig()
+    assert ConfirmationGate(0.3, 2, 3).area_ref_frac == cfg.gate_area_ref_frac
+    gate = ConfirmationGate.from_config(cfg.model_copy(update={"confirm_count": 3, "confirm_window": 4}))
+    assert (gate.tau_gate, gate.confirm_count, gate.confirm_window) == (cfg.tau_gate, 3, 4)
