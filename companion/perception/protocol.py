@@ -216,9 +216,15 @@ def decode_request(frames: list[bytes]) -> DetectRequest:
     height, width = _int_field(header, "height"), _int_field(header, "width")
     if height <= 0 or width <= 0 or height * width > _MAX_PIXELS:
         raise ProtocolError(f"bad image size {height}x{width}")
-    if header.get("encoding") not in _ENCODINGS:
-        raise ProtocolError(f"unknown image encoding {header.get('encoding')!r}")
-    bgr = cv2.imdecode(np.frombuffer(frames[1], dtype=np.uint8), cv2.IMREAD_COLOR)
+    encoding = header.get("encoding")
+    if not isinstance(encoding, str) or encoding not in _ENCODINGS:
+        raise ProtocolError(f"unknown image encoding {encoding!r}")
+    bgr = None
+    if frames[1]:
+        try:
+            bgr = cv2.imdecode(np.frombuffer(frames[1], dtype=np.uint8), cv2.IMREAD_COLOR)
+        except cv2.error:
+            bgr = None
     if bgr is None:
         raise ProtocolError("image frame could not be decoded")
     if bgr.shape[:2] != (height, width):
@@ -244,14 +250,15 @@ def _array_name(spec: Any) -> str:
 
 def _decode_array(spec: dict[str, Any], blob: bytes) -> np.ndarray:
     dtype, shape = spec.get("dtype"), spec.get("shape")
-    if dtype not in _ARRAY_DTYPES:
+    if not isinstance(dtype, str) or dtype not in _ARRAY_DTYPES:
         raise ProtocolError(f"array {spec['name']!r} has unsupported dtype {dtype!r}")
     if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
         raise ProtocolError(f"array {spec['name']!r} has a bad shape")
-    arr = np.frombuffer(blob, dtype=np.dtype(dtype))
-    if arr.size != int(np.prod(shape)):
-        raise ProtocolError(f"array {spec['name']!r}: {arr.size} values for shape {shape}")
-    return arr.reshape(shape)
+    dt = np.dtype(dtype)
+    n = int(np.prod(shape, dtype=np.float64)) if shape else 1
+    if len(blob) != n * dt.itemsize:
+        raise ProtocolError(f"array {spec['name']!r}: {len(blob)} bytes for {dtype} of shape {shape}")
+    return np.frombuffer(blob, dtype=dt).reshape(shape)
 
 
 def encode_reply(reply: DetectReply, height_px: int, width_px: int) -> list[bytes]:
@@ -315,6 +322,8 @@ def _decode_detection(d: Any) -> Detection:
     size = m.get("size")
     if not (isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 for s in size)):
         raise ProtocolError("mask 'size' must be [H, W]")
+    if size[0] * size[1] > _MAX_PIXELS:
+        raise ProtocolError(f"mask size {size[0]}x{size[1]} is too large")
     box = d.get("box_xyxy")
     if not (isinstance(box, list) and len(box) == 4 and all(isinstance(v, int) for v in box)):
         raise ProtocolError("'box_xyxy' must be 4 integers")

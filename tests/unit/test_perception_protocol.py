@@ -150,3 +150,56 @@ def test_server_handle_answers_errors_and_keeps_going() -> None:
     assert good.error is None and good.req_id == 11 and len(good.detections) == 1
     assert server.stats.requests == 5 and server.stats.errors == 4
     server.close()
+
+
+_json_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**40), 2**40)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=8),
+    lambda children: (
+        st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=6), children, max_size=3)
+    ),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.dictionaries(
+        st.sampled_from(
+            ["v", "prompt", "frame_id", "req_id", "encoding", "height", "width", "meta", "arrays"]
+        ),
+        _json_values,
+    ),
+    st.lists(st.binary(max_size=64), max_size=3),
+)
+def test_fuzzed_requests_only_raise_protocol_error(header: dict, blobs: list[bytes]) -> None:
+    """Random headers and frames are either decoded or rejected with ProtocolError, never another exception."""
+    base = json.loads(_frames()[0])
+    frames = [json.dumps({**base, **header}).encode(), *(blobs or [b""])]
+    try:
+        decode_request(frames)
+    except ProtocolError as err:
+        assert "\n" not in str(err)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.dictionaries(st.text(max_size=10), _json_values), _json_values)
+def test_fuzzed_replies_only_raise_protocol_error(header: dict, detection: object) -> None:
+    """Random reply headers and detections are decoded or rejected with ProtocolError."""
+    frame = json.dumps({"v": 1, **header, "detections": [detection]}).encode()
+    try:
+        decode_reply([frame])
+    except ProtocolError as err:
+        assert "\n" not in str(err)
+
+
+def test_array_frame_with_wrong_byte_count_is_protocol_error() -> None:
+    """An array frame whose byte count does not fit its dtype and shape is rejected, not a numpy error."""
+    frames = encode_request(
+        DetectRequest("tv", 1, _rgb(), {"instance_id": np.zeros((36, 64), dtype=np.int32)}), "png"
+    )
+    with pytest.raises(ProtocolError, match="bytes"):
+        decode_request([*frames[:2], frames[2][:-3]])
