@@ -107,6 +107,7 @@ class SitlDetectorBackend:
         self.rng = rng
         self.matcher = matcher
         self._instances = {int(i.id): i for i in scene.instances}
+        self._max_id = max(self._instances, default=0)
         vocab = list(categories) if categories is not None else list(getattr(scene, "categories", []) or [])
         vocab += [i.category for i in scene.instances]
         self.categories = list(dict.fromkeys(vocab))
@@ -174,6 +175,8 @@ class SitlDetectorBackend:
         flat = ids.ravel()
         if flat.size and flat.min() < 0:
             raise BackendError("instance_id has negative values")
+        if flat.size and flat.max() > self._max_id:  # ids the scene does not know count as structure
+            flat = np.where(flat > self._max_id, 0, flat)
         counts = np.bincount(flat) if flat.size else np.zeros(1, dtype=np.int64)
         visible = [int(k) for k in np.flatnonzero(counts) if k > 0 and int(k) in self._instances]
         ps = self._scores_for(prompt)

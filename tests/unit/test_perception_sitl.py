@@ -157,8 +157,9 @@ def test_bad_ground_truth_is_a_backend_error() -> None:
 
 def test_unknown_instance_ids_are_ignored() -> None:
     """Pixels of ids the scene does not know (e.g. structure 0, stale ids) are never detected."""
-    ids, depth = _frame({9: 0.3}, 2.0)
-    assert _backend(enabled=False).detect("chair", ids, depth) == []
+    ids, depth = _frame({9: 0.3, 2: 0.1}, 2.0)
+    ids[0, 0] = 2**31 - 1
+    assert [d.instance_id for d in _backend(enabled=False).detect("chair", ids, depth)] == [2]
 
 
 def test_frame_detector_keys_ground_truth_by_frame_id() -> None:
