@@ -71,6 +71,8 @@ detector:
   ghost_area_max_frac: 0.05
   report_threshold: 0.1      # the server's own output threshold (below the companion's gate)
   depth_unknown_m: 5.0       # = depth_max_m: no valid depth means far
+  stream_wait_ms: 100.0      # a request may arrive before the detector's copy of its camera frame
+  stream_capacity_frames: 16 # 4 s of frames at 4 Hz per vehicle
 
 autopilot:
   flavor: ardupilot          # or px4

@@ -150,6 +150,10 @@ class DetectorNoiseConfig(StrictModel):
     ghost_area_max_frac: float = Field(0.05, gt=0, le=1)
     report_threshold: float = Field(0.1, ge=0, le=1, description="detections under this are not reported")
     depth_unknown_m: float = Field(5.0, gt=0, description="distance assumed when a mask has no valid depth")
+    stream_wait_ms: float = Field(
+        100.0, ge=0, description="how long a request waits for its frame to arrive on the camera stream"
+    )
+    stream_capacity_frames: int = Field(16, ge=1, description="recent frames kept per vehicle for lookup")
 
     @model_validator(mode="after")
     def _detector_ranges(self) -> DetectorNoiseConfig:

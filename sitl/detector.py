@@ -89,7 +89,12 @@ class _PromptScores:
 
 
 class SitlDetectorBackend:
-    """Ground-truth SAM3 emulation for one scene; ``rng`` drives all noise (seeded by the caller)."""
+    """Ground-truth SAM3 emulation for one scene; ``rng`` drives all noise (seeded by the caller).
+
+    ``categories``: the vocabulary matched against (default: the scene's categories plus those of its
+    instances); ``store``: where :meth:`detect_request` finds a frame's ground truth when the request
+    does not carry it (waiting up to ``noise.stream_wait_ms``).
+    """
 
     def __init__(
         self,
@@ -99,11 +104,10 @@ class SitlDetectorBackend:
         matcher: TextSimilarity,
         categories: Sequence[str] | None = None,
         store: GroundTruthStore | None = None,
-        store_wait_ms: float = 100.0,
     ) -> None:
         self.noise = noise
         self.store = store
-        self.store_wait_ms = float(store_wait_ms)
+        self.store_wait_ms = float(noise.stream_wait_ms)
         self.rng = rng
         self.matcher = matcher
         self._instances = {int(i.id): i for i in scene.instances}
@@ -249,7 +253,7 @@ class GroundTruthStore:
     that has not arrived yet (the companion may ask before the detector's copy of the stream has it).
     """
 
-    def __init__(self, capacity: int = 16) -> None:
+    def __init__(self, capacity: int) -> None:
         if capacity < 1:
             raise ValueError(f"capacity must be >= 1, got {capacity}")
         self.capacity = int(capacity)
@@ -296,13 +300,17 @@ class SitlFrameDetector:
     def __init__(
         self,
         backend: SitlDetectorBackend,
-        capacity: int = 16,
+        capacity: int | None = None,
         vehicle_id: int = 0,
         store: GroundTruthStore | None = None,
     ) -> None:
         self.backend = backend
         self.vehicle_id = int(vehicle_id)
-        self.store = store if store is not None else GroundTruthStore(capacity)
+        if store is None:
+            store = GroundTruthStore(
+                capacity if capacity is not None else backend.noise.stream_capacity_frames
+            )
+        self.store = store
         self.unknown_frames = 0
 
     def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray | None) -> None:

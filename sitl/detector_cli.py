@@ -138,7 +138,7 @@ def _backend(args: argparse.Namespace) -> object:
             matcher = TextMatcher()
         except TextMatchError as err:
             raise CliError(str(err)) from None
-        store = GroundTruthStore() if args.camera else None
+        store = GroundTruthStore(cfg.stream_capacity_frames) if args.camera else None
         rng = np.random.default_rng(args.seed)
         return SitlDetectorBackend(scene, cfg, rng, matcher, store=store)  # type: ignore[arg-type]
     if args.weights is None:

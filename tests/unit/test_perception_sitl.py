@@ -187,11 +187,10 @@ def test_backend_reads_ground_truth_from_the_store_by_vehicle_and_frame() -> Non
     store = GroundTruthStore(capacity=4)
     b = SitlDetectorBackend(
         SCENE,
-        DetectorNoiseConfig(enabled=False),
+        DetectorNoiseConfig(enabled=False, stream_wait_ms=2000),
         np.random.default_rng(0),
         FakeMatcher(),
         store=store,
-        store_wait_ms=2000,
     )
     rgb = np.zeros((H, W, 3), dtype=np.uint8)
     ids_sofa, depth = _frame({1: 0.2}, 2.0)
