@@ -110,7 +110,7 @@ class CameraNoiseConfig(StrictModel):
 
 
 class DetectorNoiseConfig(StrictModel):
-    """Seeded noise model of the SITL detector backend (docs/protocol.md describes it)."""
+    """Seeded noise model of the SITL detector backend (sitl/detector.py and docs/protocol.md describe it)."""
 
     enabled: bool = True
     miss_base: float = Field(0.05, ge=0, le=1, description="miss probability of a large near object")
@@ -128,20 +128,75 @@ class DetectorNoiseConfig(StrictModel):
     match_threshold: float = Field(
         0.45, ge=-1, le=1, description="prompt/description cosine similarity to count"
     )
+    category_margin: float = Field(
+        0.1, ge=0, le=2, description="a match must be within this of the best category's similarity"
+    )
+    sim_full: float = Field(0.85, gt=-1, le=1, description="similarity that gives the full score")
+    score_max: float = Field(0.95, gt=0, le=1, description="score of a perfect, fully visible match")
+    full_visibility_area_frac: float = Field(
+        0.01, gt=0, le=1, description="visibility = min(1, sqrt(mask fraction / this))"
+    )
+    hard_categories: list[str] = Field(
+        default_factory=lambda: ["mirror", "statue"], description="categories SAM3 scores low"
+    )
+    hard_score_factor: float = Field(0.45, ge=0, le=1, description="score scale of hard categories")
+    confusion_min_sim: float = Field(
+        0.5, ge=-1, le=1, description="non-matching categories at least this similar can be confused"
+    )
+    confusion_score: float = Field(0.45, ge=0, le=1, description="mean score of a confusion")
+    ghost_score_min: float = Field(0.2, ge=0, le=1)
+    ghost_score_max: float = Field(0.6, ge=0, le=1)
+    ghost_area_min_frac: float = Field(0.005, gt=0, le=1, description="ghost rectangle area, image fraction")
+    ghost_area_max_frac: float = Field(0.05, gt=0, le=1)
+    report_threshold: float = Field(0.1, ge=0, le=1, description="detections under this are not reported")
+    depth_unknown_m: float = Field(5.0, gt=0, description="distance assumed when a mask has no valid depth")
+    stream_wait_ms: float = Field(
+        100.0, ge=0, description="how long a request waits for its frame to arrive on the camera stream"
+    )
+    stream_capacity_frames: int = Field(16, ge=1, description="recent frames kept per vehicle for lookup")
+
+    @model_validator(mode="after")
+    def _detector_ranges(self) -> DetectorNoiseConfig:
+        if self.sim_full <= self.match_threshold:
+            raise ValueError("sim_full must be greater than match_threshold")
+        if self.ghost_score_max < self.ghost_score_min or self.ghost_area_max_frac < self.ghost_area_min_frac:
+            raise ValueError("ghost_*_max must be >= ghost_*_min")
+        return self
 
 
 class AutopilotConfig(StrictModel):
-    """MAVLink autopilot emulation."""
+    """MAVLink autopilot emulation (sitl/autopilot.py; docs/notes/mavsitl.md)."""
 
     flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
-    origin_lat_deg: float = Field(47.397742, ge=-90, le=90)
+    origin_lat_deg: float = Field(
+        47.397742, ge=-90, le=90, description="geodetic position of world (0, 0, 0)"
+    )
     origin_lon_deg: float = Field(8.545594, ge=-180, le=180)
-    origin_alt_m: float = Field(488.0)
+    origin_alt_m: float = Field(488.0, description="AMSL altitude of the floor, m")
     gps_enabled: bool = Field(False, description="indoors: no GPS; readiness from the local position")
-    setpoint_timeout_s: float = Field(0.5, gt=0, description="hold after this long without a setpoint")
-    geofence_margin_m: float = Field(0.5, ge=0)
-    max_alt_m: float = Field(3.5, gt=0)
+    setpoint_timeout_s: float = Field(
+        1.0, gt=0, description="PX4 COM_OF_LOSS_T: offboard setpoint loss -> failsafe after this long"
+    )
+    guided_timeout_s: float = Field(
+        3.0, gt=0, description="ArduPilot GUID_TIMEOUT: GUIDED velocity target stops after this long"
+    )
+    geofence_margin_m: float = Field(0.5, ge=0, description="fence = scene bounds grown by this")
+    max_alt_m: float = Field(3.5, gt=0, description="fence ceiling above the floor, m")
     battery_capacity_s: float = Field(1200.0, gt=0, description="hover endurance for the battery model")
+    takeoff_alt_m: float = Field(
+        1.31, gt=0, description="default takeoff height (PX4 MIS_TAKEOFF_ALT); DESIGN hover height"
+    )
+    rtl_alt_m: float = Field(2.0, gt=0, description="RTL_ALT / RTL_RETURN_ALT, kept under indoor ceilings")
+    land_speed_m_s: float = Field(0.5, gt=0, description="descent speed of LAND (ArduPilot LAND_SPEED)")
+    land_disarm_s: float = Field(2.0, ge=0, description="disarm this long after touchdown (COM_DISARM_LAND)")
+    preflight_disarm_s: float = Field(
+        10.0, ge=0, description="armed on the ground without takeoff -> disarm (DISARM_DELAY); 0 = never"
+    )
+    ekf_init_s: float = Field(1.0, ge=0, description="position estimate becomes valid this long after boot")
+    pos_gain_1_s: float = Field(1.0, gt=0, description="position controller P gain, (m/s) per m")
+    yaw_gain_1_s: float = Field(2.0, gt=0, description="yaw controller P gain, (rad/s) per rad")
+    telemetry_rate_hz: float = Field(10.0, gt=0, description="default rate of the position/attitude stream")
+    arrive_radius_m: float = Field(0.1, gt=0, description="takeoff/RTL legs count as reached within this")
 
 
 class SitlConfig(StrictModel):
