@@ -1,7 +1,8 @@
 """Simulated-world speed: raycast rendering (360x640 rgb + depth + ids), house generation, collider.
 
-``render_fps``: frames per second of one RaycastCamera (threads: the camera's default, the machine's
-cores up to 4) rendering the default house from poses spread over its rooms, rgb + depth + instance ids.
+``render_fps``: frames per second (wall clock) of one RaycastCamera (threads: the camera's default,
+the machine's cores up to 4) rendering the default house from poses spread over its rooms, rgb +
+depth + instance ids; ``render_cpu_ms_per_frame`` is the CPU time of all its threads per frame.
 """
 
 from __future__ import annotations
@@ -40,9 +41,11 @@ def run(quick: bool) -> dict[str, float]:
     poses = _poses(scene, 20 if quick else 120)
     cam.render(poses[0])
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for p in poses:
         cam.render(p)
     fps = len(poses) / (time.perf_counter() - t0)
+    cpu_ms = 1000.0 * (time.process_time() - c0) / len(poses)
     cam.close()
     cam1 = RaycastCamera(scene, CameraConfig(), threads=1)
     cam1.render(poses[0])
@@ -73,6 +76,9 @@ def run(quick: bool) -> dict[str, float]:
     return {
         "render_fps": fps,
         "render_fps_1thread": fps1,
+        # CPU time of all threads per frame: on a shared machine this shows what the frame costs
+        # when the cores are free (wall-clock fps there ~ cores * 1000 / render_cpu_ms_per_frame)
+        "render_cpu_ms_per_frame": cpu_ms,
         "scene_generate_s": gen_s,
         "collider_build_s": build_s,
         "vehicle_steps_per_s": steps,

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import sys
 from pathlib import Path
 
 from companion.cli import CliError
@@ -100,8 +99,5 @@ def run(args: argparse.Namespace) -> int:
         else:
             _print_summary(args.file, s)
         return 0
-    except (SceneError, LayoutError, CliError) as err:
-        # printed here rather than re-raised: under ``python -m companion.cli`` the entry point's
-        # CliError is ``__main__.CliError``, a different class from the one importable here
-        print(f"goalswarm scene: {err}", file=sys.stderr)
-        return 2
+    except (SceneError, LayoutError) as err:
+        raise CliError(str(err)) from None
