@@ -119,8 +119,8 @@ def test_external_obj(tmp_path: Path) -> None:
 
 
 def test_cli_generate_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    """`goalswarm scene generate` (a real subprocess) writes a GLB and `scene info --json` summarises
-    it; a bad file exits 2 with one line on stderr."""
+    """`goalswarm scene generate` (a real subprocess) writes a GLB identical to the house generated
+    here, `scene info --json` summarises it; a bad file exits 2 with one line on stderr."""
     out = tmp_path / "h.glb"
     r = subprocess.run(
         goalswarm_argv("scene", "generate", "--seed", "3", "--out", str(out)),
@@ -137,6 +137,11 @@ def test_cli_generate_and_info(tmp_path: Path, capsys: pytest.CaptureFixture[str
     assert info["triangles"] == ref.n_triangles and info["instances"] == len(ref.instances)
     assert info["per_category"] == dict(sorted(ref.category_counts().items()))
     assert len(info["rooms"]) == len(ref.rooms) and len(info["bounds_m"]) == 2
+    # the house generated in another process is byte-identical to this one
+    other = load_scene(out)
+    for k in ("vertices", "faces", "face_instance", "face_color"):
+        assert getattr(other, k).tobytes() == getattr(ref, k).tobytes(), k
+    assert other.instances == ref.instances and other.rooms == ref.rooms
     assert main(["scene", "info", str(out)]) == 0
     assert "triangles" in capsys.readouterr().out
     bad = tmp_path / "bad.glb"
