@@ -21,7 +21,8 @@ __all__ = ["PROGRAMS", "Placed", "furnish_room"]
 
 logger = logging.getLogger(__name__)
 
-# (category[:variant], rule, probability); rules: wall, corner, center, front, at_desk, around
+# (category[:variant], rule, probability); rules: wall, corner, center, front (of the sofa),
+# at_desk (a chair at the desk), around (chairs around the table), over_sink (mirror above the sink)
 PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     "living room": [
         ("sofa", "wall", 1.0),
@@ -49,7 +50,7 @@ PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
         ("toilet", "wall", 1.0),
         ("sink", "wall", 1.0),
         ("bathtub", "corner", 0.8),
-        ("mirror", "wall", 0.9),
+        ("mirror:high", "over_sink", 0.9),
         ("cabinet", "wall", 0.35),
         ("plant", "corner", 0.2),
     ],
@@ -192,6 +193,15 @@ def _in_front(st: _RoomState, item: Item, anchor: Placed, gap_m: float, face_bac
     return Placed(item, x, y, turns, r) if st.free(r, ignore=anchor) else None
 
 
+def _on_wall_over(st: _RoomState, item: Item, anchor: Placed) -> Placed | None:
+    """Hang a wall item on the wall behind ``anchor`` (same facing, centred on it, above it)."""
+    bx, by = [(0, 1), (-1, 0), (0, -1), (1, 0)][anchor.turns % 4]  # the anchor's back direction
+    off = (anchor.item.d_m - item.d_m) / 2
+    x, y = round(anchor.x_m + bx * off, 3), round(anchor.y_m + by * off, 3)
+    r = _rect(x, y, item.w_m, item.d_m, anchor.turns)
+    return Placed(item, x, y, anchor.turns, r) if st.free(r, ignore=anchor) else None
+
+
 def _around(st: _RoomState, table: Placed, rng: np.random.Generator, category: str) -> list[Placed]:
     """Chairs around a table, each facing it, at a small gap; as many as fit (1-6)."""
     out: list[Placed] = []
@@ -245,6 +255,11 @@ def furnish_room(
         if rule == "front":
             anchor = last.get("sofa")
             spot = _in_front(st, item, anchor, 0.45, face_back=False) if anchor else None
+        elif rule == "over_sink":
+            anchor = last.get("sink")
+            spot = _on_wall_over(st, item, anchor) if anchor else None
+            if spot is None:
+                spot = _wall_spot(st, make_item(cat, rng), rng, corner=False)
         elif rule == "at_desk":
             anchor = last.get("table")
             spot = _in_front(st, item, anchor, -0.15, face_back=True) if anchor else None

@@ -242,9 +242,12 @@ def _bathtub(rng: np.random.Generator, c: RGB) -> Built:
     return w, d, h + 0.2, parts
 
 
-def _mirror(rng: np.random.Generator, c: RGB) -> Built:
+def _mirror(rng: np.random.Generator, c: RGB, high: bool = False) -> Built:
+    """A framed mirror on a wall; ``high`` hangs it over a sink (bottom 1.2-1.3 m, at most 0.8 m tall)."""
     w, mh = _u(rng, 0.5, 1.0), _u(rng, 0.7, 1.1)
     z0 = _u(rng, 0.95, 1.15)
+    if high:
+        z0, mh = _u(rng, 1.2, 1.3), min(mh, 0.8)
     d = 0.04
     parts = [
         _box(-w / 2, 0.0, z0, w / 2, d / 2, z0 + mh, c),
@@ -404,7 +407,8 @@ BUILDERS: dict[str, tuple[Builder, tuple[str, ...], tuple[str, ...], str]] = {
 
 def make_item(category: str, rng: np.random.Generator, variant: str | None = None) -> Item:
     """Draw one item of ``category`` (a key of :data:`BUILDERS`); ``variant`` picks a table kind
-    ('dining', 'coffee', 'desk'). Raises KeyError (one line) for an unknown category."""
+    ('dining', 'coffee', 'desk') or a mirror to hang over a sink ('high'). Raises KeyError (one
+    line) for an unknown category."""
     if category not in BUILDERS:
         raise KeyError(f"no furniture builder for category {category!r}")
     builder, colours, materials, template = BUILDERS[category]
@@ -413,6 +417,8 @@ def make_item(category: str, rng: np.random.Generator, variant: str | None = Non
     rgb = PALETTE[color_name]
     if category == "table" and variant is not None:
         w, d, h, parts = _table(rng, rgb, variant)
+    elif category == "mirror" and variant == "high":
+        w, d, h, parts = _mirror(rng, rgb, high=True)
     else:
         w, d, h, parts = builder(rng, rgb)
     desc = template.format(c=color_name, m=material)
