@@ -22,7 +22,8 @@ __all__ = ["PROGRAMS", "Placed", "furnish_room"]
 logger = logging.getLogger(__name__)
 
 # (category[:variant], rule, probability); rules: wall, corner, center, front (of the sofa),
-# at_desk (a chair at the desk), around (chairs around the table), over_sink (mirror above the sink)
+# at_desk (a chair at the desk), around (chairs around the table), over_sink (mirror above the sink),
+# next (beside the previous item on the same wall: a kitchen counter run)
 PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     "living room": [
         ("sofa", "wall", 1.0),
@@ -38,12 +39,13 @@ PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     ],
     "kitchen": [
         ("refrigerator", "wall", 1.0),
-        ("oven", "wall", 1.0),
-        ("sink", "wall", 1.0),
-        ("cabinet", "wall", 0.8),
+        ("cabinet", "next", 0.8),
+        ("sink", "next", 1.0),
+        ("oven", "next", 1.0),
+        ("cabinet", "next", 0.5),
         ("table:dining", "center", 0.85),
         ("chair", "around", 1.0),
-        ("cabinet", "wall", 0.4),
+        ("cabinet", "wall", 0.3),
         ("plant", "corner", 0.3),
     ],
     "bathroom": [
@@ -193,6 +195,23 @@ def _in_front(st: _RoomState, item: Item, anchor: Placed, gap_m: float, face_bac
     return Placed(item, x, y, turns, r) if st.free(r, ignore=anchor) else None
 
 
+def _beside(st: _RoomState, item: Item, anchor: Placed, rng: np.random.Generator) -> Placed | None:
+    """Put ``item`` beside ``anchor`` on the same wall (backs flush), on a random free side."""
+    k = anchor.turns % 4
+    ax, ay = [(1, 0), (0, 1), (-1, 0), (0, -1)][k]  # the anchor's local +x in the world
+    bx, by = [(0, 1), (-1, 0), (0, -1), (1, 0)][k]  # its back direction
+    along = anchor.item.w_m / 2 + 0.02 + item.w_m / 2
+    back = (anchor.item.d_m - item.d_m) / 2
+    sides = (1, -1) if rng.random() < 0.5 else (-1, 1)
+    for side in sides:
+        x = round(anchor.x_m + side * along * ax + back * bx, 3)
+        y = round(anchor.y_m + side * along * ay + back * by, 3)
+        r = _rect(x, y, item.w_m, item.d_m, anchor.turns)
+        if st.free(r, ignore=anchor):
+            return Placed(item, x, y, anchor.turns, r)
+    return None
+
+
 def _on_wall_over(st: _RoomState, item: Item, anchor: Placed) -> Placed | None:
     """Hang a wall item on the wall behind ``anchor`` (same facing, centred on it, above it)."""
     bx, by = [(0, 1), (-1, 0), (0, -1), (1, 0)][anchor.turns % 4]  # the anchor's back direction
@@ -241,6 +260,7 @@ def furnish_room(
     Returns them in placement order; categories not in ``categories`` are skipped."""
     st = _RoomState(interior, blocked, [])
     last: dict[str, Placed] = {}
+    prev: Placed | None = None
     for entry, rule, prob in PROGRAMS.get(kind, []):
         cat, _, variant = entry.partition(":")
         if rng.random() >= prob or cat not in categories:
@@ -255,6 +275,10 @@ def furnish_room(
         if rule == "front":
             anchor = last.get("sofa")
             spot = _in_front(st, item, anchor, 0.45, face_back=False) if anchor else None
+        elif rule == "next":
+            spot = _beside(st, item, prev, rng) if prev is not None else None
+            if spot is None:
+                spot = _wall_spot(st, item, rng, corner=False)
         elif rule == "over_sink":
             anchor = last.get("sink")
             spot = _on_wall_over(st, item, anchor) if anchor else None
@@ -270,4 +294,5 @@ def furnish_room(
         if spot is not None:
             st.placed.append(spot)
             last[cat] = spot
+            prev = spot
     return st.placed
