@@ -23,12 +23,13 @@ logger = logging.getLogger(__name__)
 
 # (category[:variant], rule, probability); rules: wall, corner, center, front (of the sofa),
 # at_desk (a chair at the desk), around (chairs around the table), over_sink (mirror above the sink),
-# next (beside the previous item on the same wall: a kitchen counter run)
+# next (beside the previous item on the same wall: a kitchen counter run), facing (against the wall
+# opposite the sofa, looking at it: the tv)
 PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     "living room": [
         ("sofa", "wall", 1.0),
         ("table:coffee", "front", 0.9),
-        ("tv", "wall", 0.9),
+        ("tv", "facing", 0.9),
         ("chair", "wall", 0.6),
         ("plant", "corner", 0.8),
         ("lamp", "corner", 0.7),
@@ -58,7 +59,7 @@ PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     ],
     "bedroom": [
         ("bed", "wall", 1.0),
-        ("cabinet", "wall", 0.8),
+        ("cabinet", "next", 0.8),
         ("lamp", "corner", 0.6),
         ("mirror", "wall", 0.5),
         ("chair", "wall", 0.45),
@@ -212,6 +213,24 @@ def _beside(st: _RoomState, item: Item, anchor: Placed, rng: np.random.Generator
     return None
 
 
+def _facing(st: _RoomState, item: Item, anchor: Placed) -> Placed | None:
+    """Put ``item`` against the wall in front of ``anchor``, turned towards it, on the anchor's axis."""
+    k = anchor.turns % 4
+    fx, fy = [(0, -1), (1, 0), (0, 1), (-1, 0)][k]
+    turns = (k + 2) % 4
+    ex, ey = rotated_footprint(item.w_m, item.d_m, turns)
+    ir = st.interior
+    if fx:
+        x = ir.x1 - ex / 2 if fx > 0 else ir.x0 + ex / 2
+        y = anchor.y_m
+    else:
+        x = anchor.x_m
+        y = ir.y1 - ey / 2 if fy > 0 else ir.y0 + ey / 2
+    x, y = round(x, 3), round(y, 3)
+    r = _rect(x, y, item.w_m, item.d_m, turns)
+    return Placed(item, x, y, turns, r) if st.free(r) else None
+
+
 def _on_wall_over(st: _RoomState, item: Item, anchor: Placed) -> Placed | None:
     """Hang a wall item on the wall behind ``anchor`` (same facing, centred on it, above it)."""
     bx, by = [(0, 1), (-1, 0), (0, -1), (1, 0)][anchor.turns % 4]  # the anchor's back direction
@@ -277,6 +296,11 @@ def furnish_room(
             spot = _in_front(st, item, anchor, 0.45, face_back=False) if anchor else None
         elif rule == "next":
             spot = _beside(st, item, prev, rng) if prev is not None else None
+            if spot is None:
+                spot = _wall_spot(st, item, rng, corner=False)
+        elif rule == "facing":
+            anchor = last.get("sofa")
+            spot = _facing(st, item, anchor) if anchor else None
             if spot is None:
                 spot = _wall_spot(st, item, rng, corner=False)
         elif rule == "over_sink":

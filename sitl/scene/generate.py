@@ -30,7 +30,7 @@ __all__ = ["DEFAULT_HOUSE_SEED", "MAP_SIZE_M", "check_geometry", "default_house"
 logger = logging.getLogger(__name__)
 
 DEFAULT_HOUSE_SEED = 7
-"""Seed of :func:`default_house`, the demo house: 11 rooms, 62 instances (13 chairs), 17.7 x 16.5 m."""
+"""Seed of :func:`default_house`, the demo house: 11 rooms, 55 instances (11 chairs), 17.7 x 16.5 m."""
 
 MAP_SIZE_M = 24.0
 """Side of the square map the houses must fit (DESIGN §3)."""
