@@ -36,6 +36,7 @@ logger = logging.getLogger(__name__)
 _LIGHT = np.array([0.35, 0.55, 0.76])
 _AMBIENT = 0.4
 _BACKGROUND = (0, 0, 0)
+_BLOCKS_PER_THREAD = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,13 +123,16 @@ class RaycastCamera:
             self._mesh = mesh_construction.TriangleMesh(self._embree, tris)
         n_thr = threads if threads is not None else min(4, os.cpu_count() or 1)
         self._n_threads = max(1, int(n_thr))
-        bounds = np.linspace(0, self._h, self._n_threads + 1).round().astype(int) * self._w
+        # a few row blocks per thread: rows cost differently (floor vs far walls), so blocks balance load
+        n_blocks = self._n_threads * (_BLOCKS_PER_THREAD if self._n_threads > 1 else 1)
+        bounds = np.linspace(0, self._h, n_blocks + 1).round().astype(int) * self._w
         self._chunks = [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
-        self._pool = ThreadPoolExecutor(self._n_threads) if len(self._chunks) > 1 else None
+        self._pool = ThreadPoolExecutor(self._n_threads) if self._n_threads > 1 else None
 
     @property
     def threads(self) -> int:
-        return len(self._chunks)
+        """Worker threads used for a frame."""
+        return self._n_threads
 
     def close(self) -> None:
         """Stop the worker threads (the camera still renders, single-threaded)."""
