@@ -35,6 +35,10 @@ DEFAULT_HOUSE_SEED = 7
 MAP_SIZE_M = 24.0
 """Side of the square map the houses must fit (DESIGN §3)."""
 
+_Arrays = tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint8]]
+_Kept = tuple[Placed, str, _Arrays, NDArray[np.bool_]]
+
+
 _PAINT = ((236, 232, 222), (225, 228, 232), (238, 230, 214), (222, 232, 224), (240, 236, 236))
 _CEILING = (246, 246, 244)
 _TILE = (198, 200, 198)
@@ -106,9 +110,8 @@ def _structure(
     return mb
 
 
-def _item_mesh(
-    p: Placed,
-) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint8]]:
+def _item_mesh(p: Placed) -> _Arrays:
+    """Mesh arrays of one placed item (instance id 1; renumbered when assembled)."""
     mb = MeshBuilder()
     tf = place_transform(p.x_m, p.y_m, p.turns)
     for part in p.item.parts:
@@ -152,12 +155,12 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
     if unknown:
         logger.warning("no furniture builder for categories %s: they get no instances", ", ".join(unknown))
     passage = cfg.min_passage_m + cfg.truth_cell_m  # one cell of margin over what the test demands
-    kept: list[tuple[Placed, str, tuple, NDArray[np.bool_]]] = []
+    kept: list[_Kept] = []
     t2 = cfg.wall_thickness_m / 2 + 0.01
     for ri in range(len(lay.rooms)):
         r = lay.rooms[ri]
         interior = Rect(r.x0 + t2, r.y0 + t2, r.x1 - t2, r.y1 - t2)
-        new = []
+        new: list[_Kept] = []
         for p in furnish_room(kinds[ri], interior, blocked, cats, rng):
             arrays = _item_mesh(p)
             new.append(
@@ -179,7 +182,18 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
     return _assemble(seed, cfg, lay, kinds, names, ceiling_m, start_xy, (sv, sf, sinst, scol), kept)
 
 
-def _assemble(seed, cfg, lay, kinds, names, ceiling_m, start_xy, structure, kept) -> Scene:  # type: ignore[no-untyped-def]
+def _assemble(
+    seed: int,
+    cfg: SceneConfig,
+    lay: Layout,
+    kinds: list[str],
+    names: list[str],
+    ceiling_m: float,
+    start_xy: tuple[float, float],
+    structure: _Arrays,
+    kept: list[_Kept],
+) -> Scene:
+    """One mesh: the structure (instance 0) first, then every kept item as instances 1..N."""
     sv, sf, sinst, scol = structure
     verts, faces, finst, fcol = [sv], [sf], [sinst], [scol]
     n_v, n_f = sv.shape[0], sf.shape[0]
