@@ -19,12 +19,13 @@ from sitl.camera import RaycastCamera
 from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig
 from sitl.scene.generate import default_house, generate_house
+from sitl.scene.model import Scene
 from sitl.world import World, start_poses
 
 THREADS_USED: dict[str, int] = {"render": min(4, os.cpu_count() or 1)}
 
 
-def _poses(scene, n: int) -> list[Pose]:
+def _poses(scene: Scene, n: int) -> list[Pose]:
     out = []
     for k in range(n):
         room = scene.rooms[k % len(scene.rooms)]
