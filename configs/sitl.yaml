@@ -44,7 +44,7 @@ vehicle:
   height_m: 0.2
   physics_dt_s: 0.05
   gimbal_rate_rad_s: 3.0
-  collision_voxel_m: 0.05    # collision grid; the airframe stops up to ~1.9 voxels early, never inside
+  collision_voxel_m: 0.05    # collision grid; the airframe stops ~8 cm (<= 16 cm) early, never inside
 
 detector:
   enabled: true

@@ -95,7 +95,7 @@ class VehicleConfig(StrictModel):
     physics_dt_s: float = Field(0.05, gt=0, description="integration step")
     gimbal_rate_rad_s: float = Field(3.0, gt=0, description="camera pitch slew rate")
     collision_voxel_m: float = Field(
-        0.05, gt=0, le=0.2, description="voxel of the collision grid (stops <= ~1.9 voxels early)"
+        0.05, gt=0, le=0.2, description="voxel of the collision grid (stops ~1.6, at most ~3.2 voxels early)"
     )
 
 
