@@ -5,9 +5,9 @@ The mesh surfaces are sampled (spacing a third of a voxel) into a 3D occupancy g
 For each horizontal layer a Euclidean distance transform gives, per column, the horizontal distance
 to the nearest occupied voxel; a cylinder of radius r and half height h at p touches geometry when,
 in any layer overlapping [z - h, z + h], that distance is below r plus a margin covering the voxel
-quantisation (sqrt(2) voxel + the sampling spacing). The check is conservative: the airframe stops a
-centimetres early (about 8, at most 16 at 5 cm voxels) but never ends up inside a wall, the ceiling or furniture. Distance layers are
-computed the first time a vehicle needs them and stored in centimetres (uint8, capped at 2.55 m).
+quantisation (sqrt(2) voxel + the sampling spacing). The check is conservative: the airframe stops
+early (about 8 cm, at most ~16 cm at 5 cm voxels) but never ends up inside a wall, the ceiling or
+furniture. Distance layers are computed the first time a vehicle needs them and stored in centimetres (uint8, capped at 2.55 m).
 """
 
 from __future__ import annotations
