@@ -180,8 +180,11 @@ class PlannerConfig(StrictModel):
     window_margin_m: float = Field(
         1.0, ge=0, description="cost fields cover the explored bounding box plus this margin"
     )
-    max_range_m: float | None = Field(
-        None, gt=0, description="narrow band: cells farther than this are unreachable; None = no limit"
+    fmm_order: int = Field(1, ge=1, le=2, description="finite-difference order of scikit-fmm (1 is ~15 % faster)")
+    narrow_band_m: float | None = Field(
+        6.0,
+        gt=0,
+        description="replan first within this geodesic range; the full field only if a frontier beyond could win",
     )
 
 

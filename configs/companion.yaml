@@ -68,7 +68,8 @@ planner:
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
   window_margin_m: 1.0       # fields cover the explored box + 1 m: frontiers lie on explored cells
-  max_range_m: null          # no narrow band by default (the window already bounds the work)
+  fmm_order: 1               # first order: 1.1 % off the exact geodesic on the test maze (2nd: 0.7 %), faster
+  narrow_band_m: 6.0         # FMM first within 6 m (~2 ms vs ~10 ms); exact fallback to the full field
 
 navigation:
   n_sectors: 5               # (paper)

@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 
 from companion.config import BiddingConfig
 from companion.core.frontiers import Frontier
+from companion.core.planner import Planner, Window
 
 __all__ = [
     "STRATEGIES",
@@ -34,9 +35,11 @@ __all__ = [
     "PeerClaim",
     "PeerState",
     "RandomStrategy",
+    "Replan",
     "SingleStrategy",
     "Strategy",
     "make_strategy",
+    "replan",
     "separation_penalty",
 ]
 
@@ -104,7 +107,8 @@ class AllocationContext:
 class Assignment:
     """Result: ``explore`` a frontier, ``exploit`` the goal, or ``idle`` (nothing reachable).
 
-    ``target_xy`` world m; ``score`` is what the drone broadcasts in its claim; ``cost_m`` geodesic.
+    ``target_xy`` world m; ``score`` is what the drone broadcasts in its claim; ``cost_m`` geodesic;
+    ``contested``: every reachable frontier was claimed by a stronger peer, so it took the best anyway.
     """
 
     mode: Mode
@@ -112,6 +116,7 @@ class Assignment:
     frontier_id: int | None = None
     score: float = -math.inf
     cost_m: float = math.inf
+    contested: bool = False
 
 
 IDLE = Assignment("idle")
@@ -139,6 +144,7 @@ class Strategy(ABC):
     name: ClassVar[str] = ""
     uses_shared_map: ClassVar[bool] = True
     uses_peers: ClassVar[bool] = True
+    supports_band: ClassVar[bool] = False
 
     def __init__(self, cfg: BiddingConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
@@ -156,6 +162,15 @@ class Strategy(ABC):
         if not ctx.frontiers:
             return IDLE
         return self._choose(ctx, peers)
+
+    def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
+        """Geodesic range (m) a cost field must cover so that no frontier beyond it can beat ``best_score``.
+
+        ``ctx.cost_m`` is ``inf`` for frontiers outside a band of ``band_m``; their true cost is at
+        least ``max(band_m, straight-line distance)``. 0 when nothing beyond the band can win, inf
+        when unknown (the full field is needed).
+        """
+        return math.inf if (~np.isfinite(ctx.cost_m)).any() else 0.0
 
     @abstractmethod
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
@@ -208,13 +223,31 @@ class Strategy(ABC):
         best = int(idx[np.lexsort((np.array([ctx.frontiers[i].id for i in idx]), -scores[idx]))[0]])
         f = ctx.frontiers[best]
         xy = (float(ctx.target_xy[best, 0]), float(ctx.target_xy[best, 1]))
-        return Assignment("explore", xy, f.id, float(scores[best]), float(ctx.cost_m[best]))
+        return Assignment("explore", xy, f.id, float(scores[best]), float(ctx.cost_m[best]), not free.any())
 
 
 class GoalSwarmStrategy(Strategy):
     """Eq. 10: ``w1*U - w2*C + w3*S - P_sep`` with the separation penalty of eq. 11, claims respected."""
 
     name = "goalswarm"
+    supports_band = True
+
+    def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
+        """Score falls by ``w2`` per metre of cost: frontier i beyond the band can only win below
+        ``(score_i(C=0) - best) / w2``; frontiers whose straight-line distance already exceeds that are out."""
+        out = ~np.isfinite(ctx.cost_m)
+        if not out.any():
+            return 0.0
+        if self.cfg.w_cost <= 0:
+            return math.inf
+        zero = AllocationContext(
+            ctx.my_id, ctx.my_xy, ctx.time_s, ctx.frontiers, ctx.target_xy, np.zeros(len(ctx.frontiers)), ctx.peers, ctx.goal
+        )
+        head = self.scores(zero, self._peers(ctx))[out]
+        reach = (head - best_score) / self.cfg.w_cost
+        eucl = np.hypot(ctx.target_xy[out, 0] - ctx.my_xy[0], ctx.target_xy[out, 1] - ctx.my_xy[1])
+        live = reach > np.maximum(band_m, eucl)
+        return float(reach[live].max()) if live.any() else 0.0
 
     def scores(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> NDArray[np.float64]:
         """Score of every frontier for this drone (``-inf`` where unreachable)."""
@@ -252,6 +285,11 @@ class GreedyStrategy(Strategy):
     """Nearest frontier by geodesic cost: no UCB, no size, no separation; claims by score ``-cost``."""
 
     name = "greedy"
+    supports_band = True
+
+    def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
+        """A frontier beyond the band is farther than any inside it: 0 once one inside was found."""
+        return 0.0 if math.isfinite(best_score) else math.inf
 
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
         cost = np.asarray(ctx.cost_m, dtype=np.float64)
@@ -306,3 +344,78 @@ def make_strategy(name: str, cfg: BiddingConfig, rng: np.random.Generator) -> St
     except KeyError:
         raise ValueError(f"unknown strategy {name!r}; known: {', '.join(sorted(STRATEGIES))}") from None
     return cls(cfg, rng)
+
+
+@dataclass(frozen=True, slots=True)
+class Replan:
+    """One drone's replan: its assignment, the cost field it used (coarse, m), its per-frontier goal
+    points (F, 2) and costs (F,), and whether the full field was needed (False = narrow band sufficed)."""
+
+    assignment: Assignment
+    field: NDArray[np.float64]
+    target_xy: NDArray[np.float64]
+    cost_m: NDArray[np.float64]
+    full_field: bool
+
+
+def replan(
+    strategy: Strategy,
+    planner: Planner,
+    traversable: NDArray[np.bool_],
+    window: Window | None,
+    frontiers: Sequence[Frontier],
+    my_id: int,
+    my_xy: tuple[float, float],
+    time_s: float,
+    peers: Sequence[PeerState] = (),
+    goal: GoalTarget | None = None,
+) -> Replan:
+    """Cost field + frontier costs + allocation for one drone, narrow band first; same result as full.
+
+    With ``planner.cfg.narrow_band_m`` set and a strategy that ``supports_band``, the field is first
+    computed only within that geodesic range. It is kept when :meth:`Strategy.range_needed` says no
+    frontier beyond the band could score higher, the pick is not contested and an exploit goal lies
+    inside the band; otherwise the field is recomputed once to the range needed (or in full) and
+    the allocation repeated. Strategies that support the band are stateless, so repeats are harmless.
+    """
+
+    def run(field: NDArray[np.float64]) -> tuple[Assignment, AllocationContext]:
+        txy, cost = planner.frontier_targets(field, frontiers, traversable)
+        ctx = AllocationContext(my_id, my_xy, time_s, frontiers, txy, cost, peers, goal)
+        return strategy.allocate(ctx), ctx
+
+    band = planner.cfg.narrow_band_m
+    if band is not None and strategy.supports_band:
+        field = planner.cost_field(traversable, my_xy, window, band)
+        a, ctx = run(field)
+        need = _range_needed(strategy, planner, field, a, ctx, band)
+        if need <= band:
+            return Replan(a, field, ctx.target_xy, ctx.cost_m, False)
+        r0, r1, c0, c1 = window if window is not None else (0, planner.geometry.width_cells) * 2
+        extent_m = math.hypot(r1 - r0, c1 - c0) * planner.cfg.plan_cell_m
+        if math.isfinite(need) and need < 0.5 * extent_m:
+            field = planner.cost_field(traversable, my_xy, window, need + planner.cfg.plan_cell_m)
+            a2, ctx2 = run(field)
+            if _range_needed(strategy, planner, field, a2, ctx2, need) <= need:
+                return Replan(a2, field, ctx2.target_xy, ctx2.cost_m, False)
+    field = planner.cost_field(traversable, my_xy, window)
+    a, ctx = run(field)
+    return Replan(a, field, ctx.target_xy, ctx.cost_m, True)
+
+
+def _range_needed(
+    strategy: Strategy,
+    planner: Planner,
+    field: NDArray[np.float64],
+    a: Assignment,
+    ctx: AllocationContext,
+    band_m: float,
+) -> float:
+    if a.mode == "exploit":
+        ok = a.target_xy is not None and math.isfinite(planner.cost_at(field, a.target_xy))
+        return 0.0 if ok else math.inf
+    if not (~np.isfinite(ctx.cost_m)).any():
+        return 0.0
+    if a.mode != "explore" or a.contested:
+        return math.inf
+    return strategy.range_needed(ctx, a.score, band_m)

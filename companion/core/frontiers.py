@@ -70,11 +70,12 @@ def extract_frontiers(
     """
     if min_size_cells < 1:
         raise ValueError(f"min_size_cells must be >= 1, got {min_size_cells}")
-    mask = frontier_mask(explored, obstacle)
-    n_labels, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    mask = frontier_mask(explored, obstacle).astype(np.uint8)
+    n_labels, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     if n_labels <= 1:
         return []
-    rows, cols = np.nonzero(labels)  # raster order
+    pts = cv2.findNonZero(mask).reshape(-1, 2)  # (x, y) = (col, row), raster order; far faster than np.nonzero
+    rows, cols = pts[:, 1].astype(np.int64), pts[:, 0].astype(np.int64)
     lab = labels[rows, cols]
     order = np.argsort(lab, kind="stable")
     lab_sorted = lab[order]

@@ -63,7 +63,11 @@ class Planner:
             raise ValueError(f"map array must be ({w}, {w}), got {fine.shape}")
         k = self.factor
         wc = self.geometry.width_cells
-        return fine[: wc * k, : wc * k].reshape(wc, k, wc, k).any(axis=(1, 3))
+        out = np.zeros((wc, wc), dtype=bool)
+        for i in range(k):  # k*k strided ORs: much faster than reshape(...).any() for small k
+            for j in range(k):
+                out |= fine[i : wc * k : k, j : wc * k : k]
+        return out
 
     def coarse_obstacle(self, obstacle: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """Bool (Wc, Wc): coarse cells containing any obstacle map cell (not inflated)."""
@@ -123,13 +127,17 @@ class Planner:
         trav[rc] = True
 
     def cost_field(
-        self, traversable: NDArray[np.bool_], start_xy: tuple[float, float], window: Window | None = None
+        self,
+        traversable: NDArray[np.bool_],
+        start_xy: tuple[float, float],
+        window: Window | None = None,
+        max_range_m: float | None = None,
     ) -> NDArray[np.float64]:
         """Float64 (Wc, Wc): geodesic distance in metres from ``start_xy``; ``inf`` where unreachable.
 
         A start inside the inflated obstacles is connected to the nearest free cell. With
         ``window`` only that part of the grid is computed (the rest is ``inf``); with
-        ``cfg.max_range_m`` cells beyond that distance are ``inf`` too.
+        ``max_range_m`` (a narrow band) cells farther than that are ``inf`` too.
         """
         wc = self.geometry.width_cells
         trav = np.asarray(traversable, dtype=bool)
@@ -139,6 +147,10 @@ class Planner:
         r0, r1, c0, c1 = window if window is not None else (0, wc, 0, wc)
         r0, r1 = min(r0, sr), max(r1, sr + 1)
         c0, c1 = min(c0, sc), max(c1, sc + 1)
+        if max_range_m is not None:  # geodesic >= straight line: nothing beyond this box is in the band
+            k = int(math.ceil(max_range_m / self.cfg.plan_cell_m)) + 1
+            r0, r1 = max(r0, sr - k), min(r1, sr + k + 1)
+            c0, c1 = max(c0, sc - k), min(c1, sc + k + 1)
         sub = trav[r0:r1, c0:c1].copy()
         s = (sr - r0, sc - c0)
         if not sub[s]:
@@ -147,14 +159,19 @@ class Planner:
         phi[s] = 0.0
         field = np.full((wc, wc), np.inf, dtype=np.float64)
         kwargs: dict[str, float] = {}
-        if self.cfg.max_range_m is not None:
-            kwargs["narrow"] = self.cfg.max_range_m
+        if max_range_m is not None:
+            kwargs["narrow"] = float(max_range_m)
         try:
-            dist = skfmm.distance(np.ma.MaskedArray(phi, ~sub), dx=self.cfg.plan_cell_m, **kwargs)
+            dist = skfmm.distance(
+                np.ma.MaskedArray(phi, ~sub), dx=self.cfg.plan_cell_m, order=self.cfg.fmm_order, **kwargs
+            )
         except ValueError:  # isolated start: nothing to march into
             field[sr, sc] = 0.0
             return field
-        field[r0:r1, c0:c1] = np.ma.filled(np.abs(dist).astype(np.float64), np.inf)
+        vals = np.ma.filled(np.abs(dist).astype(np.float64), np.inf)
+        if max_range_m is not None:
+            vals[vals > max_range_m] = np.inf
+        field[r0:r1, c0:c1] = vals
         field[sr, sc] = 0.0
         return field
 
@@ -183,30 +200,34 @@ class Planner:
         return np.stack([x, y], axis=1)
 
     def frontier_targets(
-        self, field: NDArray[np.float64], frontiers: Sequence[Frontier]
+        self, field: NDArray[np.float64], frontiers: Sequence[Frontier], traversable: NDArray[np.bool_]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Goal points xy (F, 2) and geodesic costs (F,) m of each frontier for the drone of ``field``.
 
-        The goal is the frontier's ``target_rc`` when reachable, else its reachable cell nearest
-        the centroid; a frontier with no reachable cell gets cost ``inf`` (and its ``target_rc``).
+        The goal is the frontier's traversable cell nearest its centroid (``target_rc`` when that is
+        traversable, so a curved frontier's goal is never inside a wall); its cost is the field
+        there (``inf`` if unreachable or outside a narrow band). A frontier with no traversable cell
+        keeps ``target_rc`` with cost ``inf``. The goal does not depend on the field, so a narrow
+        band and a full field agree wherever the band reaches.
         """
         xy_out = np.zeros((len(frontiers), 2))
         cost_out = np.full(len(frontiers), np.inf)
         for i, f in enumerate(frontiers):
             txy = self.map_cells_to_xy(np.array([f.target_rc]))
-            c = self.costs_at(field, txy)[0]
+            r, c = self.geometry.world_to_cell(txy[:, 0], txy[:, 1])
             xy_out[i] = txy[0]
-            if np.isfinite(c):
-                cost_out[i] = c
-                continue
-            cells_xy = self.map_cells_to_xy(f.cells_rc)
-            costs = self.costs_at(field, cells_xy)
-            ok = np.isfinite(costs)
-            if ok.any():
-                d2 = ((f.cells_rc[ok] - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
+            if not traversable[int(r[0]), int(c[0])]:
+                cells_xy = self.map_cells_to_xy(f.cells_rc)
+                rr, cc = self.geometry.world_to_cell(cells_xy[:, 0], cells_xy[:, 1])
+                ok = traversable[rr, cc]
+                if not ok.any():
+                    continue
+                d2 = ((f.cells_rc - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
+                d2[~ok] = np.inf
                 j = int(np.argmin(d2))
-                xy_out[i] = cells_xy[ok][j]
-                cost_out[i] = costs[ok][j]
+                xy_out[i] = cells_xy[j]
+                r, c = rr[j : j + 1], cc[j : j + 1]
+            cost_out[i] = field[int(r[0]), int(c[0])]
         return xy_out, cost_out
 
     # ------------------------------------------------------------------ paths

@@ -51,7 +51,7 @@ def _inputs() -> tuple[list[Frontier], dict[int, tuple[np.ndarray, np.ndarray]]]
     planner = Planner(PlannerConfig(), GEOM)
     trav = planner.traversable(obstacle, explored)
     win = planner.window(explored, STARTS.values())
-    per_drone = {i: planner.frontier_targets(planner.cost_field(trav, xy, win), fronts) for i, xy in STARTS.items()}
+    per_drone = {i: planner.frontier_targets(planner.cost_field(trav, xy, win), fronts, trav) for i, xy in STARTS.items()}
     return fronts, per_drone
 
 

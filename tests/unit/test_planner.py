@@ -57,9 +57,10 @@ def _geodesic(start: np.ndarray, goal: np.ndarray, boxes: list[tuple[float, floa
     return dist[1]
 
 
-def test_fmm_cost_on_maze_within_2_percent_of_geodesic() -> None:
+@pytest.mark.parametrize("order", [1, 2])
+def test_fmm_cost_on_maze_within_2_percent_of_geodesic(order: int) -> None:
     """The FMM cost from start to goal through a zig-zag maze is within 2 % of the exact geodesic length."""
-    planner = Planner(PlannerConfig(), GEOM)
+    planner = Planner(PlannerConfig(fmm_order=order), GEOM)
     wc = planner.geometry.width_cells
     trav = np.zeros((wc, wc), dtype=bool)
     trav[20:220, 20:220] = True
@@ -172,8 +173,8 @@ def test_window_field_matches_full_field_near_explored_area() -> None:
     part = planner.cost_field(trav, start, win)
     fronts = extract_frontiers(explored, obstacle, 8)
     assert fronts
-    _, c_full = planner.frontier_targets(full, fronts)
-    _, c_part = planner.frontier_targets(part, fronts)
+    _, c_full = planner.frontier_targets(full, fronts, trav)
+    _, c_part = planner.frontier_targets(part, fronts, trav)
     np.testing.assert_allclose(c_part, c_full, rtol=0.02)
 
 
