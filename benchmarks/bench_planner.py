@@ -68,7 +68,9 @@ def run(quick: bool) -> dict[str, float]:
     planner = Planner(cfg.planner, geom)
     inside = np.zeros_like(truth)
     lo, hi = geom.world_to_cell(-10.0, -10.0), geom.world_to_cell(10.1, 10.1)
-    inside[int(lo[0]) : int(hi[0]) + 1, int(lo[1]) : int(hi[1]) + 1] = True  # nothing is seen outside the house
+    inside[int(lo[0]) : int(hi[0]) + 1, int(lo[1]) : int(hi[1]) + 1] = (
+        True  # nothing is seen outside the house
+    )
     states = {
         "early": _explored(geom, 3.0, [(-7.5, -7.5), (-5.0, -7.5)]),
         "half": _explored(geom, 4.5, [(-7.5, -7.5), (-2.5, -7.5), (-7.5, -2.5), (2.5, -5.0), (-2.5, 0.0)]),

@@ -180,7 +180,9 @@ class PlannerConfig(StrictModel):
     window_margin_m: float = Field(
         1.0, ge=0, description="cost fields cover the explored bounding box plus this margin"
     )
-    fmm_order: int = Field(1, ge=1, le=2, description="finite-difference order of scikit-fmm (1 is ~15 % faster)")
+    fmm_order: int = Field(
+        1, ge=1, le=2, description="finite-difference order of scikit-fmm (1 is ~15 % faster)"
+    )
     narrow_band_m: float | None = Field(
         6.0,
         gt=0,
@@ -223,7 +225,9 @@ class AltitudeConfig(StrictModel):
     survey_ticks: int = Field(8, ge=0, description="ticks spent in survey after start/each subtask")
     kp: float = Field(1.3, ge=0, description="vz per m of altitude error, 1/s")
     ki: float = Field(
-        0.0, ge=0, description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)"
+        0.0,
+        ge=0,
+        description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)",
     )
     kd: float = Field(0.15, ge=0, description="derivative on the measured altitude, dimensionless")
     vz_max_m_s: float = Field(1.0, gt=0)

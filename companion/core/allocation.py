@@ -151,7 +151,8 @@ class Strategy(ABC):
         self.rng = rng
 
     def reset(self) -> None:
-        """Forget per-subtask state (a new goal prompt)."""
+        """Forget per-subtask state (a new goal prompt); stateless strategies have none."""
+        logger.debug("strategy %s reset", self.name)
 
     def allocate(self, ctx: AllocationContext) -> Assignment:
         """Exploit a localized goal if this drone is nearest to it, else pick a frontier."""
@@ -199,14 +200,18 @@ class Strategy(ABC):
             return None
         return Assignment("exploit", (float(g.xy[0]), float(g.xy[1])), None, 0.0, mine)
 
-    def _fresh_claims(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> list[tuple[int, PeerClaim]]:
+    def _fresh_claims(
+        self, ctx: AllocationContext, peers: Sequence[PeerState]
+    ) -> list[tuple[int, PeerClaim]]:
         return [
             (p.id, p.claim)
             for p in peers
             if p.claim is not None and ctx.time_s - p.claim.time_s <= self.cfg.claim_timeout_s
         ]
 
-    def _resolve(self, ctx: AllocationContext, peers: Sequence[PeerState], scores: NDArray[np.float64]) -> Assignment:
+    def _resolve(
+        self, ctx: AllocationContext, peers: Sequence[PeerState], scores: NDArray[np.float64]
+    ) -> Assignment:
         """Best frontier by score not claimed by a stronger peer; falls back to the best overall."""
         claims = self._fresh_claims(ctx, peers)
         ok = np.isfinite(scores) & np.isfinite(ctx.cost_m)
@@ -241,7 +246,14 @@ class GoalSwarmStrategy(Strategy):
         if self.cfg.w_cost <= 0:
             return math.inf
         zero = AllocationContext(
-            ctx.my_id, ctx.my_xy, ctx.time_s, ctx.frontiers, ctx.target_xy, np.zeros(len(ctx.frontiers)), ctx.peers, ctx.goal
+            ctx.my_id,
+            ctx.my_xy,
+            ctx.time_s,
+            ctx.frontiers,
+            ctx.target_xy,
+            np.zeros(len(ctx.frontiers)),
+            ctx.peers,
+            ctx.goal,
         )
         head = self.scores(zero, self._peers(ctx))[out]
         reach = (head - best_score) / self.cfg.w_cost
@@ -310,6 +322,7 @@ class RandomStrategy(Strategy):
         self._target: tuple[float, float] | None = None
 
     def reset(self) -> None:
+        """Forget the current random target."""
         self._target = None
 
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:

@@ -23,7 +23,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 from companion.config import AltitudeConfig, CameraConfig
 
@@ -32,7 +32,7 @@ __all__ = ["AltitudeCommand", "AltitudeManager", "Phase", "VerticalPid"]
 logger = logging.getLogger(__name__)
 
 
-class Phase(str, Enum):
+class Phase(StrEnum):
     """Altitude phase."""
 
     SURVEY = "survey"
@@ -120,7 +120,11 @@ class AltitudeManager:
 
     def phase_alt_m(self, phase: Phase) -> float:
         """Nominal camera height of a phase above the floor, m."""
-        return {Phase.SURVEY: self.cfg.survey_m, Phase.ROOM: self.cfg.room_m, Phase.INSPECT: self.cfg.inspect_m}[phase]
+        return {
+            Phase.SURVEY: self.cfg.survey_m,
+            Phase.ROOM: self.cfg.room_m,
+            Phase.INSPECT: self.cfg.inspect_m,
+        }[phase]
 
     def target_alt_m(self, phase: Phase, ceiling_m: float) -> float:
         """Phase height clamped to ``ceiling_m - ceiling_margin_m`` and to at least ``min_alt_m``."""
@@ -159,7 +163,9 @@ class AltitudeManager:
         self.phase = phase
         return phase
 
-    def step(self, alt_m: float, ceiling_m: float, gated: bool = False, exploit: bool = False) -> AltitudeCommand:
+    def step(
+        self, alt_m: float, ceiling_m: float, gated: bool = False, exploit: bool = False
+    ) -> AltitudeCommand:
         """One tick: ``alt_m`` is the camera height above the floor (m), ``ceiling_m`` the ceiling height."""
         phase = self.choose_phase(gated, exploit)
         target = self.target_alt_m(phase, ceiling_m)

@@ -74,7 +74,9 @@ def extract_frontiers(
     n_labels, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     if n_labels <= 1:
         return []
-    pts = cv2.findNonZero(mask).reshape(-1, 2)  # (x, y) = (col, row), raster order; far faster than np.nonzero
+    pts = cv2.findNonZero(mask).reshape(
+        -1, 2
+    )  # (x, y) = (col, row), raster order; far faster than np.nonzero
     rows, cols = pts[:, 1].astype(np.int64), pts[:, 0].astype(np.int64)
     lab = labels[rows, cols]
     order = np.argsort(lab, kind="stable")
@@ -129,7 +131,9 @@ def score_ucb(
     mean = np.asarray(mean)
     var = np.asarray(var)
     if mean.ndim != 2 or mean.shape != var.shape:
-        raise ValueError(f"mean and var must be 2-D arrays of the same shape, got {mean.shape} and {var.shape}")
+        raise ValueError(
+            f"mean and var must be 2-D arrays of the same shape, got {mean.shape} and {var.shape}"
+        )
     h, w = mean.shape
     offs = disc_offsets(radius_cells)
     out: list[Frontier] = []

@@ -73,7 +73,9 @@ class DepthSectorController:
         self.max_yaw_rate_rad_s = math.radians(cfg.max_turn_deg) / dt_s
         self.last_action = "none"
         self.last_reading: SectorReading | None = None
-        self._history: deque[tuple[float, float]] = deque(maxlen=cfg.stuck_ticks + 2)  # > stuck_ticks intervals
+        self._history: deque[tuple[float, float]] = deque(
+            maxlen=cfg.stuck_ticks + 2
+        )  # > stuck_ticks intervals
         self._escape_left = 0
         self._escape_yaw_rate = 0.0
         self._turn_dir = 0.0
@@ -99,17 +101,28 @@ class DepthSectorController:
         return edges, bearing
 
     def sectors(
-        self, depth_m: NDArray[np.floating], pose: Pose, d_safe_m: float, occupancy: OccupancyView | None = None
+        self,
+        depth_m: NDArray[np.floating],
+        pose: Pose,
+        d_safe_m: float,
+        occupancy: OccupancyView | None = None,
     ) -> SectorReading:
         """Sector distances of one depth image (float (H, W) z-depth in m, 0 = no return)."""
         depth = np.asarray(depth_m, dtype=np.float64)
         if depth.ndim != 2 or depth.shape[1] < self.cfg.n_sectors:
-            raise ValueError(f"depth_m must be a 2-D image at least {self.cfg.n_sectors} wide, got {depth.shape}")
+            raise ValueError(
+                f"depth_m must be a 2-D image at least {self.cfg.n_sectors} wide, got {depth.shape}"
+            )
         h, w = depth.shape
         band = max(1, int(round(h * self.cfg.band_fraction)))
         r0 = (h - band) // 2
         sub = depth[r0 : r0 + band]
-        f = self.camera.width_px / (2.0 * math.tan(math.radians(self.camera.hfov_deg) / 2.0)) * w / self.camera.width_px
+        f = (
+            self.camera.width_px
+            / (2.0 * math.tan(math.radians(self.camera.hfov_deg) / 2.0))
+            * w
+            / self.camera.width_px
+        )
         pitch = pose.cam_pitch_rad + pose.pitch_rad
         v = np.arange(r0, r0 + band, dtype=np.float64)[:, None]
         # horizontal forward distance of each pixel: Z cos(p) + Y sin(p), Y = (v - cy) / f * Z (image y down)
@@ -144,7 +157,9 @@ class DepthSectorController:
         """Distance to the first map obstacle over each sector's span, up to 2 * d_safe (clear = that)."""
         half = 0.5 * (w / self.cfg.n_sectors) / f  # approx. half angular width of a sector
         reach = 2.0 * d_safe_m
-        steps = np.arange(1, int(math.ceil(reach / (0.5 * occ.geometry.cell_m))) + 1) * 0.5 * occ.geometry.cell_m
+        steps = (
+            np.arange(1, int(math.ceil(reach / (0.5 * occ.geometry.cell_m))) + 1) * 0.5 * occ.geometry.cell_m
+        )
         out = np.empty(bearings.shape[0])
         for i, b in enumerate(bearings):
             angles = pose.yaw_rad + b + np.linspace(-half, half, 5)

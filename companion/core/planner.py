@@ -79,7 +79,9 @@ class Planner:
         ``obstacle`` and ``explored`` are the bool (W, W) map channels.
         """
         blocked = self._pool(obstacle).astype(np.uint8)
-        blocked = cv2.dilate(blocked, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        blocked = cv2.dilate(blocked, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(
+            bool
+        )
         if not self.cfg.unknown_is_free:
             blocked |= ~self._pool(explored)
         return ~blocked
@@ -252,7 +254,13 @@ class Planner:
                 nr, nc = cur[0] + dr, cur[1] + dc
                 if not (0 <= nr < wc and 0 <= nc < wc):
                     continue
-                if dr and dc and not (np.isfinite(field[cur[0] + dr, cur[1]]) and np.isfinite(field[cur[0], cur[1] + dc])):
+                if (
+                    dr
+                    and dc
+                    and not (
+                        np.isfinite(field[cur[0] + dr, cur[1]]) and np.isfinite(field[cur[0], cur[1] + dc])
+                    )
+                ):
                     continue
                 nv = field[nr, nc]
                 if nv < best_v:
@@ -285,7 +293,9 @@ class Planner:
         p = pts[i] + t * (pts[i + 1] - pts[i])
         return (float(p[0]), float(p[1]))
 
-    def viewpoint(self, field: NDArray[np.float64], object_rc: NDArray[np.int64]) -> tuple[float, float] | None:
+    def viewpoint(
+        self, field: NDArray[np.float64], object_rc: NDArray[np.int64]
+    ) -> tuple[float, float] | None:
         """Goal point for an object: the reachable coarse cell nearest the object, within ``viewpoint_radius_m``.
 
         ``object_rc`` are the object's map (5 cm) cells; cells holding any of them are never chosen.

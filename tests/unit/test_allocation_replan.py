@@ -50,7 +50,9 @@ def test_replan_matches_full_field_allocation(name: str) -> None:
         explored, obstacle = _rooms(rng)
         mean = rng.uniform(0.3, 0.8, explored.shape).astype(np.float32)
         var = rng.uniform(0.1, 0.5, explored.shape).astype(np.float32)
-        fronts = score_ucb(extract_frontiers(explored, obstacle, fcfg.min_size_cells), mean, var, 10, fcfg.ucb_beta)
+        fronts = score_ucb(
+            extract_frontiers(explored, obstacle, fcfg.min_size_cells), mean, var, 10, fcfg.ucb_beta
+        )
         trav = planner.traversable(obstacle, explored)
         free = np.argwhere(explored & trav.repeat(2, 0).repeat(2, 1))
         for _ in range(4):
@@ -60,7 +62,17 @@ def test_replan_matches_full_field_allocation(name: str) -> None:
             peers = [PeerState(2, peer)]
             win = planner.window(explored, [me, peer])
             seed = int(rng.integers(1 << 30))
-            fast = replan(make_strategy(name, BiddingConfig(), np.random.default_rng(seed)), planner, trav, win, fronts, 1, me, 0.0, peers)
+            fast = replan(
+                make_strategy(name, BiddingConfig(), np.random.default_rng(seed)),
+                planner,
+                trav,
+                win,
+                fronts,
+                1,
+                me,
+                0.0,
+                peers,
+            )
             used_band += int(not fast.full_field)
             field = planner.cost_field(trav, me, win)
             txy, cost = planner.frontier_targets(field, fronts, trav)
