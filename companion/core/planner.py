@@ -232,6 +232,22 @@ class Planner:
             cost_out[i] = field[int(r[0]), int(c[0])]
         return xy_out, cost_out
 
+    def goal_costs(
+        self,
+        traversable: NDArray[np.bool_],
+        goal_xy: tuple[float, float],
+        positions_xy: dict[int, tuple[float, float]],
+        window: Window | None = None,
+    ) -> dict[int, float]:
+        """Geodesic cost (m) from each drone position to ``goal_xy``, by drone id, from one field
+        seeded at the goal (geodesic distance is symmetric); ``inf`` for an unreachable drone."""
+        field = self.cost_field(traversable, goal_xy, window)
+        ids = sorted(positions_xy)
+        if not ids:
+            return {}
+        costs = self.costs_at(field, np.array([positions_xy[i] for i in ids], dtype=np.float64))
+        return {i: float(c) for i, c in zip(ids, costs, strict=True)}
+
     # ------------------------------------------------------------------ paths
     def path(self, field: NDArray[np.float64], goal_xy: tuple[float, float]) -> NDArray[np.float64]:
         """World xy (N, 2) from the field's start to ``goal_xy``; (0, 2) when the goal is unreachable.

@@ -196,3 +196,17 @@ def test_bad_inputs_are_one_line_errors() -> None:
         planner.cost_field(np.ones((240, 240), bool), (100.0, 0.0))
     with pytest.raises(ValueError, match="whole multiple"):
         Planner(PlannerConfig(plan_cell_m=0.07), GEOM)
+
+
+def test_goal_costs_are_symmetric_geodesics() -> None:
+    """Costs from a field seeded at the goal equal each drone's own field value at the goal."""
+    planner = Planner(PlannerConfig(), GEOM)
+    obstacle = np.zeros((480, 480), dtype=bool)
+    obstacle[150:330, 250:254] = True
+    trav = planner.traversable(obstacle, np.ones_like(obstacle))
+    goal = (3.0, 0.5)
+    drones = {1: (-3.0, 0.0), 2: (1.0, -6.0)}
+    costs = planner.goal_costs(trav, goal, drones)
+    for i, xy in drones.items():
+        assert costs[i] == pytest.approx(planner.cost_at(planner.cost_field(trav, xy), goal), rel=0.02)
+    assert costs[1] > costs[2]
