@@ -178,10 +178,6 @@ class Planner:
         return field
 
     # ----------------------------------------------------------------- lookups
-    def coarse_cells(self, x_m: NDArray[np.float64], y_m: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-        """Coarse (row, col) of world points."""
-        return self.geometry.world_to_cell(x_m, y_m)
-
     def costs_at(self, field: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
         """Float64 (N,): field values at world points ``xy`` (N, 2); ``inf`` off the grid."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
