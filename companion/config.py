@@ -177,6 +177,9 @@ class PlannerConfig(StrictModel):
     )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
+    unknown_reach_m: float | None = Field(
+        1.0, gt=0, description="unknown cells are free only this close to explored ones; None = everywhere"
+    )
     window_margin_m: float = Field(
         1.0, ge=0, description="cost fields cover the explored bounding box plus this margin"
     )

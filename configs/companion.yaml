@@ -67,6 +67,7 @@ planner:
   viewpoint_radius_m: 1.0    # (paper) success radius
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
+  unknown_reach_m: 1.0       # ... but only within 1 m of explored cells: FMM cost grows with free cells
   window_margin_m: 1.0       # fields cover the explored box + 1 m: frontiers lie on explored cells
   fmm_order: 1               # first order: 1.1 % off the exact geodesic on the test maze (2nd: 0.7 %), faster
   narrow_band_m: 6.0         # FMM first within 6 m (~2 ms vs ~10 ms); exact fallback to the full field

@@ -164,6 +164,10 @@ class Strategy(ABC):
             return IDLE
         return self._choose(ctx, peers)
 
+    def score_all(self, ctx: AllocationContext) -> NDArray[np.float64] | None:
+        """Score of every frontier before claims (``-inf`` if unreachable); None if not defined."""
+        return None
+
     def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
         """Geodesic range (m) a cost field must cover so that no frontier beyond it can beat ``best_score``.
 
@@ -274,6 +278,9 @@ class GoalSwarmStrategy(Strategy):
         out[~np.isfinite(cost)] = -np.inf
         return out
 
+    def score_all(self, ctx: AllocationContext) -> NDArray[np.float64]:
+        return self.scores(ctx, self._peers(ctx))
+
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
         return self._resolve(ctx, peers, self.scores(ctx, peers))
 
@@ -303,9 +310,12 @@ class GreedyStrategy(Strategy):
         """A frontier beyond the band is farther than any inside it: 0 once one inside was found."""
         return 0.0 if math.isfinite(best_score) else math.inf
 
-    def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
+    def score_all(self, ctx: AllocationContext) -> NDArray[np.float64]:
         cost = np.asarray(ctx.cost_m, dtype=np.float64)
-        return self._resolve(ctx, peers, np.where(np.isfinite(cost), -cost, -np.inf))
+        return np.where(np.isfinite(cost), -cost, -np.inf)
+
+    def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
+        return self._resolve(ctx, peers, self.score_all(ctx))
 
 
 class RandomStrategy(Strategy):
@@ -386,19 +396,26 @@ def replan(
     """Cost field + frontier costs + allocation for one drone, narrow band first; same result as full.
 
     With ``planner.cfg.narrow_band_m`` set and a strategy that ``supports_band``, the field is first
-    computed only within that geodesic range. It is kept when :meth:`Strategy.range_needed` says no
+    computed only within that geodesic range (skipped when even straight-line costs show that the
+    band cannot decide). It is kept when :meth:`Strategy.range_needed` says no
     frontier beyond the band could score higher, the pick is not contested and an exploit goal lies
     inside the band; otherwise the field is recomputed once to the range needed (or in full) and
     the allocation repeated. Strategies that support the band are stateless, so repeats are harmless.
     """
 
+    goals_xy, goals_rc = planner.frontier_goals(frontiers, traversable)
+
     def run(field: NDArray[np.float64]) -> tuple[Assignment, AllocationContext]:
-        txy, cost = planner.frontier_targets(field, frontiers, traversable)
-        ctx = AllocationContext(my_id, my_xy, time_s, frontiers, txy, cost, peers, goal)
+        cost = planner.costs_at_cells(field, goals_rc)
+        ctx = AllocationContext(my_id, my_xy, time_s, frontiers, goals_xy, cost, peers, goal)
         return strategy.allocate(ctx), ctx
 
     band = planner.cfg.narrow_band_m
-    if band is not None and strategy.supports_band:
+    if (
+        band is not None
+        and strategy.supports_band
+        and not _band_hopeless(strategy, goals_xy, band, my_id, my_xy, time_s, frontiers, peers, goal)
+    ):
         field = planner.cost_field(traversable, my_xy, window, band)
         a, ctx = run(field)
         need = _range_needed(strategy, planner, field, a, ctx, band)
@@ -414,6 +431,32 @@ def replan(
     field = planner.cost_field(traversable, my_xy, window)
     a, ctx = run(field)
     return Replan(a, field, ctx.target_xy, ctx.cost_m, True)
+
+
+def _band_hopeless(
+    strategy: Strategy,
+    goals_xy: NDArray[np.float64],
+    band_m: float,
+    my_id: int,
+    my_xy: tuple[float, float],
+    time_s: float,
+    frontiers: Sequence[Frontier],
+    peers: Sequence[PeerState],
+    goal: GoalTarget | None,
+) -> bool:
+    """True when a band of ``band_m`` certainly cannot decide: even with straight-line costs (a lower
+    bound of the geodesic ones) the best frontier inside it loses to one outside."""
+    if goal is not None or not frontiers:
+        return False
+    eucl = np.hypot(goals_xy[:, 0] - my_xy[0], goals_xy[:, 1] - my_xy[1])
+    inside = eucl <= band_m
+    if not inside.any():
+        return True
+    opt = AllocationContext(my_id, my_xy, time_s, frontiers, goals_xy, np.where(inside, eucl, np.inf), peers)
+    scores = strategy.score_all(opt)
+    if scores is None:
+        return False
+    return strategy.range_needed(opt, float(scores[inside].max()), band_m) > band_m
 
 
 def _range_needed(

@@ -3,7 +3,8 @@
 The planning grid is the map grid coarsened by ``k = plan_cell_m / map cell_m`` (10 cm from 5 cm):
 a coarse cell is an obstacle when any of its map cells is (max-pooling). Obstacles are inflated
 by the airframe radius plus a margin (OpenCV dilate with a disc); unknown cells are free when
-``unknown_is_free`` (optimistic planning), otherwise blocked. A cost field is the geodesic
+``unknown_is_free`` (optimistic planning; only within ``unknown_reach_m`` of an explored cell, so
+the march does not flood deep unknown space), otherwise blocked. A cost field is the geodesic
 distance in metres from one start position to every coarse cell (``inf`` where unreachable);
 one field per drone gives its cost to every frontier. Paths are read back by 8-neighbour steepest
 descent on the field. To keep a replan fast the field can be computed in a window (the explored
@@ -54,6 +55,14 @@ class Planner:
         offs = disc_offsets(self.inflate_cells)
         kernel[offs[:, 0] + r, offs[:, 1] + r] = 1
         self._kernel = kernel
+        self._reach_kernel: NDArray[np.uint8] | None = None
+        if cfg.unknown_reach_m is not None:
+            reach = cfg.unknown_reach_m / cfg.plan_cell_m
+            rr = int(math.floor(reach))
+            rk = np.zeros((2 * rr + 1, 2 * rr + 1), dtype=np.uint8)
+            roffs = disc_offsets(reach)
+            rk[roffs[:, 0] + rr, roffs[:, 1] + rr] = 1
+            self._reach_kernel = rk
 
     # ------------------------------------------------------------------ grids
     def _pool(self, fine: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -82,8 +91,14 @@ class Planner:
         blocked = cv2.dilate(blocked, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(
             bool
         )
+        known = self._pool(explored)
         if not self.cfg.unknown_is_free:
-            blocked |= ~self._pool(explored)
+            blocked |= ~known
+        elif self._reach_kernel is not None:
+            near = cv2.dilate(
+                known.astype(np.uint8), self._reach_kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0
+            )
+            blocked |= near == 0
         return ~blocked
 
     def window(self, explored: NDArray[np.bool_], points_xy: Iterable[tuple[float, float]] = ()) -> Window:
@@ -197,36 +212,51 @@ class Planner:
         x, y = self.map_geometry.cell_to_world(rc[:, 0], rc[:, 1])
         return np.stack([x, y], axis=1)
 
-    def frontier_targets(
-        self, field: NDArray[np.float64], frontiers: Sequence[Frontier], traversable: NDArray[np.bool_]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Goal points xy (F, 2) and geodesic costs (F,) m of each frontier for the drone of ``field``.
-
-        The goal is the frontier's traversable cell nearest its centroid (``target_rc`` when that is
-        traversable, so a curved frontier's goal is never inside a wall); its cost is the field
-        there (``inf`` if unreachable or outside a narrow band). A frontier with no traversable cell
-        keeps ``target_rc`` with cost ``inf``. The goal does not depend on the field, so a narrow
-        band and a full field agree wherever the band reaches.
-        """
+    def frontier_goals(
+        self, frontiers: Sequence[Frontier], traversable: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Goal point xy (F, 2) and its coarse cell (F, 2) per frontier: the frontier's traversable
+        cell nearest its centroid (``target_rc`` when that is traversable, so a curved frontier's
+        goal is never inside a wall); a frontier with no traversable cell keeps ``target_rc`` and
+        gets cell (-1, -1). Independent of any cost field."""
         xy_out = np.zeros((len(frontiers), 2))
-        cost_out = np.full(len(frontiers), np.inf)
+        rc_out = np.full((len(frontiers), 2), -1, dtype=np.int64)
         for i, f in enumerate(frontiers):
             txy = self.map_cells_to_xy(np.array([f.target_rc]))
             r, c = self.geometry.world_to_cell(txy[:, 0], txy[:, 1])
             xy_out[i] = txy[0]
-            if not traversable[int(r[0]), int(c[0])]:
-                cells_xy = self.map_cells_to_xy(f.cells_rc)
-                rr, cc = self.geometry.world_to_cell(cells_xy[:, 0], cells_xy[:, 1])
-                ok = traversable[rr, cc]
-                if not ok.any():
-                    continue
-                d2 = ((f.cells_rc - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
-                d2[~ok] = np.inf
-                j = int(np.argmin(d2))
-                xy_out[i] = cells_xy[j]
-                r, c = rr[j : j + 1], cc[j : j + 1]
-            cost_out[i] = field[int(r[0]), int(c[0])]
-        return xy_out, cost_out
+            if traversable[int(r[0]), int(c[0])]:
+                rc_out[i] = (int(r[0]), int(c[0]))
+                continue
+            cells_xy = self.map_cells_to_xy(f.cells_rc)
+            rr, cc = self.geometry.world_to_cell(cells_xy[:, 0], cells_xy[:, 1])
+            ok = traversable[rr, cc]
+            if not ok.any():
+                continue
+            d2 = ((f.cells_rc - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
+            d2[~ok] = np.inf
+            k = int(np.argmin(d2))
+            xy_out[i] = cells_xy[k]
+            rc_out[i] = (int(rr[k]), int(cc[k]))
+        return xy_out, rc_out
+
+    @staticmethod
+    def costs_at_cells(field: NDArray[np.float64], rc: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Field values (N,) at coarse cells (N, 2); ``inf`` for cell (-1, -1)."""
+        rc = np.asarray(rc, dtype=np.int64).reshape(-1, 2)
+        out = np.full(rc.shape[0], np.inf)
+        ok = rc[:, 0] >= 0
+        out[ok] = field[rc[ok, 0], rc[ok, 1]]
+        return out
+
+    def frontier_targets(
+        self, field: NDArray[np.float64], frontiers: Sequence[Frontier], traversable: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Goal points xy (F, 2) (see :meth:`frontier_goals`) and their geodesic costs (F,) m in
+        ``field`` (``inf`` if unreachable or outside a narrow band). The goals do not depend on the
+        field, so a narrow band and a full field agree wherever the band reaches."""
+        xy, rc = self.frontier_goals(frontiers, traversable)
+        return xy, self.costs_at_cells(field, rc)
 
     def goal_costs(
         self,

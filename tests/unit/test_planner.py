@@ -90,7 +90,8 @@ def test_fmm_cost_on_maze_within_2_percent_of_geodesic(order: int) -> None:
 
 
 def test_inflation_blocks_airframe_radius_and_unknown_policy() -> None:
-    """Cells within airframe radius + margin of an obstacle are not traversable; unknown is free only if configured."""
+    """Cells within airframe radius + margin of an obstacle are blocked; unknown is free only if configured,
+    and then only within unknown_reach_m of explored cells."""
     obstacle = np.zeros((480, 480), dtype=bool)
     obstacle[240, 240] = True
     explored = np.zeros_like(obstacle)
@@ -101,9 +102,12 @@ def test_inflation_blocks_airframe_radius_and_unknown_policy() -> None:
     for dx_m in (0.0, 0.1, 0.2):
         assert not trav[planner.geometry.world_to_cell(0.0 + 0.025 + dx_m, 0.025)]
     assert trav[planner.geometry.world_to_cell(0.025 + r + 0.15, 0.025)]
-    assert trav[0, 0]  # unknown, optimistic
+    assert trav[planner.geometry.world_to_cell(2.5, 0.0)]  # unknown 0.5 m past explored: optimistic
+    assert not trav[0, 0]  # unknown but farther than unknown_reach_m from anything explored
+    everywhere = Planner(PlannerConfig(unknown_reach_m=None), GEOM).traversable(obstacle, explored)
+    assert everywhere[0, 0]
     strict = Planner(PlannerConfig(unknown_is_free=False), GEOM).traversable(obstacle, explored)
-    assert not strict[0, 0] and strict[110, 110]
+    assert not strict[0, 0] and strict[110, 110] and not strict[planner.geometry.world_to_cell(2.5, 0.0)]
 
 
 def test_start_inside_inflation_is_freed_without_crossing_walls() -> None:
