@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 
 from companion.config import CompanionConfig
@@ -61,6 +62,7 @@ def _explored(geom: GridGeometry, radius_m: float, centres: list[tuple[float, fl
 
 def run(quick: bool) -> dict[str, float]:
     """Median replan times in ms (see the module docstring)."""
+    cv2.setNumThreads(1)  # single-threaded, as reported in THREADS_USED
     cfg = CompanionConfig()
     geom = GridGeometry(cfg.map.width_cells, cfg.map.cell_m, 0.0, 0.0)
     rng = np.random.default_rng(0)
