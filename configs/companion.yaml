@@ -65,6 +65,7 @@ planner:
   inflate_margin_m: 0.08
   stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
   viewpoint_radius_m: 1.0    # (paper) success radius
+  viewpoint_standoff_m: 0.6  # stop 0.6 m from the object: beyond d_safe_exploit (0.5 m), inside 1.0 m
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
   unknown_reach_m: 1.0       # ... but only within 1 m of explored cells: FMM cost grows with free cells

@@ -338,10 +338,13 @@ class Planner:
     def viewpoint(
         self, field: NDArray[np.float64], object_rc: NDArray[np.int64]
     ) -> tuple[float, float] | None:
-        """Goal point for an object: the reachable coarse cell nearest the object, within ``viewpoint_radius_m``.
+        """Goal point for an object: a reachable coarse cell within ``viewpoint_radius_m`` of it.
 
         ``object_rc`` are the object's map (5 cm) cells; cells holding any of them are never chosen.
-        Ties in distance go to the lower geodesic cost. None when no reachable cell is near enough.
+        The cell nearest to ``viewpoint_standoff_m`` from the object is taken (in 1-cell distance
+        bands; within a band the lowest geodesic cost), so the drone can stop there without the
+        object itself blocking its centre sector (d_safe in exploit mode); with a standoff of 0 it
+        is simply the reachable cell nearest the object. None when no reachable cell is near enough.
         """
         obj = np.asarray(object_rc, dtype=np.int64).reshape(-1, 2)
         if obj.shape[0] == 0:
@@ -364,7 +367,8 @@ class Planner:
         if not cand.any():
             return None
         rr, cc = np.nonzero(cand)
-        key = np.lexsort((sub[rr, cc], np.round(dist_m[rr, cc], 6)))
+        band = np.round(np.abs(dist_m[rr, cc] - self.cfg.viewpoint_standoff_m) / self.cfg.plan_cell_m)
+        key = np.lexsort((sub[rr, cc], band))
         i = int(key[0])
         x, y = self.geometry.cell_to_world(rr[i] + r0, cc[i] + c0)
         return (float(x), float(y))

@@ -146,7 +146,8 @@ def test_path_descends_to_goal_and_waypoint_at_lookahead() -> None:
 
 
 def test_viewpoint_is_reachable_free_and_near_object() -> None:
-    """The viewpoint is a reachable cell within 1 m of the object and never one of the object's cells."""
+    """The viewpoint is a reachable cell within 1 m of the object, at the standoff distance (or the
+    nearest reachable cell with no standoff), never one of the object's cells."""
     planner = Planner(PlannerConfig(), GEOM)
     obstacle = np.zeros((480, 480), dtype=bool)
     obj = np.array(list(itertools.product(range(236, 244), range(300, 308))))  # 40 cm box at x ~ 3.2 m
@@ -158,8 +159,12 @@ def test_viewpoint_is_reachable_free_and_near_object() -> None:
     assert np.isfinite(planner.cost_at(field, vp))
     oxy = planner.map_cells_to_xy(obj)
     d = np.hypot(oxy[:, 0] - vp[0], oxy[:, 1] - vp[1]).min()
-    assert 0.1 < d <= 1.0
-    assert vp[0] < 3.0  # on the drone's side: cheapest among the nearest cells
+    assert planner.cfg.viewpoint_standoff_m - 0.1 <= d <= 1.0
+    assert vp[0] < 3.0  # on the drone's side: cheapest among the cells at the standoff
+    nearest = Planner(PlannerConfig(viewpoint_standoff_m=0.0), GEOM).viewpoint(field, obj)
+    assert nearest is not None
+    d0 = np.hypot(oxy[:, 0] - nearest[0], oxy[:, 1] - nearest[1]).min()
+    assert d0 < d and d0 <= planner.cfg.airframe_radius_m + planner.cfg.inflate_margin_m + 0.1
     walled = np.zeros((planner.geometry.width_cells,) * 2, dtype=bool)
     assert planner.viewpoint(planner.cost_field(walled, (-5.0, -5.0)), obj) is None
 
