@@ -134,20 +134,24 @@ def score_ucb(
         raise ValueError(
             f"mean and var must be 2-D arrays of the same shape, got {mean.shape} and {var.shape}"
         )
+    if not frontiers:
+        return []
     h, w = mean.shape
     offs = disc_offsets(radius_cells)
+    centre = np.array([[round(f.centroid_rc[0]), round(f.centroid_rc[1])] for f in frontiers], dtype=np.int64)
+    rr = centre[:, :1] + offs[None, :, 0]  # (F, K)
+    cc = centre[:, 1:] + offs[None, :, 1]
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+    rc_, cc_ = np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)
+    mu_cells = mean[rc_, cc_].astype(np.float64)
+    var_cells = var[rc_, cc_].astype(np.float64)
+    if inside.all():
+        mus, sig2s = np.median(mu_cells, axis=1), np.median(var_cells, axis=1)
+    else:  # a disc partly off the map: medians of its on-map cells (the centroid is always on it)
+        mus = np.nanmedian(np.where(inside, mu_cells, np.nan), axis=1)
+        sig2s = np.nanmedian(np.where(inside, var_cells, np.nan), axis=1)
     out: list[Frontier] = []
-    for f in frontiers:
-        cr = int(round(f.centroid_rc[0]))
-        cc = int(round(f.centroid_rc[1]))
-        rr = offs[:, 0] + cr
-        cc_ = offs[:, 1] + cc
-        ok = (rr >= 0) & (rr < h) & (cc_ >= 0) & (cc_ < w)
-        if not ok.any():
-            rr, cc_ = np.array([min(max(cr, 0), h - 1)]), np.array([min(max(cc, 0), w - 1)])
-            ok = np.ones(1, dtype=bool)
-        mu = float(np.median(mean[rr[ok], cc_[ok]]))
-        sig2 = float(np.median(var[rr[ok], cc_[ok]]))
-        utility = mu + beta * float(np.sqrt(max(0.0, sig2)))
-        out.append(replace(f, utility=utility, mean=mu, var=sig2))
+    for f, mu, sig2 in zip(frontiers, mus, sig2s, strict=True):
+        utility = float(mu) + beta * float(np.sqrt(max(0.0, float(sig2))))
+        out.append(replace(f, utility=utility, mean=float(mu), var=float(sig2)))
     return out

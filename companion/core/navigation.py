@@ -187,6 +187,12 @@ class DepthSectorController:
 
         ``waypoint_xy`` is the next path point (in goal mode: the goal point); None = hover.
         """
+        if not all(
+            math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.yaw_rad, pose.cam_pitch_rad, pose.pitch_rad)
+        ):
+            raise ValueError(f"pose must be finite, got {pose}")
+        if waypoint_xy is not None and not (math.isfinite(waypoint_xy[0]) and math.isfinite(waypoint_xy[1])):
+            raise ValueError(f"waypoint must be finite, got {waypoint_xy}")
         d_safe = self.cfg.d_safe_exploit_m if goal_mode else self.cfg.d_safe_m
         reading = self.sectors(depth_m, pose, d_safe, occupancy)
         self.last_reading = reading

@@ -84,3 +84,18 @@ def test_deterministic_and_bad_shapes() -> None:
     with pytest.raises(ValueError, match="same shape"):
         extract_frontiers(explored, obstacle[:10], 8)
     assert not math.isnan(score_ucb(a, np.zeros((480, 480)), np.zeros((480, 480)), 5, 1.7)[0].utility)
+
+
+def test_ucb_disc_partly_off_the_map_uses_on_map_cells() -> None:
+    """A frontier at the map edge: the medians come from the part of the disc on the map only."""
+    explored = np.zeros((480, 480), dtype=bool)
+    explored[:, :20] = True  # explored strip along the west edge; frontier at column 19
+    obstacle = np.zeros_like(explored)
+    fronts = extract_frontiers(explored, obstacle, 8)
+    assert len(fronts) == 1
+    mean = np.zeros((480, 480), np.float32)
+    mean[:, :40] = 0.8  # every on-map cell of the disc
+    scored = score_ucb(fronts, mean, np.zeros_like(mean), radius_cells=30, beta=1.7)
+    assert scored[0].mean == pytest.approx(0.8)
+    many = score_ucb(fronts * 50, mean, np.zeros_like(mean), radius_cells=30, beta=1.7)
+    assert all(f.mean == pytest.approx(0.8) for f in many)

@@ -161,3 +161,8 @@ def test_commands_respect_limits() -> None:
         assert cmd.vz_m_s == 0.0 and not cmd.stop
     with pytest.raises(ValueError, match="depth_m must be"):
         ctl.step(np.zeros(5), Pose(0, 0, 1), None, False)
+    img = np.zeros((CAM.height_px, CAM.width_px), np.float32)
+    with pytest.raises(ValueError, match="pose must be finite"):
+        ctl.step(img, Pose(float("nan"), 0, 1), None, False)
+    with pytest.raises(ValueError, match="waypoint must be finite"):
+        ctl.step(img, Pose(0, 0, 1), (float("inf"), 0.0), False)
