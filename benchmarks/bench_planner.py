@@ -4,7 +4,7 @@ A synthetic multi-room house (20 m x 20 m, 4 x 4 rooms, 10 cm walls, 0.9 m doors
 blocks) is explored to three extents (around the start, half the house, all of it); in each the
 two drones replan many times from different positions. ``planner_ms_p50`` is the median wall
 time of one replan of *both* drones (frontiers and UCB once, the traversability grid once, then
-per drone: :func:`companion.core.allocation.replan`, i.e. its FMM cost field within the narrow
+per drone: :func:`companion.core.replan.replan`, i.e. its FMM cost field within the narrow
 band, its frontier costs and its allocation, and the full field only when the band cannot decide).
 ``planner_fmm_field_ms_p50`` is one full-window field for comparison; ``planner_cpu_ms_p50`` the
 process CPU time of a 2-drone replan (less sensitive to a busy machine than wall time). Single-threaded.
@@ -18,10 +18,11 @@ import cv2
 import numpy as np
 
 from companion.config import CompanionConfig
-from companion.core.allocation import PeerState, make_strategy, replan
+from companion.core.allocation import PeerState, make_strategy
 from companion.core.frontiers import extract_frontiers, score_ucb
 from companion.core.grid import GridGeometry
 from companion.core.planner import Planner
+from companion.core.replan import replan
 
 THREADS_USED = {"planner": 1}
 

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from companion.config import BiddingConfig, FrontierConfig, PlannerConfig
-from companion.core.allocation import AllocationContext, PeerState, make_strategy, replan
+from companion.core.allocation import AllocationContext, PeerState, make_strategy
 from companion.core.frontiers import extract_frontiers, score_ucb
 from companion.core.grid import GridGeometry
 from companion.core.planner import Planner
+from companion.core.replan import replan
 
 GEOM = GridGeometry(480, 0.05, 0.0, 0.0)
 
