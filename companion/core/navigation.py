@@ -125,8 +125,9 @@ class DepthSectorController:
         )
         pitch = pose.cam_pitch_rad + pose.pitch_rad
         v = np.arange(r0, r0 + band, dtype=np.float64)[:, None]
-        # horizontal forward distance of each pixel: Z cos(p) + Y sin(p), Y = (v - cy) / f * Z (image y down)
-        horiz = sub * (math.cos(pitch) - (v - (h - 1) / 2.0) / f * math.sin(pitch))
+        # horizontal forward distance of each pixel: Z cos(p) + Y sin(p), Y = (v - cy) / f * Z (image y
+        # down); the image-down axis is (sin p, -cos p) in (forward, up) for a camera pitched up by p
+        horiz = sub * (math.cos(pitch) + (v - (h - 1) / 2.0) / f * math.sin(pitch))
         valid = np.isfinite(sub) & (sub > 0.0)
         edges, bearing = self._bearings(w)
         n = self.cfg.n_sectors

@@ -166,3 +166,20 @@ def test_commands_respect_limits() -> None:
         ctl.step(img, Pose(float("nan"), 0, 1), None, False)
     with pytest.raises(ValueError, match="waypoint must be finite"):
         ctl.step(img, Pose(0, 0, 1), (float("inf"), 0.0), False)
+
+
+def test_pitched_camera_uses_horizontal_distance() -> None:
+    """Looking down 30 deg, returns below the image centre are nearer horizontally than their z-depth."""
+    ctl = DepthSectorController(NavigationConfig(), DT, np.random.default_rng(0), CAM)
+    h = CAM.height_px
+    img = np.zeros((h, CAM.width_px), np.float32)
+    rows = np.arange(h // 2, h)
+    img[rows] = 2.0  # only the lower half of the image has returns
+    pitch = math.radians(-30.0)
+    rd = ctl.sectors(img, Pose(0.0, 0.0, 1.5, 0.0, cam_pitch_rad=pitch), 1.0)
+    band = int(round(h * NavigationConfig().band_fraction))
+    r0 = (h - band) // 2
+    used = rows[(rows >= r0) & (rows < r0 + band)]
+    expect = float(np.mean(2.0 * (math.cos(pitch) + (used - (h - 1) / 2.0) / CAM.focal_px * math.sin(pitch))))
+    assert rd.distance_m[2] == pytest.approx(expect)
+    assert rd.distance_m[2] < 2.0 * math.cos(pitch)
