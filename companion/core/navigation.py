@@ -5,7 +5,8 @@ rows each sector's distance is the mean horizontal forward distance of its valid
 means "no return" (nothing within range *or* closer than the minimum range), so a sector with too
 few valid pixels is *unknown*, never free: it is resolved from the occupancy map around the drone
 when one is given (a short 2-D ray cast), else from the sector's last valid reading minus the
-distance flown since, else treated as blocked.
+distance flown since, else treated as blocked. A sector with valid pixels but fewer than half
+takes the nearer of its depth mean and the map's ray cast.
 
 Priority cascade per tick: stuck (moved < ``stuck_eps_m`` over ``stuck_ticks`` ticks) -> seeded
 escape (back off and turn for ``escape_ticks`` ticks); centre blocked -> turn toward the clearest
@@ -144,6 +145,13 @@ class DepthSectorController:
             moved = math.hypot(pose.x_m - self._last_xy[0], pose.y_m - self._last_xy[1])
         self._memory_m = self._memory_m - moved
         self._memory_m[~unknown] = dist[~unknown]
+        if occupancy is not None:
+            # mostly-invalid sectors may hide something closer than the depth minimum: ask the map too
+            partial = ~unknown & (frac < 0.5)
+            if partial.any():
+                dist[partial] = np.minimum(
+                    dist[partial], self._raycast(occupancy, pose, bearing[partial], d_safe_m, w, f)
+                )
         if unknown.any():
             if occupancy is not None:
                 dist[unknown] = self._raycast(occupancy, pose, bearing[unknown], d_safe_m, w, f)

@@ -91,6 +91,10 @@ def test_zero_depth_is_not_free() -> None:
     _wall(close, 0.3, -0.3, 0.35, 0.3)
     rd = ctl.sectors(zero, pose, 1.0, OccupancyView(close, GEOM))
     assert rd.blocked[2] and rd.distance_m[2] == pytest.approx(0.3, abs=0.05)
+    mixed = zero.copy()
+    mixed[:, :30] = 4.0  # a third of the centre sector (columns 26-37) reads far, the rest nothing
+    rd = ctl.sectors(mixed, pose, 1.0, OccupancyView(close, GEOM))
+    assert not rd.unknown[2] and rd.blocked[2]  # the map's close wall wins over the far valid pixels
 
 
 def test_unknown_sector_remembers_a_close_reading() -> None:
