@@ -5,7 +5,8 @@ rows each sector's distance is the mean horizontal forward distance of its valid
 means "no return" (nothing within range *or* closer than the minimum range), so a sector with too
 few valid pixels is *unknown*, never free: it is resolved from the occupancy map around the drone
 when one is given (a short 2-D ray cast), else from the sector's last valid reading minus the
-distance flown since, else treated as blocked.
+distance flown since, else treated as blocked. A sector with valid pixels but fewer than half
+takes the nearer of its depth mean and the map's ray cast.
 
 Priority cascade per tick: stuck (moved < ``stuck_eps_m`` over ``stuck_ticks`` ticks) -> seeded
 escape (back off and turn for ``escape_ticks`` ticks); centre blocked -> turn toward the clearest
@@ -73,7 +74,9 @@ class DepthSectorController:
         self.max_yaw_rate_rad_s = math.radians(cfg.max_turn_deg) / dt_s
         self.last_action = "none"
         self.last_reading: SectorReading | None = None
-        self._history: deque[tuple[float, float]] = deque(maxlen=cfg.stuck_ticks + 2)  # > stuck_ticks intervals
+        self._history: deque[tuple[float, float]] = deque(
+            maxlen=cfg.stuck_ticks + 2
+        )  # > stuck_ticks intervals
         self._escape_left = 0
         self._escape_yaw_rate = 0.0
         self._turn_dir = 0.0
@@ -99,21 +102,33 @@ class DepthSectorController:
         return edges, bearing
 
     def sectors(
-        self, depth_m: NDArray[np.floating], pose: Pose, d_safe_m: float, occupancy: OccupancyView | None = None
+        self,
+        depth_m: NDArray[np.floating],
+        pose: Pose,
+        d_safe_m: float,
+        occupancy: OccupancyView | None = None,
     ) -> SectorReading:
         """Sector distances of one depth image (float (H, W) z-depth in m, 0 = no return)."""
         depth = np.asarray(depth_m, dtype=np.float64)
         if depth.ndim != 2 or depth.shape[1] < self.cfg.n_sectors:
-            raise ValueError(f"depth_m must be a 2-D image at least {self.cfg.n_sectors} wide, got {depth.shape}")
+            raise ValueError(
+                f"depth_m must be a 2-D image at least {self.cfg.n_sectors} wide, got {depth.shape}"
+            )
         h, w = depth.shape
         band = max(1, int(round(h * self.cfg.band_fraction)))
         r0 = (h - band) // 2
         sub = depth[r0 : r0 + band]
-        f = self.camera.width_px / (2.0 * math.tan(math.radians(self.camera.hfov_deg) / 2.0)) * w / self.camera.width_px
+        f = (
+            self.camera.width_px
+            / (2.0 * math.tan(math.radians(self.camera.hfov_deg) / 2.0))
+            * w
+            / self.camera.width_px
+        )
         pitch = pose.cam_pitch_rad + pose.pitch_rad
         v = np.arange(r0, r0 + band, dtype=np.float64)[:, None]
-        # horizontal forward distance of each pixel: Z cos(p) + Y sin(p), Y = (v - cy) / f * Z (image y down)
-        horiz = sub * (math.cos(pitch) - (v - (h - 1) / 2.0) / f * math.sin(pitch))
+        # horizontal forward distance of each pixel: Z cos(p) + Y sin(p), Y = (v - cy) / f * Z (image y
+        # down); the image-down axis is (sin p, -cos p) in (forward, up) for a camera pitched up by p
+        horiz = sub * (math.cos(pitch) + (v - (h - 1) / 2.0) / f * math.sin(pitch))
         valid = np.isfinite(sub) & (sub > 0.0)
         edges, bearing = self._bearings(w)
         n = self.cfg.n_sectors
@@ -130,6 +145,13 @@ class DepthSectorController:
             moved = math.hypot(pose.x_m - self._last_xy[0], pose.y_m - self._last_xy[1])
         self._memory_m = self._memory_m - moved
         self._memory_m[~unknown] = dist[~unknown]
+        if occupancy is not None:
+            # mostly-invalid sectors may hide something closer than the depth minimum: ask the map too
+            partial = ~unknown & (frac < 0.5)
+            if partial.any():
+                dist[partial] = np.minimum(
+                    dist[partial], self._raycast(occupancy, pose, bearing[partial], d_safe_m, w, f)
+                )
         if unknown.any():
             if occupancy is not None:
                 dist[unknown] = self._raycast(occupancy, pose, bearing[unknown], d_safe_m, w, f)
@@ -144,7 +166,9 @@ class DepthSectorController:
         """Distance to the first map obstacle over each sector's span, up to 2 * d_safe (clear = that)."""
         half = 0.5 * (w / self.cfg.n_sectors) / f  # approx. half angular width of a sector
         reach = 2.0 * d_safe_m
-        steps = np.arange(1, int(math.ceil(reach / (0.5 * occ.geometry.cell_m))) + 1) * 0.5 * occ.geometry.cell_m
+        steps = (
+            np.arange(1, int(math.ceil(reach / (0.5 * occ.geometry.cell_m))) + 1) * 0.5 * occ.geometry.cell_m
+        )
         out = np.empty(bearings.shape[0])
         for i, b in enumerate(bearings):
             angles = pose.yaw_rad + b + np.linspace(-half, half, 5)
@@ -172,6 +196,12 @@ class DepthSectorController:
 
         ``waypoint_xy`` is the next path point (in goal mode: the goal point); None = hover.
         """
+        if not all(
+            math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.yaw_rad, pose.cam_pitch_rad, pose.pitch_rad)
+        ):
+            raise ValueError(f"pose must be finite, got {pose}")
+        if waypoint_xy is not None and not (math.isfinite(waypoint_xy[0]) and math.isfinite(waypoint_xy[1])):
+            raise ValueError(f"waypoint must be finite, got {waypoint_xy}")
         d_safe = self.cfg.d_safe_exploit_m if goal_mode else self.cfg.d_safe_m
         reading = self.sectors(depth_m, pose, d_safe, occupancy)
         self.last_reading = reading

@@ -3,7 +3,8 @@
 The planning grid is the map grid coarsened by ``k = plan_cell_m / map cell_m`` (10 cm from 5 cm):
 a coarse cell is an obstacle when any of its map cells is (max-pooling). Obstacles are inflated
 by the airframe radius plus a margin (OpenCV dilate with a disc); unknown cells are free when
-``unknown_is_free`` (optimistic planning), otherwise blocked. A cost field is the geodesic
+``unknown_is_free`` (optimistic planning; only within ``unknown_reach_m`` of an explored cell, so
+the march does not flood deep unknown space), otherwise blocked. A cost field is the geodesic
 distance in metres from one start position to every coarse cell (``inf`` where unreachable);
 one field per drone gives its cost to every frontier. Paths are read back by 8-neighbour steepest
 descent on the field. To keep a replan fast the field can be computed in a window (the explored
@@ -54,6 +55,14 @@ class Planner:
         offs = disc_offsets(self.inflate_cells)
         kernel[offs[:, 0] + r, offs[:, 1] + r] = 1
         self._kernel = kernel
+        self._reach_kernel: NDArray[np.uint8] | None = None
+        if cfg.unknown_reach_m is not None:
+            reach = cfg.unknown_reach_m / cfg.plan_cell_m
+            rr = int(math.floor(reach))
+            rk = np.zeros((2 * rr + 1, 2 * rr + 1), dtype=np.uint8)
+            roffs = disc_offsets(reach)
+            rk[roffs[:, 0] + rr, roffs[:, 1] + rr] = 1
+            self._reach_kernel = rk
 
     # ------------------------------------------------------------------ grids
     def _pool(self, fine: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -63,7 +72,11 @@ class Planner:
             raise ValueError(f"map array must be ({w}, {w}), got {fine.shape}")
         k = self.factor
         wc = self.geometry.width_cells
-        return fine[: wc * k, : wc * k].reshape(wc, k, wc, k).any(axis=(1, 3))
+        out = np.zeros((wc, wc), dtype=bool)
+        for i in range(k):  # k*k strided ORs: much faster than reshape(...).any() for small k
+            for j in range(k):
+                out |= fine[i : wc * k : k, j : wc * k : k]
+        return out
 
     def coarse_obstacle(self, obstacle: NDArray[np.bool_]) -> NDArray[np.bool_]:
         """Bool (Wc, Wc): coarse cells containing any obstacle map cell (not inflated)."""
@@ -75,9 +88,17 @@ class Planner:
         ``obstacle`` and ``explored`` are the bool (W, W) map channels.
         """
         blocked = self._pool(obstacle).astype(np.uint8)
-        blocked = cv2.dilate(blocked, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        blocked = cv2.dilate(blocked, self._kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(
+            bool
+        )
+        known = self._pool(explored)
         if not self.cfg.unknown_is_free:
-            blocked |= ~self._pool(explored)
+            blocked |= ~known
+        elif self._reach_kernel is not None:
+            near = cv2.dilate(
+                known.astype(np.uint8), self._reach_kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0
+            )
+            blocked |= near == 0
         return ~blocked
 
     def window(self, explored: NDArray[np.bool_], points_xy: Iterable[tuple[float, float]] = ()) -> Window:
@@ -123,13 +144,17 @@ class Planner:
         trav[rc] = True
 
     def cost_field(
-        self, traversable: NDArray[np.bool_], start_xy: tuple[float, float], window: Window | None = None
+        self,
+        traversable: NDArray[np.bool_],
+        start_xy: tuple[float, float],
+        window: Window | None = None,
+        max_range_m: float | None = None,
     ) -> NDArray[np.float64]:
         """Float64 (Wc, Wc): geodesic distance in metres from ``start_xy``; ``inf`` where unreachable.
 
         A start inside the inflated obstacles is connected to the nearest free cell. With
         ``window`` only that part of the grid is computed (the rest is ``inf``); with
-        ``cfg.max_range_m`` cells beyond that distance are ``inf`` too.
+        ``max_range_m`` (a narrow band) cells farther than that are ``inf`` too.
         """
         wc = self.geometry.width_cells
         trav = np.asarray(traversable, dtype=bool)
@@ -139,6 +164,10 @@ class Planner:
         r0, r1, c0, c1 = window if window is not None else (0, wc, 0, wc)
         r0, r1 = min(r0, sr), max(r1, sr + 1)
         c0, c1 = min(c0, sc), max(c1, sc + 1)
+        if max_range_m is not None:  # geodesic >= straight line: nothing beyond this box is in the band
+            k = int(math.ceil(max_range_m / self.cfg.plan_cell_m)) + 1
+            r0, r1 = max(r0, sr - k), min(r1, sr + k + 1)
+            c0, c1 = max(c0, sc - k), min(c1, sc + k + 1)
         sub = trav[r0:r1, c0:c1].copy()
         s = (sr - r0, sc - c0)
         if not sub[s]:
@@ -147,22 +176,23 @@ class Planner:
         phi[s] = 0.0
         field = np.full((wc, wc), np.inf, dtype=np.float64)
         kwargs: dict[str, float] = {}
-        if self.cfg.max_range_m is not None:
-            kwargs["narrow"] = self.cfg.max_range_m
+        if max_range_m is not None:
+            kwargs["narrow"] = float(max_range_m)
         try:
-            dist = skfmm.distance(np.ma.MaskedArray(phi, ~sub), dx=self.cfg.plan_cell_m, **kwargs)
+            dist = skfmm.distance(
+                np.ma.MaskedArray(phi, ~sub), dx=self.cfg.plan_cell_m, order=self.cfg.fmm_order, **kwargs
+            )
         except ValueError:  # isolated start: nothing to march into
             field[sr, sc] = 0.0
             return field
-        field[r0:r1, c0:c1] = np.ma.filled(np.abs(dist).astype(np.float64), np.inf)
+        vals = np.ma.filled(np.abs(dist).astype(np.float64), np.inf)
+        if max_range_m is not None:
+            vals[vals > max_range_m] = np.inf
+        field[r0:r1, c0:c1] = vals
         field[sr, sc] = 0.0
         return field
 
     # ----------------------------------------------------------------- lookups
-    def coarse_cells(self, x_m: NDArray[np.float64], y_m: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
-        """Coarse (row, col) of world points."""
-        return self.geometry.world_to_cell(x_m, y_m)
-
     def costs_at(self, field: NDArray[np.float64], xy: NDArray[np.float64]) -> NDArray[np.float64]:
         """Float64 (N,): field values at world points ``xy`` (N, 2); ``inf`` off the grid."""
         xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
@@ -182,32 +212,67 @@ class Planner:
         x, y = self.map_geometry.cell_to_world(rc[:, 0], rc[:, 1])
         return np.stack([x, y], axis=1)
 
-    def frontier_targets(
-        self, field: NDArray[np.float64], frontiers: Sequence[Frontier]
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Goal points xy (F, 2) and geodesic costs (F,) m of each frontier for the drone of ``field``.
-
-        The goal is the frontier's ``target_rc`` when reachable, else its reachable cell nearest
-        the centroid; a frontier with no reachable cell gets cost ``inf`` (and its ``target_rc``).
-        """
+    def frontier_goals(
+        self, frontiers: Sequence[Frontier], traversable: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+        """Goal point xy (F, 2) and its coarse cell (F, 2) per frontier: the frontier's traversable
+        cell nearest its centroid (``target_rc`` when that is traversable, so a curved frontier's
+        goal is never inside a wall); a frontier with no traversable cell keeps ``target_rc`` and
+        gets cell (-1, -1). Independent of any cost field."""
         xy_out = np.zeros((len(frontiers), 2))
-        cost_out = np.full(len(frontiers), np.inf)
+        rc_out = np.full((len(frontiers), 2), -1, dtype=np.int64)
         for i, f in enumerate(frontiers):
             txy = self.map_cells_to_xy(np.array([f.target_rc]))
-            c = self.costs_at(field, txy)[0]
+            r, c = self.geometry.world_to_cell(txy[:, 0], txy[:, 1])
             xy_out[i] = txy[0]
-            if np.isfinite(c):
-                cost_out[i] = c
+            if traversable[int(r[0]), int(c[0])]:
+                rc_out[i] = (int(r[0]), int(c[0]))
                 continue
             cells_xy = self.map_cells_to_xy(f.cells_rc)
-            costs = self.costs_at(field, cells_xy)
-            ok = np.isfinite(costs)
-            if ok.any():
-                d2 = ((f.cells_rc[ok] - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
-                j = int(np.argmin(d2))
-                xy_out[i] = cells_xy[ok][j]
-                cost_out[i] = costs[ok][j]
-        return xy_out, cost_out
+            rr, cc = self.geometry.world_to_cell(cells_xy[:, 0], cells_xy[:, 1])
+            ok = traversable[rr, cc]
+            if not ok.any():
+                continue
+            d2 = ((f.cells_rc - np.asarray(f.centroid_rc)) ** 2).sum(axis=1)
+            d2[~ok] = np.inf
+            k = int(np.argmin(d2))
+            xy_out[i] = cells_xy[k]
+            rc_out[i] = (int(rr[k]), int(cc[k]))
+        return xy_out, rc_out
+
+    @staticmethod
+    def costs_at_cells(field: NDArray[np.float64], rc: NDArray[np.int64]) -> NDArray[np.float64]:
+        """Field values (N,) at coarse cells (N, 2); ``inf`` for cell (-1, -1)."""
+        rc = np.asarray(rc, dtype=np.int64).reshape(-1, 2)
+        out = np.full(rc.shape[0], np.inf)
+        ok = rc[:, 0] >= 0
+        out[ok] = field[rc[ok, 0], rc[ok, 1]]
+        return out
+
+    def frontier_targets(
+        self, field: NDArray[np.float64], frontiers: Sequence[Frontier], traversable: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Goal points xy (F, 2) (see :meth:`frontier_goals`) and their geodesic costs (F,) m in
+        ``field`` (``inf`` if unreachable or outside a narrow band). The goals do not depend on the
+        field, so a narrow band and a full field agree wherever the band reaches."""
+        xy, rc = self.frontier_goals(frontiers, traversable)
+        return xy, self.costs_at_cells(field, rc)
+
+    def goal_costs(
+        self,
+        traversable: NDArray[np.bool_],
+        goal_xy: tuple[float, float],
+        positions_xy: dict[int, tuple[float, float]],
+        window: Window | None = None,
+    ) -> dict[int, float]:
+        """Geodesic cost (m) from each drone position to ``goal_xy``, by drone id, from one field
+        seeded at the goal (geodesic distance is symmetric); ``inf`` for an unreachable drone."""
+        field = self.cost_field(traversable, goal_xy, window)
+        ids = sorted(positions_xy)
+        if not ids:
+            return {}
+        costs = self.costs_at(field, np.array([positions_xy[i] for i in ids], dtype=np.float64))
+        return {i: float(c) for i, c in zip(ids, costs, strict=True)}
 
     # ------------------------------------------------------------------ paths
     def path(self, field: NDArray[np.float64], goal_xy: tuple[float, float]) -> NDArray[np.float64]:
@@ -231,7 +296,13 @@ class Planner:
                 nr, nc = cur[0] + dr, cur[1] + dc
                 if not (0 <= nr < wc and 0 <= nc < wc):
                     continue
-                if dr and dc and not (np.isfinite(field[cur[0] + dr, cur[1]]) and np.isfinite(field[cur[0], cur[1] + dc])):
+                if (
+                    dr
+                    and dc
+                    and not (
+                        np.isfinite(field[cur[0] + dr, cur[1]]) and np.isfinite(field[cur[0], cur[1] + dc])
+                    )
+                ):
                     continue
                 nv = field[nr, nc]
                 if nv < best_v:
@@ -264,11 +335,16 @@ class Planner:
         p = pts[i] + t * (pts[i + 1] - pts[i])
         return (float(p[0]), float(p[1]))
 
-    def viewpoint(self, field: NDArray[np.float64], object_rc: NDArray[np.int64]) -> tuple[float, float] | None:
-        """Goal point for an object: the reachable coarse cell nearest the object, within ``viewpoint_radius_m``.
+    def viewpoint(
+        self, field: NDArray[np.float64], object_rc: NDArray[np.int64]
+    ) -> tuple[float, float] | None:
+        """Goal point for an object: a reachable coarse cell within ``viewpoint_radius_m`` of it.
 
         ``object_rc`` are the object's map (5 cm) cells; cells holding any of them are never chosen.
-        Ties in distance go to the lower geodesic cost. None when no reachable cell is near enough.
+        The cell nearest to ``viewpoint_standoff_m`` from the object is taken (in 1-cell distance
+        bands; within a band the lowest geodesic cost), so the drone can stop there without the
+        object itself blocking its centre sector (d_safe in exploit mode); with a standoff of 0 it
+        is simply the reachable cell nearest the object. None when no reachable cell is near enough.
         """
         obj = np.asarray(object_rc, dtype=np.int64).reshape(-1, 2)
         if obj.shape[0] == 0:
@@ -291,7 +367,8 @@ class Planner:
         if not cand.any():
             return None
         rr, cc = np.nonzero(cand)
-        key = np.lexsort((sub[rr, cc], np.round(dist_m[rr, cc], 6)))
+        band = np.round(np.abs(dist_m[rr, cc] - self.cfg.viewpoint_standoff_m) / self.cfg.plan_cell_m)
+        key = np.lexsort((sub[rr, cc], band))
         i = int(key[0])
         x, y = self.geometry.cell_to_world(rr[i] + r0, cc[i] + c0)
         return (float(x), float(y))

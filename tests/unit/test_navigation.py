@@ -91,6 +91,10 @@ def test_zero_depth_is_not_free() -> None:
     _wall(close, 0.3, -0.3, 0.35, 0.3)
     rd = ctl.sectors(zero, pose, 1.0, OccupancyView(close, GEOM))
     assert rd.blocked[2] and rd.distance_m[2] == pytest.approx(0.3, abs=0.05)
+    mixed = zero.copy()
+    mixed[:, :30] = 4.0  # a third of the centre sector (columns 26-37) reads far, the rest nothing
+    rd = ctl.sectors(mixed, pose, 1.0, OccupancyView(close, GEOM))
+    assert not rd.unknown[2] and rd.blocked[2]  # the map's close wall wins over the far valid pixels
 
 
 def test_unknown_sector_remembers_a_close_reading() -> None:
@@ -161,3 +165,25 @@ def test_commands_respect_limits() -> None:
         assert cmd.vz_m_s == 0.0 and not cmd.stop
     with pytest.raises(ValueError, match="depth_m must be"):
         ctl.step(np.zeros(5), Pose(0, 0, 1), None, False)
+    img = np.zeros((CAM.height_px, CAM.width_px), np.float32)
+    with pytest.raises(ValueError, match="pose must be finite"):
+        ctl.step(img, Pose(float("nan"), 0, 1), None, False)
+    with pytest.raises(ValueError, match="waypoint must be finite"):
+        ctl.step(img, Pose(0, 0, 1), (float("inf"), 0.0), False)
+
+
+def test_pitched_camera_uses_horizontal_distance() -> None:
+    """Looking down 30 deg, returns below the image centre are nearer horizontally than their z-depth."""
+    ctl = DepthSectorController(NavigationConfig(), DT, np.random.default_rng(0), CAM)
+    h = CAM.height_px
+    img = np.zeros((h, CAM.width_px), np.float32)
+    rows = np.arange(h // 2, h)
+    img[rows] = 2.0  # only the lower half of the image has returns
+    pitch = math.radians(-30.0)
+    rd = ctl.sectors(img, Pose(0.0, 0.0, 1.5, 0.0, cam_pitch_rad=pitch), 1.0)
+    band = int(round(h * NavigationConfig().band_fraction))
+    r0 = (h - band) // 2
+    used = rows[(rows >= r0) & (rows < r0 + band)]
+    expect = float(np.mean(2.0 * (math.cos(pitch) + (used - (h - 1) / 2.0) / CAM.focal_px * math.sin(pitch))))
+    assert rd.distance_m[2] == pytest.approx(expect)
+    assert rd.distance_m[2] < 2.0 * math.cos(pitch)
