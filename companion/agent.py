@@ -32,13 +32,14 @@ from numpy.typing import NDArray
 
 from companion.agent_swarm import SwarmView
 from companion.config import CompanionConfig
-from companion.core.allocation import AllocationContext, Assignment, GoalTarget, make_strategy
+from companion.core.allocation import Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
 from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb
 from companion.core.grid import GridGeometry
 from companion.core.navigation import DepthSectorController, OccupancyView
-from companion.core.planner import Planner
+from companion.core.planner import Planner, Window
 from companion.core.projection import project_depth, project_mask
+from companion.core.replan import replan
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.types import Pose, VelocityCommand, wrap_angle
 from companion.core.value_map import ValueMap
@@ -52,6 +53,7 @@ __all__ = ["Agent", "AgentCommand", "Observation"]
 log = logging.getLogger(__name__)
 
 GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
+XY = tuple[float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -186,7 +188,6 @@ class Agent:
             return self._hover(pose, "idle")
         replan = self._assignment is None or (self._subtask_tick % self.cfg.agent.replan_every_ticks == 0)
         if replan:
-            self._field = self._cost_field(pose)
             self._allocate(obs)
             a = self._assignment
             target = a.target_xy if a is not None else None
@@ -295,8 +296,15 @@ class Agent:
             return self.value_map.mean, self.value_map.var
         return self.value_map.combined(layers)
 
-    def _goal_target(self, mean: NDArray[np.float32]) -> GoalTarget | None:
-        """The goal to exploit, if one is localized: its viewpoint and its confidence mu~.
+    def _goal_target(
+        self,
+        mean: NDArray[np.float32],
+        trav: NDArray[np.bool_],
+        window: Window,
+        peers: list[PeerState],
+        my_xy: XY,
+    ) -> GoalTarget | None:
+        """The goal to exploit, if one is localized: its viewpoint, its confidence mu~ and every drone's cost.
 
         mu~ is the larger of the median combined value-map mean over the disc of radius R around
         the goal blob, and the median confidence the goal channel holds on the blob (confirmed
@@ -312,8 +320,7 @@ class Agent:
         _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
         best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))  # largest blob: ghosts are small
         rc = np.argwhere(labels == best)
-        assert self._field is not None
-        vp = self.planner.viewpoint(self._field, rc)
+        vp = self.planner.viewpoint(self.planner.cost_field(trav, my_xy, window), rc)
         if vp is None:
             self.stats["goal_unreachable"] += 1
             return None
@@ -323,27 +330,27 @@ class Agent:
         ok = self.geometry.in_bounds(rr, ccs)
         mu_bvm = float(np.median(mean[rr[ok], ccs[ok]])) if ok.any() else 0.0
         mu_det = float(np.median(goal_u8[rc[:, 0], rc[:, 1]])) / 255.0
-        return GoalTarget(vp, max(mu_bvm, mu_det))
+        positions = {self.id: my_xy} | {p.id: p.xy for p in peers}
+        costs = self.planner.goal_costs(trav, vp, positions, window)
+        return GoalTarget(vp, max(mu_bvm, mu_det), costs)
 
     def _allocate(self, obs: Observation) -> None:
-        assert self._field is not None
         pose = obs.pose
+        my_xy = (pose.x_m, pose.y_m)
         m = self.semantic_map
+        obstacle, explored = m.obstacle(), m.explored()
         mean, var = self._combined_value()
-        frontiers = extract_frontiers(m.explored(), m.obstacle(), self.cfg.frontier.min_size_cells)
+        frontiers = extract_frontiers(explored, obstacle, self.cfg.frontier.min_size_cells)
         frontiers = score_ucb(frontiers, mean, var, self._ucb_radius_cells, self.cfg.frontier.ucb_beta)
-        targets, costs = self.planner.frontier_targets(self._field, frontiers)
-        ctx = AllocationContext(
-            my_id=self.id,
-            my_xy=(pose.x_m, pose.y_m),
-            time_s=obs.time_s,
-            frontiers=frontiers,
-            target_xy=targets.reshape(-1, 2),
-            cost_m=costs.reshape(-1),
-            peers=self.swarm.peers(obs.time_s),
-            goal=self._goal_target(mean),
+        peers = self.swarm.peers(obs.time_s) if self.strategy.uses_peers else []
+        trav = self.planner.traversable(obstacle, explored)
+        window = self.planner.window(explored, [my_xy, *(p.xy for p in peers)])
+        goal = self._goal_target(mean, trav, window, peers, my_xy)
+        plan = replan(
+            self.strategy, self.planner, trav, window, frontiers, self.id, my_xy, obs.time_s, peers, goal
         )
-        a = self.strategy.allocate(ctx)
+        a = plan.assignment
+        self._field = plan.field
         self._frontiers = frontiers
         self._assignment = a
         if a.mode == "exploit" and a.target_xy is not None:
