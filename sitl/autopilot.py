@@ -250,8 +250,8 @@ class Autopilot:
             self.rtl_phase = "climb"
         if spec.behavior is Behavior.TAKEOFF:
             self._start_takeoff(self.param("MIS_TAKEOFF_ALT"))
-        elif spec.behavior is not Behavior.OFFBOARD:
-            self.takeoff_goal_z_m = None
+        elif prev.name != spec.name:
+            self.takeoff_goal_z_m = None  # leaving the mode ends a takeoff in progress
         if spec.behavior is Behavior.OFFBOARD and self.flavor.name == "ardupilot":
             self.target = None  # GUIDED starts by holding where it is
         if prev.name != spec.name:

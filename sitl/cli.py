@@ -142,8 +142,11 @@ def _load_scene(spec: str, cfg: SitlConfig) -> Any:
 
 
 def _starts(scene: Any, n: int) -> list[Pose]:
-    x0, y0 = scene.start_xy if scene is not None else (0.0, 0.0)
-    return [Pose(x0 + 0.8 * k, y0, 0.0, 0.0) for k in range(n)]
+    if scene is not None:
+        from sitl.world import start_poses
+
+        return start_poses(scene, n)
+    return [Pose(0.8 * k, 0.0, 0.0, 0.0) for k in range(n)]
 
 
 def _build_world(scene: Any, cfg: SitlConfig, starts: list[Pose], seed: int) -> Any:
