@@ -56,6 +56,10 @@ class CameraStreams:
             self._socks.append(s)
             self.endpoints.append(ep)
 
+    def set_renderer(self, render: RenderFn) -> None:
+        """Render frames with ``render`` from now on (camera-only mode renders external poses)."""
+        self._render = render
+
     def publish_now(self, vehicle_id: int, sim_time_s: float) -> None:
         """Render vehicle ``vehicle_id`` and publish the frame (drops it if the subscriber is slow)."""
         frame = self._render(vehicle_id)

@@ -221,7 +221,18 @@ def run(args: argparse.Namespace) -> int:
         cams = _cameras(args, cfg, world, scene)
         if cams is None:
             raise CliError("--camera-only needs a scene (--scene SEED|FILE) and a camera rate > 0")
-        return run_camera_only(world, starts, args.autopilot, cams, cfg.camera_rate_hz, args.duration)
+        try:
+            return run_camera_only(
+                world,
+                starts,
+                args.autopilot,
+                cams,
+                cfg.camera_rate_hz,
+                args.duration,
+                lambda s: print(s, flush=True),
+            )
+        except ValueError as err:
+            raise CliError(str(err)) from None
     flavor = FLAVORS[cfg.autopilot.flavor]
     sel = selectors.DefaultSelector()
     links = _links(args, cfg, sel)

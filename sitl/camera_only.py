@@ -1,0 +1,170 @@
+"""Camera-only SITL: render our scenes for vehicles flown by an external autopilot (real ArduPilot/PX4 SITL).
+
+No autopilot is emulated. For each vehicle a pymavlink connection to its autopilot (``--autopilot
+URL``, one per vehicle) asks for LOCAL_POSITION_NED and ATTITUDE at ``stream_hz`` (both
+SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM, so PX4 and ArduPilot both answer) and sends a GCS
+heartbeat at 1 Hz. The reported pose is placed in the world relative to the vehicle's start pose:
+the autopilot's LOCAL_NED origin (where its EKF started, on the floor) is the start position, so
+``world = start + ENU(local)``. The camera pitch follows MOUNT_STATUS (ArduPilot) or
+GIMBAL_DEVICE_ATTITUDE_STATUS (PX4) when the autopilot reports one; the camera is otherwise level
+(a stabilised gimbal). Frames go out on the normal camera streams.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
+
+from companion.core.types import Pose
+from sitl.ap_frames import ned_to_enu, yaw_ned_to_enu
+from sitl.camera_stream import CameraStreams
+
+__all__ = ["ExternalPose", "run_camera_only"]
+
+logger = logging.getLogger(__name__)
+M = mavutil.mavlink
+
+
+class ExternalPose:
+    """Follows one external autopilot's reported pose; thread-safe :meth:`pose`."""
+
+    def __init__(self, url: str, start: Pose, stream_hz: float = 20.0) -> None:
+        try:
+            self.conn = mavutil.mavlink_connection(
+                url, source_system=245, source_component=M.MAV_COMP_ID_CAMERA, autoreconnect=True
+            )
+        except Exception as err:  # pymavlink raises OSError / SerialException / ValueError on a bad URL
+            raise ValueError(f"cannot open autopilot connection {url!r}: {err}") from None
+        self.url = url
+        self.start = start
+        self.stream_hz = stream_hz
+        self._lock = threading.Lock()
+        self._local_enu = (0.0, 0.0, 0.0)
+        self._yaw_rad = start.yaw_rad
+        self._cam_pitch_rad = 0.0
+        self.target_system = 0
+        self.received = 0
+        self._next_hb = 0.0
+
+    def _request_streams(self) -> None:
+        ts, tc = self.target_system, 1
+        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
+            self.conn.mav.command_long_send(
+                ts, tc, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.stream_hz, 0, 0, 0, 0, 0
+            )
+        for sid in (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1):
+            self.conn.mav.request_data_stream_send(ts, tc, sid, int(self.stream_hz), 1)
+
+    def poll(self) -> None:
+        """Read whatever arrived (non-blocking) and keep the GCS heartbeat going."""
+        now = time.monotonic()
+        if now >= self._next_hb:
+            self._next_hb = now + 1.0
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            if self.target_system:
+                self._request_streams()
+        for _ in range(200):
+            m = self.conn.recv_match(blocking=False)
+            if m is None:
+                break
+            self._take(m)
+
+    def _take(self, m: Any) -> None:
+        t = m.get_type()
+        if t == "HEARTBEAT" and m.autopilot != M.MAV_AUTOPILOT_INVALID and not self.target_system:
+            self.target_system = m.get_srcSystem()
+            logger.info("%s: autopilot system %d found", self.url, self.target_system)
+            self._request_streams()
+        elif t == "LOCAL_POSITION_NED" and all(math.isfinite(v) for v in (m.x, m.y, m.z)):
+            with self._lock:
+                self._local_enu = ned_to_enu(m.x, m.y, m.z)
+            self.received += 1
+        elif t == "ATTITUDE" and math.isfinite(m.yaw):
+            with self._lock:
+                self._yaw_rad = yaw_ned_to_enu(m.yaw)
+        elif t == "MOUNT_STATUS":
+            with self._lock:
+                self._cam_pitch_rad = math.radians(m.pointing_a / 100.0)
+        elif t == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            w, x, y, z = m.q
+            pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+            if math.isfinite(pitch):
+                with self._lock:
+                    self._cam_pitch_rad = pitch
+
+    def pose(self) -> Pose:
+        """World-ENU pose: start position plus the reported local position."""
+        with self._lock:
+            dx, dy, dz = self._local_enu
+            yaw, cam = self._yaw_rad, self._cam_pitch_rad
+        s = self.start
+        return Pose(s.x_m + dx, s.y_m + dy, s.z_m + dz, yaw, 0.0, 0.0, cam)
+
+    def close(self) -> None:
+        """Close the connection."""
+        self.conn.close()
+
+
+def run_camera_only(
+    world: Any,
+    starts: list[Pose],
+    urls: list[str],
+    cameras: CameraStreams,
+    rate_hz: float,
+    duration_s: float | None,
+    announce: Callable[[str], None],
+) -> int:
+    """Follow the external autopilots and publish their camera frames until interrupted.
+
+    ``announce`` receives the human-readable endpoint lines and finally ``"ready"``.
+    """
+    import signal
+
+    if len(urls) != world.n_vehicles:
+        raise ValueError(
+            f"--camera-only needs one --autopilot URL per vehicle ({world.n_vehicles}), got {len(urls)}"
+        )
+    # the floor-resting start position of each vehicle (z = airframe half height)
+    origins = []
+    for i, p in enumerate(starts, start=1):
+        s = world.vehicle(i).state
+        origins.append(Pose(s.x_m, s.y_m, s.z_m, p.yaw_rad))
+    followers = [ExternalPose(u, o) for u, o in zip(urls, origins, strict=True)]
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+
+    def render(i: int) -> Any:
+        return world.camera.render(followers[i - 1].pose())
+
+    cameras.set_renderer(render)
+    for i, f in enumerate(followers, start=1):
+        announce(f"vehicle {i}: following {f.url}; camera {cameras.endpoints[i - 1]}")
+    announce("ready")
+    t0 = time.monotonic()
+    period = 1.0 / rate_hz
+    nxt = t0
+    try:
+        while not stop.is_set():
+            now = time.monotonic()
+            if duration_s is not None and now - t0 >= duration_s:
+                break
+            for f in followers:
+                f.poll()
+            if now >= nxt:
+                nxt = max(nxt + period, now)
+                for i, f in enumerate(followers, start=1):
+                    if f.received:
+                        cameras.publish_now(i, now - t0)
+            stop.wait(0.01)
+    finally:
+        for f in followers:
+            f.close()
+        cameras.close()
+    return 0
