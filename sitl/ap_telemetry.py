@@ -207,7 +207,7 @@ def ekf_status_report(ap: Autopilot) -> mavlink.MAVLink_message:
 
 
 def mount_status(ap: Autopilot) -> mavlink.MAVLink_message:
-    """GIMBAL_DEVICE_ATTITUDE_STATUS would need a gimbal component; MOUNT_STATUS carries the pitch (cdeg)."""
+    """MOUNT_STATUS: the emulated gimbal's pitch in centidegrees (ArduPilot's mount report)."""
     pitch_cdeg = int(round(math.degrees(ap.state.cam_pitch_rad) * 100))
     return ap.mav.mount_status_encode(0, 0, pitch_cdeg, 0, 0, M.MAV_MOUNT_MODE_MAVLINK_TARGETING)
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -124,8 +125,6 @@ def run_camera_only(
 
     ``announce`` receives the human-readable endpoint lines and finally ``"ready"``.
     """
-    import signal
-
     if len(urls) != world.n_vehicles:
         raise ValueError(
             f"--camera-only needs one --autopilot URL per vehicle ({world.n_vehicles}), got {len(urls)}"

@@ -6,9 +6,9 @@ One frame is a 5-part ZMQ message (docs/notes/mavsitl-protocol.md):
 1. header: UTF-8 JSON ``{"v": 1, "vehicle_id", "frame_id", "time_s", "wall_time_s", "pose": {...},
    "height_px", "width_px", "compression": "none" | "zstd"}``; ``pose`` has the
    :class:`~companion.core.types.Pose` fields (ENU metres and radians),
-3. rgb: uint8 (H, W, 3) row-major,
-4. depth: float32 (H, W) little-endian metres, 0 = no valid return,
-5. instance ids: int32 (H, W) little-endian (0 = structure).
+2. rgb: uint8 (H, W, 3) row-major,
+3. depth: float32 (H, W) little-endian metres, 0 = no valid return,
+4. instance ids: int32 (H, W) little-endian (0 = structure).
 
 With ``compression == "zstd"`` each of the three arrays is a zstandard frame of those bytes.
 :func:`decode_frame` checks the version, the sizes and the values it can and raises

@@ -304,3 +304,35 @@ def test_requests_mission_gimbal_unknown() -> None:
     assert cmd(ap, out, 31999) == M.MAV_RESULT_UNSUPPORTED
     ap.handle(_in(GCS.timesync_encode(0, 12345)))
     assert out.of("TIMESYNC")[-1].ts1 == 12345
+
+
+def test_command_int_and_global_setpoint() -> None:
+    """COMMAND_INT reaches the same handlers; SET_POSITION_TARGET_GLOBAL_INT (relative alt) flies to lat/lon."""
+    ap, veh, out = airborne(ARDUPILOT)
+    lat, lon, _ = ap.geo.to_geodetic(1.0, -1.0, 0.0)
+    mask = POS_ONLY
+    msg = GCS.set_position_target_global_int_encode(
+        0,
+        1,
+        1,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mask,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        1.2,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    ap.handle(_in(msg))
+    run(ap, veh, 8.0)
+    assert (veh.state.x_m, veh.state.y_m, veh.state.z_m) == pytest.approx((1.0, -1.0, 0.1 + 1.2), abs=0.05)
+    ap.handle(
+        _in(GCS.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    )
+    assert out.of("COMMAND_ACK")[-1].result == M.MAV_RESULT_ACCEPTED and ap.mode.name == "LAND"
