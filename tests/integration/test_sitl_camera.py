@@ -76,7 +76,7 @@ def test_camera_stream_matches_mavlink_pose() -> None:
 def test_camera_only_follows_external_autopilot() -> None:
     """``--camera-only`` renders for the pose another autopilot reports: the frames climb when it takes off."""
     ext_port, cam_port = free_port(), free_port()
-    with sitl_process("--base-port", str(ext_port), "--gcs-port", "0"):
+    with sitl_process("--base-port", str(ext_port), "--gcs-port", "0", "--speedup", "2"):
         autopilot_url = f"tcp:127.0.0.1:{ext_port}"
         cam_args = [
             "--camera-only",

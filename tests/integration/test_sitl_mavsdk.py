@@ -31,7 +31,7 @@ def _until(pred, timeout_s: float, what: str) -> None:
 def test_mavsdk_arm_takeoff_velocity_land(flavor: str) -> None:
     """MAVSDK sees the autopilot type, arms, takes off, flies 0.5 m/s north by offboard velocity and lands."""
     port = free_port(socket.SOCK_DGRAM if flavor == "px4" else socket.SOCK_STREAM)
-    args = ["--flavor", flavor, "--base-port", str(port), "--gcs-port", "0"]
+    args = ["--flavor", flavor, "--base-port", str(port), "--gcs-port", "0", "--speedup", "2"]
     if flavor == "px4":
         args += ["--px4-local-base", str(free_port(socket.SOCK_DGRAM))]
         url = f"udpin://127.0.0.1:{port}"
@@ -68,7 +68,7 @@ def test_mavsdk_arm_takeoff_velocity_land(flavor: str) -> None:
             time.sleep(0.8)
             end = tel.position_velocity_ned().position
             north, east = end.north_m - start.north_m, end.east_m - start.east_m
-            assert 0.6 < north < 1.6, north  # ~2.5 s at 0.5 m/s minus the velocity lag
+            assert 1.6 < north < 3.0, north  # 2.5 s wall x speed-up 2 at 0.5 m/s, minus the velocity lag
             assert abs(east) < 0.15 and abs(end.down_m - start.down_m) < 0.2
             off.stop()
             act.land()

@@ -32,7 +32,16 @@ def test_two_vehicles_independent() -> None:
     gcs_port = free_port(socket.SOCK_DGRAM)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=254)
     with sitl_process(
-        "--vehicles", "2", "--base-port", str(p1), "--port-stride", "1", "--gcs-port", str(gcs_port)
+        "--vehicles",
+        "2",
+        "--base-port",
+        str(p1),
+        "--port-stride",
+        "1",
+        "--gcs-port",
+        str(gcs_port),
+        "--speedup",
+        "2",
     ):
         c1, c2 = connect("ardupilot", p1), connect("ardupilot", p1 + 1)
         assert c1.target_system == 1 and c2.target_system == 2
