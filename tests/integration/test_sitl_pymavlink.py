@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import socket
 import subprocess
 import sys
 import time
@@ -20,7 +21,7 @@ from tests.conftest import free_port
 @pytest.mark.parametrize("flavor", ["ardupilot", "px4"])
 def test_pymavlink_flight_and_tlog(flavor: str, tmp_path: Path) -> None:
     """Arm, takeoff, velocity setpoint and land with explicit messages; position follows the command; the tlog reads back."""
-    port = free_port(2 if flavor == "px4" else 1)
+    port = free_port(socket.SOCK_DGRAM if flavor == "px4" else socket.SOCK_STREAM)
     args = [
         "--flavor",
         flavor,
@@ -34,7 +35,7 @@ def test_pymavlink_flight_and_tlog(flavor: str, tmp_path: Path) -> None:
         "2",
     ]
     if flavor == "px4":
-        args += ["--px4-local-base", str(free_port(2))]
+        args += ["--px4-local-base", str(free_port(socket.SOCK_DGRAM))]
     with sitl_process(*args):
         conn = connect(flavor, port)
         assert conn.messages["HEARTBEAT"].autopilot == (
@@ -46,18 +47,13 @@ def test_pymavlink_flight_and_tlog(flavor: str, tmp_path: Path) -> None:
         assert peak > 1.1
         conn.close()
     tlog = tmp_path / "vehicle1.tlog"
+    # pymavlink's own log tool reads it back: both directions, in order
     out = subprocess.run(
-        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT,COMMAND_ACK", str(tlog)],
+        [sys.executable, "-m", "pymavlink.tools.mavlogdump", "--types", "HEARTBEAT,COMMAND_ACK,COMMAND_LONG", str(tlog)],
         capture_output=True, text=True, timeout=60,
     )  # fmt: skip
-    if out.returncode != 0 or "HEARTBEAT" not in out.stdout:
-        mavlogdump = Path(sys.executable).parent / "mavlogdump.py"
-        out = subprocess.run(
-            [sys.executable, str(mavlogdump), "--types", "HEARTBEAT,COMMAND_ACK", str(tlog)],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+    assert out.returncode == 0, out.stderr[-300:]
+    assert "COMMAND_LONG" in out.stdout, "client-to-vehicle messages missing from the tlog"
     assert "HEARTBEAT" in out.stdout and "COMMAND_ACK" in out.stdout, out.stderr[-300:]
 
 
