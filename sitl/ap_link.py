@@ -230,6 +230,10 @@ class VehicleLink:
         """Human-readable endpoint list."""
         return [e.address for e in (*self.tcp, *self.udp)]
 
+    def _own(self, m: mavlink.MAVLink_message) -> bool:
+        """Our own autopilot's message echoed back (a companion on the same system id is accepted)."""
+        return m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
         """Pack once, send everywhere, log to the tlog."""
         frame = msg.pack(self.mav)
@@ -276,7 +280,7 @@ class VehicleLink:
         else:
             assert isinstance(endpoint, UdpEndpoint)
             msgs = endpoint.receive(self.counters)
-        msgs = [m for m in msgs if m.get_srcSystem() != self.sysid]
+        msgs = [m for m in msgs if not self._own(m)]
         self.counters["rx"] += len(msgs)
         if self.tlog is not None:
             for m in msgs:
@@ -292,7 +296,7 @@ class VehicleLink:
         for ep in self.udp:
             for peer in ep.peers.values():
                 out.extend(peer.take_stale(now_s, stale_s, self.counters))
-        return [m for m in out if m.get_srcSystem() != self.sysid]
+        return [m for m in out if not self._own(m)]
 
     def close(self) -> None:
         """Close every socket and the tlog."""

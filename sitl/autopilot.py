@@ -341,6 +341,13 @@ class Autopilot:
         target = Target(
             tuple(clamped_pos), target.vel_m_s, target.yaw_rad, target.yaw_rate_rad_s, target.received_s
         )  # type: ignore[arg-type]
+        if (
+            self.mode.behavior is Behavior.OFFBOARD
+            and self.takeoff_goal_z_m is not None
+            and not self.on_ground
+        ):
+            self.takeoff_goal_z_m = None  # ArduPilot GUIDED: a new target ends the takeoff submode
+            self.hold_m = self._pos().copy()
         if self.mode.behavior is Behavior.OFFBOARD or self.flavor.offboard_needs_stream:
             self.last_setpoint_s = self.time_boot_s
             self.target = target

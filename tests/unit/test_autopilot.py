@@ -336,3 +336,16 @@ def test_command_int_and_global_setpoint() -> None:
         _in(GCS.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0, 0))
     )
     assert out.of("COMMAND_ACK")[-1].result == M.MAV_RESULT_ACCEPTED and ap.mode.name == "LAND"
+
+
+def test_setpoint_during_guided_takeoff_ends_it() -> None:
+    """ArduPilot: once airborne, a GUIDED setpoint replaces the takeoff (Copter switches sub mode)."""
+    ap, veh, out = make(ARDUPILOT)
+    run(ap, veh, 1.1)
+    set_mode(ap, out, "GUIDED")
+    cmd(ap, out, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert cmd(ap, out, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0) == M.MAV_RESULT_ACCEPTED
+    run(ap, veh, 0.8)
+    setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, vel=(0.0, 0.0, 0.0))
+    run(ap, veh, 3.0)
+    assert ap.takeoff_goal_z_m is None and veh.state.z_m < 1.2
