@@ -123,6 +123,8 @@ class Autopilot:
         self.setpoint_count = 0  # setpoints taken (lockstep gating)
         self.setpoints_since_arm = 0
         self._fence_text_s = -math.inf
+        self._tilt_rad = (0.0, 0.0)
+        self._last_vel: tuple[float, float] | None = None
 
     @staticmethod
     def _fast_streams() -> tuple[int, ...]:
@@ -150,9 +152,12 @@ class Autopilot:
 
     @property
     def roll_pitch_rad(self) -> tuple[float, float]:
-        """Roll and pitch if the vehicle model has them, else level."""
-        s = self.vehicle.state
-        return float(getattr(s, "roll_rad", 0.0)), float(getattr(s, "pitch_rad", 0.0))
+        """Roll and pitch (FRD, rad) a multirotor would need for its horizontal acceleration.
+
+        The vehicle model is kinematic; the tilt is derived from the velocity change of the last
+        step (nose down to accelerate forward, right side down to accelerate right).
+        """
+        return self._tilt_rad
 
     @property
     def position_ok(self) -> bool:
@@ -370,6 +375,7 @@ class Autopilot:
         self.time_boot_s += dt_s
         if self.armed:
             self.flight_s += dt_s
+        self._update_tilt(dt_s)
         v = step_modes(self, dt_s)
         cmd = np.array(v[:3], dtype=float)
         if self.armed:
@@ -377,6 +383,17 @@ class Autopilot:
             if hit:
                 self._fence_breach("limit reached")
         self.vehicle.command(float(cmd[0]), float(cmd[1]), float(cmd[2]), float(v[3]))
+
+    def _update_tilt(self, dt_s: float) -> None:
+        s = self.vehicle.state
+        v = (s.vx_m_s, s.vy_m_s)
+        if self._last_vel is not None and dt_s > 0:
+            ax, ay = (v[0] - self._last_vel[0]) / dt_s, (v[1] - self._last_vel[1]) / dt_s
+            c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+            a_fwd, a_right = ax * c + ay * sn, ax * sn - ay * c
+            g = 9.80665
+            self._tilt_rad = (math.atan2(a_right, g), -math.atan2(a_fwd, g))
+        self._last_vel = v
 
     def hold_command(self) -> tuple[float, float, float, float]:
         """Velocity that holds :attr:`hold_m` (position hold)."""

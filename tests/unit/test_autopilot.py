@@ -349,3 +349,13 @@ def test_setpoint_during_guided_takeoff_ends_it() -> None:
     setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, vel=(0.0, 0.0, 0.0))
     run(ap, veh, 3.0)
     assert ap.takeoff_goal_z_m is None and veh.state.z_m < 1.2
+
+
+def test_attitude_tilts_with_acceleration() -> None:
+    """ATTITUDE pitch is nose-down while accelerating forward (FRD), level when hovering."""
+    ap, veh, out = airborne(ARDUPILOT)  # facing east
+    assert ap.roll_pitch_rad == pytest.approx((0.0, 0.0), abs=0.01)
+    setpoint(ap, M.MAV_FRAME_BODY_NED, VEL_ONLY, vel=(1.0, 0.0, 0.0))
+    run(ap, veh, 0.2)
+    roll, pitch = ap.roll_pitch_rad
+    assert pitch < -0.05 and abs(roll) < 0.01
