@@ -13,6 +13,9 @@ map:
   tau_map: 1                 # tau_map: >1 hit voxel in the band; 1 rejects single-pixel depth speckle
   origin_enu_m: null         # map centre; null = the scene's centre (the mission sets it for all drones)
   floor_z_m: 0.0
+  pixel_stride: 2            # project every 2nd pixel in u and v: 4x faster, >= 4 points per cell at 5 m
+  ray_stride: 4              # free space from every 4th pixel: 0.26 deg apart, two rays per azimuth bin
+  azimuth_bins: 720          # 0.5 deg free-space rays: 4.4 cm arc at 5 m, under one 5 cm cell
 
 camera:
   height_px: 360             # (paper)
@@ -41,7 +44,9 @@ perception:
   timeout_ms: 250            # one tick: a slow server never delays the loop more than this
   retries: 1                 # lazy pirate: one reconnect+resend, then "no detection"
   jpeg_quality: 90
+  encoding: jpeg             # jpeg or png (OpenCV) on the wire
   min_mask_px: 20
+  gate_area_ref_frac: 0.02   # gate on s*min(1, |m|/(HW)/0.02): masks >= 2 % of the frame count fully; 1.0 = eq. 5 literally
 
 frontier:
   min_size_cells: 8          # 40 cm of boundary at 5 cm: drops speckle frontiers
@@ -54,8 +59,10 @@ bidding:
   w_size: 0.005              # w3: a 100-cell (5 m) frontier adds 0.5
   sep_lambda: 0.5            # lambda per metre inside d_min
   d_min_m: 3.0               # about one room width
-  tau_goal: 0.6              # mu~ above the prior 0.5 plus a clear margin
+  tau_goal: 0.5              # confirmed detections' median confidence on the goal blob (gate tau = 0.3 lets candidates in)
   claim_timeout_s: 5.0
+  claim_radius_m: 1.0        # claims closer than this are the same frontier
+  reached_m: 0.5             # the random strategy re-picks when its target is this close
 
 planner:
   plan_cell_m: 0.10          # planning on 10 cm cells (DESIGN §4 allows a coarser grid)
@@ -65,6 +72,8 @@ planner:
   viewpoint_radius_m: 1.0    # (paper) success radius
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
+  window_margin_m: 1.0       # fields cover the explored box + 1 m: frontiers lie on explored cells
+  max_range_m: null          # no narrow band by default (the window already bounds the work)
 
 navigation:
   n_sectors: 5               # (paper)
@@ -78,6 +87,8 @@ navigation:
   max_turn_deg: 30.0         # (paper) TURN_LEFT / TURN_RIGHT
   heading_gain: 1.0
   forward_cone_deg: 45.0
+  band_fraction: 0.5         # middle half of the rows: ignores floor and ceiling at the image edges
+  escape_speed_fraction: 0.5 # back off at half the speed limit
 
 altitude:
   survey_m: 3.0              # (paper)
@@ -86,15 +97,17 @@ altitude:
   takeoff_m: 1.31            # (paper) camera height
   ceiling_margin_m: 0.4      # DESIGN §3
   survey_ticks: 8
-  kp: 1.2                    # PID on vz, designed with python-control (tests/unit/test_altitude.py)
-  ki: 0.1
-  kd: 0.15
+  kp: 1.3                    # PID on vz, designed with python-control (tests/unit/test_altitude.py):
+  ki: 0.0                    #   plant 1/(s(0.3 s + 1)) sampled at dt = 0.25 s: overshoot ~1 %, settling ~2 s;
+  kd: 0.15                   #   any ki >= 0.1 leaves a slow tail (settling > 3 s), and the plant integrates anyway
   vz_max_m_s: 1.0
   integral_limit: 1.0
   vertical_tau_s: 0.3
   survey_pitch_deg: -30.0
   room_pitch_deg: -30.0
   inspect_pitch_deg: 0.0
+  min_alt_m: 0.5             # never below the obstacle band bottom + margin
+  inspect_hold_ticks: 12     # 3 s at dt = 0.25 s: four detector queries without a gated hit
 
 timing:
   dt_s: 0.25
@@ -109,4 +122,16 @@ swarm:
   peers: []
   heartbeat_hz: 2.0
   peer_timeout_s: 3.0
-  curve_keys_dir: null
+  curve_keys_dir: null        # directory of CURVE keys (goalswarm keys generate); null = plain TCP
+  map_request_retry_s: 1.0   # PUB/SUB slow joiner: re-ask a new peer for its full map until it arrives
+  max_receive_per_call: 2000 # bounds the time one receive() can take under a flood
+  hwm_messages: 1000         # ZMQ high-water mark; a full queue drops (counted), never blocks the loop
+  sim_latency_ticks: 1       # lockstep eval bus: delivery one tick later, as a real bus between ticks
+  sim_loss_prob: 0.0         # lockstep eval bus: per-delivery loss (issue 10 runs 0.3)
+
+agent:
+  replan_every_ticks: 4      # 1 s at dt = 0.25 s: frontiers change little faster than that
+  approach_m: 0.6            # last 0.6 m to the goal point flown straight, slowing to stop within 15 cm
+  ceiling_m: null            # the mission may give the building's ceiling height
+  default_ceiling_m: 2.5     # lowest ceiling of the houses we fly: survey flies at 2.1 m until measured
+  goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
