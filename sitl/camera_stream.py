@@ -100,12 +100,12 @@ class CameraWorker(threading.Thread):
         self._n = n_vehicles
         self._period_s = 1.0 / rate_hz
         self._sim_time = sim_time
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.errors = 0
 
     def run(self) -> None:
         nxt = time.monotonic()
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             for i in range(1, self._n + 1):
                 try:
                     self._streams.publish_now(i, self._sim_time())
@@ -113,9 +113,9 @@ class CameraWorker(threading.Thread):
                     self.errors += 1
                     logger.warning("camera of vehicle %d failed: %s", i, err)
             nxt = max(nxt + self._period_s, time.monotonic())
-            self._stop.wait(max(0.0, nxt - time.monotonic()))
+            self._halt.wait(max(0.0, nxt - time.monotonic()))
 
     def stop(self) -> None:
         """Ask the thread to end and wait for it."""
-        self._stop.set()
+        self._halt.set()
         self.join(timeout=5.0)

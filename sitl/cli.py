@@ -43,8 +43,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (system ids 1..N)")
     p.add_argument(
         "--scene",
-        default="none",
-        help="scene seed (int), scene file (.glb), or 'none' (empty floor, no camera)",
+        default="default",
+        help="scene seed (int), scene file (.glb), 'default' (the built-in house) or 'none' (empty floor, no camera)",
     )
     p.add_argument(
         "--flavor", choices=sorted(FLAVORS), default=None, help="autopilot flavour (default: config)"
@@ -121,6 +121,10 @@ def _check(args: argparse.Namespace) -> None:
 def _load_scene(spec: str, cfg: SitlConfig) -> Any:
     if spec == "none":
         return None
+    if spec == "default":
+        from sitl.scene.generate import DEFAULT_HOUSE_SEED
+
+        spec = str(DEFAULT_HOUSE_SEED)
     try:
         seed = int(spec)
     except ValueError:

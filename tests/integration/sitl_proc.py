@@ -12,7 +12,12 @@ from tests.conftest import child_env, goalswarm_argv
 
 @contextlib.contextmanager
 def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subprocess.Popen]:
-    """Run ``goalswarm sitl ARGS`` until the block ends; waits for its ``ready`` line."""
+    """Run ``goalswarm sitl ARGS`` until the block ends; waits for its ``ready`` line.
+
+    Without ``--scene`` in ``args`` it runs the empty world (``--scene none``: no meshes, no camera).
+    """
+    if "--scene" not in args:
+        args = (*args, "--scene", "none")
     proc = subprocess.Popen(
         goalswarm_argv("sitl", *args),
         env=child_env(),
@@ -34,6 +39,10 @@ def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subproce
                 raise TimeoutError("goalswarm sitl did not become ready")
         yield proc
         assert proc.poll() is None, "goalswarm sitl died during the test"
+        proc.terminate()
+        proc.wait(timeout=15)
+        err = proc.stderr.read() if proc.stderr else ""
+        assert proc.returncode == 0 and "Traceback" not in err, f"unclean exit {proc.returncode}: {err[-800:]}"
     finally:
         if proc.poll() is None:
             proc.terminate()
