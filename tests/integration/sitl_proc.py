@@ -42,7 +42,9 @@ def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subproce
         proc.terminate()
         proc.wait(timeout=15)
         err = proc.stderr.read() if proc.stderr else ""
-        assert proc.returncode == 0 and "Traceback" not in err, f"unclean exit {proc.returncode}: {err[-800:]}"
+        assert proc.returncode == 0 and "Traceback" not in err, (
+            f"unclean exit {proc.returncode}: {err[-800:]}"
+        )
     finally:
         if proc.poll() is None:
             proc.terminate()
