@@ -47,6 +47,7 @@ class CameraStreams:
         self._socks: list[zmq.Socket] = []
         self._frame_ids = [0] * n_vehicles
         self.published = 0
+        self.on_frame: Callable[[int, int, Any], None] | None = None  # (vehicle id, frame id, frame)
         for i in range(1, n_vehicles + 1):
             s = self._ctx.socket(zmq.PUB)
             s.setsockopt(zmq.SNDHWM, 4)
@@ -67,6 +68,8 @@ class CameraStreams:
         with self._lock:
             fid = self._frame_ids[vehicle_id - 1]
             self._frame_ids[vehicle_id - 1] += 1
+        if self.on_frame is not None:
+            self.on_frame(vehicle_id, fid, frame)  # before publishing: a request may follow at once
         msg = CameraMessage(
             vehicle_id=vehicle_id,
             frame_id=fid,

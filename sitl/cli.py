@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import selectors
 import signal
 import sys
@@ -88,6 +89,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         action="append",
         default=[],
         help="camera-only: pymavlink URL of vehicle i's autopilot (repeat per vehicle)",
+    )
+    p.add_argument(
+        "--detector-bind",
+        default=None,
+        help="also serve the SITL detector backend for this world here (e.g. tcp://127.0.0.1:5555)",
     )
     p.add_argument("--tlog-dir", type=Path, default=None, help="write vehicle<i>.tlog files here")
     p.add_argument("--duration", type=float, default=None, help="exit after this many wall seconds")
@@ -212,6 +218,28 @@ def _cameras(args: argparse.Namespace, cfg: SitlConfig, world: Any, scene: Any) 
         raise CliError(f"cannot bind camera streams: {err}") from None
 
 
+def _detector(args: argparse.Namespace, cfg: SitlConfig, scene: Any, cams: Any) -> Any:
+    if args.detector_bind is None:
+        return None
+    if cams is None:
+        raise CliError("--detector-bind needs camera streams (a scene and a camera rate > 0)")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the text matcher's model is local; never download
+    os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    try:
+        from sitl.sitl_detector import DetectorService
+
+        service = DetectorService(scene, cfg, args.detector_bind, args.seed)
+    except ModuleNotFoundError as err:
+        raise CliError(f"the SITL detector is not available in this build ({err.name} missing)") from None
+    except Exception as err:  # zmq.ZMQError (address in use), TextMatchError (model missing)
+        raise CliError(
+            f"cannot start the detector on {args.detector_bind}: {str(err).splitlines()[0]}"
+        ) from None
+    cams.on_frame = service.on_frame
+    service.start()
+    return service
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the SITL and serve until interrupted (or ``--duration``)."""
     _check(args)
@@ -256,12 +284,15 @@ def run(args: argparse.Namespace) -> int:
         lockstep_timeout_s=args.lockstep_timeout,
         camera_rate_hz=cfg.camera_rate_hz,
     )
+    detector = _detector(args, cfg, scene, cams)
     runner = SitlRunner(world, aps, links, sel, clock, cams)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: runner.stop())
     for i, link in enumerate(links, start=1):
         cam = f" camera {cams.endpoints[i - 1]}" if cams is not None else ""
         print(f"vehicle {i} ({flavor.name}, sysid {i}): {' '.join(link.addresses)}{cam}")
+    if detector is not None:
+        print(f"detector: serving backend sitl on {detector.bind}")
     print("ready", flush=True)
     try:
         runner.run(args.duration)
@@ -270,6 +301,8 @@ def run(args: argparse.Namespace) -> int:
             link.close()
         if cams is not None:
             cams.close()
+        if detector is not None:
+            detector.close()
     bad = sum(link.counters["bad_frames"] for link in links)
     print(
         f"stopped after {runner.sim_time_s:.1f} s simulated; {bad} bad frames dropped, {runner.errors} errors",

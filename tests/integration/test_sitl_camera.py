@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,13 @@ from sitl_proc import sitl_process
 
 from companion.link.camera_codec import CameraMessage, decode_frame
 from tests.conftest import free_port
+
+
+def _noise_free_config(directory: Path) -> Path:
+    """A SITL config whose detector emulation has no noise (deterministic answers)."""
+    path = directory / "sitl.yaml"
+    path.write_text("detector:\n  enabled: false\n")
+    return path
 
 
 def _subscriber(port: int) -> zmq.Socket:
@@ -110,3 +118,41 @@ def test_camera_only_follows_external_autopilot() -> None:
             assert z > z0 + 1.1, (z0, z)
             sub.close()
             conn.close()
+
+
+@pytest.mark.slow
+def test_sitl_serves_its_own_detector(tmp_path: Path) -> None:
+    """``--detector-bind``: a request naming a streamed frame (vehicle id + frame id) finds the instance in view."""
+    from companion.perception.client import DetectorClient
+    from sitl.scene.generate import generate_house
+
+    mav_port, cam_port, det_port = free_port(), free_port(), free_port()
+    args = [
+        "--scene",
+        "3",
+        "--base-port",
+        str(mav_port),
+        "--gcs-port",
+        "0",
+        "--camera-base-port",
+        str(cam_port - 1),
+    ]
+    args += ["--detector-bind", f"tcp://127.0.0.1:{det_port}", "--config", str(_noise_free_config(tmp_path))]
+    with sitl_process(*args, ready_timeout_s=90):
+        sub = _subscriber(cam_port)
+        frame = _frame(sub)
+        ids, counts = np.unique(frame.instance_id[frame.instance_id > 0], return_counts=True)
+        assert ids.size, "nothing but structure in view"
+        biggest = int(ids[np.argmax(counts)])
+        category = generate_house(3).instance(biggest).category
+        client = DetectorClient(
+            f"tcp://127.0.0.1:{det_port}", timeout_ms=20000, retries=1, default_meta={"vehicle_id": 1}
+        )
+        try:
+            dets = client.detect(category, frame.frame_id, frame.rgb)
+        finally:
+            client.close()
+        assert dets is not None and dets, f"no {category} found in frame {frame.frame_id}"
+        best = max(dets, key=lambda d: d.score)
+        assert np.count_nonzero(best.mask & (frame.instance_id == biggest)) > 0
+        sub.close()
