@@ -227,7 +227,12 @@ def _request_data_stream(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     rate = msg.req_message_rate
     for sid in streams:
         for mid in DATA_STREAMS.get(sid, ()):
-            ap.streams.set_interval(mid, (1.0 / rate) if (msg.start_stop and rate > 0) else 0.0)
+            if not (msg.start_stop and rate > 0):
+                ap.streams.set_interval(mid, 0.0)
+                continue
+            # one scheduler serves every client: a GCS asking 4 Hz must not slow a companion's 20 Hz
+            current = ap.streams.interval(mid)
+            ap.streams.set_interval(mid, min(current, 1.0 / rate) if current > 0 else 1.0 / rate)
 
 
 def _gimbal_pitchyaw(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:

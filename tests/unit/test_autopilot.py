@@ -359,3 +359,24 @@ def test_attitude_tilts_with_acceleration() -> None:
     run(ap, veh, 0.2)
     roll, pitch = ap.roll_pitch_rad
     assert pitch < -0.05 and abs(roll) < 0.01
+
+
+def test_stream_rates() -> None:
+    """REQUEST_DATA_STREAM speeds up (never slows) and stops stream groups; SET_MESSAGE_INTERVAL -1 stops one, HEARTBEAT stays."""
+    ap, veh, out = make(ARDUPILOT)
+    ap.handle(_in(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 20, 1)))
+    assert ap.streams.interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(0.05)
+    ap.handle(_in(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 4, 1)))  # a slower GCS
+    assert ap.streams.interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(0.05)
+    ap.handle(_in(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 0, 0)))
+    assert ap.streams.interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == 0.0
+    assert (
+        cmd(ap, out, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, -1) == M.MAV_RESULT_ACCEPTED
+    )
+    assert cmd(ap, out, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0) == M.MAV_RESULT_ACCEPTED
+    assert cmd(ap, out, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == M.MAV_RESULT_DENIED
+    out.sent.clear()
+    for k in range(31):
+        ap.telemetry(k * 0.1)
+    counts = {n: len(out.of(n)) for n in ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED")}
+    assert counts["HEARTBEAT"] == 4 and counts["LOCAL_POSITION_NED"] == 0 and 25 <= counts["ATTITUDE"] <= 31
