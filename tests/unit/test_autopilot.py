@@ -380,3 +380,18 @@ def test_stream_rates() -> None:
         ap.telemetry(k * 0.1)
     counts = {n: len(out.of(n)) for n in ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED")}
     assert counts["HEARTBEAT"] == 4 and counts["LOCAL_POSITION_NED"] == 0 and 25 <= counts["ATTITUDE"] <= 31
+
+
+def test_px4_offboard_takeoff_from_ground() -> None:
+    """PX4: stream setpoints, OFFBOARD while disarmed, arm, climb by an upward velocity setpoint."""
+    ap, veh, out = make(PX4)
+    run(ap, veh, 1.1)
+    setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY)
+    assert set_mode(ap, out, "OFFBOARD") == M.MAV_RESULT_ACCEPTED
+    assert cmd(ap, out, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    for _ in range(20):
+        setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, vel=(0.0, 0.0, -0.5))
+        run(ap, veh, 0.1)
+    assert ap.mode.name == "OFFBOARD" and veh.state.z_m > 0.6
+    ap.send_built(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+    assert out.of("EXTENDED_SYS_STATE")[-1].landed_state == M.MAV_LANDED_STATE_IN_AIR
