@@ -23,6 +23,7 @@ from sitl.ap_flavor import Behavior, Flavor, ModeSpec
 from sitl.ap_frames import GeoOrigin
 from sitl.ap_params import ParamStore, default_params
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
+from sitl.vehicle import VehicleState
 
 __all__ = ["Autopilot", "Outbox", "VehicleLike"]
 
@@ -36,7 +37,7 @@ class VehicleLike(Protocol):
     """What the autopilot needs of :class:`sitl.vehicle.Multirotor`."""
 
     @property
-    def state(self):  # -> VehicleState
+    def state(self) -> VehicleState:
         """Current :class:`sitl.vehicle.VehicleState` (world ENU)."""
 
     def command(self, vx_m_s: float, vy_m_s: float, vz_m_s: float, yaw_rate_rad_s: float) -> None:
@@ -142,7 +143,7 @@ class Autopilot:
         return self.out.mav
 
     @property
-    def state(self):  # -> VehicleState
+    def state(self) -> VehicleState:
         """The vehicle's state (world ENU)."""
         return self.vehicle.state
 
