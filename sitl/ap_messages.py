@@ -235,6 +235,11 @@ def _request_data_stream(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
             ap.streams.set_interval(mid, min(current, 1.0 / rate) if current > 0 else 1.0 / rate)
 
 
+def _set_origin(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    # the EKF origin is already set (world (0, 0, 0)); like ArduPilot, report the one in use
+    ap.send_built(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+
+
 def _gimbal_pitchyaw(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     from sitl.ap_commands import set_gimbal_pitch_deg
 
@@ -265,6 +270,7 @@ def dispatch(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
         "SET_MODE": (_set_mode, True),
         "REQUEST_DATA_STREAM": (_request_data_stream, False),
         "GIMBAL_MANAGER_SET_PITCHYAW": (_gimbal_pitchyaw, True),
+        "SET_GPS_GLOBAL_ORIGIN": (_set_origin, True),
     }
     entry = handlers.get(name)
     if entry is None:

@@ -51,7 +51,9 @@ def _inputs() -> tuple[list[Frontier], dict[int, tuple[np.ndarray, np.ndarray]]]
     planner = Planner(PlannerConfig(), GEOM)
     trav = planner.traversable(obstacle, explored)
     win = planner.window(explored, STARTS.values())
-    per_drone = {i: planner.frontier_targets(planner.cost_field(trav, xy, win), fronts) for i, xy in STARTS.items()}
+    per_drone = {
+        i: planner.frontier_targets(planner.cost_field(trav, xy, win), fronts) for i, xy in STARTS.items()
+    }
     return fronts, per_drone
 
 
@@ -141,7 +143,9 @@ def test_claims_stronger_peer_wins_ties_to_lower_id_and_stale_claims_expire() ->
     assert strat.allocate(_ctx([1.0, 3.0], [PeerState(1, (9.0, 9.0), tie)], my_id=2)).frontier_id == 1
     assert strat.allocate(_ctx([1.0, 3.0], [PeerState(3, (9.0, 9.0), tie)], my_id=2)).frontier_id == 0
     late = cfg.claim_timeout_s + 1.0
-    assert strat.allocate(_ctx([1.0, 3.0], [PeerState(1, (9.0, 9.0), claim)], my_id=2, t=late)).frontier_id == 0
+    assert (
+        strat.allocate(_ctx([1.0, 3.0], [PeerState(1, (9.0, 9.0), claim)], my_id=2, t=late)).frontier_id == 0
+    )
 
 
 def test_confirmed_goal_sends_only_the_nearest_drone() -> None:
@@ -165,8 +169,18 @@ def test_greedy_ignores_utility_and_single_ignores_peers() -> None:
     assert greedy.allocate(_ctx([3.0, 1.0], utilities=[5.0, 0.0])).frontier_id == 1
     near_peer = [PeerState(2, (5.0, 0.0), PeerClaim((5.0, 0.0), 99.0, 0.0))]  # on frontier 0
     for name in ("single", "no_shared_map"):
-        assert make_strategy(name, cfg, np.random.default_rng(0)).allocate(_ctx([1.0, 1.0], near_peer)).frontier_id == 0
-    assert make_strategy("goalswarm", cfg, np.random.default_rng(0)).allocate(_ctx([1.0, 1.0], near_peer)).frontier_id == 1
+        assert (
+            make_strategy(name, cfg, np.random.default_rng(0))
+            .allocate(_ctx([1.0, 1.0], near_peer))
+            .frontier_id
+            == 0
+        )
+    assert (
+        make_strategy("goalswarm", cfg, np.random.default_rng(0))
+        .allocate(_ctx([1.0, 1.0], near_peer))
+        .frontier_id
+        == 1
+    )
     assert STRATEGIES["no_shared_map"].uses_shared_map is False
     assert all(STRATEGIES[n].uses_shared_map for n in ("goalswarm", "greedy", "random", "single"))
 
@@ -189,7 +203,9 @@ def test_random_is_seeded_sticky_and_repicks_when_reached() -> None:
         seen.append(a.frontier_id)
     assert len(set(seen)) > 1
     keep = [i for i in range(6) if i != a.frontier_id]  # the current target vanishes
-    gone = AllocationContext(1, (0.0, 0.0), 0.0, [ctx.frontiers[i] for i in keep], ctx.target_xy[keep], ctx.cost_m[keep])
+    gone = AllocationContext(
+        1, (0.0, 0.0), 0.0, [ctx.frontiers[i] for i in keep], ctx.target_xy[keep], ctx.cost_m[keep]
+    )
     assert s.allocate(gone).frontier_id in keep
 
 

@@ -304,6 +304,8 @@ def test_requests_mission_gimbal_unknown() -> None:
     assert cmd(ap, out, 31999) == M.MAV_RESULT_UNSUPPORTED
     ap.handle(_in(GCS.timesync_encode(0, 12345)))
     assert out.of("TIMESYNC")[-1].ts1 == 12345
+    ap.handle(_in(GCS.set_gps_global_origin_encode(1, 0, 0, 0, 0)))  # origin already set: reported back
+    assert out.of("GPS_GLOBAL_ORIGIN")[-1].latitude == int(ap.geo.lat_deg * 1e7)
 
 
 def test_command_int_and_global_setpoint() -> None:

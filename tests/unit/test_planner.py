@@ -38,7 +38,9 @@ def _segment_hits_box(p: np.ndarray, q: np.ndarray, box: tuple[float, float, flo
 
 def _geodesic(start: np.ndarray, goal: np.ndarray, boxes: list[tuple[float, float, float, float]]) -> float:
     """Exact shortest path length among axis-aligned boxes: visibility graph over box corners + Dijkstra."""
-    nodes = [start, goal] + [np.array([r, c]) for (r0, r1, c0, c1) in boxes for r in (r0, r1) for c in (c0, c1)]
+    nodes = [start, goal] + [
+        np.array([r, c]) for (r0, r1, c0, c1) in boxes for r in (r0, r1) for c in (c0, c1)
+    ]
     n = len(nodes)
     dist = [math.inf] * n
     dist[0] = 0.0
@@ -63,11 +65,18 @@ def test_fmm_cost_on_maze_within_2_percent_of_geodesic() -> None:
     wc = planner.geometry.width_cells
     trav = np.zeros((wc, wc), dtype=bool)
     trav[20:220, 20:220] = True
-    boxes: list[tuple[float, float, float, float]] = [(0, 20, 0, wc), (220, wc, 0, wc), (0, wc, 0, 20), (0, wc, 220, wc)]
+    boxes: list[tuple[float, float, float, float]] = [
+        (0, 20, 0, wc),
+        (220, wc, 0, wc),
+        (0, wc, 0, 20),
+        (0, wc, 220, wc),
+    ]
     for i, col in enumerate((60, 100, 140, 180)):
         r0, r1 = (20, 200) if i % 2 == 0 else (40, 220)
         trav[r0:r1, col : col + 2] = False
-        boxes.append((0 if r0 == 20 else r0, wc if r1 == 220 else r1, col, col + 2))  # overlap the outer walls
+        boxes.append(
+            (0 if r0 == 20 else r0, wc if r1 == 220 else r1, col, col + 2)
+        )  # overlap the outer walls
     start_rc, goal_rc = (30, 30), (210, 210)
     sx, sy = planner.geometry.cell_to_world(*start_rc)
     gx, gy = planner.geometry.cell_to_world(*goal_rc)
