@@ -227,7 +227,17 @@ def _request_data_stream(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     rate = msg.req_message_rate
     for sid in streams:
         for mid in DATA_STREAMS.get(sid, ()):
-            ap.streams.set_interval(mid, (1.0 / rate) if (msg.start_stop and rate > 0) else 0.0)
+            if not (msg.start_stop and rate > 0):
+                ap.streams.set_interval(mid, 0.0)
+                continue
+            # one scheduler serves every client: a GCS asking 4 Hz must not slow a companion's 20 Hz
+            current = ap.streams.interval(mid)
+            ap.streams.set_interval(mid, min(current, 1.0 / rate) if current > 0 else 1.0 / rate)
+
+
+def _set_origin(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    # the EKF origin is already set (world (0, 0, 0)); like ArduPilot, report the one in use
+    ap.send_built(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 
 
 def _gimbal_pitchyaw(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
@@ -260,6 +270,7 @@ def dispatch(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
         "SET_MODE": (_set_mode, True),
         "REQUEST_DATA_STREAM": (_request_data_stream, False),
         "GIMBAL_MANAGER_SET_PITCHYAW": (_gimbal_pitchyaw, True),
+        "SET_GPS_GLOBAL_ORIGIN": (_set_origin, True),
     }
     entry = handlers.get(name)
     if entry is None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import selectors
 import signal
 import sys
@@ -43,8 +44,8 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--vehicles", type=int, default=1, help="number of vehicles (system ids 1..N)")
     p.add_argument(
         "--scene",
-        default="none",
-        help="scene seed (int), scene file (.glb), or 'none' (empty floor, no camera)",
+        default="default",
+        help="scene seed (int), scene file (.glb), 'default' (the built-in house) or 'none' (empty floor, no camera)",
     )
     p.add_argument(
         "--flavor", choices=sorted(FLAVORS), default=None, help="autopilot flavour (default: config)"
@@ -89,6 +90,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         default=[],
         help="camera-only: pymavlink URL of vehicle i's autopilot (repeat per vehicle)",
     )
+    p.add_argument(
+        "--detector-bind",
+        default=None,
+        help="also serve the SITL detector backend for this world here (e.g. tcp://127.0.0.1:5555)",
+    )
     p.add_argument("--tlog-dir", type=Path, default=None, help="write vehicle<i>.tlog files here")
     p.add_argument("--duration", type=float, default=None, help="exit after this many wall seconds")
     p.add_argument("--seed", type=int, default=0, help="RNG seed of the world (camera noise)")
@@ -121,6 +127,10 @@ def _check(args: argparse.Namespace) -> None:
 def _load_scene(spec: str, cfg: SitlConfig) -> Any:
     if spec == "none":
         return None
+    if spec == "default":
+        from sitl.scene.generate import DEFAULT_HOUSE_SEED
+
+        spec = str(DEFAULT_HOUSE_SEED)
     try:
         seed = int(spec)
     except ValueError:
@@ -142,8 +152,11 @@ def _load_scene(spec: str, cfg: SitlConfig) -> Any:
 
 
 def _starts(scene: Any, n: int) -> list[Pose]:
-    x0, y0 = scene.start_xy if scene is not None else (0.0, 0.0)
-    return [Pose(x0 + 0.8 * k, y0, 0.0, 0.0) for k in range(n)]
+    if scene is not None:
+        from sitl.world import start_poses
+
+        return start_poses(scene, n)
+    return [Pose(0.8 * k, 0.0, 0.0, 0.0) for k in range(n)]
 
 
 def _build_world(scene: Any, cfg: SitlConfig, starts: list[Pose], seed: int) -> Any:
@@ -205,6 +218,28 @@ def _cameras(args: argparse.Namespace, cfg: SitlConfig, world: Any, scene: Any) 
         raise CliError(f"cannot bind camera streams: {err}") from None
 
 
+def _detector(args: argparse.Namespace, cfg: SitlConfig, scene: Any, cams: Any) -> Any:
+    if args.detector_bind is None:
+        return None
+    if cams is None:
+        raise CliError("--detector-bind needs camera streams (a scene and a camera rate > 0)")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the text matcher's model is local; never download
+    os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+    try:
+        from sitl.sitl_detector import DetectorService
+
+        service = DetectorService(scene, cfg, args.detector_bind, args.seed)
+    except ModuleNotFoundError as err:
+        raise CliError(f"the SITL detector is not available in this build ({err.name} missing)") from None
+    except Exception as err:  # zmq.ZMQError (address in use), TextMatchError (model missing)
+        raise CliError(
+            f"cannot start the detector on {args.detector_bind}: {str(err).splitlines()[0]}"
+        ) from None
+    cams.on_frame = service.on_frame
+    service.start()
+    return service
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the SITL and serve until interrupted (or ``--duration``)."""
     _check(args)
@@ -218,7 +253,18 @@ def run(args: argparse.Namespace) -> int:
         cams = _cameras(args, cfg, world, scene)
         if cams is None:
             raise CliError("--camera-only needs a scene (--scene SEED|FILE) and a camera rate > 0")
-        return run_camera_only(world, starts, args.autopilot, cams, cfg.camera_rate_hz, args.duration)
+        try:
+            return run_camera_only(
+                world,
+                starts,
+                args.autopilot,
+                cams,
+                cfg.camera_rate_hz,
+                args.duration,
+                lambda s: print(s, flush=True),
+            )
+        except ValueError as err:
+            raise CliError(str(err)) from None
     flavor = FLAVORS[cfg.autopilot.flavor]
     sel = selectors.DefaultSelector()
     links = _links(args, cfg, sel)
@@ -238,12 +284,15 @@ def run(args: argparse.Namespace) -> int:
         lockstep_timeout_s=args.lockstep_timeout,
         camera_rate_hz=cfg.camera_rate_hz,
     )
+    detector = _detector(args, cfg, scene, cams)
     runner = SitlRunner(world, aps, links, sel, clock, cams)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: runner.stop())
     for i, link in enumerate(links, start=1):
         cam = f" camera {cams.endpoints[i - 1]}" if cams is not None else ""
         print(f"vehicle {i} ({flavor.name}, sysid {i}): {' '.join(link.addresses)}{cam}")
+    if detector is not None:
+        print(f"detector: serving backend sitl on {detector.bind}")
     print("ready", flush=True)
     try:
         runner.run(args.duration)
@@ -252,6 +301,8 @@ def run(args: argparse.Namespace) -> int:
             link.close()
         if cams is not None:
             cams.close()
+        if detector is not None:
+            detector.close()
     bad = sum(link.counters["bad_frames"] for link in links)
     print(
         f"stopped after {runner.sim_time_s:.1f} s simulated; {bad} bad frames dropped, {runner.errors} errors",
