@@ -1,6 +1,6 @@
 """Wire format of the SITL camera stream (ZMQ multipart), shared by ``sitl`` and the companion.
 
-One frame is a 5-part ZMQ message (docs/notes/mavsitl-protocol.md):
+One frame is a 5-part ZMQ message (docs/protocol.md):
 
 0. topic ``b"cam"`` (subscribers filter on it),
 1. header: UTF-8 JSON ``{"v": 1, "vehicle_id", "frame_id", "time_s", "wall_time_s", "pose": {...},

@@ -14,7 +14,7 @@ differences mod 256 between consecutive cells, which zstd packs ~20 % tighter th
 message, ``epoch`` a per-process random number (a restarted sender starts a new sequence) and
 ``geom_crc`` the CRC32 of the map geometry (:func:`geometry_checksum`), so that peers whose maps
 have another origin, size, resolution or channel count are rejected. The bus stamps these four;
-code that builds messages leaves them 0. The full description is ``docs/notes/bus-protocol.md``.
+code that builds messages leaves them 0. The full description is ``docs/protocol.md``.
 :func:`decode` raises :class:`CodecError` (one line) for anything that is not a valid message.
 """
 
