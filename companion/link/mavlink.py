@@ -1,0 +1,505 @@
+"""MAVLink adapter to one autopilot (ArduPilot Copter or PX4), the only NED <-> ENU boundary.
+
+:class:`AutopilotLink` opens a pymavlink connection from a connection string (``udpin:``,
+``udpout:``, ``udp:``, ``tcp:``, a serial device), waits for the autopilot's HEARTBEAT (GCS and
+onboard-computer heartbeats are ignored), detects the flavour from it, and then runs two threads:
+
+- the reader keeps the latest telemetry (:class:`~companion.link.mavlink_state.LinkState`),
+  answers TIMESYNC, collects COMMAND_ACKs, notices a lost link (reconnecting TCP links) and a mode
+  change away from GUIDED / OFFBOARD - after which it stops commanding at once;
+- the writer sends the companion's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz) and streams
+  the current velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity + yaw rate) at
+  ``setpoint_rate_hz``. A new setpoint from :meth:`AutopilotLink.set_velocity` is written at once in
+  the caller's thread; the stream only repeats it.
+
+Flight sequences (takeoff, land, readiness) are in :mod:`companion.link.mavlink_flight`.
+Every failure is an :class:`AutopilotLinkError` with a one-line message.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.core.types import VelocityCommand
+from companion.link.mavlink_modes import Flavor, control_mode_name, enu_to_ned_velocity, mode_name
+from companion.link.mavlink_state import LinkState, TelemetryState
+from companion.mission_config import LinkConfig
+
+__all__ = ["VELOCITY_TYPE_MASK", "AutopilotLink", "AutopilotLinkError", "StreamPolicy"]
+
+log = logging.getLogger(__name__)
+
+# SET_POSITION_TARGET_LOCAL_NED type_mask: ignore position, acceleration and yaw; use the
+# velocity and the yaw rate (POSITION_TARGET_TYPEMASK bits 0-2, 6-8, 10).
+VELOCITY_TYPE_MASK = (
+    mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
+
+# Heartbeat types that are never the autopilot.
+_NOT_AUTOPILOT_TYPES = {
+    mavlink2.MAV_TYPE_GCS,
+    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink2.MAV_TYPE_GIMBAL,
+    mavlink2.MAV_TYPE_CAMERA,
+    mavlink2.MAV_TYPE_ADSB,
+}
+
+_STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT", "EKF_STATUS_REPORT", "HOME_POSITION")
+_FAST_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE")
+
+
+class AutopilotLinkError(RuntimeError):
+    """The autopilot link failed (no heartbeat, command refused, timeout); ``str()`` is one line."""
+
+
+class StreamPolicy(enum.Enum):
+    """When the writer streams the velocity setpoint."""
+
+    OFF = "off"  # never (before takeoff, while landing)
+    ALWAYS = "always"  # regardless of mode (PX4: setpoints must flow before OFFBOARD is accepted)
+    GUARDED = "guarded"  # only while the autopilot is in GUIDED / OFFBOARD
+
+
+def detect_flavor(autopilot: int) -> Flavor | None:
+    """Flavour from HEARTBEAT.autopilot: ARDUPILOTMEGA or PX4; None for anything else."""
+    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return Flavor.ARDUPILOT
+    if autopilot == mavlink2.MAV_AUTOPILOT_PX4:
+        return Flavor.PX4
+    return None
+
+
+class AutopilotLink:
+    """Thread-backed MAVLink link to one autopilot; see the module docstring.
+
+    ``url`` is a pymavlink connection string; ``source_system`` the companion's MAVLink system id
+    (by convention the drone id, i.e. the vehicle's own system id, with component 191);
+    ``setpoint_rate_hz`` the stream rate of setpoints (>= 10 Hz keeps both autopilots happy);
+    ``target_system`` restricts which autopilot is accepted (None = the first one heard).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        cfg: LinkConfig,
+        setpoint_rate_hz: float,
+        source_system: int,
+        target_system: int | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not url:
+            raise AutopilotLinkError("empty MAVLink connection string")
+        self.url = url
+        self.cfg = cfg
+        self.setpoint_period_s = 1.0 / setpoint_rate_hz
+        self.source_system = int(source_system)
+        self._wanted_system = target_system
+        self._clock = clock
+        self._t0 = clock()
+        self._conn: Any = None
+        self._lock = threading.RLock()  # telemetry + setpoint state
+        self._write_lock = threading.Lock()  # one writer on the connection at a time
+        self._acks: dict[int, int] = {}
+        self._ack_cond = threading.Condition(self._lock)
+        self._telemetry = TelemetryState(offset_enu_m=cfg.offset_enu_m)
+        self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
+        self._policy = StreamPolicy.OFF
+        self._takeover = False
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._last_setpoint_s = -math.inf
+        self._cam_pitch_cmd_rad: float | None = None
+        self.setpoints_sent = 0
+
+    # ----------------------------------------------------------------- connection
+
+    def connect(self) -> Flavor:
+        """Open the connection, wait for the autopilot heartbeat, start the threads; the flavour."""
+        deadline = self._clock() + self.cfg.connect_timeout_s
+        while self._conn is None:
+            try:
+                self._conn = self._open()
+            except AutopilotLinkError:
+                if self._clock() >= deadline:
+                    raise
+                time.sleep(0.2)
+        while self._clock() < deadline:
+            msg = self._conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if msg is None:
+                self._send_heartbeat()  # udpout peers learn our address from it
+                continue
+            if self._accept_autopilot(msg):
+                break
+        else:
+            self.close()
+            raise AutopilotLinkError(
+                f"no autopilot heartbeat on {self.url} within {self.cfg.connect_timeout_s:.0f} s"
+            )
+        flavor = self._telemetry.flavor
+        assert flavor is not None
+        log.info("autopilot %d on %s: %s", self._telemetry.system_id, self.url, flavor.value)
+        for target, name in ((self._reader, "mavlink-reader"), (self._writer, "mavlink-writer")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+        self.request_telemetry()
+        return flavor
+
+    def _open(self) -> Any:
+        try:
+            return mavutil.mavlink_connection(
+                self.url,
+                source_system=self.source_system,
+                source_component=self.cfg.source_component,
+                dialect="ardupilotmega",
+                autoreconnect=False,
+                retries=0,
+                reconnect_delay=0.05,
+            )
+        except (OSError, ValueError) as err:
+            raise AutopilotLinkError(f"cannot open MAVLink connection {self.url!r}: {err}") from None
+
+    def _accept_autopilot(self, msg: Any) -> bool:
+        if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID or msg.type in _NOT_AUTOPILOT_TYPES:
+            return False
+        if self._wanted_system is not None and msg.get_srcSystem() != self._wanted_system:
+            return False
+        flavor = detect_flavor(msg.autopilot)
+        if flavor is None:
+            return False
+        with self._lock:
+            tel = self._telemetry
+            tel.flavor = flavor
+            tel.system_id = msg.get_srcSystem()
+            tel.component_id = msg.get_srcComponent()
+            tel.apply(msg, self._clock())
+        self._wanted_system = tel.system_id
+        return True
+
+    def close(self) -> None:
+        """Stop the threads and close the connection (idempotent)."""
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except OSError:
+                pass
+            self._conn = None
+
+    @property
+    def flavor(self) -> Flavor:
+        """The connected autopilot's flavour; raises before :meth:`connect`."""
+        if self._telemetry.flavor is None:
+            raise AutopilotLinkError("not connected")
+        return self._telemetry.flavor
+
+    def state(self) -> LinkState:
+        """Snapshot of the latest telemetry."""
+        with self._lock:
+            return self._telemetry.snapshot(self._clock(), self.cfg.link_lost_s)
+
+    def time_boot_ms(self) -> int:
+        """Milliseconds since this link was created (the time_boot_ms field of what it sends)."""
+        return int((self._clock() - self._t0) * 1000.0) & 0xFFFFFFFF
+
+    # ----------------------------------------------------------------- threads
+
+    def _reader(self) -> None:
+        last_reconnect_s = self._clock()
+        while not self._stop.is_set():
+            conn = self._conn
+            if conn is None:
+                break
+            try:
+                msg = conn.recv_match(blocking=True, timeout=0.05)
+            except (OSError, ValueError) as err:
+                log.warning("MAVLink read failed on %s: %s", self.url, err)
+                msg = None
+                self._stop.wait(0.2)
+            now = self._clock()
+            if msg is not None:
+                self._handle(msg, now)
+            with self._lock:
+                lost = now - self._telemetry.heartbeat_time_s > self.cfg.link_lost_s
+            if lost and self._is_stream_url() and now - last_reconnect_s > 1.0:
+                last_reconnect_s = now
+                self._reopen()
+
+    def _is_stream_url(self) -> bool:
+        return self.url.startswith(("tcp:", "tcpout:"))
+
+    def _reopen(self) -> None:
+        """Replace a dead TCP connection by a new one (the autopilot or the cable came back)."""
+        try:
+            new = self._open()
+        except AutopilotLinkError as err:
+            log.debug("reconnect failed: %s", err)
+            return
+        with self._write_lock:
+            old, self._conn = self._conn, new
+        with self._lock:
+            self._telemetry.reconnects += 1
+        try:
+            old.close()
+        except OSError:
+            pass
+        log.warning("reconnected MAVLink %s", self.url)
+        self.request_telemetry()
+
+    def _handle(self, msg: Any, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            with self._lock:
+                self._telemetry.bad_messages += 1
+            return
+        if msg.get_srcSystem() != self._wanted_system:
+            return
+        if kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._send(lambda m: m.timesync_send(time.monotonic_ns(), msg.ts1))
+            return
+        if kind == "HEARTBEAT" and (
+            msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID or msg.type in _NOT_AUTOPILOT_TYPES
+        ):
+            return
+        with self._lock:
+            was_connected = now - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
+            self._telemetry.apply(msg, now)
+            if kind == "COMMAND_ACK":
+                self._acks[int(msg.command)] = int(msg.result)
+                self._ack_cond.notify_all()
+            if kind == "HEARTBEAT":
+                self._check_mode()
+                if not was_connected:
+                    log.warning("autopilot heartbeat back on %s", self.url)
+
+    def _check_mode(self) -> None:
+        """Called on every autopilot heartbeat: stop commanding when GUIDED/OFFBOARD is left."""
+        tel = self._telemetry
+        in_control = mode_name(tel.flavor, tel.custom_mode) == control_mode_name(tel.flavor)  # type: ignore[arg-type]
+        if self._policy is StreamPolicy.GUARDED:
+            if not in_control and not self._takeover:
+                self._takeover = True
+                self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
+                log.warning("mode left %s: companion stops commanding", control_mode_name(tel.flavor))  # type: ignore[arg-type]
+            elif in_control and self._takeover:
+                self._takeover = False
+                log.warning("mode back to %s: companion resumes", control_mode_name(tel.flavor))  # type: ignore[arg-type]
+
+    def _writer(self) -> None:
+        hb_period = 1.0 / self.cfg.heartbeat_hz
+        next_hb = self._clock()
+        while not self._stop.is_set():
+            now = self._clock()
+            if now >= next_hb:
+                self._send_heartbeat()
+                next_hb = now + hb_period
+            with self._lock:
+                due = now - self._last_setpoint_s >= self.setpoint_period_s
+            if due and self.commanding():
+                self._send_setpoint()
+            with self._lock:
+                next_sp = self._last_setpoint_s + self.setpoint_period_s
+            wait = max(0.001, min(next_hb, max(next_sp, now + 0.005)) - self._clock())
+            self._stop.wait(min(wait, self.setpoint_period_s))
+
+    def _send(self, fn: Callable[[Any], None]) -> bool:
+        """Write one message under the write lock; False when the connection is gone or fails."""
+        with self._write_lock:
+            conn = self._conn
+            if conn is None:
+                return False
+            try:
+                fn(conn.mav)
+                return True
+            except (OSError, ValueError) as err:
+                log.debug("MAVLink write failed: %s", err)
+                return False
+
+    def _send_heartbeat(self) -> None:
+        self._send(
+            lambda m: m.heartbeat_send(
+                mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                mavlink2.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink2.MAV_STATE_ACTIVE,
+            )
+        )
+
+    # ----------------------------------------------------------------- setpoints
+
+    def commanding(self) -> bool:
+        """Whether velocity setpoints are being sent now (policy, mode and link allow it)."""
+        with self._lock:
+            if self._policy is StreamPolicy.OFF:
+                return False
+            connected = self._clock() - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
+            if self._policy is StreamPolicy.ALWAYS:
+                return connected
+            return connected and not self._takeover
+
+    def taken_over(self) -> bool:
+        """True while the pilot / a failsafe holds the vehicle outside GUIDED / OFFBOARD."""
+        with self._lock:
+            return self._takeover
+
+    def set_stream(self, policy: StreamPolicy) -> None:
+        """Switch the setpoint stream policy; leaving OFF re-checks the current mode."""
+        with self._lock:
+            self._policy = policy
+            self._takeover = False
+            if policy is StreamPolicy.GUARDED:
+                self._check_mode()
+
+    def set_velocity(self, cmd: VelocityCommand) -> bool:
+        """Make ``cmd`` (world ENU velocities, yaw rate) the current setpoint and send it now.
+
+        Returns False (nothing sent) when commanding is not allowed (mode left GUIDED/OFFBOARD,
+        link lost, stream off); the stored setpoint is then not changed.
+        """
+        values = (cmd.vx_m_s, cmd.vy_m_s, cmd.vz_m_s, cmd.yaw_rate_rad_s)
+        if not all(math.isfinite(v) for v in values):
+            raise AutopilotLinkError(f"non-finite velocity command {values}")
+        if not self.commanding():
+            return False
+        with self._lock:
+            self._setpoint_ned = enu_to_ned_velocity(*values)
+        return self._send_setpoint()
+
+    def hover(self) -> bool:
+        """Zero velocity and yaw rate (sent at once when commanding)."""
+        return self.set_velocity(VelocityCommand())
+
+    def _send_setpoint(self) -> bool:
+        with self._lock:
+            vn, ve, vd, yaw_rate = self._setpoint_ned
+            tel = self._telemetry
+            target = (tel.system_id, tel.component_id)
+            self._last_setpoint_s = self._clock()
+        ok = self._send(
+            lambda m: m.set_position_target_local_ned_send(
+                self.time_boot_ms(),
+                target[0],
+                target[1],
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                VELOCITY_TYPE_MASK,
+                0.0,
+                0.0,
+                0.0,
+                vn,
+                ve,
+                vd,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                yaw_rate,
+            )
+        )
+        if ok:
+            self.setpoints_sent += 1
+        return ok
+
+    # ----------------------------------------------------------------- commands
+
+    def command_long(self, command: int, params: tuple[float, ...] = (), wait_ack: bool = True) -> int | None:
+        """Send COMMAND_LONG with up to 7 params; the MAV_RESULT (None when not waited / no ack)."""
+        p = list(params) + [0.0] * (7 - len(params))
+        tel = self._telemetry
+        attempts = 1 + (self.cfg.command_retries if wait_ack else 0)
+        for confirmation in range(attempts):
+            with self._lock:
+                self._acks.pop(int(command), None)
+            self._send(
+                lambda m, c=confirmation: m.command_long_send(tel.system_id, tel.component_id, command, c, *p)
+            )
+            if not wait_ack:
+                return None
+            deadline = self._clock() + self.cfg.command_timeout_s
+            with self._ack_cond:
+                while int(command) not in self._acks:
+                    left = deadline - self._clock()
+                    if left <= 0:
+                        break
+                    self._ack_cond.wait(timeout=min(left, 0.1))
+                result = self._acks.get(int(command))
+            if result is not None and result != mavlink2.MAV_RESULT_IN_PROGRESS:
+                return result
+            if result == mavlink2.MAV_RESULT_IN_PROGRESS:
+                return result
+        return None
+
+    def require_accepted(self, command: int, params: tuple[float, ...], what: str) -> None:
+        """Send a command and raise :class:`AutopilotLinkError` unless it is accepted."""
+        result = self.command_long(command, params)
+        if result is None:
+            raise AutopilotLinkError(f"{what}: no COMMAND_ACK from the autopilot")
+        if result not in (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS):
+            raise AutopilotLinkError(f"{what}: refused by the autopilot (MAV_RESULT {result})")
+
+    def request_telemetry(self) -> None:
+        """Ask for the messages the companion reads (MAV_CMD_SET_MESSAGE_INTERVAL, no ack wait)."""
+        fast_us = 1e6 / self.cfg.telemetry_rate_hz
+        slow_us = 1e6 / self.cfg.status_rate_hz
+        for name in _FAST_MESSAGES + _STATUS_MESSAGES:
+            msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+            interval = fast_us if name in _FAST_MESSAGES else slow_us
+            self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval), wait_ack=False)
+        self.command_long(
+            mavlink2.MAV_CMD_REQUEST_MESSAGE, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), wait_ack=False
+        )
+
+    def set_camera_pitch(self, pitch_rad: float) -> None:
+        """Point the camera gimbal (positive = up); sent only when it changes, no ack wait."""
+        if self._cam_pitch_cmd_rad is not None and abs(self._cam_pitch_cmd_rad - pitch_rad) < 1e-4:
+            return
+        self._cam_pitch_cmd_rad = float(pitch_rad)
+        deg = math.degrees(pitch_rad)
+        if self.flavor is Flavor.PX4:
+            self.command_long(
+                mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
+                (deg, 0.0, math.nan, math.nan, 0, 0, 0),
+                wait_ack=False,
+            )
+        else:
+            self.command_long(
+                mavlink2.MAV_CMD_DO_MOUNT_CONTROL,
+                (deg, 0.0, 0.0, 0, 0, 0, mavlink2.MAV_MOUNT_MODE_MAVLINK_TARGETING),
+                wait_ack=False,
+            )
+
+    def send_message(self, build: Callable[[Any], None]) -> bool:
+        """Send any message: ``build(mav)`` calls one ``mav.<name>_send(...)``; False on failure."""
+        return self._send(build)
+
+    def wait_until(self, predicate: Callable[[LinkState], bool], timeout_s: float, what: str) -> LinkState:
+        """Poll the state until ``predicate`` holds; raise :class:`AutopilotLinkError` after timeout."""
+        deadline = self._clock() + timeout_s
+        while True:
+            st = self.state()
+            if predicate(st):
+                return st
+            if self._clock() >= deadline:
+                raise AutopilotLinkError(
+                    f"timed out after {timeout_s:.0f} s waiting for {what} (mode {st.mode})"
+                )
+            time.sleep(0.02)

@@ -1,0 +1,171 @@
+"""Telemetry state of one autopilot as the MAVLink reader thread sees it (ENU, SI units).
+
+:class:`TelemetryState` is mutated only by the link's reader thread under the link's lock;
+:class:`LinkState` is the immutable snapshot handed to everyone else.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.core.types import Pose
+from companion.link.mavlink_modes import Flavor, mode_name, ned_to_enu_position, ned_to_enu_yaw
+
+__all__ = ["EKF_LOCAL_OK_FLAGS", "LinkState", "TelemetryState"]
+
+# EKF_STATUS_REPORT flags that together mean "attitude, horizontal velocity and a relative
+# horizontal position are good" - what GUIDED flight needs indoors, without GPS.
+EKF_LOCAL_OK_FLAGS = mavlink2.EKF_ATTITUDE | mavlink2.EKF_VELOCITY_HORIZ | mavlink2.EKF_POS_HORIZ_REL
+
+
+@dataclass(frozen=True, slots=True)
+class LinkState:
+    """Snapshot of the autopilot: what the companion needs to decide, in ENU / SI units.
+
+    ``connected`` is False when no autopilot heartbeat arrived for ``LinkConfig.link_lost_s``.
+    ``landed`` is None until EXTENDED_SYS_STATE reports a landed state. ``ekf_ok`` is None when
+    the autopilot sends no EKF_STATUS_REPORT (PX4). ``position_age_s`` is inf before the first
+    LOCAL_POSITION_NED.
+    """
+
+    connected: bool
+    flavor: Flavor | None
+    system_id: int
+    mode: str
+    armed: bool
+    landed: bool | None
+    pose: Pose | None
+    velocity_enu_m_s: tuple[float, float, float]
+    position_age_s: float
+    ekf_ok: bool | None
+    home_set: bool
+    gps_fix_type: int
+    battery_pct: float | None
+    heartbeat_age_s: float
+    reconnects: int
+    bad_messages: int
+    status_text: str
+
+
+@dataclass
+class TelemetryState:
+    """Mutable latest-value store filled from autopilot messages (reader thread only)."""
+
+    flavor: Flavor | None = None
+    system_id: int = 0
+    component_id: int = 1
+    custom_mode: int = 0
+    armed: bool = False
+    landed_state: int = 0
+    x_ned_m: float = 0.0
+    y_ned_m: float = 0.0
+    z_ned_m: float = 0.0
+    vx_ned_m_s: float = 0.0
+    vy_ned_m_s: float = 0.0
+    vz_ned_m_s: float = 0.0
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_ned_rad: float = 0.0
+    cam_pitch_rad: float = 0.0
+    have_position: bool = False
+    have_attitude: bool = False
+    position_time_s: float = -math.inf
+    heartbeat_time_s: float = -math.inf
+    ekf_flags: int | None = None
+    home_set: bool = False
+    gps_fix_type: int = 0
+    battery_pct: float | None = None
+    reconnects: int = 0
+    bad_messages: int = 0
+    status_text: str = ""
+    offset_enu_m: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0))
+
+    def apply(self, msg: object, now_s: float) -> None:
+        """Update from one message of the autopilot (unknown types are ignored)."""
+        kind = msg.get_type()  # type: ignore[attr-defined]
+        if kind == "HEARTBEAT":
+            self.custom_mode = int(msg.custom_mode)  # type: ignore[attr-defined]
+            self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
+            self.heartbeat_time_s = now_s
+        elif kind == "LOCAL_POSITION_NED":
+            self.x_ned_m, self.y_ned_m, self.z_ned_m = float(msg.x), float(msg.y), float(msg.z)  # type: ignore[attr-defined]
+            self.vx_ned_m_s, self.vy_ned_m_s, self.vz_ned_m_s = float(msg.vx), float(msg.vy), float(msg.vz)  # type: ignore[attr-defined]
+            self.have_position = True
+            self.position_time_s = now_s
+        elif kind == "ATTITUDE":
+            self.roll_rad, self.pitch_rad = float(msg.roll), float(msg.pitch)  # type: ignore[attr-defined]
+            self.yaw_ned_rad = float(msg.yaw)  # type: ignore[attr-defined]
+            self.have_attitude = True
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)  # type: ignore[attr-defined]
+        elif kind == "EKF_STATUS_REPORT":
+            self.ekf_flags = int(msg.flags)  # type: ignore[attr-defined]
+        elif kind == "HOME_POSITION":
+            self.home_set = True
+        elif kind == "GPS_RAW_INT":
+            self.gps_fix_type = int(msg.fix_type)  # type: ignore[attr-defined]
+        elif kind == "SYS_STATUS":
+            remaining = int(msg.battery_remaining)  # type: ignore[attr-defined]
+            self.battery_pct = float(remaining) if remaining >= 0 else None
+        elif kind == "MOUNT_STATUS":
+            self.cam_pitch_rad = math.radians(float(msg.pointing_a) / 100.0)  # type: ignore[attr-defined]
+        elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+            w, x, y, z = (float(v) for v in msg.q)  # type: ignore[attr-defined]
+            if all(math.isfinite(v) for v in (w, x, y, z)):
+                self.cam_pitch_rad = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+        elif kind == "STATUSTEXT":
+            self.status_text = str(msg.text)  # type: ignore[attr-defined]
+
+    def snapshot(self, now_s: float, link_lost_s: float) -> LinkState:
+        """Immutable ENU view of the current values."""
+        pose = None
+        if self.have_position:
+            x, y, z = ned_to_enu_position(self.x_ned_m, self.y_ned_m, self.z_ned_m)
+            ox, oy, oz = self.offset_enu_m
+            pose = Pose(
+                x_m=x + ox,
+                y_m=y + oy,
+                z_m=z + oz,
+                yaw_rad=ned_to_enu_yaw(self.yaw_ned_rad),
+                roll_rad=self.roll_rad,
+                pitch_rad=self.pitch_rad,
+                cam_pitch_rad=self.cam_pitch_rad,
+            )
+        vel = ned_to_enu_position(self.vx_ned_m_s, self.vy_ned_m_s, self.vz_ned_m_s)
+        landed: bool | None = None
+        if self.landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND:
+            landed = True
+        elif self.landed_state in (
+            mavlink2.MAV_LANDED_STATE_IN_AIR,
+            mavlink2.MAV_LANDED_STATE_TAKEOFF,
+            mavlink2.MAV_LANDED_STATE_LANDING,
+        ):
+            landed = False
+        ekf_ok = None
+        if self.ekf_flags is not None:
+            ekf_ok = (self.ekf_flags & EKF_LOCAL_OK_FLAGS) == EKF_LOCAL_OK_FLAGS and not (
+                self.ekf_flags & mavlink2.EKF_UNINITIALIZED
+            )
+        hb_age = now_s - self.heartbeat_time_s
+        return LinkState(
+            connected=hb_age <= link_lost_s,
+            flavor=self.flavor,
+            system_id=self.system_id,
+            mode=mode_name(self.flavor, self.custom_mode) if self.flavor else "UNKNOWN",
+            armed=self.armed,
+            landed=landed,
+            pose=pose,
+            velocity_enu_m_s=vel,
+            position_age_s=now_s - self.position_time_s,
+            ekf_ok=ekf_ok,
+            home_set=self.home_set,
+            gps_fix_type=self.gps_fix_type,
+            battery_pct=self.battery_pct,
+            heartbeat_age_s=hb_age,
+            reconnects=self.reconnects,
+            bad_messages=self.bad_messages,
+            status_text=self.status_text,
+        )
