@@ -1,0 +1,420 @@
+"""The per-drone companion application: one Agent flown over a real MAVLink link.
+
+:class:`CompanionApp` takes off (per-flavour sequence of :mod:`companion.link.mavlink_flight`),
+then runs the loop every ``timing.dt_s`` (divided by the SITL speed-up): newest camera frame +
+autopilot pose -> ``agent.step`` -> the velocity setpoint goes to the autopilot at once, the gimbal
+pitch when it changes. It never fights the pilot: while the mode is not GUIDED/OFFBOARD the link
+sends nothing and the loop waits. The mission ends when the agent STOPs (hover, announce the goal
+on the swarm bus, land), the step budget is spent (land), the ground station aborts (fly back along
+the flown path at the current altitude and land at the start; land in place without a path), the
+vehicle is landed by the pilot/failsafe, or the link stays lost past ``reconnect_timeout_s``
+(the autopilot's failsafe acts). Every tick is appended to the mission log; at the end the final
+map (.npz) and a summary JSON are written.
+
+The agent, bus, camera and link are injected; the agent only needs the shape of
+``companion.agent.Agent`` (:class:`AgentLike`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from companion.app_return import Breadcrumbs, follow_velocity
+from companion.config import CompanionConfig
+from companion.core.types import Pose, VelocityCommand
+from companion.link.camera import CameraFrame, CameraSource
+from companion.link.mavlink import AutopilotLink, AutopilotLinkError
+from companion.link.mavlink_flight import FlightController
+from companion.link.messages import GcsCommand, GoalFound
+from companion.missionlog import MissionLog
+
+__all__ = ["AgentCommandLike", "AgentLike", "AppSettings", "BusLike", "CompanionApp", "GcsTap", "Outcome"]
+
+log = logging.getLogger(__name__)
+
+
+class AgentCommandLike(Protocol):
+    """What ``Agent.step`` returns (companion.agent.AgentCommand)."""
+
+    velocity: VelocityCommand
+    stop: bool
+    phase: str
+    goal_xy: tuple[float, float] | None
+
+
+class AgentLike(Protocol):
+    """The Agent contract (docs/contracts.md): goal, one tick, state for logs."""
+
+    def set_goal(self, prompt: str) -> None: ...
+
+    def step(self, obs: Any) -> AgentCommandLike: ...
+
+    def snapshot(self) -> dict[str, Any]: ...
+
+
+class BusLike(Protocol):
+    """Swarm bus: ``send(msg)``, ``receive() -> list[msg]``."""
+
+    def send(self, msg: Any) -> None: ...
+
+    def receive(self) -> list[Any]: ...
+
+
+class GcsTap:
+    """Bus wrapper handed to the agent: everything passes through; ground-station commands are
+    also kept for the app (abort, set_prompt), so the agent and the app both see them. When the
+    agent did not poll since the last :meth:`take_gcs` (the loop is paused), the tap polls itself
+    and keeps the other messages for the agent's next :meth:`receive` (at most ``backlog_max``)."""
+
+    def __init__(self, bus: BusLike, backlog_max: int = 1000) -> None:
+        self.bus = bus
+        self.backlog_max = backlog_max
+        self._gcs: list[GcsCommand] = []
+        self._backlog: list[Any] = []
+        self._agent_polled = False
+        self.dropped = 0
+
+    def send(self, msg: Any) -> None:
+        """Forward to the bus."""
+        self.bus.send(msg)
+
+    def receive(self) -> list[Any]:
+        """Kept messages plus new ones from the bus; GcsCommand messages are copied aside."""
+        msgs, self._backlog = self._backlog, []
+        new = self.bus.receive()
+        self._gcs.extend(m for m in new if isinstance(m, GcsCommand))
+        self._agent_polled = True
+        return msgs + new
+
+    def take_gcs(self) -> list[GcsCommand]:
+        """Ground-station commands seen since the last call."""
+        if not self._agent_polled:
+            new = self.bus.receive()
+            self._gcs.extend(m for m in new if isinstance(m, GcsCommand))
+            room = self.backlog_max - len(self._backlog)
+            self.dropped += max(0, len(new) - room)
+            self._backlog.extend(new[: max(0, room)])
+        self._agent_polled = False
+        out, self._gcs = self._gcs, []
+        return out
+
+    def close(self) -> None:
+        """Close the wrapped bus when it can be closed."""
+        close = getattr(self.bus, "close", None)
+        if callable(close):
+            close()
+
+
+@dataclass(frozen=True)
+class AppSettings:
+    """Mission values of one companion run."""
+
+    drone_id: int
+    goal: str
+    max_ticks: int
+    speedup: float = 1.0
+    land_at_end: bool = True
+    reconnect_timeout_s: float = 60.0
+    waypoint_tolerance_m: float = 0.3
+    breadcrumb_spacing_m: float = 0.5
+
+
+@dataclass
+class Outcome:
+    """How the mission ended for this drone (written as the summary JSON)."""
+
+    drone_id: int
+    goal: str
+    goal_found: bool = False
+    reason: str = "running"
+    steps: int = 0
+    path_length_m: float = 0.0
+    goal_xy: tuple[float, float] | None = None
+    final_pose: Pose | None = None
+    landed: bool = False
+    paused_ticks: int = 0
+    no_frame_ticks: int = 0
+    error: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+ObservationFactory = Callable[..., Any]
+
+
+class CompanionApp:
+    """One drone's mission; see the module docstring. :meth:`run` returns the :class:`Outcome`."""
+
+    def __init__(
+        self,
+        cfg: CompanionConfig,
+        settings: AppSettings,
+        link: AutopilotLink,
+        camera: CameraSource,
+        agent: AgentLike,
+        make_observation: ObservationFactory,
+        mission_log: MissionLog,
+        bus: GcsTap | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        self.cfg = cfg
+        self.settings = settings
+        self.link = link
+        self.flight = FlightController(link)
+        self.camera = camera
+        self.agent = agent
+        self.make_observation = make_observation
+        self.mission_log = mission_log
+        self.bus = bus
+        self._clock = clock
+        self._sleep = sleep
+        self.period_s = cfg.timing.dt_s / settings.speedup
+        self.crumbs = Breadcrumbs(settings.breadcrumb_spacing_m)
+        self.outcome = Outcome(drone_id=settings.drone_id, goal=settings.goal)
+        self._t_start = clock()
+
+    # ----------------------------------------------------------------- run
+
+    def run(self) -> Outcome:
+        """Take off, fly the search until it ends, land, write map and summary."""
+        out = self.outcome
+        try:
+            self.flight.takeoff(self.cfg.altitude.takeoff_m + self.cfg.map.floor_z_m)
+            self.agent.set_goal(self.settings.goal)
+            self._loop()
+        except AutopilotLinkError as err:
+            out.reason, out.error = "autopilot_error", str(err)
+            log.error("drone %d: %s", self.settings.drone_id, err)
+        except KeyboardInterrupt:
+            out.reason = "interrupted"
+            self._land_safely()
+        finally:
+            self._finish()
+        return out
+
+    def _loop(self) -> None:
+        out = self.outcome
+        next_t = self._clock()
+        frame: CameraFrame | None = None
+        while True:
+            next_t += self.period_s
+            if self._handle_gcs():
+                return
+            st = self.link.state()
+            if not st.connected:
+                if not self._wait_for_link():
+                    return
+                next_t = self._clock()
+                continue
+            if self.link.taken_over():
+                out.paused_ticks += 1
+                self._log_tick(st.pose, None, None, phase="paused")
+                if not st.armed or st.landed:
+                    out.reason, out.landed = "landed_by_pilot_or_failsafe", True
+                    return
+                self._pace(next_t)
+                continue
+            new = self.camera.latest(timeout_s=max(0.0, next_t - self._clock()))
+            if new is None:
+                out.no_frame_ticks += 1
+                if frame is None or out.no_frame_ticks % 8 == 0:
+                    self.link.hover()  # no image: hold still rather than fly blind
+                    log.warning("drone %d: no camera frame", self.settings.drone_id)
+                    self._log_tick(st.pose, None, None, phase="no_frame")
+                    self._pace(next_t)
+                    continue
+            frame = new or frame
+            assert frame is not None
+            pose = frame.pose if frame.pose is not None else st.pose
+            if pose is None:
+                self._pace(next_t)
+                continue
+            obs = self.make_observation(
+                rgb=frame.rgb,
+                depth_m=frame.depth_m,
+                pose=pose,
+                tick=out.steps,
+                time_s=out.steps * self.cfg.timing.dt_s,
+            )
+            cmd = self.agent.step(obs)
+            self.crumbs.add(pose.x_m, pose.y_m)
+            if cmd.stop:
+                self.link.hover()
+                self._log_tick(pose, cmd, frame, phase=cmd.phase)
+                out.steps += 1
+                self._announce_goal(cmd.goal_xy or (pose.x_m, pose.y_m))
+                out.goal_found, out.reason = True, "goal_found"
+                return
+            self.link.set_velocity(cmd.velocity)
+            self.link.set_camera_pitch(cmd.velocity.cam_pitch_rad)
+            self._log_tick(pose, cmd, frame, phase=cmd.phase)
+            out.steps += 1
+            if out.steps >= self.settings.max_ticks:
+                out.reason = "budget"
+                return
+            self._pace(next_t)
+
+    def _pace(self, next_t: float) -> None:
+        left = next_t - self._clock()
+        if left > 0:
+            self._sleep(left)
+
+    # ----------------------------------------------------------------- events
+
+    def _handle_gcs(self) -> bool:
+        """Apply ground-station commands; True when the mission was aborted (and flown home)."""
+        if self.bus is None:
+            return False
+        try:
+            commands = self.bus.take_gcs()
+        except Exception as err:  # a broken bus never stops the flight
+            log.warning("swarm bus receive failed: %s", err)
+            return False
+        for cmd in commands:
+            if cmd.command == "abort":
+                log.warning("drone %d: abort from the ground station", self.settings.drone_id)
+                self.outcome.reason = "aborted"
+                self._fly_home()
+                return True
+            if cmd.command == "set_prompt" and cmd.prompt:
+                self.settings = AppSettings(**{**self.settings.__dict__, "goal": cmd.prompt})
+                self.outcome.goal = cmd.prompt
+                self.agent.set_goal(cmd.prompt)
+        return False
+
+    def _wait_for_link(self) -> bool:
+        """Link lost: the autopilot's failsafe acts; wait for it to come back. True = resume."""
+        log.warning("drone %d: autopilot link lost, waiting (failsafe acts)", self.settings.drone_id)
+        t0 = self._clock()
+        while self._clock() - t0 < self.settings.reconnect_timeout_s:
+            st = self.link.state()
+            if st.connected:
+                if not st.armed or st.landed:
+                    self.outcome.reason, self.outcome.landed = "landed_by_pilot_or_failsafe", True
+                    return False
+                log.warning("drone %d: link back in %s", self.settings.drone_id, st.mode)
+                return True
+            self._sleep(0.1)
+        self.outcome.reason = "link_lost"
+        return False
+
+    def _announce_goal(self, goal_xy: tuple[float, float]) -> None:
+        self.outcome.goal_xy = (float(goal_xy[0]), float(goal_xy[1]))
+        if self.bus is None:
+            return
+        try:
+            self.bus.send(
+                GoalFound(
+                    x_m=float(goal_xy[0]), y_m=float(goal_xy[1]), label=self.settings.goal, confidence=1.0
+                )
+            )
+        except Exception as err:  # the announcement is best effort; the drone already hovers
+            log.warning("could not announce the goal: %s", err)
+
+    def _fly_home(self) -> None:
+        """Abort: back along the flown path at the current altitude, then land at the start."""
+        st = self.link.state()
+        way = self.crumbs.way_back()
+        if st.pose is None or not way or not self.link.commanding():
+            log.warning("drone %d: no way back, landing in place", self.settings.drone_id)
+            return
+        hold_z = st.pose.z_m
+        speed = self.cfg.navigation.max_step_m / self.cfg.timing.dt_s
+        yaw_max = math.radians(self.cfg.navigation.max_turn_deg) / self.cfg.timing.dt_s
+        for wp in way:
+            deadline = (
+                self._clock() + (20.0 + 4.0 * self.settings.waypoint_tolerance_m) / self.settings.speedup
+            )
+            while self._clock() < deadline:
+                st = self.link.state()
+                if st.pose is None or not self.link.commanding():
+                    return
+                if math.hypot(wp[0] - st.pose.x_m, wp[1] - st.pose.y_m) <= self.settings.waypoint_tolerance_m:
+                    break
+                self.link.set_velocity(
+                    follow_velocity(
+                        st.pose,
+                        wp,
+                        hold_z,
+                        speed,
+                        yaw_max,
+                        self.cfg.altitude.kp,
+                        self.cfg.altitude.vz_max_m_s,
+                    )
+                )
+                self._log_tick(st.pose, None, None, phase="return")
+                self._sleep(self.period_s / 2)
+        self.link.hover()
+
+    # ----------------------------------------------------------------- end
+
+    def _land_safely(self) -> None:
+        try:
+            if self.link.state().armed and not self.link.taken_over():
+                st = self.flight.land()
+                self.outcome.landed = bool(st.landed or not st.armed)
+        except AutopilotLinkError as err:
+            log.error("drone %d: landing failed: %s", self.settings.drone_id, err)
+            self.outcome.error = self.outcome.error or str(err)
+
+    def _finish(self) -> None:
+        out = self.outcome
+        if out.reason in ("goal_found", "budget", "aborted") and (
+            self.settings.land_at_end or out.reason == "aborted"
+        ):
+            self._land_safely()
+        st = self.link.state()
+        out.final_pose = st.pose
+        out.path_length_m = self.crumbs.length_m
+        arrays = {k: v for k, v in self._snapshot().items() if isinstance(v, np.ndarray)}
+        for name in ("map_arrays",):
+            fn = getattr(self.agent, name, None)
+            if callable(fn):
+                arrays.update(fn())
+        arrays["trajectory_xy_m"] = np.asarray(self.crumbs.points, dtype=np.float64).reshape(-1, 2)
+        try:
+            self.mission_log.save_map(arrays)
+            self.mission_log.write_summary(out.__dict__)
+        finally:
+            self.mission_log.close()
+        log.info(
+            "drone %d: %s after %d steps, %.1f m", out.drone_id, out.reason, out.steps, out.path_length_m
+        )
+
+    def _snapshot(self) -> dict[str, Any]:
+        try:
+            return dict(self.agent.snapshot())
+        except Exception as err:  # logging must not end the flight
+            log.warning("agent snapshot failed: %s", err)
+            return {}
+
+    def _log_tick(
+        self, pose: Pose | None, cmd: AgentCommandLike | None, frame: CameraFrame | None, phase: str
+    ) -> None:
+        st = self.link.state()
+        rec: dict[str, Any] = {
+            "drone": self.settings.drone_id,
+            "tick": self.outcome.steps,
+            "wall_s": round(self._clock() - self._t_start, 4),
+            "phase": phase,
+            "mode": st.mode,
+            "armed": st.armed,
+            "connected": st.connected,
+            "commanding": self.link.commanding(),
+            "pose": pose,
+            "frame_id": frame.frame_id if frame is not None else None,
+        }
+        if cmd is not None:
+            rec.update(velocity=cmd.velocity, stop=cmd.stop, goal_xy=cmd.goal_xy)
+            rec["agent"] = {k: v for k, v in self._snapshot().items() if not isinstance(v, np.ndarray)}
+        try:
+            self.mission_log.write(rec)
+        except (OSError, ValueError) as err:
+            log.warning("mission log write failed: %s", err)

@@ -1,0 +1,121 @@
+"""Camera sources of the companion: a small Protocol a real camera driver can implement, and the
+ZMQ subscriber of the SITL's per-vehicle camera stream.
+
+A :class:`CameraSource` hands out the newest RGB-D frame; older frames are dropped (the loop
+wants what the camera sees now, not a backlog). Frames a decoder rejects are dropped and counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import zmq
+
+from companion.core.types import Pose
+
+__all__ = ["CameraFrame", "CameraSource", "FrameDecodeError", "ZmqCameraSource"]
+
+log = logging.getLogger(__name__)
+
+
+class FrameDecodeError(ValueError):
+    """A camera message could not be decoded; ``str()`` is one line."""
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class CameraFrame:
+    """One RGB-D frame: ``rgb`` uint8 (H, W, 3), ``depth_m`` float32 (H, W) metres (0 = no return),
+    ``frame_id`` the sender's counter, ``time_s`` its capture time (sender's clock, s), and ``pose``
+    the ENU pose it was taken from when the source knows it (the SITL does; a real camera: None,
+    the companion then uses the autopilot's pose)."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    frame_id: int
+    time_s: float
+    pose: Pose | None = None
+
+
+class CameraSource(Protocol):
+    """What the companion needs from a camera."""
+
+    def latest(self, timeout_s: float) -> CameraFrame | None:
+        """The newest frame not handed out before, waiting up to ``timeout_s``; None if none came."""
+        ...
+
+    def close(self) -> None:
+        """Release the camera."""
+        ...
+
+
+FrameDecoder = Callable[[list[bytes]], CameraFrame]
+
+
+class ZmqCameraSource:
+    """SUB to a camera stream endpoint; ``decode`` turns one multipart message into a frame.
+
+    Keeps only the newest frame: every call drains what is queued. ``dropped`` counts messages
+    the decoder rejected, ``received`` the good ones.
+    """
+
+    def __init__(
+        self,
+        endpoint: str,
+        decode: FrameDecoder,
+        context: zmq.Context | None = None,
+        high_water_mark: int = 4,
+    ) -> None:
+        self.endpoint = endpoint
+        self._decode = decode
+        self._own_context = context is None
+        self._ctx = context or zmq.Context()
+        self._sock = self._ctx.socket(zmq.SUB)
+        self._sock.setsockopt(zmq.RCVHWM, high_water_mark)
+        self._sock.setsockopt(zmq.LINGER, 0)
+        self._sock.setsockopt(zmq.SUBSCRIBE, b"")
+        try:
+            self._sock.connect(endpoint)
+        except zmq.ZMQError as err:
+            self._sock.close()
+            raise FrameDecodeError(f"cannot connect camera stream {endpoint!r}: {err}") from None
+        self._last_id: int | None = None
+        self.dropped = 0
+        self.received = 0
+
+    def _drain(self) -> CameraFrame | None:
+        newest = None
+        while True:
+            try:
+                parts = self._sock.recv_multipart(flags=zmq.NOBLOCK)
+            except zmq.Again:
+                return newest
+            try:
+                newest = self._decode(parts)
+                self.received += 1
+            except (FrameDecodeError, ValueError) as err:
+                self.dropped += 1
+                log.debug("dropped a camera message: %s", err)
+
+    def latest(self, timeout_s: float) -> CameraFrame | None:
+        """The newest frame not handed out before, waiting up to ``timeout_s`` seconds."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            frame = self._drain()
+            if frame is not None and frame.frame_id != self._last_id:
+                self._last_id = frame.frame_id
+                return frame
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self._sock.poll(timeout=max(1, int(left * 1000)))
+
+    def close(self) -> None:
+        """Close the socket (and the context when this source made it)."""
+        self._sock.close(linger=0)
+        if self._own_context:
+            self._ctx.term()

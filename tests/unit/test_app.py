@@ -1,0 +1,219 @@
+"""CompanionApp against the in-test autopilot of test_mavlink_link, a scripted agent, a fake camera
+and an in-memory bus: STOP -> hover, announce, land; budget; abort flies home; pilot takeover
+pauses the loop; every tick lands in the JSONL log and the summary/map are written."""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from companion.app import AppSettings, CompanionApp, GcsTap
+from companion.app_return import Breadcrumbs, follow_velocity
+from companion.config import CompanionConfig
+from companion.core.types import Pose, VelocityCommand
+from companion.link.camera import CameraFrame
+from companion.link.mavlink import AutopilotLink
+from companion.link.mavlink_modes import Flavor
+from companion.link.messages import GcsCommand, GoalFound
+from companion.missionlog import MissionLog, read_jsonl
+from tests.conftest import free_port
+from tests.unit.test_mavlink_link import FAST, FakeAutopilot
+
+
+@dataclass
+class Obs:
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    pose: Pose
+    tick: int
+    time_s: float
+
+
+@dataclass
+class Cmd:
+    velocity: VelocityCommand
+    stop: bool = False
+    phase: str = "explore"
+    goal_xy: tuple[float, float] | None = None
+
+
+class ScriptedAgent:
+    """Flies east at 0.5 m/s; STOPs at tick ``stop_at`` (None = never)."""
+
+    def __init__(self, stop_at: int | None, bus: GcsTap | None = None) -> None:
+        self.stop_at = stop_at
+        self.bus = bus
+        self.goal = ""
+        self.ticks: list[int] = []
+
+    def set_goal(self, prompt: str) -> None:
+        self.goal = prompt
+
+    def step(self, obs: Obs) -> Cmd:
+        if self.bus is not None:
+            self.bus.receive()
+        self.ticks.append(obs.tick)
+        if self.stop_at is not None and obs.tick >= self.stop_at:
+            return Cmd(
+                VelocityCommand(stop=True), stop=True, phase="stop", goal_xy=(obs.pose.x_m, obs.pose.y_m)
+            )
+        return Cmd(VelocityCommand(vx_m_s=0.5, cam_pitch_rad=math.radians(-30)))
+
+    def snapshot(self) -> dict:
+        return {"goal": self.goal, "ticks": len(self.ticks), "map": np.zeros((2, 4, 4), np.uint8)}
+
+
+class Camera:
+    def __init__(self) -> None:
+        self.n = 0
+
+    def latest(self, timeout_s: float) -> CameraFrame | None:
+        time.sleep(min(timeout_s, 0.005))
+        self.n += 1
+        return CameraFrame(np.zeros((8, 8, 3), np.uint8), np.zeros((8, 8), np.float32), self.n, 0.0)
+
+    def close(self) -> None:
+        pass
+
+
+class Bus:
+    def __init__(self) -> None:
+        self.sent: list = []
+        self.inbox: list = []
+        self.lock = threading.Lock()
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+    def receive(self) -> list:
+        with self.lock:
+            out, self.inbox = self.inbox, []
+        return out
+
+
+@pytest.fixture
+def setup(tmp_path, request):
+    flavor = getattr(request, "param", Flavor.ARDUPILOT)
+    if flavor is Flavor.ARDUPILOT:
+        port = free_port()
+        ap = FakeAutopilot(flavor, port)
+        link = AutopilotLink(f"tcp:127.0.0.1:{port}", FAST, 20.0, source_system=1)
+    else:
+        port = free_port(socket.SOCK_DGRAM)
+        link = AutopilotLink(f"udpin:127.0.0.1:{port}", FAST, 20.0, source_system=1)
+        ap = FakeAutopilot(flavor, port)
+    link.connect()
+    bus = Bus()
+    tap = GcsTap(bus)
+    yield ap, link, bus, tap, tmp_path
+    link.close()
+    ap.close()
+
+
+def _app(link, tap, tmp_path, agent, max_ticks=200) -> CompanionApp:
+    cfg = CompanionConfig()
+    settings = AppSettings(
+        drone_id=1, goal="chair", max_ticks=max_ticks, speedup=5.0, reconnect_timeout_s=2.0
+    )
+    return CompanionApp(cfg, settings, link, Camera(), agent, Obs, MissionLog(tmp_path, 1), bus=tap)
+
+
+@pytest.mark.parametrize("setup", [Flavor.ARDUPILOT, Flavor.PX4], indirect=True, ids=["ardupilot", "px4"])
+def test_stop_hovers_announces_lands_and_logs(setup) -> None:
+    """STOP at tick 12: hover, GoalFound on the bus, land; JSONL has every tick, summary and map exist."""
+    ap, link, bus, tap, tmp_path = setup
+    agent = ScriptedAgent(stop_at=12, bus=tap)
+    out = _app(link, tap, tmp_path, agent).run()
+    assert out.goal_found and out.reason == "goal_found" and out.steps == 13
+    assert out.landed and ap.mode in ("LAND", "AUTO.LAND")
+    assert any(isinstance(m, GoalFound) and m.label == "chair" for m in bus.sent)
+    assert out.path_length_m > 0.1
+    assert ap.mount_pitch_deg == pytest.approx(-30.0)
+    recs = read_jsonl(tmp_path / "drone1.jsonl")
+    assert [r["tick"] for r in recs] == list(range(13))
+    summary = json.loads((tmp_path / "drone1_summary.json").read_text())
+    assert summary["goal_found"] is True and summary["steps"] == 13
+    with np.load(tmp_path / "drone1_map.npz") as z:
+        assert z["map"].shape == (2, 4, 4) and z["trajectory_xy_m"].shape[1] == 2
+
+
+def test_budget_ends_and_lands(setup) -> None:
+    """Without a STOP the mission ends after max_ticks steps and lands."""
+    ap, link, bus, tap, tmp_path = setup
+    out = _app(link, tap, tmp_path, ScriptedAgent(stop_at=None, bus=tap), max_ticks=6).run()
+    assert out.reason == "budget" and out.steps == 6 and not out.goal_found and out.landed
+
+
+def test_abort_flies_back_and_lands_at_start(setup) -> None:
+    """GCS abort after 60 ticks east (~1.5 m): the drone flies back along its path and lands near the start."""
+    ap, link, bus, tap, tmp_path = setup
+    agent = ScriptedAgent(stop_at=None, bus=tap)
+    app = _app(link, tap, tmp_path, agent)
+
+    def abort_later() -> None:
+        while len(agent.ticks) < 60:
+            time.sleep(0.01)
+        with bus.lock:
+            bus.inbox.append(GcsCommand(command="abort"))
+
+    threading.Thread(target=abort_later, daemon=True).start()
+    out = app.run()
+    assert out.reason == "aborted" and out.landed
+    st = link.state()
+    assert st.pose is not None and abs(st.pose.x_m) < 0.5 and abs(st.pose.y_m) < 0.5
+    assert max(p[0] for p in app.crumbs.points) > 0.8
+
+
+def test_takeover_pauses_the_agent(setup) -> None:
+    """Pilot switches to LOITER: no agent steps, no setpoints; back to GUIDED: the loop resumes."""
+    ap, link, bus, tap, tmp_path = setup
+    agent = ScriptedAgent(stop_at=30, bus=tap)
+    app = _app(link, tap, tmp_path, agent)
+    seen: dict[str, int] = {}
+
+    def pilot() -> None:
+        while len(agent.ticks) < 5:
+            time.sleep(0.01)
+        ap.mode = "LOITER"
+        time.sleep(0.6)
+        seen["ticks"], seen["setpoints"] = len(agent.ticks), len(ap.setpoints)
+        time.sleep(0.4)
+        seen["ticks2"], seen["setpoints2"] = len(agent.ticks), len(ap.setpoints)
+        ap.mode = "GUIDED"
+
+    threading.Thread(target=pilot, daemon=True).start()
+    out = app.run()
+    assert seen["ticks"] == seen["ticks2"] and seen["setpoints"] == seen["setpoints2"]
+    assert out.goal_found and out.paused_ticks > 0
+    phases = {r["phase"] for r in read_jsonl(tmp_path / "drone1.jsonl")}
+    assert "paused" in phases
+
+
+def test_breadcrumbs_and_follow() -> None:
+    """Breadcrumbs keep one point per spacing and reverse to the start; follow points at the waypoint."""
+    b = Breadcrumbs(0.5)
+    for i in range(11):
+        b.add(0.1 * i, 0.0)
+    assert b.way_back()[-1] == (0.0, 0.0) and b.length_m == pytest.approx(1.0)
+    v = follow_velocity(Pose(0.0, 0.0, 1.0), (2.0, 0.0), 1.5, 1.0, 2.0, 1.0, 1.0)
+    assert (
+        v.vx_m_s == pytest.approx(1.0) and v.vy_m_s == pytest.approx(0.0) and v.vz_m_s == pytest.approx(0.5)
+    )
+
+
+def test_missionlog_torn_line(tmp_path) -> None:
+    """A torn last line (killed mid-write) is skipped by read_jsonl; NaN becomes null."""
+    ml = MissionLog(tmp_path, 3)
+    ml.write({"tick": 1, "x": float("nan"), "a": np.arange(3)})
+    ml.close()
+    with (tmp_path / "drone3.jsonl").open("a") as fh:
+        fh.write('{"tick": 2, "x"')
+    recs = read_jsonl(tmp_path / "drone3.jsonl")
+    assert recs == [{"tick": 1, "x": None, "a": [0, 1, 2]}]
