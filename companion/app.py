@@ -29,7 +29,7 @@ import numpy as np
 from companion.app_return import Breadcrumbs, follow_velocity
 from companion.config import CompanionConfig
 from companion.core.types import Pose, VelocityCommand
-from companion.link.camera import CameraFrame, CameraSource
+from companion.link.camera import CameraFrame, CameraSource, FrameMetaDetector
 from companion.link.mavlink import AutopilotLink, AutopilotLinkError
 from companion.link.mavlink_flight import FlightController
 from companion.link.messages import GcsCommand, GoalFound
@@ -161,6 +161,7 @@ class CompanionApp:
         make_observation: ObservationFactory,
         mission_log: MissionLog,
         bus: GcsTap | None = None,
+        detector: FrameMetaDetector | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -173,6 +174,7 @@ class CompanionApp:
         self.make_observation = make_observation
         self.mission_log = mission_log
         self.bus = bus
+        self.detector = detector
         self._clock = clock
         self._sleep = sleep
         self.period_s = cfg.timing.dt_s / settings.speedup
@@ -202,7 +204,7 @@ class CompanionApp:
     def _loop(self) -> None:
         out = self.outcome
         next_t = self._clock()
-        frame: CameraFrame | None = None
+        missed = 0
         while True:
             next_t += self.period_s
             if self._handle_gcs():
@@ -221,21 +223,25 @@ class CompanionApp:
                     return
                 self._pace(next_t)
                 continue
-            new = self.camera.latest(timeout_s=max(0.0, next_t - self._clock()))
-            if new is None:
+            frame = self.camera.latest(timeout_s=max(0.0, next_t - self._clock()))
+            if frame is None:
+                # no new image: keep the last setpoint one tick, then hold still rather than fly blind
                 out.no_frame_ticks += 1
-                if frame is None or out.no_frame_ticks % 8 == 0:
-                    self.link.hover()  # no image: hold still rather than fly blind
-                    log.warning("drone %d: no camera frame", self.settings.drone_id)
+                missed += 1
+                if missed >= 2:
+                    self.link.hover()
                     self._log_tick(st.pose, None, None, phase="no_frame")
-                    self._pace(next_t)
-                    continue
-            frame = new or frame
-            assert frame is not None
+                    if missed % 20 == 2:
+                        log.warning("drone %d: no camera frame", self.settings.drone_id)
+                self._pace(next_t)
+                continue
+            missed = 0
             pose = frame.pose if frame.pose is not None else st.pose
             if pose is None:
                 self._pace(next_t)
                 continue
+            if self.detector is not None:
+                self.detector.attach(frame)
             obs = self.make_observation(
                 rgb=frame.rgb,
                 depth_m=frame.depth_m,

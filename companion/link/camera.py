@@ -10,15 +10,15 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Protocol
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 import numpy as np
 import zmq
 
 from companion.core.types import Pose
 
-__all__ = ["CameraFrame", "CameraSource", "FrameDecodeError", "ZmqCameraSource"]
+__all__ = ["CameraFrame", "CameraSource", "FrameDecodeError", "FrameMetaDetector", "ZmqCameraSource"]
 
 log = logging.getLogger(__name__)
 
@@ -32,13 +32,16 @@ class CameraFrame:
     """One RGB-D frame: ``rgb`` uint8 (H, W, 3), ``depth_m`` float32 (H, W) metres (0 = no return),
     ``frame_id`` the sender's counter, ``time_s`` its capture time (sender's clock, s), and ``pose``
     the ENU pose it was taken from when the source knows it (the SITL does; a real camera: None,
-    the companion then uses the autopilot's pose)."""
+    the companion then uses the autopilot's pose). ``meta`` holds extra per-frame arrays that are
+    forwarded to the detector as ``camera_meta`` (the SITL's ``instance_id`` image, which its
+    ground-truth detector backend needs)."""
 
     rgb: np.ndarray
     depth_m: np.ndarray
     frame_id: int
     time_s: float
     pose: Pose | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
 
 
 class CameraSource(Protocol):
@@ -119,3 +122,39 @@ class ZmqCameraSource:
         self._sock.close(linger=0)
         if self._own_context:
             self._ctx.term()
+
+
+class _MetaClient(Protocol):
+    def detect(
+        self, prompt: str, frame_id: int, rgb: np.ndarray, camera_meta: dict[str, Any] | None = None
+    ) -> Any: ...
+
+
+class FrameMetaDetector:
+    """The Agent's ``Detector`` (``detect(prompt, frame_id, rgb)``) over a DetectorClient that also
+    sends the current frame's ``meta`` arrays as ``camera_meta`` (when the frame ids match).
+
+    The app calls :meth:`attach` with each frame before the agent's tick.
+    """
+
+    def __init__(self, client: _MetaClient) -> None:
+        self.client = client
+        self._frame: CameraFrame | None = None
+
+    def attach(self, frame: CameraFrame) -> None:
+        """Remember ``frame`` as the one the next detections are for."""
+        self._frame = frame
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> Any:
+        """Forward to the client, with the attached frame's meta when it is that frame."""
+        frame = self._frame
+        meta = dict(frame.meta) if frame is not None and frame.frame_id == frame_id else None
+        if meta is not None and "depth_m" not in meta and frame is not None:
+            meta["depth_m"] = frame.depth_m
+        return self.client.detect(prompt, frame_id, rgb, camera_meta=meta)
+
+    def close(self) -> None:
+        """Close the wrapped client when it can be closed."""
+        close = getattr(self.client, "close", None)
+        if callable(close):
+            close()
