@@ -76,7 +76,7 @@ class MissionConfig(StrictModel):
     scene: str = Field("default", min_length=1, description="'default', a seed number or a scene file")
     flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
     speedup: float = Field(1.0, gt=0, le=20, description="SITL real-time factor; companion loop follows")
-    max_ticks: int = Field(600, ge=1, description="step budget per drone (ticks of timing.dt_s)")
+    max_ticks: int = Field(500, ge=1, description="step budget per drone (ticks of timing.dt_s)")
     land_at_end: bool = Field(True, description="land when the goal is found or the budget is spent")
     run_dir: str = Field("runs/launch", min_length=1, description="logs and results go under here")
     host: str = Field("127.0.0.1", min_length=1)

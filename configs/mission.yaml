@@ -1,0 +1,45 @@
+# A ready mission for `goalswarm launch configs/mission.yaml`: 2 drones search the built-in house
+# for a chair over MAVLink against `goalswarm sitl`; about 2-3 minutes. Unknown keys are errors.
+name: house-chair-2
+goal: chair                  # free-text target prompt
+n_drones: 2
+scene: default               # the built-in house (sitl.scene.generate.default_house); or a seed / a .glb
+flavor: ardupilot            # ardupilot (TCP 5760 + 10 i) | px4 (UDP 14540 + i)
+speedup: 1.0                 # SITL real-time factor; the companions' loop follows it
+max_ticks: 500               # (paper) step budget per drone: 500 ticks of 0.25 s
+land_at_end: true
+run_dir: runs/launch         # each launch gets runs/launch/<name>-<UTC time>/
+host: 127.0.0.1
+ardupilot_base_port: 5760
+px4_base_port: 14540
+camera_base_port: 6000       # camera stream of vehicle i: PUB tcp://host:(6000 + i)
+detector_port: 5555
+start_detector: true         # standalone SITL detector server (ground truth from the frames' instance ids)
+start_gcs: false             # true: also the swarm monitor on gcs_bind
+gcs_bind: 127.0.0.1:8080
+sitl_config: configs/sitl.yaml
+companion_config: configs/companion.yaml
+seed: 0
+drones: []                   # per-drone overrides: - {id: 1, mavlink: "tcp:10.0.0.5:5760", camera: ..., offset_enu_m: [x, y, z]}
+link:
+  connect_timeout_s: 30.0
+  link_lost_s: 3.0
+  reconnect_timeout_s: 60.0
+  telemetry_rate_hz: 20.0
+  status_rate_hz: 2.0
+  heartbeat_hz: 1.0          # own HEARTBEAT as MAV_TYPE_ONBOARD_CONTROLLER
+  command_timeout_s: 1.0
+  command_retries: 3
+  ready_timeout_s: 60.0
+  takeoff_timeout_s: 30.0
+  land_timeout_s: 60.0
+  takeoff_tolerance_m: 0.2
+  px4_prestream_s: 1.0       # PX4 accepts OFFBOARD only after > 2 Hz setpoints; 1 s of them first
+  climb_speed_m_s: 0.5
+  source_component: 191      # MAV_COMP_ID_ONBOARD_COMPUTER
+  require_gps: false         # indoors: no GPS; readiness from the EKF's local position
+  set_origin: true           # no home without GPS: send SET_GPS_GLOBAL_ORIGIN at these coordinates
+  origin_lat_deg: 47.397742
+  origin_lon_deg: 8.545594
+  origin_alt_m: 488.0
+  offset_enu_m: [0.0, 0.0, 0.0]
