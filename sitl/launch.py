@@ -115,13 +115,14 @@ def scene_arg(mission: MissionConfig) -> str:
 def scene_center(mission: MissionConfig) -> tuple[float, float]:
     """Centre of the mission's scene (the shared map origin, DESIGN §3)."""
     from sitl.scene.generate import default_house, generate_house
-    from sitl.scene.io import load_scene
 
     if mission.scene == "default":
         scene = default_house()
     elif mission.scene.lstrip("-").isdigit():
         scene = generate_house(int(mission.scene), mission_sitl_scene(mission))
     else:
+        from sitl.scene.io import load_scene
+
         scene = load_scene(mission.scene)
     cx, cy = scene.center_xy()
     return float(cx), float(cy)

@@ -1,0 +1,113 @@
+"""``goalswarm launch`` as a real process tree: a child that dies is reported with its exit code and
+log path and makes the launch exit non-zero; Ctrl-C stops every child and exits 130."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from tests.conftest import child_env, free_port, goalswarm_argv
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _mission(tmp_path: Path, **extra: object) -> Path:
+    """A 2-drone mission on free ports under tmp_path."""
+    base = yaml.safe_load((ROOT / "configs" / "mission.yaml").read_text())
+    base.update(
+        run_dir=str(tmp_path / "runs"),
+        ardupilot_base_port=free_port() + 100,
+        camera_base_port=free_port() + 100,
+        detector_port=free_port(),
+        sitl_config=str(ROOT / "configs" / "sitl.yaml"),
+        companion_config=str(ROOT / "configs" / "companion.yaml"),
+        max_ticks=20,
+    )
+    base["link"]["connect_timeout_s"] = 20.0
+    base.update(extra)
+    path = tmp_path / "mission.yaml"
+    path.write_text(yaml.safe_dump(base))
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _pids(text: str) -> list[int]:
+    return [int(line.split("(pid ")[1].split(")")[0]) for line in text.splitlines() if "(pid " in line]
+
+
+def test_dead_child_reported_with_code_and_log(tmp_path: Path) -> None:
+    """The SITL dies at once (its config file is invalid): launch names it, its exit code and its
+    log path, stops the rest and exits 1; the run folder has the generated configs."""
+    bad = tmp_path / "bad_sitl.yaml"
+    bad.write_text("no_such_key: 1\n")
+    mission = _mission(tmp_path, sitl_config=str(bad))
+    # the mission loader validates only the file path; the SITL process rejects the content
+    proc = subprocess.run(
+        goalswarm_argv("launch", str(mission), "--run-dir", str(tmp_path / "run"), "--timeout", "60"),
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1, out
+    assert "sitl exited with code 2" in out and str(tmp_path / "run" / "logs" / "sitl.log") in out
+    assert (tmp_path / "run" / "companion.yaml").exists() and (
+        tmp_path / "run" / "launch_summary.json"
+    ).exists()
+    for pid in _pids(proc.stdout):
+        assert not _alive(pid)
+
+
+def test_bad_mission_is_one_line(tmp_path: Path) -> None:
+    """An unknown key in the mission file: exit 2 with one line naming the key."""
+    path = tmp_path / "m.yaml"
+    path.write_text("n_drones: 2\nbogus: 1\n")
+    proc = subprocess.run(
+        goalswarm_argv("launch", str(path)), env=child_env(), capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 2
+    assert "bogus" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    importlib.util.find_spec("companion.agent") is None or importlib.util.find_spec("sitl.cli") is None,
+    reason="needs the Agent (companion.agent) and goalswarm sitl (sitl.cli), merged on main",
+)
+def test_ctrl_c_stops_everything(tmp_path: Path) -> None:
+    """SIGINT to launch while the mission runs: every child is stopped, exit status 130."""
+    mission = _mission(tmp_path, max_ticks=2000)
+    proc = subprocess.Popen(
+        goalswarm_argv("launch", str(mission), "--run-dir", str(tmp_path / "run")),
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    lines: list[str] = []
+    assert proc.stdout is not None
+    while len([ln for ln in lines if "started companion" in ln]) < 2:
+        line = proc.stdout.readline()
+        assert line, "".join(lines)
+        lines.append(line)
+    time.sleep(3.0)
+    proc.send_signal(signal.SIGINT)
+    rest, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, "".join(lines) + rest
+    for pid in _pids("".join(lines)):
+        assert not _alive(pid)
