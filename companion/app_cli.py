@@ -85,14 +85,15 @@ def _camera_decoder() -> Any:
         ) from None
 
     def decode(parts: list[bytes]) -> CameraFrame:
-        msg = codec.decode(parts)
-        meta = {"instance_id": msg.instance_id} if getattr(msg, "instance_id", None) is not None else {}
+        """One multipart message -> CameraFrame (instance ids kept for the SITL detector)."""
+        msg = codec.decode_frame(parts)
+        meta = {"instance_id": msg.instance_id, "depth_m": msg.depth_m}
         return CameraFrame(
             rgb=msg.rgb,
             depth_m=msg.depth_m,
             frame_id=int(msg.frame_id),
             time_s=float(msg.time_s),
-            pose=getattr(msg, "pose", None),
+            pose=msg.pose,
             meta=meta,
         )
 

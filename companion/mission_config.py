@@ -82,6 +82,8 @@ class MissionConfig(StrictModel):
     host: str = Field("127.0.0.1", min_length=1)
     ardupilot_base_port: int = Field(5760, ge=1, le=65000, description="vehicle i on TCP base + 10 i")
     px4_base_port: int = Field(14540, ge=1, le=65000, description="vehicle i on UDP base + i")
+    px4_local_base_port: int = Field(14580, ge=1, le=65000, description="PX4 vehicle i sends from base + i")
+    gcs_udp_port: int = Field(14550, ge=0, le=65535, description="SITL's ground-station UDP output (0 = off)")
     camera_base_port: int = Field(6000, ge=1, le=65000, description="camera stream of vehicle i: base + i")
     detector_port: int = Field(5555, ge=1, le=65535)
     start_detector: bool = Field(True, description="start a standalone SITL detector server")

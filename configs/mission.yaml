@@ -12,6 +12,8 @@ run_dir: runs/launch         # each launch gets runs/launch/<name>-<UTC time>/
 host: 127.0.0.1
 ardupilot_base_port: 5760
 px4_base_port: 14540
+px4_local_base_port: 14580   # PX4 vehicle i sends from UDP 14580 + i
+gcs_udp_port: 14550          # the SITL also sends MAVLink here for a ground station (0 = off)
 camera_base_port: 6000       # camera stream of vehicle i: PUB tcp://host:(6000 + i)
 detector_port: 5555
 start_detector: true         # standalone SITL detector server (ground truth from the frames' instance ids)

@@ -148,17 +148,13 @@ def companion_config_for(mission: MissionConfig, origin_xy: tuple[float, float])
 
 def _children(mission: MissionConfig, run_dir: Path, python: str) -> list[Child]:
     logs = run_dir / "logs"
+    base = mission.ardupilot_base_port if mission.flavor == "ardupilot" else mission.px4_base_port
     sitl_args = [
-        "sitl",
-        "--vehicles",
-        str(mission.n_drones),
-        "--scene",
-        scene_arg(mission),
-        "--flavor",
-        mission.flavor,
-        "--speedup",
-        str(mission.speedup),
-    ]
+        "sitl", "--vehicles", str(mission.n_drones), "--scene", scene_arg(mission), "--flavor", mission.flavor,
+        "--speedup", str(mission.speedup), "--host", mission.host, "--base-port", str(base),
+        "--px4-local-base", str(mission.px4_local_base_port), "--gcs-port", str(mission.gcs_udp_port),
+        "--camera-base-port", str(mission.camera_base_port), "--seed", str(mission.seed),
+    ]  # fmt: skip
     det_args = [
         "detector",
         "--backend",

@@ -100,7 +100,7 @@ class ZmqCameraSource:
             try:
                 newest = self._decode(parts)
                 self.received += 1
-            except (FrameDecodeError, ValueError) as err:
+            except ValueError as err:  # FrameDecodeError, the codec's errors (ValueError subclasses)
                 self.dropped += 1
                 log.debug("dropped a camera message: %s", err)
 

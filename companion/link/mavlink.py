@@ -314,7 +314,7 @@ class AutopilotLink:
                 next_hb = now + hb_period
             with self._lock:
                 due = now - self._last_setpoint_s >= self.setpoint_period_s
-            if due and self.commanding():
+            if due and (self.commanding() or self._px4_keepalive()):
                 self._send_setpoint()
             with self._lock:
                 next_sp = self._last_setpoint_s + self.setpoint_period_s
@@ -356,6 +356,18 @@ class AutopilotLink:
             if self._policy is StreamPolicy.ALWAYS:
                 return connected
             return connected and not self._takeover
+
+    def _px4_keepalive(self) -> bool:
+        """PX4 while taken over: keep streaming the zero setpoint (PX4 ignores it outside OFFBOARD)
+        so that the pilot can hand control back by selecting OFFBOARD, which PX4 only accepts with
+        a live setpoint stream; the vehicle then hovers until the companion's next command."""
+        with self._lock:
+            return (
+                self._telemetry.flavor is Flavor.PX4
+                and self._policy is StreamPolicy.GUARDED
+                and self._takeover
+                and self._clock() - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
+            )
 
     def taken_over(self) -> bool:
         """True while the pilot / a failsafe holds the vehicle outside GUIDED / OFFBOARD."""

@@ -245,7 +245,10 @@ def test_takeoff_velocity_takeover_land(flying) -> None:
     assert not link.set_velocity(VelocityCommand(vx_m_s=1.0))
     n0 = len(ap.setpoints)
     time.sleep(0.4)
-    assert len(ap.setpoints) == n0
+    if ap.flavor is Flavor.ARDUPILOT:
+        assert len(ap.setpoints) == n0
+    else:  # PX4 keep-alive so OFFBOARD can be selected again: zero velocity only
+        assert all(sp[:4] == (0.0, 0.0, 0.0, 0.0) for sp in ap.setpoints[n0:])
     # mode given back
     ap.mode = "GUIDED" if ap.flavor is Flavor.ARDUPILOT else "OFFBOARD"
     link.wait_until(lambda s: s.mode == ap.mode, 2.0, "mode back")

@@ -1,0 +1,190 @@
+"""The companion's MAVLink link against the real ``goalswarm sitl`` process, both flavours:
+connect and detect the flavour, the per-flavour takeoff sequence, ENU velocity setpoints move the
+vehicle, a ground station switching the mode away from GUIDED/OFFBOARD stops the commanding at once,
+landing. Plus the same link against a real ArduPilot SITL when one is installed."""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+import socket
+import subprocess
+import time
+from collections.abc import Iterator
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as m2
+
+from companion.core.types import VelocityCommand
+from companion.link.mavlink import AutopilotLink
+from companion.link.mavlink_flight import FlightController
+from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES, Flavor
+from companion.mission_config import LinkConfig
+from tests.conftest import child_env, free_port, goalswarm_argv
+
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("sitl.cli") is None, reason="goalswarm sitl (sitl.cli) is not in this checkout"
+)
+
+LINK = LinkConfig(connect_timeout_s=20, ready_timeout_s=20, takeoff_timeout_s=30, land_timeout_s=30)
+
+
+def _wait_ready(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> str:
+    """Read the SITL's stdout until its 'ready' line; the text so far."""
+    assert proc.stdout is not None
+    out: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        out.append(line)
+        if line.strip() == "ready":
+            return "".join(out)
+    proc.kill()
+    raise AssertionError("goalswarm sitl did not get ready:\n" + "".join(out))
+
+
+@pytest.fixture(params=[Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])
+def sitl(request) -> Iterator[tuple[Flavor, str, int]]:
+    """A 1-vehicle SITL of the flavour on free ports: (flavour, companion URL, gcs UDP port)."""
+    flavor = request.param
+    udp = socket.SOCK_DGRAM
+    gcs_port = free_port(udp)
+    if flavor is Flavor.ARDUPILOT:
+        base = free_port()
+        url = f"tcp:127.0.0.1:{base + 10}"
+        extra = ["--base-port", str(base + 10)]
+    else:
+        base = free_port(udp)
+        url = f"udpin:127.0.0.1:{base}"
+        extra = ["--base-port", str(base), "--px4-local-base", str(free_port(udp))]
+    argv = goalswarm_argv(
+        "sitl", "--vehicles", "1", "--scene", "none", "--flavor", flavor.value, "--gcs-port", str(gcs_port),
+        "--camera-rate", "0", "--speedup", "2", *extra,
+    )  # fmt: skip
+    proc = subprocess.Popen(
+        argv, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        _wait_ready(proc)
+        yield flavor, url, gcs_port
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5)
+
+
+def _gcs_set_mode(gcs_port: int, flavor: Flavor, name: str) -> None:
+    """Play the ground station: listen on the SITL's GCS port, send DO_SET_MODE from there."""
+    gcs = mavutil.mavlink_connection(
+        f"udpin:127.0.0.1:{gcs_port}", source_system=255, dialect="ardupilotmega"
+    )
+    try:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+        assert hb is not None, "no heartbeat on the GCS port"
+        if flavor is Flavor.ARDUPILOT:
+            params = (m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_MODES[name], 0)
+        else:
+            params = (m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODES[name], 0)
+        for _ in range(3):
+            gcs.mav.command_long_send(1, 1, m2.MAV_CMD_DO_SET_MODE, 0, *params, 0, 0, 0, 0)
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
+            if ack is not None and ack.command == m2.MAV_CMD_DO_SET_MODE:
+                break
+    finally:
+        gcs.close()
+
+
+@pytest.mark.slow
+def test_link_flies_the_sitl(sitl) -> None:
+    """Flavour detected, takeoff to 1.3 m, +x ENU velocity moves the vehicle east, a GCS mode change
+    stops the commanding at once (and GUIDED/OFFBOARD again resumes it), landing disarms."""
+    flavor, url, gcs_port = sitl
+    link = AutopilotLink(url, LINK, 20.0, source_system=1)
+    try:
+        assert link.connect() is flavor
+        fc = FlightController(link)
+        st = fc.takeoff(1.3)
+        assert st.pose is not None and st.pose.z_m > 1.0 and st.armed
+        x0 = st.pose.x_m
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.6))
+        time.sleep(2.0)
+        st = link.state()
+        assert st.pose is not None and st.pose.x_m - x0 > 0.5 and abs(st.pose.y_m) < 0.3
+        hold = "LOITER" if flavor is Flavor.ARDUPILOT else "POSCTL"
+        _gcs_set_mode(gcs_port, flavor, hold)
+        link.wait_until(lambda s: s.mode == hold, 5.0, hold)
+        assert link.taken_over() and not link.commanding()
+        sent = link.setpoints_sent
+        assert not link.set_velocity(VelocityCommand(vx_m_s=0.6))
+        time.sleep(0.5)
+        if flavor is Flavor.ARDUPILOT:
+            assert link.setpoints_sent == sent  # silence outside GUIDED
+        # PX4 keeps a zero-velocity keep-alive so that OFFBOARD can be selected again
+        back = "GUIDED" if flavor is Flavor.ARDUPILOT else "OFFBOARD"
+        _gcs_set_mode(gcs_port, flavor, back)
+        link.wait_until(lambda s: s.mode == back, 5.0, back)
+        assert link.commanding()
+        st = fc.land()
+        assert st.landed or not st.armed
+    finally:
+        link.close()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    shutil.which("arducopter") is None and shutil.which("sim_vehicle.py") is None,
+    reason="no real ArduPilot SITL (arducopter / sim_vehicle.py) on PATH",
+)
+def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
+    """A real ArduCopter SITL: the link takes off in GUIDED, and ``goalswarm sitl --camera-only``
+    renders frames at the pose that ArduPilot reports (steps in docs/notes/mavlink.md)."""
+    from companion.link.camera_codec import decode_frame
+
+    from companion.link.camera import ZmqCameraSource
+
+    port = free_port()
+    exe = shutil.which("arducopter")
+    assert exe is not None, "sim_vehicle.py alone: start it by hand as in docs/notes/mavlink.md"
+    ap = subprocess.Popen(
+        [exe, "--model", "+", "--speedup", "1", "--defaults", "copter", "-I0", "--base-port", str(port)],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    cam_port = free_port()
+    cam = subprocess.Popen(
+        goalswarm_argv(
+            "sitl", "--camera-only", "--autopilot", f"tcp:127.0.0.1:{port + 2}", "--scene", "7",
+            "--camera-base-port", str(cam_port - 1),
+        ),
+        env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+    )  # fmt: skip
+    link = AutopilotLink(
+        f"tcp:127.0.0.1:{port}", LinkConfig(connect_timeout_s=60, ready_timeout_s=120), 10.0, 1
+    )
+    source = ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
+    try:
+        assert link.connect() is Flavor.ARDUPILOT
+        st = FlightController(link).takeoff(1.5)
+        assert st.pose is not None and st.pose.z_m > 1.2
+        frame = source.latest(timeout_s=20.0)
+        assert frame is not None and frame.depth_m.shape == (360, 640)
+        FlightController(link).land()
+    finally:
+        source.close()
+        link.close()
+        for p in (cam, ap):
+            p.terminate()
+            p.wait(timeout=10)
+
+
+def _frame(msg):  # CameraMessage -> CameraFrame
+    from companion.link.camera import CameraFrame
+
+    return CameraFrame(
+        msg.rgb, msg.depth_m, msg.frame_id, msg.time_s, msg.pose, {"instance_id": msg.instance_id}
+    )
