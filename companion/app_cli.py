@@ -142,7 +142,8 @@ def run(args: argparse.Namespace) -> int:
     geometry = geometry_from_map_config(cfg.map.width_cells, cfg.map.cell_m, origin)
     n_agents = args.n_agents or 1 + len([p for p in cfg.swarm.peers if p != args.id])
     url = args.mavlink or default_mavlink_url(args.flavor, args.id)
-    link = AutopilotLink(url, link_cfg, cfg.timing.setpoint_rate_hz * args.speedup, source_system=args.id)
+    source = link_cfg.source_system or 200 + args.id
+    link = AutopilotLink(url, link_cfg, cfg.timing.setpoint_rate_hz * args.speedup, source_system=source)
     camera = bus = detector = None
     try:
         try:

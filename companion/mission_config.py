@@ -42,6 +42,12 @@ class LinkConfig(StrictModel):
         1.0, gt=0, description="PX4: stream setpoints this long before switching to OFFBOARD"
     )
     climb_speed_m_s: float = Field(0.5, gt=0, description="PX4 climb-to-takeoff-altitude speed")
+    source_system: int | None = Field(
+        None,
+        ge=1,
+        le=255,
+        description="companion's MAVLink system id; None = 200 + drone id (not the vehicle's own id)",
+    )
     source_component: int = Field(191, ge=1, le=255, description="MAV_COMP_ID_ONBOARD_COMPUTER")
     require_gps: bool = Field(
         False, description="wait for a 3D GPS fix before arming (outdoors); indoors the EKF local position"

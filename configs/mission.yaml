@@ -38,6 +38,7 @@ link:
   takeoff_tolerance_m: 0.2
   px4_prestream_s: 1.0       # PX4 accepts OFFBOARD only after > 2 Hz setpoints; 1 s of them first
   climb_speed_m_s: 0.5
+  source_system: null        # null = 200 + drone id: own system id (the SITL drops its own id's traffic)
   source_component: 191      # MAV_COMP_ID_ONBOARD_COMPUTER
   require_gps: false         # indoors: no GPS; readiness from the EKF's local position
   set_origin: true           # no home without GPS: send SET_GPS_GLOBAL_ORIGIN at these coordinates

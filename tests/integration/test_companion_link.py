@@ -105,7 +105,7 @@ def test_link_flies_the_sitl(sitl) -> None:
     """Flavour detected, takeoff to 1.3 m, +x ENU velocity moves the vehicle east, a GCS mode change
     stops the commanding at once (and GUIDED/OFFBOARD again resumes it), landing disarms."""
     flavor, url, gcs_port = sitl
-    link = AutopilotLink(url, LINK, 20.0, source_system=1)
+    link = AutopilotLink(url, LINK, 20.0, source_system=201)
     try:
         assert link.connect() is flavor
         fc = FlightController(link)
