@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -80,6 +81,7 @@ class GcsTap:
         self._backlog: list[Any] = []
         self._agent_polled = False
         self.dropped = 0
+        self.received: Counter[str] = Counter()
 
     def send(self, msg: Any) -> None:
         """Forward to the bus."""
@@ -89,6 +91,7 @@ class GcsTap:
         """Kept messages plus new ones from the bus; GcsCommand messages are copied aside."""
         msgs, self._backlog = self._backlog, []
         new = self.bus.receive()
+        self.received.update(type(m).__name__ for m in new)
         self._gcs.extend(m for m in new if isinstance(m, GcsCommand))
         self._agent_polled = True
         return msgs + new
@@ -97,6 +100,7 @@ class GcsTap:
         """Ground-station commands seen since the last call."""
         if not self._agent_polled:
             new = self.bus.receive()
+            self.received.update(type(m).__name__ for m in new)
             self._gcs.extend(m for m in new if isinstance(m, GcsCommand))
             room = self.backlog_max - len(self._backlog)
             self.dropped += max(0, len(new) - room)
@@ -379,6 +383,11 @@ class CompanionApp:
         st = self.link.state()
         out.final_pose = st.pose
         out.path_length_m = self.crumbs.length_m
+        if self.bus is not None:
+            out.extra["bus_received"] = dict(self.bus.received)
+            stats = getattr(self.bus.bus, "stats", None)
+            if stats is not None:
+                out.extra["bus_stats"] = dict(stats)
         arrays = {k: v for k, v in self._snapshot().items() if isinstance(v, np.ndarray)}
         for name in ("map_arrays",):
             fn = getattr(self.agent, name, None)
