@@ -217,3 +217,33 @@ def test_missionlog_torn_line(tmp_path) -> None:
         fh.write('{"tick": 2, "x"')
     recs = read_jsonl(tmp_path / "drone3.jsonl")
     assert recs == [{"tick": 1, "x": None, "a": [0, 1, 2]}]
+
+
+def test_missionlog_survives_sigkill(tmp_path) -> None:
+    """A process SIGKILLed while logging loses at most the tick being written (flushed every tick)."""
+    import signal
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, time\n"
+        "from companion.missionlog import MissionLog\n"
+        "ml = MissionLog(sys.argv[1], 1)\n"
+        "for i in range(100000):\n"
+        "    ml.write({'tick': i, 'pad': 'x' * 200})\n"
+        "    print(i, flush=True)\n"
+        "    time.sleep(0.001)\n"
+    )
+    from tests.conftest import child_env
+
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True, env=child_env()
+    )
+    assert proc.stdout is not None
+    last = -1
+    while last < 50:
+        last = int(proc.stdout.readline())
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    recs = read_jsonl(tmp_path / "drone1.jsonl")
+    assert recs[-1]["tick"] >= last and [r["tick"] for r in recs] == list(range(len(recs)))
