@@ -254,7 +254,8 @@ class CompanionApp:
                 time_s=out.steps * self.cfg.timing.dt_s,
             )
             cmd = self.agent.step(obs)
-            self.crumbs.add(pose.x_m, pose.y_m)
+            flown = st.pose or pose  # the autopilot's frame, the one the way home is flown in
+            self.crumbs.add(flown.x_m, flown.y_m)
             if cmd.stop:
                 self.link.hover()
                 self._log_tick(pose, cmd, frame, phase=cmd.phase)
@@ -424,6 +425,7 @@ class CompanionApp:
             "connected": st.connected,
             "commanding": self.link.commanding(),
             "pose": pose,
+            "ap_pose": st.pose,
             "frame_id": frame.frame_id if frame is not None else None,
         }
         if cmd is not None:

@@ -40,10 +40,11 @@ EXIT_ABORTED = 4
 
 
 def default_mavlink_url(flavor: str, drone_id: int, host: str = "127.0.0.1") -> str:
-    """SITL/autopilot convention (DESIGN §5): ArduPilot TCP 5760 + 10 i, PX4 UDP 14540 + i."""
+    """Multi-vehicle convention of the autopilots (and goalswarm sitl): vehicle i = instance i - 1,
+    ArduPilot TCP 5760 + 10 (i - 1), PX4 UDP 14540 + (i - 1)."""
     if flavor == "ardupilot":
-        return f"tcp:{host}:{5760 + 10 * drone_id}"
-    return f"udpin:{host}:{14540 + drone_id}"
+        return f"tcp:{host}:{5760 + 10 * (drone_id - 1)}"
+    return f"udpin:{host}:{14540 + drone_id - 1}"
 
 
 def default_camera_url(drone_id: int, host: str = "127.0.0.1") -> str:
@@ -59,6 +60,12 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p.add_argument("--mavlink", help="pymavlink connection string (udpin:/udpout:/tcp:/serial device)")
     p.add_argument(
         "--flavor", choices=("ardupilot", "px4"), default="ardupilot", help="for the default --mavlink"
+    )
+    p.add_argument(
+        "--target-system",
+        type=int,
+        default=None,
+        help="autopilot system id to accept (default: --id; 0 = any)",
     )
     p.add_argument("--camera", help="camera stream endpoint (default tcp://127.0.0.1:6000+id)")
     p.add_argument("--goal", default="chair", help="target prompt (default 'chair')")
@@ -143,7 +150,10 @@ def run(args: argparse.Namespace) -> int:
     n_agents = args.n_agents or 1 + len([p for p in cfg.swarm.peers if p != args.id])
     url = args.mavlink or default_mavlink_url(args.flavor, args.id)
     source = link_cfg.source_system or 200 + args.id
-    link = AutopilotLink(url, link_cfg, cfg.timing.setpoint_rate_hz * args.speedup, source_system=source)
+    target = args.id if args.target_system is None else (args.target_system or None)
+    link = AutopilotLink(
+        url, link_cfg, cfg.timing.setpoint_rate_hz * args.speedup, source_system=source, target_system=target
+    )
     camera = bus = detector = None
     try:
         try:

@@ -86,9 +86,11 @@ class MissionConfig(StrictModel):
     land_at_end: bool = Field(True, description="land when the goal is found or the budget is spent")
     run_dir: str = Field("runs/launch", min_length=1, description="logs and results go under here")
     host: str = Field("127.0.0.1", min_length=1)
-    ardupilot_base_port: int = Field(5760, ge=1, le=65000, description="vehicle i on TCP base + 10 i")
-    px4_base_port: int = Field(14540, ge=1, le=65000, description="vehicle i on UDP base + i")
-    px4_local_base_port: int = Field(14580, ge=1, le=65000, description="PX4 vehicle i sends from base + i")
+    ardupilot_base_port: int = Field(5760, ge=1, le=65000, description="vehicle i on TCP base + 10 (i - 1)")
+    px4_base_port: int = Field(14540, ge=1, le=65000, description="vehicle i on UDP base + (i - 1)")
+    px4_local_base_port: int = Field(
+        14580, ge=1, le=65000, description="PX4 vehicle i sends from base + (i - 1)"
+    )
     gcs_udp_port: int = Field(14550, ge=0, le=65535, description="SITL's ground-station UDP output (0 = off)")
     camera_base_port: int = Field(6000, ge=1, le=65000, description="camera stream of vehicle i: base + i")
     detector_port: int = Field(5555, ge=1, le=65535)
@@ -116,13 +118,14 @@ class MissionConfig(StrictModel):
         return DroneConfig(id=drone_id)
 
     def mavlink_url(self, drone_id: int) -> str:
-        """pymavlink connection string of drone ``drone_id`` (DESIGN §5 port conventions)."""
+        """pymavlink connection string of drone ``drone_id``: the autopilots' multi-vehicle convention
+        (ArduPilot ``-I n`` on TCP 5760 + 10 n, PX4 instance n on UDP 14540 + n, with n = id - 1)."""
         own = self.drone(drone_id).mavlink
         if own:
             return own
         if self.flavor == "ardupilot":
-            return f"tcp:{self.host}:{self.ardupilot_base_port + 10 * drone_id}"
-        return f"udpin:{self.host}:{self.px4_base_port + drone_id}"
+            return f"tcp:{self.host}:{self.ardupilot_base_port + 10 * (drone_id - 1)}"
+        return f"udpin:{self.host}:{self.px4_base_port + drone_id - 1}"
 
     def camera_url(self, drone_id: int) -> str:
         """ZMQ endpoint of drone ``drone_id``'s camera stream."""

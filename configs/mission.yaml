@@ -4,7 +4,7 @@ name: house-chair-2
 goal: chair                  # free-text target prompt
 n_drones: 2
 scene: default               # the built-in house (sitl.scene.generate.default_house); or a seed / a .glb
-flavor: ardupilot            # ardupilot (TCP 5760 + 10 i) | px4 (UDP 14540 + i)
+flavor: ardupilot            # ardupilot (vehicle i on TCP 5760 + 10 (i-1)) | px4 (UDP 14540 + (i-1))
 speedup: 1.0                 # SITL real-time factor; the companions' loop follows it
 max_ticks: 500               # (paper) step budget per drone: 500 ticks of 0.25 s
 land_at_end: true
@@ -12,7 +12,7 @@ run_dir: runs/launch         # each launch gets runs/launch/<name>-<UTC time>/
 host: 127.0.0.1
 ardupilot_base_port: 5760
 px4_base_port: 14540
-px4_local_base_port: 14580   # PX4 vehicle i sends from UDP 14580 + i
+px4_local_base_port: 14580   # PX4 vehicle i sends from UDP 14580 + (i-1)
 gcs_udp_port: 14550          # the SITL also sends MAVLink here for a ground station (0 = off)
 camera_base_port: 6000       # camera stream of vehicle i: PUB tcp://host:(6000 + i)
 detector_port: 5555

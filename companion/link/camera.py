@@ -132,9 +132,11 @@ class _MetaClient(Protocol):
 
 class FrameMetaDetector:
     """The Agent's ``Detector`` (``detect(prompt, frame_id, rgb)``) over a DetectorClient that also
-    sends the current frame's ``meta`` arrays as ``camera_meta`` (when the frame ids match).
+    sends the current frame's ``meta`` arrays as ``camera_meta``.
 
-    The app calls :meth:`attach` with each frame before the agent's tick.
+    The app calls :meth:`attach` with each frame before the agent's tick, so a detection asked
+    during that tick is for that frame (the agent's own ``frame_id`` numbering is kept); an image of
+    another size than the attached frame gets no meta.
     """
 
     def __init__(self, client: _MetaClient) -> None:
@@ -148,7 +150,8 @@ class FrameMetaDetector:
     def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> Any:
         """Forward to the client, with the attached frame's meta when it is that frame."""
         frame = self._frame
-        meta = dict(frame.meta) if frame is not None and frame.frame_id == frame_id else None
+        same = frame is not None and np.shape(rgb)[:2] == frame.rgb.shape[:2]
+        meta = dict(frame.meta) if same and frame is not None else None
         if meta is not None and "depth_m" not in meta and frame is not None:
             meta["depth_m"] = frame.depth_m
         return self.client.detect(prompt, frame_id, rgb, camera_meta=meta)
