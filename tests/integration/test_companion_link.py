@@ -144,9 +144,8 @@ def test_link_flies_the_sitl(sitl) -> None:
 def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
     """A real ArduCopter SITL: the link takes off in GUIDED, and ``goalswarm sitl --camera-only``
     renders frames at the pose that ArduPilot reports (steps in docs/notes/mavlink.md)."""
-    from companion.link.camera_codec import decode_frame
-
     from companion.link.camera import ZmqCameraSource
+    from companion.link.camera_codec import decode_frame
 
     port = free_port()
     exe = shutil.which("arducopter")

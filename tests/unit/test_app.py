@@ -151,6 +151,7 @@ def test_budget_ends_and_lands(setup) -> None:
     assert out.reason == "budget" and out.steps == 6 and not out.goal_found and out.landed
 
 
+@pytest.mark.slow
 def test_abort_flies_back_and_lands_at_start(setup) -> None:
     """GCS abort after 60 ticks east (~1.5 m): the drone flies back along its path and lands near the start."""
     ap, link, bus, tap, tmp_path = setup
