@@ -222,6 +222,7 @@ class AutopilotLink(CommandMixin):
             conn = self._conn
             if conn is None:
                 break
+            t_read = self._clock()
             try:
                 msg = conn.recv_match(blocking=True, timeout=0.05)
             except (OSError, ValueError) as err:
@@ -229,6 +230,8 @@ class AutopilotLink(CommandMixin):
                 msg = None
                 self._stop.wait(0.2)
             now = self._clock()
+            if msg is None and now - t_read < 0.005:
+                self._stop.wait(0.02)  # a closed TCP peer reads as EOF at once: do not spin
             if msg is not None:
                 self._handle(msg, now)
             with self._lock:

@@ -117,10 +117,10 @@ def setup(tmp_path, request):
     ap.close()
 
 
-def _app(link, tap, tmp_path, agent, max_ticks=200) -> CompanionApp:
+def _app(link, tap, tmp_path, agent, max_ticks=200, reconnect_timeout_s=2.0) -> CompanionApp:
     cfg = CompanionConfig()
     settings = AppSettings(
-        drone_id=1, goal="chair", max_ticks=max_ticks, speedup=5.0, reconnect_timeout_s=2.0
+        drone_id=1, goal="chair", max_ticks=max_ticks, speedup=5.0, reconnect_timeout_s=reconnect_timeout_s
     )
     return CompanionApp(cfg, settings, link, Camera(), agent, Obs, MissionLog(tmp_path, 1), bus=tap)
 
@@ -248,3 +248,40 @@ def test_missionlog_survives_sigkill(tmp_path) -> None:
     proc.wait(timeout=10)
     recs = read_jsonl(tmp_path / "drone1.jsonl")
     assert recs[-1]["tick"] >= last and [r["tick"] for r in recs] == list(range(len(recs)))
+
+
+@pytest.mark.slow
+def test_link_lost_then_back_resumes(tmp_path) -> None:
+    """The autopilot link drops mid-mission (TCP peer gone): the app stops stepping, waits, and when
+    the autopilot is back in GUIDED it resumes and finishes the mission."""
+    port = free_port()
+    ap = FakeAutopilot(Flavor.ARDUPILOT, port)
+    cfg = FAST.model_copy(update={"link_lost_s": 0.5})
+    link = AutopilotLink(f"tcp:127.0.0.1:{port}", cfg, 20.0, source_system=1)
+    link.connect()
+    agent = ScriptedAgent(stop_at=40)
+    app = _app(link, None, tmp_path, agent, reconnect_timeout_s=15.0)
+    state: dict = {"ap": ap}
+
+    def outage() -> None:
+        while len(agent.ticks) < 10:
+            time.sleep(0.01)
+        pos = list(state["ap"].pos)
+        state["ap"].close()
+        time.sleep(1.5)
+        state["ticks_during"] = len(agent.ticks)
+        new = FakeAutopilot(Flavor.ARDUPILOT, port)
+        new.mode, new.armed, new.pos = "GUIDED", True, pos
+        state["ap"] = new
+
+    t = threading.Thread(target=outage, daemon=True)
+    t.start()
+    try:
+        out = app.run()
+        t.join(timeout=5)
+        assert out.goal_found and out.steps == 41
+        assert state["ticks_during"] <= 22  # stepping stopped once the loss was noticed (0.5 s = 10 ticks)
+        assert link.state().reconnects >= 1
+    finally:
+        link.close()
+        state["ap"].close()

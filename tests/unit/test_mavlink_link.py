@@ -285,3 +285,27 @@ def test_stream_policy_off_sends_nothing(flying) -> None:
     assert ap.setpoints == []
     with pytest.raises(AutopilotLinkError, match="non-finite"):
         link.set_velocity(VelocityCommand(vx_m_s=math.nan))
+
+
+@pytest.mark.slow
+def test_tcp_link_lost_and_reconnected() -> None:
+    """The autopilot's TCP end goes away: the link reports lost, commanding stops, and when an
+    autopilot listens again on the port the link reopens, connects and commands again."""
+    port = free_port()
+    ap = FakeAutopilot(Flavor.ARDUPILOT, port)
+    cfg = FAST.model_copy(update={"link_lost_s": 0.5})
+    link = AutopilotLink(f"tcp:127.0.0.1:{port}", cfg, 20.0, source_system=1)
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.0)
+        ap.close()
+        link.wait_until(lambda s: not s.connected, 3.0, "link lost")
+        assert not link.commanding()
+        ap = FakeAutopilot(Flavor.ARDUPILOT, port)
+        ap.mode, ap.armed, ap.pos = "GUIDED", True, [0.0, 0.0, -1.0]
+        st = link.wait_until(lambda s: s.connected, 10.0, "link back")
+        assert st.reconnects >= 1 and st.mode == "GUIDED"
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.2))
+    finally:
+        link.close()
+        ap.close()
