@@ -19,6 +19,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 __all__ = [
+    "AgentConfig",
     "AltitudeConfig",
     "BiddingConfig",
     "CameraConfig",
@@ -173,7 +174,9 @@ class BiddingConfig(StrictModel):
     w_size: float = Field(0.005, ge=0, description="w3, per frontier cell")
     sep_lambda: float = Field(0.5, ge=0, description="lambda of the separation penalty, per metre")
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
-    tau_goal: float = Field(0.6, ge=0, le=1, description="mu~ above which a goal counts as localized")
+    tau_goal: float = Field(
+        0.5, ge=0, le=1, description="mu~ (value map or goal-channel confidence) above which a goal is localized"
+    )
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
     claim_radius_m: float = Field(
         1.0, ge=0, description="two claims closer than this are the same frontier (a conflict)"
@@ -234,9 +237,11 @@ class AltitudeConfig(StrictModel):
     takeoff_m: float = Field(1.31, gt=0, description="hover height after takeoff")
     ceiling_margin_m: float = Field(0.4, ge=0)
     survey_ticks: int = Field(8, ge=0, description="ticks spent in survey after start/each subtask")
-    kp: float = Field(1.2, ge=0)
-    ki: float = Field(0.1, ge=0)
-    kd: float = Field(0.15, ge=0)
+    kp: float = Field(1.3, ge=0, description="vz per m of altitude error, 1/s")
+    ki: float = Field(
+        0.0, ge=0, description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)"
+    )
+    kd: float = Field(0.15, ge=0, description="derivative on the measured altitude, dimensionless")
     vz_max_m_s: float = Field(1.0, gt=0)
     integral_limit: float = Field(1.0, gt=0)
     vertical_tau_s: float = Field(
@@ -285,6 +290,18 @@ class SwarmConfig(StrictModel):
     )
 
 
+class AgentConfig(StrictModel):
+    """How the Agent strings the parts together (choices the paper leaves open)."""
+
+    replan_every_ticks: int = Field(4, ge=1, description="frontiers + allocation every this many ticks")
+    approach_m: float = Field(0.6, gt=0, description="inside this distance of the goal point fly straight at it")
+    ceiling_m: float | None = Field(
+        None, gt=0, description="ceiling height above the floor if the mission knows it; None = estimated"
+    )
+    default_ceiling_m: float = Field(2.5, gt=0, description="assumed ceiling until one is measured")
+    goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
+
+
 class CompanionConfig(StrictModel):
     """Everything one drone's companion needs (configs/companion.yaml)."""
 
@@ -300,6 +317,7 @@ class CompanionConfig(StrictModel):
     altitude: AltitudeConfig = Field(default_factory=AltitudeConfig)
     timing: TimingConfig = Field(default_factory=TimingConfig)
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
+    agent: AgentConfig = Field(default_factory=AgentConfig)
 
 
 M = TypeVar("M", bound=BaseModel)

@@ -59,7 +59,7 @@ bidding:
   w_size: 0.005              # w3: a 100-cell (5 m) frontier adds 0.5
   sep_lambda: 0.5            # lambda per metre inside d_min
   d_min_m: 3.0               # about one room width
-  tau_goal: 0.6              # mu~ above the prior 0.5 plus a clear margin
+  tau_goal: 0.5              # confirmed detections' median confidence on the goal blob (gate tau = 0.3 lets candidates in)
   claim_timeout_s: 5.0
   claim_radius_m: 1.0        # claims closer than this are the same frontier
   reached_m: 0.5             # the random strategy re-picks when its target is this close
@@ -97,9 +97,9 @@ altitude:
   takeoff_m: 1.31            # (paper) camera height
   ceiling_margin_m: 0.4      # DESIGN §3
   survey_ticks: 8
-  kp: 1.2                    # PID on vz, designed with python-control (tests/unit/test_altitude.py)
-  ki: 0.1
-  kd: 0.15
+  kp: 1.3                    # PID on vz, designed with python-control (tests/unit/test_altitude.py):
+  ki: 0.0                    #   plant 1/(s(0.3 s + 1)) sampled at dt = 0.25 s: overshoot ~1 %, settling ~2 s;
+  kd: 0.15                   #   any ki >= 0.1 leaves a slow tail (settling > 3 s), and the plant integrates anyway
   vz_max_m_s: 1.0
   integral_limit: 1.0
   vertical_tau_s: 0.3
@@ -128,3 +128,10 @@ swarm:
   hwm_messages: 1000         # ZMQ high-water mark; a full queue drops (counted), never blocks the loop
   sim_latency_ticks: 1       # lockstep eval bus: delivery one tick later, as a real bus between ticks
   sim_loss_prob: 0.0         # lockstep eval bus: per-delivery loss (issue 10 runs 0.3)
+
+agent:
+  replan_every_ticks: 4      # 1 s at dt = 0.25 s: frontiers change little faster than that
+  approach_m: 0.6            # last 0.6 m to the goal point flown straight, slowing to stop within 15 cm
+  ceiling_m: null            # the mission may give the building's ceiling height
+  default_ceiling_m: 2.5     # lowest ceiling of the houses we fly: survey flies at 2.1 m until measured
+  goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
