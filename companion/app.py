@@ -5,8 +5,9 @@ then runs the loop every ``timing.dt_s`` (divided by the SITL speed-up): newest 
 autopilot pose -> ``agent.step`` -> the velocity setpoint goes to the autopilot at once, the gimbal
 pitch when it changes. It never fights the pilot: while the mode is not GUIDED/OFFBOARD the link
 sends nothing and the loop waits. The mission ends when the agent STOPs (hover, announce the goal
-on the swarm bus, land), the step budget is spent (land), the ground station aborts (fly back along
-the flown path at the current altitude and land at the start; land in place without a path), the
+on the swarm bus, land), the step budget is spent (land), the ground station aborts (the agent's
+``return_to`` plans the way back through its map at the current altitude and STOPs at the start,
+then land; an agent without it flies the own flown path back; land in place without a path), the
 vehicle is landed by the pilot/failsafe, or the link stays lost past ``reconnect_timeout_s``
 (the autopilot's failsafe acts). Every tick is appended to the mission log; at the end the final
 map (.npz) and a summary JSON are written.
@@ -184,6 +185,8 @@ class CompanionApp:
         self.period_s = cfg.timing.dt_s / settings.speedup
         self.crumbs = Breadcrumbs(settings.breadcrumb_spacing_m)
         self.outcome = Outcome(drone_id=settings.drone_id, goal=settings.goal)
+        self._start_xy: tuple[float, float] | None = None  # first observed position (agent's frame)
+        self._aborting = False
         self._t_start = clock()
 
     # ----------------------------------------------------------------- run
@@ -252,14 +255,19 @@ class CompanionApp:
                 pose=pose,
                 tick=out.steps,
                 time_s=out.steps * self.cfg.timing.dt_s,
+                frame_id=frame.frame_id,
             )
             cmd = self.agent.step(obs)
             flown = st.pose or pose  # the autopilot's frame, the one the way home is flown in
             self.crumbs.add(flown.x_m, flown.y_m)
+            if self._start_xy is None:
+                self._start_xy = (pose.x_m, pose.y_m)
             if cmd.stop:
                 self.link.hover()
                 self._log_tick(pose, cmd, frame, phase=cmd.phase)
                 out.steps += 1
+                if self._aborting:  # the agent brought it home (or cannot): land here
+                    return
                 self._announce_goal(cmd.goal_xy or (pose.x_m, pose.y_m))
                 out.goal_found, out.reason = True, "goal_found"
                 return
@@ -267,7 +275,7 @@ class CompanionApp:
             self.link.set_camera_pitch(cmd.velocity.cam_pitch_rad)
             self._log_tick(pose, cmd, frame, phase=cmd.phase)
             out.steps += 1
-            if out.steps >= self.settings.max_ticks:
+            if out.steps >= self.settings.max_ticks * (2 if self._aborting else 1):
                 out.reason = "budget"
                 return
             self._pace(next_t)
@@ -292,6 +300,12 @@ class CompanionApp:
             if cmd.command == "abort":
                 log.warning("drone %d: abort from the ground station", self.settings.drone_id)
                 self.outcome.reason = "aborted"
+                return_to = getattr(self.agent, "return_to", None)
+                if callable(return_to) and self._start_xy is not None:
+                    # the agent plans the way back through its map (DESIGN §6b) and STOPs at home
+                    return_to(self._start_xy)
+                    self._aborting = True
+                    return False
                 self._fly_home()
                 return True
             if cmd.command == "set_prompt" and cmd.prompt:
@@ -390,10 +404,15 @@ class CompanionApp:
             if stats is not None:
                 out.extra["bus_stats"] = dict(stats)
         arrays = {k: v for k, v in self._snapshot().items() if isinstance(v, np.ndarray)}
-        for name in ("map_arrays",):
-            fn = getattr(self.agent, name, None)
-            if callable(fn):
-                arrays.update(fn())
+        for name in ("semantic_map", "own_map"):
+            data = getattr(getattr(self.agent, name, None), "data", None)
+            if isinstance(data, np.ndarray):
+                arrays[name] = data
+        value_map = getattr(self.agent, "value_map", None)
+        for name in ("mean", "var"):
+            layer = getattr(value_map, name, None)
+            if isinstance(layer, np.ndarray):
+                arrays[f"value_{name}"] = layer
         arrays["trajectory_xy_m"] = np.asarray(self.crumbs.points, dtype=np.float64).reshape(-1, 2)
         try:
             self.mission_log.save_map(arrays)

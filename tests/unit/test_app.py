@@ -34,6 +34,7 @@ class Obs:
     pose: Pose
     tick: int
     time_s: float
+    frame_id: int = -1
 
 
 @dataclass
