@@ -21,20 +21,20 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
 
+from companion.app_bus import BusLike, GcsTap
 from companion.app_return import Breadcrumbs, follow_velocity
 from companion.config import CompanionConfig
 from companion.core.types import Pose, VelocityCommand
 from companion.link.camera import CameraFrame, CameraSource, FrameMetaDetector
 from companion.link.mavlink import AutopilotLink, AutopilotLinkError
 from companion.link.mavlink_flight import FlightController
-from companion.link.messages import GcsCommand, GoalFound
+from companion.link.messages import GoalFound
 from companion.missionlog import MissionLog
 
 __all__ = ["AgentCommandLike", "AgentLike", "AppSettings", "BusLike", "CompanionApp", "GcsTap", "Outcome"]
@@ -59,62 +59,6 @@ class AgentLike(Protocol):
     def step(self, obs: Any) -> AgentCommandLike: ...
 
     def snapshot(self) -> dict[str, Any]: ...
-
-
-class BusLike(Protocol):
-    """Swarm bus: ``send(msg)``, ``receive() -> list[msg]``."""
-
-    def send(self, msg: Any) -> None: ...
-
-    def receive(self) -> list[Any]: ...
-
-
-class GcsTap:
-    """Bus wrapper handed to the agent: everything passes through; ground-station commands are
-    also kept for the app (abort, set_prompt), so the agent and the app both see them. When the
-    agent did not poll since the last :meth:`take_gcs` (the loop is paused), the tap polls itself
-    and keeps the other messages for the agent's next :meth:`receive` (at most ``backlog_max``)."""
-
-    def __init__(self, bus: BusLike, backlog_max: int = 1000) -> None:
-        self.bus = bus
-        self.backlog_max = backlog_max
-        self._gcs: list[GcsCommand] = []
-        self._backlog: list[Any] = []
-        self._agent_polled = False
-        self.dropped = 0
-        self.received: Counter[str] = Counter()
-
-    def send(self, msg: Any) -> None:
-        """Forward to the bus."""
-        self.bus.send(msg)
-
-    def receive(self) -> list[Any]:
-        """Kept messages plus new ones from the bus; GcsCommand messages are copied aside."""
-        msgs, self._backlog = self._backlog, []
-        new = self.bus.receive()
-        self.received.update(type(m).__name__ for m in new)
-        self._gcs.extend(m for m in new if isinstance(m, GcsCommand))
-        self._agent_polled = True
-        return msgs + new
-
-    def take_gcs(self) -> list[GcsCommand]:
-        """Ground-station commands seen since the last call."""
-        if not self._agent_polled:
-            new = self.bus.receive()
-            self.received.update(type(m).__name__ for m in new)
-            self._gcs.extend(m for m in new if isinstance(m, GcsCommand))
-            room = self.backlog_max - len(self._backlog)
-            self.dropped += max(0, len(new) - room)
-            self._backlog.extend(new[: max(0, room)])
-        self._agent_polled = False
-        out, self._gcs = self._gcs, []
-        return out
-
-    def close(self) -> None:
-        """Close the wrapped bus when it can be closed."""
-        close = getattr(self.bus, "close", None)
-        if callable(close):
-            close()
 
 
 @dataclass(frozen=True)

@@ -286,3 +286,45 @@ def test_link_lost_then_back_resumes(tmp_path) -> None:
     finally:
         link.close()
         state["ap"].close()
+
+
+class ReturningAgent(ScriptedAgent):
+    """ScriptedAgent with the Agent's ``return_to``: flies straight home and STOPs there."""
+
+    def __init__(self, bus: GcsTap) -> None:
+        super().__init__(stop_at=None, bus=bus)
+        self.home: tuple[float, float] | None = None
+
+    def return_to(self, xy_m: tuple[float, float]) -> None:
+        self.home = xy_m
+
+    def step(self, obs: Obs) -> Cmd:
+        if self.home is None:
+            return super().step(obs)
+        self.ticks.append(obs.tick)
+        if math.dist((obs.pose.x_m, obs.pose.y_m), self.home) < 0.15:
+            return Cmd(VelocityCommand(stop=True), stop=True, phase="home", goal_xy=self.home)
+        return Cmd(follow_velocity(obs.pose, self.home, obs.pose.z_m, 0.5, 1.0, 1.0, 1.0), phase="return")
+
+
+@pytest.mark.slow
+def test_abort_uses_agent_return_to(setup) -> None:
+    """With an agent that plans the way home (return_to), abort hands it the start, the agent brings
+    the drone back and STOPs, and the app lands there without announcing a goal."""
+    ap, link, bus, tap, tmp_path = setup
+    agent = ReturningAgent(tap)
+    app = _app(link, tap, tmp_path, agent)
+
+    def abort_later() -> None:
+        while len(agent.ticks) < 40:
+            time.sleep(0.01)
+        with bus.lock:
+            bus.inbox.append(GcsCommand(command="abort"))
+
+    threading.Thread(target=abort_later, daemon=True).start()
+    out = app.run()
+    assert out.reason == "aborted" and out.landed and not out.goal_found
+    assert agent.home is not None and math.dist(agent.home, (0.0, 0.0)) < 0.2
+    st = link.state()
+    assert st.pose is not None and math.dist((st.pose.x_m, st.pose.y_m), agent.home) < 0.4
+    assert not any(isinstance(m, GoalFound) for m in bus.sent)
