@@ -60,6 +60,12 @@ class GcsTap:
         out, self._gcs = self._gcs, []
         return out
 
+    def __getattr__(self, name: str) -> Any:
+        """Everything else (peers(), active_claims(), stats...) is the wrapped bus's."""
+        if name.startswith("_") or name == "bus":
+            raise AttributeError(name)
+        return getattr(self.bus, name)
+
     def close(self) -> None:
         """Close the wrapped bus when it can be closed."""
         close = getattr(self.bus, "close", None)

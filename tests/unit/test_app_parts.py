@@ -105,3 +105,34 @@ def test_companion_cli_bad_input_is_one_line() -> None:
         [*argv, "companion", "--id", "0"], env=child_env(), capture_output=True, text=True, timeout=60
     )
     assert proc.returncode == 2 and "--id" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_gcs_tap_forwards_and_keeps_gcs_commands() -> None:
+    """GcsTap: the agent gets every message (also those the app polled while paused), the app gets
+    the GcsCommands, and other bus methods (peers(), ...) pass through."""
+    from companion.app_bus import GcsTap
+    from companion.link.messages import GcsCommand, Heartbeat
+
+    class Bus:
+        def __init__(self) -> None:
+            self.inbox: list = []
+
+        def send(self, msg) -> None:
+            pass
+
+        def receive(self) -> list:
+            out, self.inbox = self.inbox, []
+            return out
+
+        def peers(self) -> dict:
+            return {2: "info"}
+
+    bus = Bus()
+    tap = GcsTap(bus)
+    hb = Heartbeat(x_m=0, y_m=0, z_m=0, yaw_rad=0)
+    bus.inbox = [hb, GcsCommand(command="abort")]
+    assert [c.command for c in tap.take_gcs()] == ["abort"]  # agent did not poll: tap polls itself
+    assert tap.receive()[0] is hb  # ...and keeps the messages for the agent
+    bus.inbox = [GcsCommand(command="set_prompt", prompt="sofa")]
+    assert len(tap.receive()) == 1 and [c.prompt for c in tap.take_gcs()] == ["sofa"]
+    assert tap.peers() == {2: "info"} and tap.received["GcsCommand"] == 2
