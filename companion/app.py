@@ -392,7 +392,12 @@ class CompanionApp:
             "frame_id": frame.frame_id if frame is not None else None,
         }
         if cmd is not None:
-            rec.update(velocity=cmd.velocity, stop=cmd.stop, goal_xy=cmd.goal_xy)
+            rec.update(
+                velocity=cmd.velocity,
+                stop=cmd.stop,
+                goal_xy=cmd.goal_xy,
+                agent_mode=getattr(cmd, "mode", None),
+            )
             rec["agent"] = {k: v for k, v in self._snapshot().items() if not isinstance(v, np.ndarray)}
         try:
             self.mission_log.write(rec)
