@@ -278,7 +278,8 @@ def run(args: argparse.Namespace) -> int:
         companions = [k for k in kids if k.name.startswith("companion")]
         infra = [k for k in kids if k not in companions]
         reported: set[str] = set()
-        while any(k.poll() is None for k in companions):
+
+        def report() -> None:
             for kid in kids:
                 code = kid.poll()
                 if code is not None and kid.name not in reported:
@@ -286,13 +287,19 @@ def run(args: argparse.Namespace) -> int:
                     if code != 0 or kid in infra:
                         failed.append(kid.name)
                         print(f"launch: {kid.name} exited with code {code}; log {kid.log_path}", flush=True)
+
+        while any(k.poll() is None for k in companions):
+            report()
             if any(k.name in failed for k in infra if k.essential):
+                time.sleep(0.5)  # others failing for the same reason: report them too
+                report()
                 break
             if time.monotonic() - t0 > timeout_s:
                 print(f"launch: mission timed out after {timeout_s:.0f} s", flush=True)
                 failed.append("timeout")
                 break
             time.sleep(0.2)
+        report()
     except KeyboardInterrupt:
         interrupted = True
         print("launch: interrupted, stopping all processes", flush=True)
