@@ -148,6 +148,10 @@ class CompanionApp:
         except KeyboardInterrupt:
             out.reason = "interrupted"
             self._land_safely()
+        except Exception as err:  # a bug below must not leave the vehicle without a plan: land
+            log.exception("drone %d: mission failed", self.settings.drone_id)
+            out.reason, out.error = "error", f"{type(err).__name__}: {err}"
+            self._land_safely()
         finally:
             self._finish()
         return out
@@ -220,7 +224,7 @@ class CompanionApp:
             self._log_tick(pose, cmd, frame, phase=cmd.phase)
             out.steps += 1
             if out.steps >= self.settings.max_ticks * (2 if self._aborting else 1):
-                out.reason = "budget"
+                out.reason = "aborted" if self._aborting else "budget"  # aborting: land where it is
                 return
             self._pace(next_t)
 
@@ -252,7 +256,7 @@ class CompanionApp:
                     return False
                 self._fly_home()
                 return True
-            if cmd.command == "set_prompt" and cmd.prompt:
+            if cmd.command == "set_prompt" and cmd.prompt and not self._aborting:
                 self.settings = AppSettings(**{**self.settings.__dict__, "goal": cmd.prompt})
                 self.outcome.goal = cmd.prompt
                 self.agent.set_goal(cmd.prompt)

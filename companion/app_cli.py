@@ -9,8 +9,9 @@ camera stream (``--camera``), the detector (``perception.endpoint``) and the swa
 (``swarm`` section), builds the Agent and flies the mission (companion.app). Writes
 ``drone<id>.jsonl``, ``drone<id>_map.npz`` and ``drone<id>_summary.json`` under ``--log-dir``.
 
-Exit status: 0 mission ended (goal found or budget spent, landed), 3 the autopilot link failed
-or was lost for good, 4 aborted from the ground station, 2 bad input, 130 interrupted.
+Exit status: 0 mission ended (goal found or budget spent, landed), 1 an internal error (landed),
+3 the autopilot link failed or was lost for good, 4 aborted from the ground station, 2 bad input,
+130 interrupted.
 """
 
 from __future__ import annotations
@@ -203,6 +204,8 @@ def run(args: argparse.Namespace) -> int:
             return 130
         if out.reason in ("autopilot_error", "link_lost"):
             return EXIT_LINK
+        if out.reason == "error":
+            return 1
         if out.reason == "aborted":
             return EXIT_ABORTED
         return EXIT_OK

@@ -328,3 +328,20 @@ def test_abort_uses_agent_return_to(setup) -> None:
     st = link.state()
     assert st.pose is not None and math.dist((st.pose.x_m, st.pose.y_m), agent.home) < 0.4
     assert not any(isinstance(m, GoalFound) for m in bus.sent)
+
+
+class BrokenAgent(ScriptedAgent):
+    """Raises on its 5th tick."""
+
+    def step(self, obs: Obs) -> Cmd:
+        if obs.tick == 4:
+            raise RuntimeError("boom")
+        return super().step(obs)
+
+
+def test_agent_crash_lands_and_reports(setup) -> None:
+    """An exception inside the agent ends the mission with reason 'error' and the vehicle landed."""
+    ap, link, bus, tap, tmp_path = setup
+    out = _app(link, tap, tmp_path, BrokenAgent(stop_at=None, bus=tap)).run()
+    assert out.reason == "error" and "boom" in out.error and out.landed
+    assert json.loads((tmp_path / "drone1_summary.json").read_text())["reason"] == "error"
