@@ -70,10 +70,13 @@ planner:
   inflate_margin_m: 0.08
   stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
   viewpoint_radius_m: 1.0    # (paper) success radius
+  viewpoint_standoff_m: 0.6  # stop 0.6 m from the object: beyond d_safe_exploit (0.5 m), inside 1.0 m
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
+  unknown_reach_m: 1.0       # ... but only within 1 m of explored cells: FMM cost grows with free cells
   window_margin_m: 1.0       # fields cover the explored box + 1 m: frontiers lie on explored cells
-  max_range_m: null          # no narrow band by default (the window already bounds the work)
+  fmm_order: 1               # first order: 1.1 % off the exact geodesic on the test maze (2nd: 0.7 %), faster
+  narrow_band_m: 6.0         # FMM first within 6 m (~2 ms vs ~10 ms); exact fallback to the full field
 
 navigation:
   n_sectors: 5               # (paper)

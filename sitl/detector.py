@@ -28,6 +28,9 @@ from __future__ import annotations
 
 import logging
 import math
+import threading
+import time
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -37,7 +40,15 @@ import numpy as np
 from companion.perception.protocol import Detection, DetectRequest, box_from_mask
 from sitl.config import DetectorNoiseConfig
 
-__all__ = ["BackendError", "InstanceLike", "SceneLike", "SitlDetectorBackend", "TextSimilarity"]
+__all__ = [
+    "BackendError",
+    "GroundTruthStore",
+    "InstanceLike",
+    "SceneLike",
+    "SitlDetectorBackend",
+    "SitlFrameDetector",
+    "TextSimilarity",
+]
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +89,12 @@ class _PromptScores:
 
 
 class SitlDetectorBackend:
-    """Ground-truth SAM3 emulation for one scene; ``rng`` drives all noise (seeded by the caller)."""
+    """Ground-truth SAM3 emulation for one scene; ``rng`` drives all noise (seeded by the caller).
+
+    ``categories``: the vocabulary matched against (default: the scene's categories plus those of its
+    instances); ``store``: where :meth:`detect_request` finds a frame's ground truth when the request
+    does not carry it (waiting up to ``noise.stream_wait_ms``).
+    """
 
     def __init__(
         self,
@@ -87,11 +103,15 @@ class SitlDetectorBackend:
         rng: np.random.Generator,
         matcher: TextSimilarity,
         categories: Sequence[str] | None = None,
+        store: GroundTruthStore | None = None,
     ) -> None:
         self.noise = noise
+        self.store = store
+        self.store_wait_ms = float(noise.stream_wait_ms)
         self.rng = rng
         self.matcher = matcher
         self._instances = {int(i.id): i for i in scene.instances}
+        self._max_id = max(self._instances, default=0)
         vocab = list(categories) if categories is not None else list(getattr(scene, "categories", []) or [])
         vocab += [i.category for i in scene.instances]
         self.categories = list(dict.fromkeys(vocab))
@@ -122,11 +142,25 @@ class SitlDetectorBackend:
         return scores
 
     def detect_request(self, req: DetectRequest) -> list[Detection]:
-        """Serve a wire request: ground truth from ``camera_meta['instance_id']`` (+ ``'depth_m'``)."""
+        """Serve a wire request.
+
+        Ground truth comes from the request's ``camera_meta`` arrays ``instance_id`` (+ ``depth_m``),
+        or else from ``store`` by (``camera_meta['vehicle_id']`` (default 0), ``frame_id``).
+        """
         ids = req.camera_meta.get("instance_id")
+        depth = req.camera_meta.get("depth_m")
+        if ids is None and self.store is not None:
+            vehicle = req.camera_meta.get("vehicle_id", 0)
+            if not isinstance(vehicle, int):
+                raise BackendError("camera_meta 'vehicle_id' must be an integer")
+            frame = self.store.get(req.frame_id, vehicle, self.store_wait_ms)
+            if frame is None:
+                raise BackendError(
+                    f"no ground truth for vehicle {vehicle} frame {req.frame_id} from the camera stream"
+                )
+            ids, depth = frame
         if not isinstance(ids, np.ndarray):
             raise BackendError("sitl backend needs camera_meta array 'instance_id' (H, W) for the frame")
-        depth = req.camera_meta.get("depth_m")
         if depth is not None and not isinstance(depth, np.ndarray):
             raise BackendError("camera_meta 'depth_m' must be an array")
         if ids.shape != req.rgb.shape[:2] or (depth is not None and depth.shape != ids.shape):
@@ -145,6 +179,8 @@ class SitlDetectorBackend:
         flat = ids.ravel()
         if flat.size and flat.min() < 0:
             raise BackendError("instance_id has negative values")
+        if flat.size and flat.max() > self._max_id:  # ids the scene does not know count as structure
+            flat = np.where(flat > self._max_id, 0, flat)
         counts = np.bincount(flat) if flat.size else np.zeros(1, dtype=np.int64)
         visible = [int(k) for k in np.flatnonzero(counts) if k > 0 and int(k) in self._instances]
         ps = self._scores_for(prompt)
@@ -208,3 +244,84 @@ class SitlDetectorBackend:
         mask[y0 : y0 + bh, x0 : x0 + bw] = True
         score = float(self.rng.uniform(cfg.ghost_score_min, cfg.ghost_score_max))
         return Detection(score, (x0, y0, x0 + bw, y0 + bh), mask, prompt, instance_id=-1)
+
+
+class GroundTruthStore:
+    """Thread-safe store of recent frames' ground truth, keyed by (vehicle id, frame id).
+
+    Keeps the last ``capacity`` frames per vehicle. :meth:`get` can wait up to ``wait_ms`` for a frame
+    that has not arrived yet (the companion may ask before the detector's copy of the stream has it).
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self.capacity = int(capacity)
+        self._frames: dict[int, OrderedDict[int, tuple[np.ndarray, np.ndarray | None]]] = {}
+        self._cond = threading.Condition()
+        self.received = 0
+
+    def put(
+        self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray | None, vehicle_id: int = 0
+    ) -> None:
+        """Remember a frame's instance ids int (H, W) and depth float32 (H, W), m."""
+        with self._cond:
+            frames = self._frames.setdefault(int(vehicle_id), OrderedDict())
+            frames[int(frame_id)] = (instance_id, depth_m)
+            frames.move_to_end(int(frame_id))
+            while len(frames) > self.capacity:
+                frames.popitem(last=False)
+            self.received += 1
+            self._cond.notify_all()
+
+    def get(
+        self, frame_id: int, vehicle_id: int = 0, wait_ms: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray | None] | None:
+        """The frame's (instance ids, depth), or None if it is not (or no longer) held."""
+        key_v, key_f = int(vehicle_id), int(frame_id)
+        deadline = time.monotonic() + wait_ms / 1000.0
+        with self._cond:
+            while True:
+                frame = self._frames.get(key_v, OrderedDict()).get(key_f)
+                remaining = deadline - time.monotonic()
+                if frame is not None or remaining <= 0:
+                    return frame
+                self._cond.wait(remaining)
+
+
+class SitlFrameDetector:
+    """In-process :class:`~companion.perception.client.Detector` over a SITL backend, keyed by frame id.
+
+    The simulator puts each rendered frame's instance ids and depth into ``store`` under its frame
+    id; :meth:`detect` answers for a frame id the store holds, None otherwise (counted in
+    ``unknown_frames``). The lockstep evaluation uses it with no sockets.
+    """
+
+    def __init__(
+        self,
+        backend: SitlDetectorBackend,
+        capacity: int | None = None,
+        vehicle_id: int = 0,
+        store: GroundTruthStore | None = None,
+    ) -> None:
+        self.backend = backend
+        self.vehicle_id = int(vehicle_id)
+        if store is None:
+            store = GroundTruthStore(
+                capacity if capacity is not None else backend.noise.stream_capacity_frames
+            )
+        self.store = store
+        self.unknown_frames = 0
+
+    def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray | None) -> None:
+        """Remember a frame's ground truth (instance ids int (H, W), depth float32 (H, W) m)."""
+        self.store.put(frame_id, instance_id, depth_m, self.vehicle_id)
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list[Detection] | None:
+        """Detections for a remembered frame; None (no answer) for an unknown frame id."""
+        frame = self.store.get(frame_id, self.vehicle_id)
+        if frame is None:
+            self.unknown_frames += 1
+            log.debug("no ground truth for frame %d", frame_id)
+            return None
+        return self.backend.detect(prompt, frame[0], frame[1])

@@ -70,11 +70,14 @@ def extract_frontiers(
     """
     if min_size_cells < 1:
         raise ValueError(f"min_size_cells must be >= 1, got {min_size_cells}")
-    mask = frontier_mask(explored, obstacle)
-    n_labels, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+    mask = frontier_mask(explored, obstacle).astype(np.uint8)
+    n_labels, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     if n_labels <= 1:
         return []
-    rows, cols = np.nonzero(labels)  # raster order
+    pts = cv2.findNonZero(mask).reshape(
+        -1, 2
+    )  # (x, y) = (col, row), raster order; far faster than np.nonzero
+    rows, cols = pts[:, 1].astype(np.int64), pts[:, 0].astype(np.int64)
     lab = labels[rows, cols]
     order = np.argsort(lab, kind="stable")
     lab_sorted = lab[order]
@@ -128,21 +131,27 @@ def score_ucb(
     mean = np.asarray(mean)
     var = np.asarray(var)
     if mean.ndim != 2 or mean.shape != var.shape:
-        raise ValueError(f"mean and var must be 2-D arrays of the same shape, got {mean.shape} and {var.shape}")
+        raise ValueError(
+            f"mean and var must be 2-D arrays of the same shape, got {mean.shape} and {var.shape}"
+        )
+    if not frontiers:
+        return []
     h, w = mean.shape
     offs = disc_offsets(radius_cells)
+    centre = np.array([[round(f.centroid_rc[0]), round(f.centroid_rc[1])] for f in frontiers], dtype=np.int64)
+    rr = centre[:, :1] + offs[None, :, 0]  # (F, K)
+    cc = centre[:, 1:] + offs[None, :, 1]
+    inside = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+    rc_, cc_ = np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)
+    mu_cells = mean[rc_, cc_].astype(np.float64)
+    var_cells = var[rc_, cc_].astype(np.float64)
+    if inside.all():
+        mus, sig2s = np.median(mu_cells, axis=1), np.median(var_cells, axis=1)
+    else:  # a disc partly off the map: medians of its on-map cells (the centroid is always on it)
+        mus = np.nanmedian(np.where(inside, mu_cells, np.nan), axis=1)
+        sig2s = np.nanmedian(np.where(inside, var_cells, np.nan), axis=1)
     out: list[Frontier] = []
-    for f in frontiers:
-        cr = int(round(f.centroid_rc[0]))
-        cc = int(round(f.centroid_rc[1]))
-        rr = offs[:, 0] + cr
-        cc_ = offs[:, 1] + cc
-        ok = (rr >= 0) & (rr < h) & (cc_ >= 0) & (cc_ < w)
-        if not ok.any():
-            rr, cc_ = np.array([min(max(cr, 0), h - 1)]), np.array([min(max(cc, 0), w - 1)])
-            ok = np.ones(1, dtype=bool)
-        mu = float(np.median(mean[rr[ok], cc_[ok]]))
-        sig2 = float(np.median(var[rr[ok], cc_[ok]]))
-        utility = mu + beta * float(np.sqrt(max(0.0, sig2)))
-        out.append(replace(f, utility=utility, mean=mu, var=sig2))
+    for f, mu, sig2 in zip(frontiers, mus, sig2s, strict=True):
+        utility = float(mu) + beta * float(np.sqrt(max(0.0, float(sig2))))
+        out.append(replace(f, utility=utility, mean=float(mu), var=float(sig2)))
     return out
