@@ -304,3 +304,94 @@ def test_requests_mission_gimbal_unknown() -> None:
     assert cmd(ap, out, 31999) == M.MAV_RESULT_UNSUPPORTED
     ap.handle(_in(GCS.timesync_encode(0, 12345)))
     assert out.of("TIMESYNC")[-1].ts1 == 12345
+
+
+def test_command_int_and_global_setpoint() -> None:
+    """COMMAND_INT reaches the same handlers; SET_POSITION_TARGET_GLOBAL_INT (relative alt) flies to lat/lon."""
+    ap, veh, out = airborne(ARDUPILOT)
+    lat, lon, _ = ap.geo.to_geodetic(1.0, -1.0, 0.0)
+    mask = POS_ONLY
+    msg = GCS.set_position_target_global_int_encode(
+        0,
+        1,
+        1,
+        M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+        mask,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        1.2,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
+    ap.handle(_in(msg))
+    run(ap, veh, 8.0)
+    assert (veh.state.x_m, veh.state.y_m, veh.state.z_m) == pytest.approx((1.0, -1.0, 0.1 + 1.2), abs=0.05)
+    ap.handle(
+        _in(GCS.command_int_encode(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0, 0))
+    )
+    assert out.of("COMMAND_ACK")[-1].result == M.MAV_RESULT_ACCEPTED and ap.mode.name == "LAND"
+
+
+def test_setpoint_during_guided_takeoff_ends_it() -> None:
+    """ArduPilot: once airborne, a GUIDED setpoint replaces the takeoff (Copter switches sub mode)."""
+    ap, veh, out = make(ARDUPILOT)
+    run(ap, veh, 1.1)
+    set_mode(ap, out, "GUIDED")
+    cmd(ap, out, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert cmd(ap, out, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 2.0) == M.MAV_RESULT_ACCEPTED
+    run(ap, veh, 0.8)
+    setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, vel=(0.0, 0.0, 0.0))
+    run(ap, veh, 3.0)
+    assert ap.takeoff_goal_z_m is None and veh.state.z_m < 1.2
+
+
+def test_attitude_tilts_with_acceleration() -> None:
+    """ATTITUDE pitch is nose-down while accelerating forward (FRD), level when hovering."""
+    ap, veh, out = airborne(ARDUPILOT)  # facing east
+    assert ap.roll_pitch_rad == pytest.approx((0.0, 0.0), abs=0.01)
+    setpoint(ap, M.MAV_FRAME_BODY_NED, VEL_ONLY, vel=(1.0, 0.0, 0.0))
+    run(ap, veh, 0.2)
+    roll, pitch = ap.roll_pitch_rad
+    assert pitch < -0.05 and abs(roll) < 0.01
+
+
+def test_stream_rates() -> None:
+    """REQUEST_DATA_STREAM speeds up (never slows) and stops stream groups; SET_MESSAGE_INTERVAL -1 stops one, HEARTBEAT stays."""
+    ap, veh, out = make(ARDUPILOT)
+    ap.handle(_in(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 20, 1)))
+    assert ap.streams.interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(0.05)
+    ap.handle(_in(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_POSITION, 4, 1)))  # a slower GCS
+    assert ap.streams.interval(M.MAVLINK_MSG_ID_LOCAL_POSITION_NED) == pytest.approx(0.05)
+    ap.handle(_in(GCS.request_data_stream_encode(1, 1, M.MAV_DATA_STREAM_ALL, 0, 0)))
+    assert ap.streams.interval(M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT) == 0.0
+    assert (
+        cmd(ap, out, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_HEARTBEAT, -1) == M.MAV_RESULT_ACCEPTED
+    )
+    assert cmd(ap, out, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0) == M.MAV_RESULT_ACCEPTED
+    assert cmd(ap, out, M.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == M.MAV_RESULT_DENIED
+    out.sent.clear()
+    for k in range(31):
+        ap.telemetry(k * 0.1)
+    counts = {n: len(out.of(n)) for n in ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED")}
+    assert counts["HEARTBEAT"] == 4 and counts["LOCAL_POSITION_NED"] == 0 and 25 <= counts["ATTITUDE"] <= 31
+
+
+def test_px4_offboard_takeoff_from_ground() -> None:
+    """PX4: stream setpoints, OFFBOARD while disarmed, arm, climb by an upward velocity setpoint."""
+    ap, veh, out = make(PX4)
+    run(ap, veh, 1.1)
+    setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY)
+    assert set_mode(ap, out, "OFFBOARD") == M.MAV_RESULT_ACCEPTED
+    assert cmd(ap, out, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) == M.MAV_RESULT_ACCEPTED
+    for _ in range(20):
+        setpoint(ap, M.MAV_FRAME_LOCAL_NED, VEL_ONLY, vel=(0.0, 0.0, -0.5))
+        run(ap, veh, 0.1)
+    assert ap.mode.name == "OFFBOARD" and veh.state.z_m > 0.6
+    ap.send_built(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+    assert out.of("EXTENDED_SYS_STATE")[-1].landed_state == M.MAV_LANDED_STATE_IN_AIR
