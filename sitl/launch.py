@@ -146,7 +146,9 @@ def companion_config_for(mission: MissionConfig, origin_xy: tuple[float, float])
     return cfg.model_dump(mode="json")
 
 
-def _children(mission: MissionConfig, run_dir: Path, python: str) -> list[Child]:
+def _children(
+    mission: MissionConfig, run_dir: Path, python: str, origin_xy: tuple[float, float]
+) -> list[Child]:
     logs = run_dir / "logs"
     base = mission.ardupilot_base_port if mission.flavor == "ardupilot" else mission.px4_base_port
     sitl_args = [
@@ -173,9 +175,11 @@ def _children(mission: MissionConfig, run_dir: Path, python: str) -> list[Child]
     if mission.start_detector:
         out.append(Child("detector", _goalswarm(python, "-v", *det_args), logs / "detector.log", True))
     if mission.start_gcs:
-        out.append(
-            Child("gcs", _goalswarm(python, "gcs", "--bind", mission.gcs_bind), logs / "gcs.log", False)
-        )
+        gcs_args = ["gcs", "--bind", mission.gcs_bind, "--companion-config", str(run_dir / "companion.yaml"),
+                    "--drones", str(mission.n_drones), "--origin", *(str(v) for v in origin_xy)]  # fmt: skip
+        if mission.gcs_udp_port:
+            gcs_args += ["--telemetry", f"udpin:{mission.host}:{mission.gcs_udp_port}"]
+        out.append(Child("gcs", _goalswarm(python, "-v", *gcs_args), logs / "gcs.log", False))
     link_yaml = run_dir / "link.yaml"
     for i in range(1, mission.n_drones + 1):
         args = [
@@ -233,7 +237,7 @@ def _summary_table(
     return rows, "\n".join(lines)
 
 
-def _prepare(args: argparse.Namespace) -> tuple[MissionConfig, Path]:
+def _prepare(args: argparse.Namespace) -> tuple[MissionConfig, Path, tuple[float, float]]:
     mission = load_mission(args.mission)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     run_dir = args.run_dir or Path(mission.run_dir) / f"{mission.name}-{stamp}"
@@ -247,13 +251,13 @@ def _prepare(args: argparse.Namespace) -> tuple[MissionConfig, Path]:
     )
     (run_dir / "link.yaml").write_text(yaml.safe_dump(mission.link.model_dump(mode="json")), encoding="utf-8")
     (run_dir / "mission.yaml").write_text(yaml.safe_dump(mission.model_dump(mode="json")), encoding="utf-8")
-    return mission, run_dir
+    return mission, run_dir, origin
 
 
 def run(args: argparse.Namespace) -> int:
     """Start everything, supervise, summarise; the exit status (module docstring)."""
-    mission, run_dir = _prepare(args)
-    kids = _children(mission, run_dir, args.python)
+    mission, run_dir, origin = _prepare(args)
+    kids = _children(mission, run_dir, args.python, origin)
     budget_s = mission.max_ticks * mission.companion().timing.dt_s / mission.speedup
     timeout_s = args.timeout or budget_s * 2.0 + 180.0
     print(

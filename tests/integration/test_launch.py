@@ -114,3 +114,21 @@ def test_ctrl_c_stops_everything(tmp_path: Path) -> None:
     assert proc.returncode == 130, "".join(lines) + rest
     for pid in _pids("".join(lines)):
         assert not _alive(pid)
+
+
+def test_children_argv(tmp_path: Path) -> None:
+    """The processes a mission starts and the ports/ids they are given (no process is started)."""
+    from companion.mission_config import MissionConfig
+    from sitl.launch import _children
+
+    m = MissionConfig(n_drones=2, flavor="px4", start_gcs=True, px4_base_port=15000)
+    kids = {k.name: k for k in _children(m, tmp_path, "python", (1.0, 2.0))}
+    assert set(kids) == {"sitl", "detector", "gcs", "companion1", "companion2"}
+    sitl = kids["sitl"].argv
+    assert sitl[sitl.index("--base-port") + 1] == "15000" and sitl[sitl.index("--flavor") + 1] == "px4"
+    c2 = kids["companion2"].argv
+    assert c2[c2.index("--mavlink") + 1] == "udpin:127.0.0.1:15001" and c2[c2.index("--id") + 1] == "2"
+    g = kids["gcs"].argv
+    assert g[g.index("--origin") + 1 : g.index("--origin") + 3] == ["1.0", "2.0"]
+    assert g[g.index("--telemetry") + 1] == "udpin:127.0.0.1:14550"
+    assert all(k.log_path.parent == tmp_path / "logs" for k in kids.values())
