@@ -118,6 +118,7 @@ class AutopilotLink(CommandMixin):
         self._threads: list[threading.Thread] = []
         self._last_setpoint_s = -math.inf
         self._cam_pitch_cmd_rad: float | None = None
+        self._gimbal_configured = False
         self.setpoints_sent = 0
 
     # ----------------------------------------------------------------- connection

@@ -38,6 +38,7 @@ class CommandMixin:
     _telemetry: TelemetryState
     _clock: Callable[[], float]
     _cam_pitch_cmd_rad: float | None
+    _gimbal_configured: bool
 
     # provided by AutopilotLink (annotations only; no behaviour here)
     _send: Callable[[Callable[[Any], None]], bool]
@@ -98,6 +99,12 @@ class CommandMixin:
         self._cam_pitch_cmd_rad = float(pitch_rad)
         deg = math.degrees(pitch_rad)
         if self.flavor is Flavor.PX4:
+            if not self._gimbal_configured:
+                # gimbal protocol v2: take primary control (-2 = "set itself in control") first
+                self.command_long(
+                    mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, (-2, -2, -1, -1, 0, 0, 0), wait_ack=False
+                )
+                self._gimbal_configured = True
             self.command_long(
                 mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
                 (deg, 0.0, math.nan, math.nan, 0, 0, 0),

@@ -60,6 +60,7 @@ class FakeAutopilot:
         self.last_sp = -math.inf
         self.setpoints: list[tuple[float, ...]] = []
         self.mount_pitch_deg: float | None = None
+        self.gimbal_controller: tuple[int, int] | None = None
         self.timesync_replies = 0
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -145,8 +146,15 @@ class FakeAutopilot:
             elif c == m2.MAV_CMD_DO_MOUNT_CONTROL:
                 self.mount_pitch_deg = msg.param1
                 self._ack(c, ok)
+            elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
+                self.gimbal_controller = (
+                    (msg.get_srcSystem(), msg.get_srcComponent()) if msg.param1 == -2 else None
+                )
+                self._ack(c, ok)
             elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
-                self.mount_pitch_deg = msg.param1
+                # gimbal v2: only the component in primary control moves the gimbal
+                if self.gimbal_controller == (msg.get_srcSystem(), msg.get_srcComponent()):
+                    self.mount_pitch_deg = msg.param1
                 self._ack(c, ok)
             else:
                 self._ack(c, ok)
