@@ -1,1 +1,1 @@
-"""Ground station: web swarm monitor."""
+"""Ground station: a web swarm monitor (``goalswarm gcs``) with the fused map and mission control."""
