@@ -128,6 +128,9 @@ class SwarmState:
         elif isinstance(msg, LabelTable):
             self._labels(msg.sender, dict(msg.labels))
         elif isinstance(msg, MapDelta):  # FullMap included
+            shape = (self.map.n_channels, self.map.width_cells)
+            if (msg.n_channels, msg.width_cells) != shape:
+                raise ValueError(f"map is {msg.n_channels}x{msg.width_cells}, ours {shape[0]}x{shape[1]}")
             labels = getattr(msg, "labels", None) or None
             if labels:
                 self._labels(msg.sender, dict(labels))
