@@ -22,7 +22,9 @@ log = logging.getLogger(__name__)
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """Flags of ``goalswarm gcs``."""
-    p = argparse.ArgumentParser(prog=prog, description="Swarm monitor: live fused map, drone status, mission control.")
+    p = argparse.ArgumentParser(
+        prog=prog, description="Swarm monitor: live fused map, drone status, mission control."
+    )
     p.add_argument("--config", help="ground-station YAML (configs/gcs.yaml); default: built-in defaults")
     p.add_argument("--bind", help="HOST:PORT of the web page (default 127.0.0.1:8080)")
     p.add_argument("--companion-config", help="the companions' YAML (map geometry, swarm ports)")
@@ -106,8 +108,12 @@ def run(args: argparse.Namespace) -> int:
     command_ep = cfg.command_endpoint or ccfg.swarm.gcs_endpoint
     try:
         bus = SwarmBus(
-            GCS_ID, command_ep, peers, cfg=ccfg.swarm,
-            geom_crc=geometry_checksum(geom, ccfg.map.n_channels), clock=time.monotonic,
+            GCS_ID,
+            command_ep,
+            peers,
+            cfg=ccfg.swarm,
+            geom_crc=geometry_checksum(geom, ccfg.map.n_channels),
+            clock=time.monotonic,
         )
     except BusError as err:
         raise CliError(str(err)) from None
@@ -122,8 +128,11 @@ def run(args: argparse.Namespace) -> int:
     app = create_app(runtime)
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"gcs: warning: serving on {host}, not loopback: anyone who can reach it can command the swarm")
-    print(f"gcs: http://{host}:{port}/  drones {', '.join(f'{i}={e}' for i, e in peers.items())}; "
-          f"commands on {command_ep}", flush=True)
+    print(
+        f"gcs: http://{host}:{port}/  drones {', '.join(f'{i}={e}' for i, e in peers.items())}; "
+        f"commands on {command_ep}",
+        flush=True,
+    )
     try:
         uvicorn.run(app, host=host, port=port, log_level="warning", ws_ping_interval=None)
     finally:

@@ -142,7 +142,9 @@ class GcsRuntime:
         changed = 0
         new_frontiers = False
         if st.map_version != stamp.frontier_version and now - stamp.frontier_s >= self.cfg.frontier_every_s:
-            self._frontiers = extract_frontiers(st.map.explored(), st.map.obstacle(), self.cfg.frontier_min_cells)
+            self._frontiers = extract_frontiers(
+                st.map.explored(), st.map.obstacle(), self.cfg.frontier_min_cells
+            )
             stamp.frontier_s, stamp.frontier_version = now, st.map_version
             new_frontiers = True
         if new_frontiers or st.map_version != stamp.map_version:
@@ -226,12 +228,20 @@ class GcsRuntime:
         self._pending = {t: p for t, p in self._pending.items() if p.expires_s > now}
         token = secrets.token_urlsafe(12)
         self._pending[token] = _Pending(command, prompt, now + self.cfg.confirm_ttl_s)
-        what = {"set_prompt": f"search for {prompt!r}", "start": "start the mission",
-                "abort": "abort: every drone flies back to its start and lands"}[command]
+        what = {
+            "set_prompt": f"search for {prompt!r}",
+            "start": "start the mission",
+            "abort": "abort: every drone flies back to its start and lands",
+        }[command]
         if command == "start" and prompt:
             what = f"start the mission searching for {prompt!r}"
-        return {"token": token, "command": command, "prompt": prompt, "expires_in_s": self.cfg.confirm_ttl_s,
-                "summary": f"Confirm: {what} ({len(self.state.drones)} drones)"}
+        return {
+            "token": token,
+            "command": command,
+            "prompt": prompt,
+            "expires_in_s": self.cfg.confirm_ttl_s,
+            "summary": f"Confirm: {what} ({len(self.state.drones)} drones)",
+        }
 
     def confirm_command(self, token: str) -> dict[str, Any]:
         """Step 2: send the confirmed command on the ground-command PUB; the token is used up."""

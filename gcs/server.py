@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -85,7 +86,9 @@ class _Hub:
                 else:
                     await ws.send_text(f)
             self.rt.stats["ws_frames"] += 1
-            self.rt.stats["ws_bytes"] += sum(len(f) if isinstance(f, bytes) else len(f.encode()) for f in frames)
+            self.rt.stats["ws_bytes"] += sum(
+                len(f) if isinstance(f, bytes) else len(f.encode()) for f in frames
+            )
         except Exception as err:  # a browser that went away
             log.info("dropping a browser connection: %s", err)
             self.clients.pop(ws, None)
@@ -127,7 +130,9 @@ def create_app(runtime: GcsRuntime) -> FastAPI:
             "gcs": dict(runtime.stats),
             "state": dict(runtime.state.stats),
             "bus": {k: int(v) for k, v in dict(bus_stats).items()},
-            "clients": [{"frames": c.frames, "bytes": c.bytes_sent, "heat": c.heat} for c in hub.clients.values()],
+            "clients": [
+                {"frames": c.frames, "bytes": c.bytes_sent, "heat": c.heat} for c in hub.clients.values()
+            ],
         }
 
     @app.get("/api/snapshot.png")
@@ -156,7 +161,9 @@ def create_app(runtime: GcsRuntime) -> FastAPI:
 
     @app.exception_handler(ValueError)
     async def value_error(_: Any, err: ValueError) -> JSONResponse:
-        return JSONResponse({"detail": str(err).splitlines()[0] if str(err) else "bad request"}, status_code=400)
+        return JSONResponse(
+            {"detail": str(err).splitlines()[0] if str(err) else "bad request"}, status_code=400
+        )
 
     @app.websocket("/ws")
     async def ws_feed(ws: WebSocket) -> None:
@@ -165,12 +172,20 @@ def create_app(runtime: GcsRuntime) -> FastAPI:
             hub.clients[ws] = runtime.new_client()
         try:
             while True:
-                msg = await ws.receive_json()
+                event = await ws.receive()
+                if event["type"] == "websocket.disconnect":
+                    break
+                try:
+                    msg = json.loads(event.get("text") or "null")
+                except ValueError:
+                    msg = None
                 view = hub.clients.get(ws)
-                if isinstance(msg, dict) and view is not None and "heat" in msg:
-                    async with hub.lock:
-                        runtime.set_heat(view, bool(msg["heat"]))
-        except (WebSocketDisconnect, ValueError, KeyError, TypeError):
+                if not isinstance(msg, dict) or "heat" not in msg or view is None:
+                    runtime.stats["bad_client_messages"] += 1
+                    continue
+                async with hub.lock:
+                    runtime.set_heat(view, bool(msg["heat"]))
+        except WebSocketDisconnect:
             pass
         finally:
             hub.clients.pop(ws, None)

@@ -145,12 +145,24 @@ class SwarmState:
             if msg.released:
                 drone.claim, drone.claim_expiry_s = None, None
             else:
-                drone.claim = {"frontier_id": float(msg.frontier_id), "x_m": msg.x_m, "y_m": msg.y_m, "score": msg.score}
+                drone.claim = {
+                    "frontier_id": float(msg.frontier_id),
+                    "x_m": msg.x_m,
+                    "y_m": msg.y_m,
+                    "score": msg.score,
+                }
                 drone.claim_expiry_s = now_s + float(msg.valid_for_s)
         elif isinstance(msg, GoalFound):
-            self.add_event(now_s, "goal_found", drone=msg.sender, label=msg.label, x_m=round(msg.x_m, 3),
-                           y_m=round(msg.y_m, 3), confidence=round(float(msg.confidence), 3),
-                           px=self.to_px(msg.x_m, msg.y_m))
+            self.add_event(
+                now_s,
+                "goal_found",
+                drone=msg.sender,
+                label=msg.label,
+                x_m=round(msg.x_m, 3),
+                y_m=round(msg.y_m, 3),
+                confidence=round(float(msg.confidence), 3),
+                px=self.to_px(msg.x_m, msg.y_m),
+            )
             if self.mission.state == "searching":
                 self._set_mission("goal_found", now_s)
         elif isinstance(msg, (MapRequest, GcsCommand)):
@@ -164,8 +176,12 @@ class SwarmState:
         drone.phase, drone.mode = msg.phase, msg.mode
         drone.battery_frac = msg.battery_frac
         if msg.claim_x_m is not None and msg.claim_y_m is not None and drone.claim is None:
-            drone.claim = {"frontier_id": float(msg.claim_frontier_id or -1), "x_m": msg.claim_x_m,
-                           "y_m": msg.claim_y_m, "score": float("nan")}
+            drone.claim = {
+                "frontier_id": float(msg.claim_frontier_id or -1),
+                "x_m": msg.claim_x_m,
+                "y_m": msg.claim_y_m,
+                "score": float("nan"),
+            }
         last = drone.trail[-1] if drone.trail else None
         if last is None or math.dist(last, (drone.x_m, drone.y_m)) >= self.cfg.trail_step_m:
             drone.trail.append((drone.x_m, drone.y_m))
@@ -247,12 +263,20 @@ class SwarmState:
             age = None if d.last_heard_s is None else round(now_s - d.last_heard_s, 2)
             claim = None
             if d.claim is not None and (d.claim_expiry_s is None or now_s < d.claim_expiry_s):
-                claim = {**{k: _num(v) for k, v in d.claim.items()}, "px": self.to_px(d.claim["x_m"], d.claim["y_m"])}
+                claim = {
+                    **{k: _num(v) for k, v in d.claim.items()},
+                    "px": self.to_px(d.claim["x_m"], d.claim["y_m"]),
+                }
             out: dict[str, Any] = {
                 "id": i,
-                "pose": None if d.x_m is None else {
-                    "x_m": round(d.x_m, 3), "y_m": round(d.y_m or 0.0, 3), "z_m": round(d.z_m or 0.0, 2),
-                    "yaw_rad": round(d.yaw_rad or 0.0, 3), "px": self.to_px(d.x_m, d.y_m or 0.0),
+                "pose": None
+                if d.x_m is None
+                else {
+                    "x_m": round(d.x_m, 3),
+                    "y_m": round(d.y_m or 0.0, 3),
+                    "z_m": round(d.z_m or 0.0, 2),
+                    "yaw_rad": round(d.yaw_rad or 0.0, 3),
+                    "px": self.to_px(d.x_m, d.y_m or 0.0),
                 },
                 "mode": d.ap_mode if d.ap_mode is not None else None,
                 "agent_mode": d.mode,
@@ -271,8 +295,12 @@ class SwarmState:
         return {
             "type": "state",
             "t_s": round(now_s, 2),
-            "mission": {"state": m.state, "prompt": m.prompt, "since_s": round(m.since_s, 2),
-                        "commands_sent": m.commands_sent},
+            "mission": {
+                "state": m.state,
+                "prompt": m.prompt,
+                "since_s": round(m.since_s, 2),
+                "commands_sent": m.commands_sent,
+            },
             "drones": drones,
             "explored_m2": round(float(np.count_nonzero(self.map.data[1])) * self.geometry.cell_m**2, 1),
             "goal_cells": int(np.count_nonzero(self.map.data[2])),

@@ -49,7 +49,9 @@ class TileLayer:
 
     def _slice(self, tr: int, tc: int) -> tuple[slice, slice]:
         t = self.tile_px
-        return slice(tr * t, min((tr + 1) * t, self.width_px)), slice(tc * t, min((tc + 1) * t, self.width_px))
+        return slice(tr * t, min((tr + 1) * t, self.width_px)), slice(
+            tc * t, min((tc + 1) * t, self.width_px)
+        )
 
     def update(self, img: NDArray[np.uint8]) -> int:
         """Take a new picture uint8 (W, W, 3) RGB; returns how many tiles changed (re-encoded)."""
@@ -67,7 +69,9 @@ class TileLayer:
         for tr, tc in changed:
             rs, cs = self._slice(int(tr), int(tc))
             tile = np.ascontiguousarray(img[rs, cs])
-            ok, buf = cv2.imencode(".png", cv2.cvtColor(tile, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6])
+            ok, buf = cv2.imencode(
+                ".png", cv2.cvtColor(tile, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 6]
+            )
             if not ok:  # cv2 only fails on absurd input; keep the old tile and say so
                 log.warning("PNG encoding of tile %d,%d failed", tr, tc)
                 continue

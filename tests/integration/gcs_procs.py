@@ -22,8 +22,14 @@ class Proc:
 
     def __init__(self, argv: list[str]) -> None:
         self.argv = argv
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                  env=child_env(), start_new_session=True)
+        self.p = subprocess.Popen(
+            argv,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=child_env(),
+            start_new_session=True,
+        )
         self.lines: list[str] = []
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
@@ -43,7 +49,9 @@ class Proc:
             if self.p.poll() is not None and not self._t.is_alive():
                 break
             time.sleep(0.1)
-        raise AssertionError(f"{Path(self.argv[1]).name}: no matching line; tail:\n" + "\n".join(self.lines[-25:]))
+        raise AssertionError(
+            f"{Path(self.argv[1]).name}: no matching line; tail:\n" + "\n".join(self.lines[-25:])
+        )
 
     def stop(self) -> None:
         """SIGTERM, then SIGKILL after 5 s."""
@@ -58,15 +66,38 @@ class Proc:
 
 def start_sim(base_port: int, gcs_endpoint: str, *extra: str) -> Proc:
     """``tests/integration/swarm_sim.py`` with 2 drones."""
-    return Proc([sys.executable, str(HERE / "swarm_sim.py"), "--drones", "2", "--base-port", str(base_port),
-                 "--gcs-endpoint", gcs_endpoint, *extra])
+    return Proc(
+        [
+            sys.executable,
+            str(HERE / "swarm_sim.py"),
+            "--drones",
+            "2",
+            "--base-port",
+            str(base_port),
+            "--gcs-endpoint",
+            gcs_endpoint,
+            *extra,
+        ]
+    )
 
 
 def start_gcs(base_port: int, gcs_endpoint: str, *extra: str) -> tuple[Proc, str]:
     """``goalswarm gcs`` on a free loopback port; returns the process and its base URL (serving)."""
     port = free_port()
-    proc = Proc(goalswarm_argv("gcs", "--bind", f"127.0.0.1:{port}", "--drones", "2", "--base-port",
-                               str(base_port), "--command-endpoint", gcs_endpoint, *extra))
+    proc = Proc(
+        goalswarm_argv(
+            "gcs",
+            "--bind",
+            f"127.0.0.1:{port}",
+            "--drones",
+            "2",
+            "--base-port",
+            str(base_port),
+            "--command-endpoint",
+            gcs_endpoint,
+            *extra,
+        )
+    )
     url = f"http://127.0.0.1:{port}"
     t_end = time.monotonic() + 30
     while time.monotonic() < t_end:
@@ -87,7 +118,9 @@ def get_json(url: str) -> Any:
 
 
 def post_json(url: str, body: dict[str, Any]) -> tuple[int, Any]:
-    req = urllib.request.Request(url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"})
+    req = urllib.request.Request(
+        url, data=json.dumps(body).encode(), headers={"Content-Type": "application/json"}
+    )
     try:
         with urllib.request.urlopen(req, timeout=5) as r:
             return r.status, json.loads(r.read())

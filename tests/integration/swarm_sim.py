@@ -54,8 +54,15 @@ class TapBus:
 
     def send(self, msg: Message) -> None:
         if isinstance(msg, Heartbeat) and self.mode_override is not None:
-            msg = Heartbeat(x_m=msg.x_m, y_m=msg.y_m, z_m=msg.z_m, yaw_rad=msg.yaw_rad, phase=msg.phase,
-                            mode=self.mode_override, battery_frac=msg.battery_frac)
+            msg = Heartbeat(
+                x_m=msg.x_m,
+                y_m=msg.y_m,
+                z_m=msg.z_m,
+                yaw_rad=msg.yaw_rad,
+                phase=msg.phase,
+                mode=self.mode_override,
+                battery_frac=msg.battery_frac,
+            )
         self.bus.send(msg)
 
     def receive(self) -> list[Message]:
@@ -90,7 +97,9 @@ class FrameDetector:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--drones", type=int, default=2)
-    ap.add_argument("--base-port", type=int, required=True, help="drone i's swarm PUB on tcp://127.0.0.1:(P + i)")
+    ap.add_argument(
+        "--base-port", type=int, required=True, help="drone i's swarm PUB on tcp://127.0.0.1:(P + i)"
+    )
     ap.add_argument("--gcs-endpoint", required=True, help="ground-command PUB to subscribe to")
     ap.add_argument("--prompt", default="", help="start searching for this at once (else wait for the GCS)")
     ap.add_argument("--speedup", type=float, default=1.0)
@@ -121,19 +130,27 @@ def main(argv: list[str] | None = None) -> int:
         from sitl.detector import SitlDetectorBackend
         from sitl.textmatch import TextMatcher
 
-        backend = SitlDetectorBackend(scene, scfg.detector, np.random.default_rng(args.seed + 1), TextMatcher())
+        backend = SitlDetectorBackend(
+            scene, scfg.detector, np.random.default_rng(args.seed + 1), TextMatcher()
+        )
     ids = list(range(1, n + 1))
     taps: dict[int, TapBus] = {}
     agents: dict[int, Agent] = {}
     for i in ids:
         bus = SwarmBus(
-            i, f"tcp://127.0.0.1:{args.base_port + i}",
+            i,
+            f"tcp://127.0.0.1:{args.base_port + i}",
             {j: f"tcp://127.0.0.1:{args.base_port + j}" for j in ids if j != i},
-            cfg=cfg.swarm, geom_crc=crc, clock=time.monotonic, gcs_endpoint=args.gcs_endpoint,
+            cfg=cfg.swarm,
+            geom_crc=crc,
+            clock=time.monotonic,
+            gcs_endpoint=args.gcs_endpoint,
         )
         taps[i] = TapBus(bus)
         det = FrameDetector(backend, frames, i) if backend is not None else None
-        agents[i] = Agent(i, cfg, det, taps[i], np.random.default_rng(args.seed + 10 + i), n, (origin[0], origin[1]))
+        agents[i] = Agent(
+            i, cfg, det, taps[i], np.random.default_rng(args.seed + 10 + i), n, (origin[0], origin[1])
+        )
     state = {i: "idle" for i in ids}
     if args.prompt:
         for i in ids:
@@ -184,17 +201,30 @@ def main(argv: list[str] | None = None) -> int:
                         print(f"landed {i}", flush=True)
                 else:
                     veh.command(0.0, 0.0, 0.0, 0.0)
-                if state[i] not in ("search", "return") and time.monotonic() - last_hb[i] >= 1.0 / cfg.swarm.heartbeat_hz:
+                if (
+                    state[i] not in ("search", "return")
+                    and time.monotonic() - last_hb[i] >= 1.0 / cfg.swarm.heartbeat_hz
+                ):
                     p = world.pose(i)
                     mode = {"idle": "idle", "found": "found", "land": "land", "landed": "landed"}[state[i]]
-                    tap.bus.send(Heartbeat(x_m=p.x_m, y_m=p.y_m, z_m=p.z_m, yaw_rad=p.yaw_rad,
-                                           phase=agent.altitude.phase.value, mode=mode))
+                    tap.bus.send(
+                        Heartbeat(
+                            x_m=p.x_m,
+                            y_m=p.y_m,
+                            z_m=p.z_m,
+                            yaw_rad=p.yaw_rad,
+                            phase=agent.altitude.phase.value,
+                            mode=mode,
+                        )
+                    )
                     last_hb[i] = time.monotonic()
             world.step(dt)
             tick += 1
             if tick % 40 == 0:
-                poses = " ".join(f"{i}:{world.pose(i).x_m:.2f},{world.pose(i).y_m:.2f},{world.pose(i).z_m:.2f},{state[i]}"
-                                 for i in ids)
+                poses = " ".join(
+                    f"{i}:{world.pose(i).x_m:.2f},{world.pose(i).y_m:.2f},{world.pose(i).z_m:.2f},{state[i]}"
+                    for i in ids
+                )
                 print(f"tick {tick} {poses}", flush=True)
             time.sleep(max(0.0, period - (time.monotonic() - t0)))
     finally:
@@ -204,7 +234,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _on_command(i: int, cmd: GcsCommand, agent: Agent, state: dict[int, str], starts: list, tap: TapBus) -> None:
+def _on_command(
+    i: int, cmd: GcsCommand, agent: Agent, state: dict[int, str], starts: list, tap: TapBus
+) -> None:
     if cmd.command == "set_prompt" and cmd.prompt.strip():
         agent.set_goal(cmd.prompt)
         print(f"prompt {i} {cmd.prompt}", flush=True)

@@ -14,8 +14,16 @@ import pytest
 from tests.integration.gcs_procs import free_base_port, free_port, start_gcs, start_sim
 
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 EXPLORED_JS = """() => {
   if (!(window.gcs && window.gcs.hello)) return 0;
   // pixels of the explored colour on the visible map canvas
@@ -26,7 +34,12 @@ EXPLORED_JS = """() => {
 }"""
 
 
-pytestmark = [pytest.mark.slow, pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} missing (scripts/install_browser.sh)")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(
+        not Path(CHROMIUM).exists(), reason=f"{CHROMIUM} missing (scripts/install_browser.sh)"
+    ),
+]
 
 
 def test_page_shows_mission_and_commands_reach_drones(tmp_path: Path) -> None:
@@ -35,8 +48,20 @@ def test_page_shows_mission_and_commands_reach_drones(tmp_path: Path) -> None:
     base = free_base_port(2)
     gcs_ep = f"tcp://127.0.0.1:{free_port()}"
     gcs, url = start_gcs(base, gcs_ep, "--scene", "default")
-    sim = start_sim(base, gcs_ep, "--prompt", "chair", "--speedup", "4", "--detector", "none",
-                    "--sync-every", "4", "--max-s", "120")
+    sim = start_sim(
+        base,
+        gcs_ep,
+        "--prompt",
+        "chair",
+        "--speedup",
+        "4",
+        "--detector",
+        "none",
+        "--sync-every",
+        "4",
+        "--max-s",
+        "120",
+    )
     try:
         sim.wait_line(lambda s: s.startswith("ready"), 40)
         with playwright.sync_playwright() as p:
@@ -51,7 +76,8 @@ def test_page_shows_mission_and_commands_reach_drones(tmp_path: Path) -> None:
             page.wait_for_function(
                 """(first) => gcs.state.drones.every((d, k) => d.pose &&
                      Math.hypot(d.pose.px[0] - first[k][0], d.pose.px[1] - first[k][1]) > 4)""",
-                arg=first, timeout=20_000,
+                arg=first,
+                timeout=20_000,
             )
             assert page.evaluate("() => gcs.tiles") > 0
             # 3. a new prompt through the page (with its confirm dialog) reaches both companions

@@ -43,8 +43,11 @@ def test_bad_config_is_one_line(tmp_path: Path) -> None:
 def test_flags_override_the_config() -> None:
     """--drones, --base-port, --origin and --bind reach the effective configs; a bad bind is a CliError."""
     p = build_parser("goalswarm gcs")
-    cfg, ccfg = configure(p.parse_args(["--drones", "3", "--base-port", "9000", "--origin", "1.5", "-2",
-                                        "--bind", "127.0.0.1:9999"]))
+    cfg, ccfg = configure(
+        p.parse_args(
+            ["--drones", "3", "--base-port", "9000", "--origin", "1.5", "-2", "--bind", "127.0.0.1:9999"]
+        )
+    )
     assert cfg.drones == [1, 2, 3] and ccfg.swarm.pub_base_port == 9000
     assert cfg.map_origin_enu_m == (1.5, -2.0) and cfg.bind == "127.0.0.1:9999"
     for bad in (["--bind", "nowhere"], ["--bind", "127.0.0.1:99999"], ["--drones", "0"]):
@@ -60,12 +63,17 @@ def test_decode_heartbeat_and_battery() -> None:
     """HEARTBEAT gives mode + armed of an autopilot (not of a GCS); SYS_STATUS the battery fraction."""
     mav = _mav(2)
     hb = mav.heartbeat_encode(
-        mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-        mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 4,
+        mavutil.mavlink.MAV_TYPE_QUADROTOR,
+        mavutil.mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+        mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        4,
+        4,
     )
     hb.pack(mav)
     assert decode_telemetry(hb) == (2, "GUIDED", True, None)
-    gcs_hb = mav.heartbeat_encode(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    gcs_hb = mav.heartbeat_encode(
+        mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0
+    )
     gcs_hb.pack(mav)
     assert decode_telemetry(gcs_hb) is None
     st = mav.sys_status_encode(0, 0, 0, 0, 12000, -1, 57, 0, 0, 0, 0, 0, 0)
@@ -82,7 +90,9 @@ def test_listener_receives_udp_telemetry() -> None:
         got: list = []
         t_end = time.monotonic() + 10.0
         while time.monotonic() < t_end and not ({u[0] for u in got} == {1} and any(u[3] for u in got)):
-            out.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3)
+            out.mav.heartbeat_send(
+                mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4, 0, 0, 3
+            )
             out.mav.sys_status_send(0, 0, 0, 0, 12000, -1, 80, 0, 0, 0, 0, 0, 0)
             time.sleep(0.1)
             got += tel.poll()

@@ -38,7 +38,9 @@ class Clock:
 def _setup(**gcs_kw: object) -> tuple[GcsRuntime, InMemoryHub, Clock, CompanionConfig]:
     ccfg = CompanionConfig(map=MapConfig(size_m=4.0, n_semantic=4))
     geom = GridGeometry(ccfg.map.width_cells, ccfg.map.cell_m, 0.0, 0.0)
-    hub = InMemoryHub(ccfg.swarm, geometry_checksum(geom, ccfg.map.n_channels), np.random.default_rng(0), 0.25)
+    hub = InMemoryHub(
+        ccfg.swarm, geometry_checksum(geom, ccfg.map.n_channels), np.random.default_rng(0), 0.25
+    )
     for i in (1, 2):
         hub.endpoint(i)
     clock = Clock()
@@ -93,7 +95,11 @@ def test_heartbeats_claims_goal_and_status() -> None:
     rt, hub, clock, _ = _setup(trail_step_m=0.5)
     ep = hub.endpoint(1)
     for k in range(4):
-        ep.send(Heartbeat(x_m=0.3 * k, y_m=0.0, z_m=2.0, yaw_rad=0.1, phase="room", mode="explore", battery_frac=0.8))
+        ep.send(
+            Heartbeat(
+                x_m=0.3 * k, y_m=0.0, z_m=2.0, yaw_rad=0.1, phase="room", mode="explore", battery_frac=0.8
+            )
+        )
         _deliver(hub, rt, clock)
     ep.send(Claim(frontier_id=3, x_m=1.0, y_m=1.0, score=2.5, valid_for_s=1.0))
     ep.send(GoalFound(x_m=1.5, y_m=-0.5, label="chair", confidence=0.9))
@@ -119,7 +125,9 @@ def test_bad_messages_are_counted_not_raised() -> None:
     rt, hub, clock, ccfg = _setup()
     ep = hub.endpoint(1)
     nan_pose = Heartbeat(x_m=float("nan"), y_m=0.0, z_m=1.0, yaw_rad=0.0)
-    rt.state.apply(dataclasses.replace(nan_pose, sender=1), clock.t)  # the codec refuses NaN; a decoder might not
+    rt.state.apply(
+        dataclasses.replace(nan_pose, sender=1), clock.t
+    )  # the codec refuses NaN; a decoder might not
     w = ccfg.map.width_cells
     enc = MapDeltaEncoder(ccfg.map.n_channels, w + 2, 0.5, 0.5)
     data = np.zeros((ccfg.map.n_channels, w + 2, w + 2), np.uint8)
