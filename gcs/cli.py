@@ -124,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
         except TelemetryError as err:
             bus.close()
             raise CliError(str(err)) from None
-    runtime = GcsRuntime(cfg, ccfg, geom, bus, time.monotonic, telemetry)
+    t0 = time.monotonic()
+    runtime = GcsRuntime(cfg, ccfg, geom, bus, lambda: time.monotonic() - t0, telemetry)  # s since start
     app = create_app(runtime)
     if host not in ("127.0.0.1", "localhost", "::1"):
         print(f"gcs: warning: serving on {host}, not loopback: anyone who can reach it can command the swarm")

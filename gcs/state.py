@@ -99,6 +99,8 @@ class SwarmState:
         self.map_version = 0
         self.value_version = 0
         self.stats: Counter[str] = Counter()
+        self._bbox: list[int] | None = None
+        self._bbox_version = -1
 
     # ------------------------------------------------------------------ input
     def apply(self, msg: Message, now_s: float) -> None:
@@ -302,11 +304,26 @@ class SwarmState:
                 "commands_sent": m.commands_sent,
             },
             "drones": drones,
+            "bbox_px": self._explored_bbox_px(),
             "explored_m2": round(float(np.count_nonzero(self.map.data[1])) * self.geometry.cell_m**2, 1),
             "goal_cells": int(np.count_nonzero(self.map.data[2])),
             "events_version": self.events_version,
             "bad_messages": int(self.stats["rejected"]),
         }
+
+    def _explored_bbox_px(self) -> list[int] | None:
+        """[x0, y0, x1, y1] picture pixels around the explored cells (None while nothing is)."""
+        if self._bbox_version != self.map_version:
+            explored = self.map.data[1] > 0
+            rows, cols = np.flatnonzero(explored.any(axis=1)), np.flatnonzero(explored.any(axis=0))
+            w = self.geometry.width_cells
+            self._bbox = (
+                None
+                if rows.size == 0
+                else [int(cols[0]), int(w - 1 - rows[-1]), int(cols[-1]) + 1, int(w - rows[0])]
+            )
+            self._bbox_version = self.map_version
+        return self._bbox
 
 
 def _num(v: float) -> float | None:

@@ -78,14 +78,35 @@ function colour(i, a = 1) {
   return `rgba(${c[0]},${c[1]},${c[2]},${a})`;
 }
 
+// The part of the picture shown: the explored area and the drones (+ 1.5 m), or all of it.
+function viewWindow() {
+  const w = gcs.hello.width_px, s = gcs.state;
+  if (!$("zoom").checked || !s || !s.bbox_px) return [0, 0, w];
+  let [x0, y0, x1, y1] = s.bbox_px;
+  for (const d of s.drones) {
+    if (!d.pose) continue;
+    const [x, y] = d.pose.px;
+    x0 = Math.min(x0, x); y0 = Math.min(y0, y); x1 = Math.max(x1, x); y1 = Math.max(y1, y);
+  }
+  const m = 1.5 / gcs.hello.cell_m;
+  const side = Math.min(w, Math.max(x1 - x0 + 2 * m, y1 - y0 + 2 * m, 8 / gcs.hello.cell_m));
+  const clamp = (v) => Math.max(0, Math.min(w - side, v));
+  return [clamp((x0 + x1 - side) / 2), clamp((y0 + y1 - side) / 2), side];
+}
+
 function draw() {
   if (!gcs.hello) return;
-  const w = gcs.hello.width_px, k = view.width / w;
+  const [sx, sy, side] = viewWindow(), k = view.width / side;
+  gcs.view = [sx, sy, side];
   const heat = $("heat").checked && layers.heat;
   ctx.imageSmoothingEnabled = false;
-  ctx.drawImage(heat ? layers.heat : layers.map, 0, 0, view.width, view.height);
+  ctx.fillStyle = `rgb(${gcs.hello.fill_rgb.join(",")})`;
+  ctx.fillRect(0, 0, view.width, view.height);
+  ctx.drawImage(heat ? layers.heat : layers.map, sx, sy, side, side, 0, 0, view.width, view.height);
   const s = gcs.state;
   if (!s) return;
+  ctx.save();
+  ctx.translate(-sx * k, -sy * k);
   ctx.lineCap = "round"; ctx.lineJoin = "round";
   if ($("trails").checked) {
     for (const [id, t] of Object.entries(gcs.trails)) {
@@ -120,6 +141,7 @@ function draw() {
     ctx.font = "bold 13px system-ui"; ctx.fillStyle = "white"; ctx.strokeStyle = "black"; ctx.lineWidth = 3;
     ctx.strokeText(String(d.id), X + 12, Y - 12); ctx.fillText(String(d.id), X + 12, Y - 12);
   }
+  ctx.restore();
 }
 
 function fmt(v, digits = 1, unit = "") { return v === null || v === undefined ? "–" : `${(+v).toFixed(digits)}${unit}`; }
@@ -187,7 +209,7 @@ async function command(cmd, prompt = "") {
 $("prompt-form").addEventListener("submit", (e) => { e.preventDefault(); command("set_prompt", $("prompt").value.trim()); });
 $("start").addEventListener("click", () => command("start", $("prompt").value.trim()));
 $("abort").addEventListener("click", () => command("abort"));
-for (const id of ["trails", "claims"]) $(id).addEventListener("change", draw);
+for (const id of ["trails", "claims", "zoom"]) $(id).addEventListener("change", draw);
 $("heat").addEventListener("change", () => { if (gcs.ws && gcs.connected) gcs.ws.send(JSON.stringify({ heat: $("heat").checked })); draw(); });
 
 $("snapshot").addEventListener("click", () => {
