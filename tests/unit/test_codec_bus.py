@@ -192,6 +192,11 @@ def test_gcs_command_reaches_drones_and_is_not_a_peer() -> None:
         ("GcsCommand", "chair")
     ]
     assert GCS_ID not in a.peers()
+    gcs.send(MapRequest(target=-1))  # the monitor asks for maps: we answer, it still is no peer
+    gcs.send(_hb())
+    hub.step()
+    a.receive()
+    assert a.full_map_requested() and GCS_ID not in a.peers()
 
 
 def test_heartbeat_due_follows_rate() -> None:
@@ -213,3 +218,28 @@ def test_hub_rejects_bad_parameters() -> None:
         _hub(latency_ticks=0)
     with pytest.raises(ValueError, match="loss_prob"):
         _hub(loss_prob=1.0)
+
+
+def test_map_message_of_another_shape_is_dropped() -> None:
+    """With map_shape set, a map message whose own size fields disagree is counted as wrong_geometry."""
+    hub = InMemoryHub(SwarmConfig(), CRC, np.random.default_rng(0), 0.25, map_shape=(2, 4))
+    ep = hub.endpoint(1)
+    ok = FullMap(sender=2, seq=1, geom_crc=CRC, width_cells=4, n_channels=2, snapshot=1)
+    bad = FullMap(sender=2, seq=2, geom_crc=CRC, width_cells=5, n_channels=2, snapshot=1)
+    ep.inject(encode(ok))
+    ep.inject(encode(bad))
+    assert [m.seq for m in ep.receive()] == [1] and ep.stats["wrong_geometry"] == 1
+
+
+def test_full_map_answers_are_rate_limited() -> None:
+    """Requests every tick get at most one full-map answer per map_request_retry_s; none is lost."""
+    t = [0.0]
+    core = BusCore(1, SwarmConfig(map_request_retry_s=1.0, peer_timeout_s=100.0), CRC, clock=lambda: t[0])
+    answers = []
+    for k in range(1, 13):  # a request every 0.25 s for 3 s
+        t[0] = 0.25 * k
+        core.accept(encode(MapRequest(sender=2, seq=k, geom_crc=CRC, target=1)))
+        answers.append(core.full_map_requested())
+    assert sum(answers) == 3 and answers[0]
+    t[0] = 10.0
+    assert core.full_map_requested() and not core.full_map_requested()
