@@ -42,25 +42,15 @@ pytestmark = [
 ]
 
 
-def test_page_shows_mission_and_commands_reach_drones(tmp_path: Path) -> None:
-    """Map canvas fills in, markers move, a prompt set in the page reaches both companions, abort lands them."""
+def test_page_flies_a_mission_and_commands_reach_drones() -> None:
+    """From the page: start (after a cancelled confirm) -> both drones take off, the map canvas fills in,
+    the markers move; a new prompt reaches both companions; abort flies them home and lands them."""
     playwright = pytest.importorskip("playwright.sync_api")
     base = free_base_port(2)
     gcs_ep = f"tcp://127.0.0.1:{free_port()}"
     gcs, url = start_gcs(base, gcs_ep, "--scene", "default")
     sim = start_sim(
-        base,
-        gcs_ep,
-        "--prompt",
-        "chair",
-        "--speedup",
-        "4",
-        "--detector",
-        "none",
-        "--sync-every",
-        "4",
-        "--max-s",
-        "120",
+        base, gcs_ep, "--speedup", "4", "--detector", "none", "--sync-every", "4", "--max-s", "120"
     )
     try:
         sim.wait_line(lambda s: s.startswith("ready"), 40)
@@ -68,19 +58,33 @@ def test_page_shows_mission_and_commands_reach_drones(tmp_path: Path) -> None:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
             page = browser.new_page(viewport={"width": 1360, "height": 860})
             page.goto(url + "/")
-            # 1. the fused map fills in: explored-colour pixels on the visible canvas
+            # the drones wait on the ground (their idle heartbeats give the poses)
+            page.wait_for_function("() => gcs.state && gcs.state.drones.every(d => d.pose)", timeout=15_000)
+            home = page.evaluate("() => gcs.state.drones.map(d => d.pose.px)")
+            # 1. start, with the confirm dialog: cancel sends nothing, confirm sends prompt + start
+            page.fill("#prompt", "chair")
+            page.click("#start")
+            page.wait_for_selector("#confirm[open]", timeout=5_000)
+            page.click("#confirm-cancel")
+            page.wait_for_function("() => document.getElementById('toast').textContent.includes('cancelled')")
+            page.click("#start")
+            page.wait_for_selector("#confirm[open]", timeout=5_000)
+            assert "chair" in page.inner_text("#confirm-text")
+            page.click("#confirm-ok")
+            for i in (1, 2):
+                sim.wait_line(lambda s, i=i: s == f"start {i}", 10)
+            assert [s for s in sim.lines if s.startswith("prompt ")] == ["prompt 1 chair", "prompt 2 chair"]
+            # 2. the fused map fills in: explored-colour pixels on the visible canvas
             page.wait_for_function(f"() => ({EXPLORED_JS})() > 5000", timeout=25_000)
-            # 2. drone markers move: both poses change in the page state
-            first = page.evaluate("() => gcs.state.drones.map(d => d.pose && d.pose.px)")
-            assert all(px is not None for px in first), first
+            assert page.evaluate("() => gcs.tiles") > 0
+            # 3. the drone markers move (poses in the page state)
             page.wait_for_function(
-                """(first) => gcs.state.drones.every((d, k) => d.pose &&
-                     Math.hypot(d.pose.px[0] - first[k][0], d.pose.px[1] - first[k][1]) > 4)""",
-                arg=first,
+                """(home) => gcs.state.drones.every((d, k) =>
+                     Math.hypot(d.pose.px[0] - home[k][0], d.pose.px[1] - home[k][1]) > 10)""",
+                arg=home,
                 timeout=20_000,
             )
-            assert page.evaluate("() => gcs.tiles") > 0
-            # 3. a new prompt through the page (with its confirm dialog) reaches both companions
+            # 4. a new prompt through the page reaches both companions
             page.fill("#prompt", "wooden table")
             page.click("#set-prompt")
             page.wait_for_selector("#confirm[open]", timeout=5_000)
@@ -91,16 +95,21 @@ def test_page_shows_mission_and_commands_reach_drones(tmp_path: Path) -> None:
             page.wait_for_function("() => gcs.state.mission.prompt === 'wooden table'", timeout=5_000)
             if os.environ.get("GCS_SCREENSHOT"):
                 page.screenshot(path=os.environ["GCS_SCREENSHOT"])
-            # 4. abort: both fly back and land; the page shows the mission landed
+            # 5. abort: both fly back to their start and land; the page shows the mission landed
             page.click("#abort")
             page.wait_for_selector("#confirm[open]", timeout=5_000)
             page.click("#confirm-ok")
             for i in (1, 2):
-                sim.wait_line(lambda s, i=i: s == f"abort {i}", 10)
+                line = sim.wait_line(lambda s, i=i: s.startswith(f"home {i} "), 40)
+                assert line.endswith("(home)"), line
             for i in (1, 2):
-                sim.wait_line(lambda s, i=i: s == f"landed {i}", 40)
+                sim.wait_line(lambda s, i=i: s == f"landed {i}", 20)
             page.wait_for_function("() => gcs.state.mission.state === 'landed'", timeout=10_000)
             assert "landed" in page.inner_text("#mission")
+            final = page.evaluate("() => gcs.state.drones.map(d => [d.pose.px, d.pose.z_m])")
+            for (px, z_m), start in zip(final, home, strict=True):
+                assert abs(px[0] - start[0]) < 12 and abs(px[1] - start[1]) < 12, (px, start)  # 0.6 m
+                assert z_m < 0.3
             browser.close()
     finally:
         sim.stop()
