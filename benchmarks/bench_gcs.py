@@ -10,7 +10,9 @@ Bytes are the WebSocket payloads plus frame headers (server frames are unmasked:
 
 ``gcs_update_hz`` is measured live: the runtime (holding the mission's final state) is served by
 uvicorn in a thread and a WebSocket client counts ``state`` frames per wall-clock second;
-``gcs_live_bytes_per_s`` is what that idle feed costs.
+``gcs_live_bytes_per_s`` is what that idle feed costs. ``gcs_bytes_per_s_max_1s`` is the busiest
+second of the replay; ``gcs_join_bytes`` what a browser that connects at the end of the mission
+gets first (hello + every non-empty tile), once.
 """
 
 from __future__ import annotations
@@ -80,6 +82,7 @@ def _mission(ticks: int) -> tuple[object, dict[str, float]]:
     rt.set_heat(heat, True)
     sent = {"plain": 0, "heat": 0}
     n_frames = 0
+    per_frame: list[int] = []
     period = 1.0 / gcs_cfg.update_hz
     next_frame = 0.0
     stopped: set[int] = set()
@@ -101,12 +104,19 @@ def _mission(ticks: int) -> tuple[object, dict[str, float]]:
             clock["t"] = next_frame
             rt.poll()
             rt.render()
-            sent["plain"] += _frame_bytes(rt.frames_for(plain))
+            nb = _frame_bytes(rt.frames_for(plain))
+            per_frame.append(nb)
+            sent["plain"] += nb
             sent["heat"] += _frame_bytes(rt.frames_for(heat))
             n_frames += 1
             next_frame += period
     mission_s = world.time_s
+    win = max(1, round(gcs_cfg.update_hz))  # frames in one second
+    sums = np.convolve(np.asarray(per_frame[1:], float), np.ones(win), "valid")  # after the hello
+    join = _frame_bytes(rt.frames_for(rt.new_client()))
     return rt, {
+        "gcs_bytes_per_s_max_1s": float(sums.max()) if sums.size else 0.0,
+        "gcs_join_bytes": float(join),
         "gcs_bytes_per_s": sent["plain"] / mission_s,
         "gcs_bytes_per_s_heat": sent["heat"] / mission_s,
         "gcs_mission_s": mission_s,

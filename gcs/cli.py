@@ -45,8 +45,10 @@ def _scene_centre(spec: str) -> tuple[float, float]:
     elif spec.lstrip("-").isdigit():
         scene = generate_house(int(spec))
     else:
-        from sitl.scene.io import load_scene
-
+        try:
+            from sitl.scene.io import load_scene
+        except ImportError:
+            raise ValueError("scene files need sitl.scene.io, not in this build; give --origin X Y") from None
         scene = load_scene(spec)
     cx, cy = scene.center_xy()
     return float(cx), float(cy)

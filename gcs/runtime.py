@@ -158,7 +158,7 @@ class GcsRuntime:
             self.stats["heat_renders"] += 1
         return changed
 
-    def snapshot_png_rgb(self, heat: bool = False) -> NDArray[np.uint8]:
+    def snapshot_rgb(self, heat: bool = False) -> NDArray[np.uint8]:
         """The current map picture (RGB, north up) of one layer."""
         return self.layers["heat" if heat else "map"].picture()
 

@@ -137,7 +137,7 @@ def create_app(runtime: GcsRuntime) -> FastAPI:
 
     @app.get("/api/snapshot.png")
     async def api_snapshot(heat: bool = False) -> Response:
-        img = runtime.snapshot_png_rgb(heat)
+        img = runtime.snapshot_rgb(heat)
         ok, buf = cv2.imencode(".png", cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
         if not ok:
             raise HTTPException(500, "PNG encoding failed")

@@ -28,6 +28,7 @@ def _udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+@pytest.mark.slow
 def test_gcs_process_fuses_drone_traffic_serves_tiles_and_commands() -> None:
     """Drone 1's heartbeats/map reach the page (state + PNG tiles over /ws), garbage is counted,
     telemetry shows armed/mode, and a confirmed command arrives on the drone's bus; no confirm, no send."""

@@ -215,6 +215,6 @@ def test_frames_send_hello_then_only_changed_tiles() -> None:
     rt.render()
     heat = [unpack_tiles(f) for f in rt.frames_for(client) if isinstance(f, bytes)]
     assert [h[0] for h in heat] == [1] and heat[0][3]
-    pic = rt.snapshot_png_rgb(heat=True)
+    pic = rt.snapshot_rgb(heat=True)
     assert pic.shape == (w, w, 3)
-    assert not np.array_equal(pic, rt.snapshot_png_rgb(heat=False))  # the overlay shows the value map
+    assert not np.array_equal(pic, rt.snapshot_rgb(heat=False))  # the overlay shows the value map
