@@ -34,7 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 from companion.agent import Agent, Observation  # noqa: E402
 from companion.config import CompanionConfig, load_config  # noqa: E402
 from companion.core.grid import GridGeometry  # noqa: E402
-from companion.link.codec import GcsCommand, Heartbeat, Message  # noqa: E402
+from companion.link.bus import PeerInfo  # noqa: E402
+from companion.link.codec import Claim, GcsCommand, Heartbeat, Message  # noqa: E402
 from companion.link.messages import geometry_checksum  # noqa: E402
 from companion.link.swarm import SwarmBus  # noqa: E402
 from sitl.config import SitlConfig  # noqa: E402
@@ -73,10 +74,10 @@ class TapBus:
     def heartbeat_due(self) -> bool:
         return self.bus.heartbeat_due()
 
-    def peers(self):  # noqa: ANN201 - Bus protocol passthrough
+    def peers(self) -> dict[int, PeerInfo]:
         return self.bus.peers()
 
-    def active_claims(self):  # noqa: ANN201
+    def active_claims(self) -> dict[int, Claim]:
         return self.bus.active_claims()
 
     def full_map_requested(self) -> bool:
