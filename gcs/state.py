@@ -189,9 +189,15 @@ class SwarmState:
             drone.trail.append((drone.x_m, drone.y_m))
             while len(drone.trail) > self.cfg.trail_points:
                 drone.trail.popleft()
-        if msg.mode in LANDED_MODES and self.mission.state == "aborting":
-            if all(d.mode in LANDED_MODES for d in self.drones.values() if d.last_heard_s is not None):
-                self._set_mission("landed", drone.last_heard_s or 0.0)
+        self._check_landed(drone.last_heard_s or 0.0)
+
+    def _check_landed(self, now_s: float) -> None:
+        """After an abort: landed once every heard drone says ``landed`` or its autopilot disarmed."""
+        if self.mission.state != "aborting":
+            return
+        heard = [d for d in self.drones.values() if d.last_heard_s is not None or d.ap_heard_s is not None]
+        if heard and all(d.mode in LANDED_MODES or d.armed is False for d in heard):
+            self._set_mission("landed", now_s)
 
     def _labels(self, sender: int, labels: dict[str, int]) -> None:
         self.peer_labels[sender] = labels
@@ -232,6 +238,7 @@ class SwarmState:
             drone.armed = armed
         if battery_frac is not None:
             drone.ap_battery_frac = battery_frac
+        self._check_landed(now_s)
 
     def add_event(self, now_s: float, kind: str, **fields: Any) -> None:
         """Append an event for the page's list."""

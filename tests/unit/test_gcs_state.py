@@ -187,6 +187,23 @@ def test_mission_landed_when_every_drone_reports_landed() -> None:
     assert rt.state.mission.state == "landed"
 
 
+def test_mission_landed_when_autopilots_disarm() -> None:
+    """With MAVLink telemetry, a drone whose autopilot disarmed after the abort counts as landed."""
+    rt, hub, clock, _ = _setup()
+    for i in (1, 2):
+        hub.endpoint(i).send(Heartbeat(x_m=0.0, y_m=0.0, z_m=2.0, yaw_rad=0.0, mode="explore"))
+        rt.state.apply_telemetry(i, clock.t, "GUIDED", True, 0.9)
+    _deliver(hub, rt, clock)
+    rt.confirm_command(rt.request_command("abort")["token"])
+    rt.state.apply_telemetry(1, clock.t, "LAND", False, None)
+    assert rt.state.mission.state == "aborting"
+    hub.endpoint(2).send(Heartbeat(x_m=0.0, y_m=0.0, z_m=0.1, yaw_rad=0.0, mode="landed"))
+    _deliver(hub, rt, clock)
+    assert rt.state.mission.state == "landed"
+    d1 = rt.state.summary(clock.t)["drones"][0]
+    assert d1["mode"] == "LAND" and d1["armed"] is False and d1["battery"] == pytest.approx(0.9)
+
+
 def test_frames_send_hello_then_only_changed_tiles() -> None:
     """First frames: hello + tiles; with no change only the small state JSON; heat tiles only when asked."""
     rt, hub, clock, ccfg = _setup()
