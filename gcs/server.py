@@ -69,6 +69,7 @@ class _Hub:
             try:
                 async with self.lock:
                     self.rt.poll()
+                    self.rt.heat_wanted = any(cv.heat for cv in self.clients.values())
                     await asyncio.to_thread(self.rt.render)
                     batches = [(ws, self.rt.frames_for(cv)) for ws, cv in list(self.clients.items())]
                 for ws, frames in batches:
