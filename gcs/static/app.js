@@ -5,7 +5,7 @@
 
 const gcs = {            // page state, also read by the browser test
   hello: null, state: null, frames: 0, tileFrames: 0, tiles: 0, bytes: 0,
-  t0: performance.now(), trails: {}, events: [], connected: false,
+  t0: performance.now(), trails: {}, events: [], connected: false, tilesByLayer: {},
 };
 window.gcs = gcs;
 
@@ -54,6 +54,7 @@ async function onTiles(buf) {
   }
   await Promise.all(jobs);
   gcs.tileFrames += 1; gcs.tiles += n;
+  gcs.tilesByLayer[layer] = (gcs.tilesByLayer[layer] || 0) + n;
   draw();
 }
 

@@ -44,7 +44,8 @@ pytestmark = [
 
 def test_page_flies_a_mission_and_commands_reach_drones() -> None:
     """From the page: start (after a cancelled confirm) -> both drones take off, the map canvas fills in,
-    the markers move; a new prompt reaches both companions; abort flies them home and lands them."""
+    the markers move; the heat toggle and PNG export work; a new prompt reaches both companions;
+    abort flies them home and lands them."""
     playwright = pytest.importorskip("playwright.sync_api")
     base = free_base_port(2)
     gcs_ep = f"tcp://127.0.0.1:{free_port()}"
@@ -84,6 +85,13 @@ def test_page_flies_a_mission_and_commands_reach_drones() -> None:
                 arg=home,
                 timeout=20_000,
             )
+            # the heat overlay toggle brings the value-map layer's tiles; Export PNG downloads the view
+            page.check("#heat")
+            page.wait_for_function("() => (gcs.tilesByLayer.heat || 0) > 0", timeout=10_000)
+            with page.expect_download(timeout=10_000) as dl:
+                page.click("#snapshot")
+            png = Path(dl.value.path()).read_bytes()
+            assert dl.value.suggested_filename.endswith(".png") and png[:8] == b"\x89PNG\r\n\x1a\n"
             # 4. a new prompt through the page reaches both companions
             page.fill("#prompt", "wooden table")
             page.click("#set-prompt")
