@@ -21,12 +21,15 @@ __all__ = ["PROGRAMS", "Placed", "furnish_room"]
 
 logger = logging.getLogger(__name__)
 
-# (category[:variant], rule, probability); rules: wall, corner, center, front, at_desk, around
+# (category[:variant], rule, probability); rules: wall, corner, center, front (of the sofa),
+# at_desk (a chair at the desk), around (chairs around the table), over_sink (mirror above the sink),
+# next (beside the previous item on the same wall: a kitchen counter run), facing (against the wall
+# opposite the sofa, looking at it: the tv)
 PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     "living room": [
         ("sofa", "wall", 1.0),
         ("table:coffee", "front", 0.9),
-        ("tv", "wall", 0.9),
+        ("tv", "facing", 0.9),
         ("chair", "wall", 0.6),
         ("plant", "corner", 0.8),
         ("lamp", "corner", 0.7),
@@ -37,25 +40,26 @@ PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     ],
     "kitchen": [
         ("refrigerator", "wall", 1.0),
-        ("oven", "wall", 1.0),
-        ("sink", "wall", 1.0),
-        ("cabinet", "wall", 0.8),
+        ("cabinet", "next", 0.8),
+        ("sink", "next", 1.0),
+        ("oven", "next", 1.0),
+        ("cabinet", "next", 0.5),
         ("table:dining", "center", 0.85),
         ("chair", "around", 1.0),
-        ("cabinet", "wall", 0.4),
+        ("cabinet", "wall", 0.3),
         ("plant", "corner", 0.3),
     ],
     "bathroom": [
         ("toilet", "wall", 1.0),
         ("sink", "wall", 1.0),
         ("bathtub", "corner", 0.8),
-        ("mirror", "wall", 0.9),
+        ("mirror:high", "over_sink", 0.9),
         ("cabinet", "wall", 0.35),
         ("plant", "corner", 0.2),
     ],
     "bedroom": [
         ("bed", "wall", 1.0),
-        ("cabinet", "wall", 0.8),
+        ("cabinet", "next", 0.8),
         ("lamp", "corner", 0.6),
         ("mirror", "wall", 0.5),
         ("chair", "wall", 0.45),
@@ -192,6 +196,50 @@ def _in_front(st: _RoomState, item: Item, anchor: Placed, gap_m: float, face_bac
     return Placed(item, x, y, turns, r) if st.free(r, ignore=anchor) else None
 
 
+def _beside(st: _RoomState, item: Item, anchor: Placed, rng: np.random.Generator) -> Placed | None:
+    """Put ``item`` beside ``anchor`` on the same wall (backs flush), on a random free side."""
+    k = anchor.turns % 4
+    ax, ay = [(1, 0), (0, 1), (-1, 0), (0, -1)][k]  # the anchor's local +x in the world
+    bx, by = [(0, 1), (-1, 0), (0, -1), (1, 0)][k]  # its back direction
+    along = anchor.item.w_m / 2 + 0.02 + item.w_m / 2
+    back = (anchor.item.d_m - item.d_m) / 2
+    sides = (1, -1) if rng.random() < 0.5 else (-1, 1)
+    for side in sides:
+        x = round(anchor.x_m + side * along * ax + back * bx, 3)
+        y = round(anchor.y_m + side * along * ay + back * by, 3)
+        r = _rect(x, y, item.w_m, item.d_m, anchor.turns)
+        if st.free(r, ignore=anchor):
+            return Placed(item, x, y, anchor.turns, r)
+    return None
+
+
+def _facing(st: _RoomState, item: Item, anchor: Placed) -> Placed | None:
+    """Put ``item`` against the wall in front of ``anchor``, turned towards it, on the anchor's axis."""
+    k = anchor.turns % 4
+    fx, fy = [(0, -1), (1, 0), (0, 1), (-1, 0)][k]
+    turns = (k + 2) % 4
+    ex, ey = rotated_footprint(item.w_m, item.d_m, turns)
+    ir = st.interior
+    if fx:
+        x = ir.x1 - ex / 2 if fx > 0 else ir.x0 + ex / 2
+        y = anchor.y_m
+    else:
+        x = anchor.x_m
+        y = ir.y1 - ey / 2 if fy > 0 else ir.y0 + ey / 2
+    x, y = round(x, 3), round(y, 3)
+    r = _rect(x, y, item.w_m, item.d_m, turns)
+    return Placed(item, x, y, turns, r) if st.free(r) else None
+
+
+def _on_wall_over(st: _RoomState, item: Item, anchor: Placed) -> Placed | None:
+    """Hang a wall item on the wall behind ``anchor`` (same facing, centred on it, above it)."""
+    bx, by = [(0, 1), (-1, 0), (0, -1), (1, 0)][anchor.turns % 4]  # the anchor's back direction
+    off = (anchor.item.d_m - item.d_m) / 2
+    x, y = round(anchor.x_m + bx * off, 3), round(anchor.y_m + by * off, 3)
+    r = _rect(x, y, item.w_m, item.d_m, anchor.turns)
+    return Placed(item, x, y, anchor.turns, r) if st.free(r, ignore=anchor) else None
+
+
 def _around(st: _RoomState, table: Placed, rng: np.random.Generator, category: str) -> list[Placed]:
     """Chairs around a table, each facing it, at a small gap; as many as fit (1-6)."""
     out: list[Placed] = []
@@ -231,6 +279,7 @@ def furnish_room(
     Returns them in placement order; categories not in ``categories`` are skipped."""
     st = _RoomState(interior, blocked, [])
     last: dict[str, Placed] = {}
+    prev: Placed | None = None
     for entry, rule, prob in PROGRAMS.get(kind, []):
         cat, _, variant = entry.partition(":")
         if rng.random() >= prob or cat not in categories:
@@ -245,6 +294,20 @@ def furnish_room(
         if rule == "front":
             anchor = last.get("sofa")
             spot = _in_front(st, item, anchor, 0.45, face_back=False) if anchor else None
+        elif rule == "next":
+            spot = _beside(st, item, prev, rng) if prev is not None else None
+            if spot is None:
+                spot = _wall_spot(st, item, rng, corner=False)
+        elif rule == "facing":
+            anchor = last.get("sofa")
+            spot = _facing(st, item, anchor) if anchor else None
+            if spot is None:
+                spot = _wall_spot(st, item, rng, corner=False)
+        elif rule == "over_sink":
+            anchor = last.get("sink")
+            spot = _on_wall_over(st, item, anchor) if anchor else None
+            if spot is None:
+                spot = _wall_spot(st, make_item(cat, rng), rng, corner=False)
         elif rule == "at_desk":
             anchor = last.get("table")
             spot = _in_front(st, item, anchor, -0.15, face_back=True) if anchor else None
@@ -255,4 +318,5 @@ def furnish_room(
         if spot is not None:
             st.placed.append(spot)
             last[cat] = spot
+            prev = spot
     return st.placed

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from companion.core.grid import GridGeometry
 from sitl.config import SceneConfig
 from sitl.scene.furnish import Placed, door_zones, furnish_room
+from sitl.scene.furniture import BUILDERS
 from sitl.scene.layout import Layout, Rect, make_layout, wall_segments
 from sitl.scene.mesh import MeshBuilder, place_transform
 from sitl.scene.model import STRUCTURE_ID, Instance, Room, Scene
@@ -29,10 +30,14 @@ __all__ = ["DEFAULT_HOUSE_SEED", "MAP_SIZE_M", "check_geometry", "default_house"
 logger = logging.getLogger(__name__)
 
 DEFAULT_HOUSE_SEED = 7
-"""Seed of :func:`default_house` (the demo's house: 8 rooms with a kitchen table and chairs)."""
+"""Seed of :func:`default_house`, the demo house: 11 rooms, 55 instances (11 chairs), 17.7 x 16.5 m."""
 
 MAP_SIZE_M = 24.0
 """Side of the square map the houses must fit (DESIGN §3)."""
+
+_Arrays = tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint8]]
+_Kept = tuple[Placed, str, _Arrays, NDArray[np.bool_]]
+
 
 _PAINT = ((236, 232, 222), (225, 228, 232), (238, 230, 214), (222, 232, 224), (240, 236, 236))
 _CEILING = (246, 246, 244)
@@ -58,8 +63,8 @@ def _assign_kinds(rooms: list[Rect]) -> list[str]:
             hall = max(cand, key=lambda i: (aspect[i], -i))
             kinds[hall] = "hallway"
             order.remove(hall)
-    n_bath = 1 + (n >= 8)
-    for i in order[len(order) - n_bath :]:
+    n_bath = 0 if n < 3 else 1 + (n >= 8)
+    for i in order[len(order) - n_bath :] if n_bath else []:
         kinds[i] = "bathroom"
     cycle = ["living room", "kitchen", "bedroom", "office", "bedroom", "office", "bedroom", "bedroom"]
     for k, i in enumerate(order[: len(order) - n_bath]):
@@ -105,9 +110,8 @@ def _structure(
     return mb
 
 
-def _item_mesh(
-    p: Placed,
-) -> tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint8]]:
+def _item_mesh(p: Placed) -> _Arrays:
+    """Mesh arrays of one placed item (instance id 1; renumbered when assembled)."""
     mb = MeshBuilder()
     tf = place_transform(p.x_m, p.y_m, p.turns)
     for part in p.item.parts:
@@ -127,7 +131,10 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
     ceiling_m = round(float(rng.uniform(cfg.wall_height_min_m, cfg.wall_height_max_m)), 2)
     kinds = _assign_kinds(lay.rooms)
     names = _room_names(kinds)
-    start_i = kinds.index("hallway") if "hallway" in kinds else kinds.index("living room")
+    start_i = next(
+        (kinds.index(k) for k in ("hallway", "living room") if k in kinds),
+        max(range(len(kinds)), key=lambda i: (lay.rooms[i].area, -i)),
+    )
     sr = lay.rooms[start_i]
     start_xy = (round(0.5 * (sr.x0 + sr.x1), 2), round(0.5 * (sr.y0 + sr.y1), 2))
     half = cfg.start_clear_m / 2
@@ -144,13 +151,16 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
         door_rc.append((int(r), int(c)))
     blocked = door_zones(lay.doors, cfg.door_clear_m, 0.15) + [start_zone]
     cats = set(cfg.categories)
+    unknown = sorted(cats - set(BUILDERS))
+    if unknown:
+        logger.warning("no furniture builder for categories %s: they get no instances", ", ".join(unknown))
     passage = cfg.min_passage_m + cfg.truth_cell_m  # one cell of margin over what the test demands
-    kept: list[tuple[Placed, str, tuple, NDArray[np.bool_]]] = []
+    kept: list[_Kept] = []
     t2 = cfg.wall_thickness_m / 2 + 0.01
     for ri in range(len(lay.rooms)):
         r = lay.rooms[ri]
         interior = Rect(r.x0 + t2, r.y0 + t2, r.x1 - t2, r.y1 - t2)
-        new = []
+        new: list[_Kept] = []
         for p in furnish_room(kinds[ri], interior, blocked, cats, rng):
             arrays = _item_mesh(p)
             new.append(
@@ -172,7 +182,18 @@ def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
     return _assemble(seed, cfg, lay, kinds, names, ceiling_m, start_xy, (sv, sf, sinst, scol), kept)
 
 
-def _assemble(seed, cfg, lay, kinds, names, ceiling_m, start_xy, structure, kept) -> Scene:  # type: ignore[no-untyped-def]
+def _assemble(
+    seed: int,
+    cfg: SceneConfig,
+    lay: Layout,
+    kinds: list[str],
+    names: list[str],
+    ceiling_m: float,
+    start_xy: tuple[float, float],
+    structure: _Arrays,
+    kept: list[_Kept],
+) -> Scene:
+    """One mesh: the structure (instance 0) first, then every kept item as instances 1..N."""
     sv, sf, sinst, scol = structure
     verts, faces, finst, fcol = [sv], [sf], [sinst], [scol]
     n_v, n_f = sv.shape[0], sf.shape[0]
