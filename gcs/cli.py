@@ -116,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
             cfg=ccfg.swarm,
             geom_crc=geometry_checksum(geom, ccfg.map.n_channels),
             clock=time.monotonic,
+            map_shape=(ccfg.map.n_channels, ccfg.map.width_cells),
         )
     except BusError as err:
         raise CliError(str(err)) from None

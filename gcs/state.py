@@ -133,7 +133,7 @@ class SwarmState:
             shape = (self.map.n_channels, self.map.width_cells)
             if (msg.n_channels, msg.width_cells) != shape:
                 raise ValueError(f"map is {msg.n_channels}x{msg.width_cells}, ours {shape[0]}x{shape[1]}")
-            labels = getattr(msg, "labels", None) or None
+            labels = msg.labels or None
             if labels:
                 self._labels(msg.sender, dict(labels))
             table = self.peer_labels.get(msg.sender)

@@ -146,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             geom_crc=crc,
             clock=time.monotonic,
             gcs_endpoint=args.gcs_endpoint,
+            map_shape=(cfg.map.n_channels, cfg.map.width_cells),
         )
         taps[i] = TapBus(bus)
         det = FrameDetector(backend, frames, i) if backend is not None else None
