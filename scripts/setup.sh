@@ -14,9 +14,12 @@ PY="${PYTHON:-python3}"
 .venv/bin/python -m pip install -q -e '.[test]'
 # MAVProxy (interop tests) without its GUI dependencies: it pins opencv-python, which shares the cv2
 # package with opencv-python-headless (uninstalling either one deletes cv2), and pulls in vtk.
-.venv/bin/python -m pip install -q --no-deps MAVProxy pynmeagps defusedxml
+.venv/bin/python -m pip install -q --no-deps MAVProxy pynmeagps defusedxml pyserial
 case "$what" in
   demo) exec .venv/bin/goalswarm demo ;;
-  test) exec .venv/bin/python -m pytest -q -p no:cacheprovider tests ;;
+  test)
+    # headless Chromium (Debian's) for the ground-station browser test; without it that test skips
+    bash scripts/install_browser.sh || echo "setup.sh: chromium not installed; the browser test will be skipped" >&2
+    exec .venv/bin/python -m pytest -q -p no:cacheprovider tests ;;
   *) echo "setup.sh: unknown target '$what' (demo or test)" >&2; exit 2 ;;
 esac
