@@ -23,6 +23,7 @@ from sitl.ap_flavor import Behavior, Flavor, ModeSpec
 from sitl.ap_frames import GeoOrigin
 from sitl.ap_params import ParamStore, default_params
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
+from sitl.vehicle import VehicleState
 
 __all__ = ["Autopilot", "Outbox", "VehicleLike"]
 
@@ -36,7 +37,7 @@ class VehicleLike(Protocol):
     """What the autopilot needs of :class:`sitl.vehicle.Multirotor`."""
 
     @property
-    def state(self):  # -> VehicleState
+    def state(self) -> VehicleState:
         """Current :class:`sitl.vehicle.VehicleState` (world ENU)."""
 
     def command(self, vx_m_s: float, vy_m_s: float, vz_m_s: float, yaw_rate_rad_s: float) -> None:
@@ -123,6 +124,8 @@ class Autopilot:
         self.setpoint_count = 0  # setpoints taken (lockstep gating)
         self.setpoints_since_arm = 0
         self._fence_text_s = -math.inf
+        self._tilt_rad = (0.0, 0.0)
+        self._last_vel: tuple[float, float] | None = None
 
     @staticmethod
     def _fast_streams() -> tuple[int, ...]:
@@ -140,7 +143,7 @@ class Autopilot:
         return self.out.mav
 
     @property
-    def state(self):  # -> VehicleState
+    def state(self) -> VehicleState:
         """The vehicle's state (world ENU)."""
         return self.vehicle.state
 
@@ -150,9 +153,12 @@ class Autopilot:
 
     @property
     def roll_pitch_rad(self) -> tuple[float, float]:
-        """Roll and pitch if the vehicle model has them, else level."""
-        s = self.vehicle.state
-        return float(getattr(s, "roll_rad", 0.0)), float(getattr(s, "pitch_rad", 0.0))
+        """Roll and pitch (FRD, rad) a multirotor would need for its horizontal acceleration.
+
+        The vehicle model is kinematic; the tilt is derived from the velocity change of the last
+        step (nose down to accelerate forward, right side down to accelerate right).
+        """
+        return self._tilt_rad
 
     @property
     def position_ok(self) -> bool:
@@ -250,8 +256,8 @@ class Autopilot:
             self.rtl_phase = "climb"
         if spec.behavior is Behavior.TAKEOFF:
             self._start_takeoff(self.param("MIS_TAKEOFF_ALT"))
-        elif spec.behavior is not Behavior.OFFBOARD:
-            self.takeoff_goal_z_m = None
+        elif prev.name != spec.name:
+            self.takeoff_goal_z_m = None  # leaving the mode ends a takeoff in progress
         if spec.behavior is Behavior.OFFBOARD and self.flavor.name == "ardupilot":
             self.target = None  # GUIDED starts by holding where it is
         if prev.name != spec.name:
@@ -341,6 +347,13 @@ class Autopilot:
         target = Target(
             tuple(clamped_pos), target.vel_m_s, target.yaw_rad, target.yaw_rate_rad_s, target.received_s
         )  # type: ignore[arg-type]
+        if (
+            self.mode.behavior is Behavior.OFFBOARD
+            and self.takeoff_goal_z_m is not None
+            and not self.on_ground
+        ):
+            self.takeoff_goal_z_m = None  # ArduPilot GUIDED: a new target ends the takeoff submode
+            self.hold_m = self._pos().copy()
         if self.mode.behavior is Behavior.OFFBOARD or self.flavor.offboard_needs_stream:
             self.last_setpoint_s = self.time_boot_s
             self.target = target
@@ -363,6 +376,7 @@ class Autopilot:
         self.time_boot_s += dt_s
         if self.armed:
             self.flight_s += dt_s
+        self._update_tilt(dt_s)
         v = step_modes(self, dt_s)
         cmd = np.array(v[:3], dtype=float)
         if self.armed:
@@ -370,6 +384,17 @@ class Autopilot:
             if hit:
                 self._fence_breach("limit reached")
         self.vehicle.command(float(cmd[0]), float(cmd[1]), float(cmd[2]), float(v[3]))
+
+    def _update_tilt(self, dt_s: float) -> None:
+        s = self.vehicle.state
+        v = (s.vx_m_s, s.vy_m_s)
+        if self._last_vel is not None and dt_s > 0:
+            ax, ay = (v[0] - self._last_vel[0]) / dt_s, (v[1] - self._last_vel[1]) / dt_s
+            c, sn = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+            a_fwd, a_right = ax * c + ay * sn, ax * sn - ay * c
+            g = 9.80665
+            self._tilt_rad = (math.atan2(a_right, g), -math.atan2(a_fwd, g))
+        self._last_vel = v
 
     def hold_command(self) -> tuple[float, float, float, float]:
         """Velocity that holds :attr:`hold_m` (position hold)."""

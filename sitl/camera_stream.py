@@ -47,6 +47,7 @@ class CameraStreams:
         self._socks: list[zmq.Socket] = []
         self._frame_ids = [0] * n_vehicles
         self.published = 0
+        self.on_frame: Callable[[int, int, Any], None] | None = None  # (vehicle id, frame id, frame)
         for i in range(1, n_vehicles + 1):
             s = self._ctx.socket(zmq.PUB)
             s.setsockopt(zmq.SNDHWM, 4)
@@ -56,6 +57,10 @@ class CameraStreams:
             self._socks.append(s)
             self.endpoints.append(ep)
 
+    def set_renderer(self, render: RenderFn) -> None:
+        """Render frames with ``render`` from now on (camera-only mode renders external poses)."""
+        self._render = render
+
     def publish_now(self, vehicle_id: int, sim_time_s: float) -> None:
         """Render vehicle ``vehicle_id`` and publish the frame (drops it if the subscriber is slow)."""
         frame = self._render(vehicle_id)
@@ -63,6 +68,8 @@ class CameraStreams:
         with self._lock:
             fid = self._frame_ids[vehicle_id - 1]
             self._frame_ids[vehicle_id - 1] += 1
+        if self.on_frame is not None:
+            self.on_frame(vehicle_id, fid, frame)  # before publishing: a request may follow at once
         msg = CameraMessage(
             vehicle_id=vehicle_id,
             frame_id=fid,
@@ -96,12 +103,12 @@ class CameraWorker(threading.Thread):
         self._n = n_vehicles
         self._period_s = 1.0 / rate_hz
         self._sim_time = sim_time
-        self._stop = threading.Event()
+        self._halt = threading.Event()
         self.errors = 0
 
     def run(self) -> None:
         nxt = time.monotonic()
-        while not self._stop.is_set():
+        while not self._halt.is_set():
             for i in range(1, self._n + 1):
                 try:
                     self._streams.publish_now(i, self._sim_time())
@@ -109,9 +116,9 @@ class CameraWorker(threading.Thread):
                     self.errors += 1
                     logger.warning("camera of vehicle %d failed: %s", i, err)
             nxt = max(nxt + self._period_s, time.monotonic())
-            self._stop.wait(max(0.0, nxt - time.monotonic()))
+            self._halt.wait(max(0.0, nxt - time.monotonic()))
 
     def stop(self) -> None:
         """Ask the thread to end and wait for it."""
-        self._stop.set()
+        self._halt.set()
         self.join(timeout=5.0)

@@ -38,7 +38,9 @@ def _segment_hits_box(p: np.ndarray, q: np.ndarray, box: tuple[float, float, flo
 
 def _geodesic(start: np.ndarray, goal: np.ndarray, boxes: list[tuple[float, float, float, float]]) -> float:
     """Exact shortest path length among axis-aligned boxes: visibility graph over box corners + Dijkstra."""
-    nodes = [start, goal] + [np.array([r, c]) for (r0, r1, c0, c1) in boxes for r in (r0, r1) for c in (c0, c1)]
+    nodes = [start, goal] + [
+        np.array([r, c]) for (r0, r1, c0, c1) in boxes for r in (r0, r1) for c in (c0, c1)
+    ]
     n = len(nodes)
     dist = [math.inf] * n
     dist[0] = 0.0
@@ -57,17 +59,25 @@ def _geodesic(start: np.ndarray, goal: np.ndarray, boxes: list[tuple[float, floa
     return dist[1]
 
 
-def test_fmm_cost_on_maze_within_2_percent_of_geodesic() -> None:
+@pytest.mark.parametrize("order", [1, 2])
+def test_fmm_cost_on_maze_within_2_percent_of_geodesic(order: int) -> None:
     """The FMM cost from start to goal through a zig-zag maze is within 2 % of the exact geodesic length."""
-    planner = Planner(PlannerConfig(), GEOM)
+    planner = Planner(PlannerConfig(fmm_order=order), GEOM)
     wc = planner.geometry.width_cells
     trav = np.zeros((wc, wc), dtype=bool)
     trav[20:220, 20:220] = True
-    boxes: list[tuple[float, float, float, float]] = [(0, 20, 0, wc), (220, wc, 0, wc), (0, wc, 0, 20), (0, wc, 220, wc)]
+    boxes: list[tuple[float, float, float, float]] = [
+        (0, 20, 0, wc),
+        (220, wc, 0, wc),
+        (0, wc, 0, 20),
+        (0, wc, 220, wc),
+    ]
     for i, col in enumerate((60, 100, 140, 180)):
         r0, r1 = (20, 200) if i % 2 == 0 else (40, 220)
         trav[r0:r1, col : col + 2] = False
-        boxes.append((0 if r0 == 20 else r0, wc if r1 == 220 else r1, col, col + 2))  # overlap the outer walls
+        boxes.append(
+            (0 if r0 == 20 else r0, wc if r1 == 220 else r1, col, col + 2)
+        )  # overlap the outer walls
     start_rc, goal_rc = (30, 30), (210, 210)
     sx, sy = planner.geometry.cell_to_world(*start_rc)
     gx, gy = planner.geometry.cell_to_world(*goal_rc)
@@ -80,7 +90,8 @@ def test_fmm_cost_on_maze_within_2_percent_of_geodesic() -> None:
 
 
 def test_inflation_blocks_airframe_radius_and_unknown_policy() -> None:
-    """Cells within airframe radius + margin of an obstacle are not traversable; unknown is free only if configured."""
+    """Cells within airframe radius + margin of an obstacle are blocked; unknown is free only if configured,
+    and then only within unknown_reach_m of explored cells."""
     obstacle = np.zeros((480, 480), dtype=bool)
     obstacle[240, 240] = True
     explored = np.zeros_like(obstacle)
@@ -91,9 +102,12 @@ def test_inflation_blocks_airframe_radius_and_unknown_policy() -> None:
     for dx_m in (0.0, 0.1, 0.2):
         assert not trav[planner.geometry.world_to_cell(0.0 + 0.025 + dx_m, 0.025)]
     assert trav[planner.geometry.world_to_cell(0.025 + r + 0.15, 0.025)]
-    assert trav[0, 0]  # unknown, optimistic
+    assert trav[planner.geometry.world_to_cell(2.5, 0.0)]  # unknown 0.5 m past explored: optimistic
+    assert not trav[0, 0]  # unknown but farther than unknown_reach_m from anything explored
+    everywhere = Planner(PlannerConfig(unknown_reach_m=None), GEOM).traversable(obstacle, explored)
+    assert everywhere[0, 0]
     strict = Planner(PlannerConfig(unknown_is_free=False), GEOM).traversable(obstacle, explored)
-    assert not strict[0, 0] and strict[110, 110]
+    assert not strict[0, 0] and strict[110, 110] and not strict[planner.geometry.world_to_cell(2.5, 0.0)]
 
 
 def test_start_inside_inflation_is_freed_without_crossing_walls() -> None:
@@ -132,7 +146,8 @@ def test_path_descends_to_goal_and_waypoint_at_lookahead() -> None:
 
 
 def test_viewpoint_is_reachable_free_and_near_object() -> None:
-    """The viewpoint is a reachable cell within 1 m of the object and never one of the object's cells."""
+    """The viewpoint is a reachable cell within 1 m of the object, at the standoff distance (or the
+    nearest reachable cell with no standoff), never one of the object's cells."""
     planner = Planner(PlannerConfig(), GEOM)
     obstacle = np.zeros((480, 480), dtype=bool)
     obj = np.array(list(itertools.product(range(236, 244), range(300, 308))))  # 40 cm box at x ~ 3.2 m
@@ -144,8 +159,12 @@ def test_viewpoint_is_reachable_free_and_near_object() -> None:
     assert np.isfinite(planner.cost_at(field, vp))
     oxy = planner.map_cells_to_xy(obj)
     d = np.hypot(oxy[:, 0] - vp[0], oxy[:, 1] - vp[1]).min()
-    assert 0.1 < d <= 1.0
-    assert vp[0] < 3.0  # on the drone's side: cheapest among the nearest cells
+    assert planner.cfg.viewpoint_standoff_m - 0.1 <= d <= 1.0
+    assert vp[0] < 3.0  # on the drone's side: cheapest among the cells at the standoff
+    nearest = Planner(PlannerConfig(viewpoint_standoff_m=0.0), GEOM).viewpoint(field, obj)
+    assert nearest is not None
+    d0 = np.hypot(oxy[:, 0] - nearest[0], oxy[:, 1] - nearest[1]).min()
+    assert d0 < d and d0 <= planner.cfg.airframe_radius_m + planner.cfg.inflate_margin_m + 0.1
     walled = np.zeros((planner.geometry.width_cells,) * 2, dtype=bool)
     assert planner.viewpoint(planner.cost_field(walled, (-5.0, -5.0)), obj) is None
 
@@ -172,8 +191,8 @@ def test_window_field_matches_full_field_near_explored_area() -> None:
     part = planner.cost_field(trav, start, win)
     fronts = extract_frontiers(explored, obstacle, 8)
     assert fronts
-    _, c_full = planner.frontier_targets(full, fronts)
-    _, c_part = planner.frontier_targets(part, fronts)
+    _, c_full = planner.frontier_targets(full, fronts, trav)
+    _, c_part = planner.frontier_targets(part, fronts, trav)
     np.testing.assert_allclose(c_part, c_full, rtol=0.02)
 
 
@@ -186,3 +205,17 @@ def test_bad_inputs_are_one_line_errors() -> None:
         planner.cost_field(np.ones((240, 240), bool), (100.0, 0.0))
     with pytest.raises(ValueError, match="whole multiple"):
         Planner(PlannerConfig(plan_cell_m=0.07), GEOM)
+
+
+def test_goal_costs_are_symmetric_geodesics() -> None:
+    """Costs from a field seeded at the goal equal each drone's own field value at the goal."""
+    planner = Planner(PlannerConfig(), GEOM)
+    obstacle = np.zeros((480, 480), dtype=bool)
+    obstacle[150:330, 250:254] = True
+    trav = planner.traversable(obstacle, np.ones_like(obstacle))
+    goal = (3.0, 0.5)
+    drones = {1: (-3.0, 0.0), 2: (1.0, -6.0)}
+    costs = planner.goal_costs(trav, goal, drones)
+    for i, xy in drones.items():
+        assert costs[i] == pytest.approx(planner.cost_at(planner.cost_field(trav, xy), goal), rel=0.02)
+    assert costs[1] > costs[2]
