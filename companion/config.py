@@ -175,7 +175,10 @@ class BiddingConfig(StrictModel):
     sep_lambda: float = Field(0.5, ge=0, description="lambda of the separation penalty, per metre")
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
     tau_goal: float = Field(
-        0.5, ge=0, le=1, description="mu~ (value map or goal-channel confidence) above which a goal is localized"
+        0.5,
+        ge=0,
+        le=1,
+        description="mu~ (value map or goal-channel confidence) above which a goal is localized",
     )
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
     claim_radius_m: float = Field(
@@ -307,7 +310,9 @@ class AgentConfig(StrictModel):
     """How the Agent strings the parts together (choices the paper leaves open)."""
 
     replan_every_ticks: int = Field(4, ge=1, description="frontiers + allocation every this many ticks")
-    approach_m: float = Field(0.6, gt=0, description="inside this distance of the goal point fly straight at it")
+    approach_m: float = Field(
+        0.6, gt=0, description="inside this distance of the goal point fly straight at it"
+    )
     ceiling_m: float | None = Field(
         None, gt=0, description="ceiling height above the floor if the mission knows it; None = estimated"
     )

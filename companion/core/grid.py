@@ -73,6 +73,8 @@ class GridGeometry:
         )
 
 
-def geometry_from_map_config(width_cells: int, cell_m: float, origin_xy_m: tuple[float, float]) -> GridGeometry:
+def geometry_from_map_config(
+    width_cells: int, cell_m: float, origin_xy_m: tuple[float, float]
+) -> GridGeometry:
     """The map grid for a mission: ``MapConfig.width_cells`` cells of ``cell_m`` centred on ``origin_xy_m``."""
     return GridGeometry(int(width_cells), float(cell_m), float(origin_xy_m[0]), float(origin_xy_m[1]))
