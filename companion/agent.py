@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -35,6 +35,7 @@ from companion.config import CompanionConfig
 from companion.core.allocation import Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
 from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb
+from companion.core.geofence import Fence, fence_velocity
 from companion.core.grid import GridGeometry
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
@@ -139,6 +140,18 @@ class Agent:
         self._gated_now = False
         self._candidate: tuple[tuple[float, float], int] | None = None  # unconfirmed detection, expiry tick
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
+        g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation
+        self._fence = Fence(
+            g.min_x_m + m,
+            g.min_x_m + g.size_m - m,
+            g.min_y_m + m,
+            g.min_y_m + g.size_m - m,
+            cfg.altitude.min_alt_m,
+            cfg.agent.max_alt_m,
+            nav.max_step_m / cfg.timing.dt_s,
+            cfg.altitude.vz_max_m_s,
+            math.radians(nav.max_turn_deg) / cfg.timing.dt_s,
+        )
 
     # ------------------------------------------------------------------ mission control
     def set_goal(self, prompt: str) -> None:
@@ -170,7 +183,20 @@ class Agent:
 
     # ------------------------------------------------------------------ the tick
     def step(self, obs: Observation) -> AgentCommand:
-        """One tick of DESIGN §4; never raises for bad sensor data (it hovers and counts instead)."""
+        """One tick of DESIGN §4; never raises for bad sensor data (it hovers and counts instead).
+
+        Every command passes the geofence (:mod:`companion.core.geofence`) on its way out.
+        """
+        cmd = self._tick(obs)
+        pose = obs.pose
+        alt_m = pose.z_m + self.cfg.camera.mount_offset_m - self.cfg.map.floor_z_m
+        safe = fence_velocity(cmd.velocity, pose, alt_m, self._fence, self.cfg.timing.dt_s)
+        if safe != cmd.velocity:
+            self.stats["fenced"] += 1
+            cmd = replace(cmd, velocity=safe)
+        return cmd
+
+    def _tick(self, obs: Observation) -> AgentCommand:
         pose = obs.pose
         depth = np.asarray(obs.depth_m)
         cam = self.cfg.camera
@@ -179,6 +205,11 @@ class Agent:
         ):
             self.stats["bad_observation"] += 1
             return self._hover(pose, "bad_observation")
+        if not bool(
+            self.planner.geometry.in_bounds(*self.planner.geometry.world_to_cell(pose.x_m, pose.y_m))
+        ):
+            self.stats["off_map"] += 1  # the geofence brings it back inside
+            return self._hover(pose, "off_map")
         self.swarm.receive(self.semantic_map)
         self._perceive_and_map(obs)
         self._exchange(obs)

@@ -317,6 +317,8 @@ class AgentConfig(StrictModel):
         None, gt=0, description="ceiling height above the floor if the mission knows it; None = estimated"
     )
     default_ceiling_m: float = Field(2.5, gt=0, description="assumed ceiling until one is measured")
+    fence_margin_m: float = Field(0.5, ge=0, description="geofence: keep this far inside the map square")
+    max_alt_m: float = Field(3.2, gt=0, description="geofence: never climb above this camera height")
     goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
 
 

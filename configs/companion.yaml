@@ -137,4 +137,6 @@ agent:
   approach_m: 0.6            # last 0.6 m to the goal point flown straight, slowing to stop within 15 cm
   ceiling_m: null            # the mission may give the building's ceiling height
   default_ceiling_m: 2.5     # lowest ceiling of the houses we fly: survey flies at 2.1 m until measured
+  fence_margin_m: 0.5        # geofence: the map square less 0.5 m (houses are <= 22 m in the 24 m map)
+  max_alt_m: 3.2             # geofence: survey height 3.0 m plus the PID's overshoot margin
   goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
