@@ -175,7 +175,10 @@ class BiddingConfig(StrictModel):
     sep_lambda: float = Field(0.5, ge=0, description="lambda of the separation penalty, per metre")
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
     tau_goal: float = Field(
-        0.5, ge=0, le=1, description="mu~ (value map or goal-channel confidence) above which a goal is localized"
+        0.5,
+        ge=0,
+        le=1,
+        description="mu~ (value map or goal-channel confidence) above which a goal is localized",
     )
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
     claim_radius_m: float = Field(
@@ -194,13 +197,24 @@ class PlannerConfig(StrictModel):
     viewpoint_radius_m: float = Field(
         1.0, gt=0, description="goal point = free cell within this of the object"
     )
+    viewpoint_standoff_m: float = Field(
+        0.6, ge=0, description="goal point preferably this far from the object (beyond the exploit d_safe)"
+    )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
+    unknown_reach_m: float | None = Field(
+        1.0, gt=0, description="unknown cells are free only this close to explored ones; None = everywhere"
+    )
     window_margin_m: float = Field(
         1.0, ge=0, description="cost fields cover the explored bounding box plus this margin"
     )
-    max_range_m: float | None = Field(
-        None, gt=0, description="narrow band: cells farther than this are unreachable; None = no limit"
+    fmm_order: int = Field(
+        1, ge=1, le=2, description="finite-difference order of scikit-fmm (1 is ~15 % faster)"
+    )
+    narrow_band_m: float | None = Field(
+        6.0,
+        gt=0,
+        description="replan first within this geodesic range; the full field only if a frontier beyond could win",
     )
 
 
@@ -239,7 +253,9 @@ class AltitudeConfig(StrictModel):
     survey_ticks: int = Field(8, ge=0, description="ticks spent in survey after start/each subtask")
     kp: float = Field(1.3, ge=0, description="vz per m of altitude error, 1/s")
     ki: float = Field(
-        0.0, ge=0, description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)"
+        0.0,
+        ge=0,
+        description="1/s^2; 0 by design: altitude already integrates vz (see tests/unit/test_altitude.py)",
     )
     kd: float = Field(0.15, ge=0, description="derivative on the measured altitude, dimensionless")
     vz_max_m_s: float = Field(1.0, gt=0)
@@ -294,11 +310,15 @@ class AgentConfig(StrictModel):
     """How the Agent strings the parts together (choices the paper leaves open)."""
 
     replan_every_ticks: int = Field(4, ge=1, description="frontiers + allocation every this many ticks")
-    approach_m: float = Field(0.6, gt=0, description="inside this distance of the goal point fly straight at it")
+    approach_m: float = Field(
+        0.6, gt=0, description="inside this distance of the goal point fly straight at it"
+    )
     ceiling_m: float | None = Field(
         None, gt=0, description="ceiling height above the floor if the mission knows it; None = estimated"
     )
     default_ceiling_m: float = Field(2.5, gt=0, description="assumed ceiling until one is measured")
+    fence_margin_m: float = Field(0.5, ge=0, description="geofence: keep this far inside the map square")
+    max_alt_m: float = Field(3.2, gt=0, description="geofence: never climb above this camera height")
     goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
 
 

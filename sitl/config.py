@@ -95,7 +95,7 @@ class VehicleConfig(StrictModel):
     physics_dt_s: float = Field(0.05, gt=0, description="integration step")
     gimbal_rate_rad_s: float = Field(3.0, gt=0, description="camera pitch slew rate")
     collision_voxel_m: float = Field(
-        0.05, gt=0, le=0.2, description="voxel of the collision grid (stops <= ~1.9 voxels early)"
+        0.05, gt=0, le=0.2, description="voxel of the collision grid (stops ~1.6, at most ~3.2 voxels early)"
     )
 
 
@@ -150,6 +150,10 @@ class DetectorNoiseConfig(StrictModel):
     ghost_area_max_frac: float = Field(0.05, gt=0, le=1)
     report_threshold: float = Field(0.1, ge=0, le=1, description="detections under this are not reported")
     depth_unknown_m: float = Field(5.0, gt=0, description="distance assumed when a mask has no valid depth")
+    stream_wait_ms: float = Field(
+        100.0, ge=0, description="how long a request waits for its frame to arrive on the camera stream"
+    )
+    stream_capacity_frames: int = Field(16, ge=1, description="recent frames kept per vehicle for lookup")
 
     @model_validator(mode="after")
     def _detector_ranges(self) -> DetectorNoiseConfig:
@@ -161,17 +165,38 @@ class DetectorNoiseConfig(StrictModel):
 
 
 class AutopilotConfig(StrictModel):
-    """MAVLink autopilot emulation."""
+    """MAVLink autopilot emulation (sitl/autopilot.py; docs/notes/mavsitl.md)."""
 
     flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
-    origin_lat_deg: float = Field(47.397742, ge=-90, le=90)
+    origin_lat_deg: float = Field(
+        47.397742, ge=-90, le=90, description="geodetic position of world (0, 0, 0)"
+    )
     origin_lon_deg: float = Field(8.545594, ge=-180, le=180)
-    origin_alt_m: float = Field(488.0)
+    origin_alt_m: float = Field(488.0, description="AMSL altitude of the floor, m")
     gps_enabled: bool = Field(False, description="indoors: no GPS; readiness from the local position")
-    setpoint_timeout_s: float = Field(0.5, gt=0, description="hold after this long without a setpoint")
-    geofence_margin_m: float = Field(0.5, ge=0)
-    max_alt_m: float = Field(3.5, gt=0)
+    setpoint_timeout_s: float = Field(
+        1.0, gt=0, description="PX4 COM_OF_LOSS_T: offboard setpoint loss -> failsafe after this long"
+    )
+    guided_timeout_s: float = Field(
+        3.0, gt=0, description="ArduPilot GUID_TIMEOUT: GUIDED velocity target stops after this long"
+    )
+    geofence_margin_m: float = Field(0.5, ge=0, description="fence = scene bounds grown by this")
+    max_alt_m: float = Field(3.5, gt=0, description="fence ceiling above the floor, m")
     battery_capacity_s: float = Field(1200.0, gt=0, description="hover endurance for the battery model")
+    takeoff_alt_m: float = Field(
+        1.31, gt=0, description="default takeoff height (PX4 MIS_TAKEOFF_ALT); DESIGN hover height"
+    )
+    rtl_alt_m: float = Field(2.0, gt=0, description="RTL_ALT / RTL_RETURN_ALT, kept under indoor ceilings")
+    land_speed_m_s: float = Field(0.5, gt=0, description="descent speed of LAND (ArduPilot LAND_SPEED)")
+    land_disarm_s: float = Field(2.0, ge=0, description="disarm this long after touchdown (COM_DISARM_LAND)")
+    preflight_disarm_s: float = Field(
+        10.0, ge=0, description="armed on the ground without takeoff -> disarm (DISARM_DELAY); 0 = never"
+    )
+    ekf_init_s: float = Field(1.0, ge=0, description="position estimate becomes valid this long after boot")
+    pos_gain_1_s: float = Field(1.0, gt=0, description="position controller P gain, (m/s) per m")
+    yaw_gain_1_s: float = Field(2.0, gt=0, description="yaw controller P gain, (rad/s) per rad")
+    telemetry_rate_hz: float = Field(10.0, gt=0, description="default rate of the position/attitude stream")
+    arrive_radius_m: float = Field(0.1, gt=0, description="takeoff/RTL legs count as reached within this")
 
 
 class SitlConfig(StrictModel):

@@ -6,6 +6,7 @@ peers' positions and their last claims). Drones broadcast the claim of their ass
 point + score + time); a drone skips a frontier that a peer claims with a higher score (ties go to
 the lower drone id). Strategies are registered by name in :data:`STRATEGIES`; the Agent creates
 one with :func:`make_strategy` per drone. Randomness comes only from the injected Generator.
+:func:`companion.core.replan.replan` ties a strategy to the planner for one drone's replan.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ class AllocationContext:
 class Assignment:
     """Result: ``explore`` a frontier, ``exploit`` the goal, or ``idle`` (nothing reachable).
 
-    ``target_xy`` world m; ``score`` is what the drone broadcasts in its claim; ``cost_m`` geodesic.
+    ``target_xy`` world m; ``score`` is what the drone broadcasts in its claim; ``cost_m`` geodesic;
+    ``contested``: every reachable frontier was claimed by a stronger peer, so it took the best anyway.
     """
 
     mode: Mode
@@ -112,6 +114,7 @@ class Assignment:
     frontier_id: int | None = None
     score: float = -math.inf
     cost_m: float = math.inf
+    contested: bool = False
 
 
 IDLE = Assignment("idle")
@@ -139,13 +142,15 @@ class Strategy(ABC):
     name: ClassVar[str] = ""
     uses_shared_map: ClassVar[bool] = True
     uses_peers: ClassVar[bool] = True
+    supports_band: ClassVar[bool] = False
 
     def __init__(self, cfg: BiddingConfig, rng: np.random.Generator) -> None:
         self.cfg = cfg
         self.rng = rng
 
     def reset(self) -> None:
-        """Forget per-subtask state (a new goal prompt)."""
+        """Forget per-subtask state (a new goal prompt); stateless strategies have none."""
+        logger.debug("strategy %s reset", self.name)
 
     def allocate(self, ctx: AllocationContext) -> Assignment:
         """Exploit a localized goal if this drone is nearest to it, else pick a frontier."""
@@ -156,6 +161,19 @@ class Strategy(ABC):
         if not ctx.frontiers:
             return IDLE
         return self._choose(ctx, peers)
+
+    def score_all(self, ctx: AllocationContext) -> NDArray[np.float64] | None:
+        """Score of every frontier before claims (``-inf`` if unreachable); None if not defined."""
+        return None
+
+    def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
+        """Geodesic range (m) a cost field must cover so that no frontier beyond it can beat ``best_score``.
+
+        ``ctx.cost_m`` is ``inf`` for frontiers outside a band of ``band_m``; their true cost is at
+        least ``max(band_m, straight-line distance)``. 0 when nothing beyond the band can win, inf
+        when unknown (the full field is needed).
+        """
+        return math.inf if (~np.isfinite(ctx.cost_m)).any() else 0.0
 
     @abstractmethod
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
@@ -184,14 +202,18 @@ class Strategy(ABC):
             return None
         return Assignment("exploit", (float(g.xy[0]), float(g.xy[1])), None, 0.0, mine)
 
-    def _fresh_claims(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> list[tuple[int, PeerClaim]]:
+    def _fresh_claims(
+        self, ctx: AllocationContext, peers: Sequence[PeerState]
+    ) -> list[tuple[int, PeerClaim]]:
         return [
             (p.id, p.claim)
             for p in peers
             if p.claim is not None and ctx.time_s - p.claim.time_s <= self.cfg.claim_timeout_s
         ]
 
-    def _resolve(self, ctx: AllocationContext, peers: Sequence[PeerState], scores: NDArray[np.float64]) -> Assignment:
+    def _resolve(
+        self, ctx: AllocationContext, peers: Sequence[PeerState], scores: NDArray[np.float64]
+    ) -> Assignment:
         """Best frontier by score not claimed by a stronger peer; falls back to the best overall."""
         claims = self._fresh_claims(ctx, peers)
         ok = np.isfinite(scores) & np.isfinite(ctx.cost_m)
@@ -208,13 +230,38 @@ class Strategy(ABC):
         best = int(idx[np.lexsort((np.array([ctx.frontiers[i].id for i in idx]), -scores[idx]))[0]])
         f = ctx.frontiers[best]
         xy = (float(ctx.target_xy[best, 0]), float(ctx.target_xy[best, 1]))
-        return Assignment("explore", xy, f.id, float(scores[best]), float(ctx.cost_m[best]))
+        return Assignment("explore", xy, f.id, float(scores[best]), float(ctx.cost_m[best]), not free.any())
 
 
 class GoalSwarmStrategy(Strategy):
     """Eq. 10: ``w1*U - w2*C + w3*S - P_sep`` with the separation penalty of eq. 11, claims respected."""
 
     name = "goalswarm"
+    supports_band = True
+
+    def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
+        """Score falls by ``w2`` per metre of cost: frontier i beyond the band can only win below
+        ``(score_i(C=0) - best) / w2``; frontiers whose straight-line distance already exceeds that are out."""
+        out = ~np.isfinite(ctx.cost_m)
+        if not out.any():
+            return 0.0
+        if self.cfg.w_cost <= 0:
+            return math.inf
+        zero = AllocationContext(
+            ctx.my_id,
+            ctx.my_xy,
+            ctx.time_s,
+            ctx.frontiers,
+            ctx.target_xy,
+            np.zeros(len(ctx.frontiers)),
+            ctx.peers,
+            ctx.goal,
+        )
+        head = self.scores(zero, self._peers(ctx))[out]
+        reach = (head - best_score) / self.cfg.w_cost
+        eucl = np.hypot(ctx.target_xy[out, 0] - ctx.my_xy[0], ctx.target_xy[out, 1] - ctx.my_xy[1])
+        live = reach > np.maximum(band_m, eucl)
+        return float(reach[live].max()) if live.any() else 0.0
 
     def scores(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> NDArray[np.float64]:
         """Score of every frontier for this drone (``-inf`` where unreachable)."""
@@ -228,6 +275,9 @@ class GoalSwarmStrategy(Strategy):
             out = c.w_utility * u - c.w_cost * cost + c.w_size * s - pen
         out[~np.isfinite(cost)] = -np.inf
         return out
+
+    def score_all(self, ctx: AllocationContext) -> NDArray[np.float64]:
+        return self.scores(ctx, self._peers(ctx))
 
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
         return self._resolve(ctx, peers, self.scores(ctx, peers))
@@ -252,10 +302,18 @@ class GreedyStrategy(Strategy):
     """Nearest frontier by geodesic cost: no UCB, no size, no separation; claims by score ``-cost``."""
 
     name = "greedy"
+    supports_band = True
+
+    def range_needed(self, ctx: AllocationContext, best_score: float, band_m: float) -> float:
+        """A frontier beyond the band is farther than any inside it: 0 once one inside was found."""
+        return 0.0 if math.isfinite(best_score) else math.inf
+
+    def score_all(self, ctx: AllocationContext) -> NDArray[np.float64]:
+        cost = np.asarray(ctx.cost_m, dtype=np.float64)
+        return np.where(np.isfinite(cost), -cost, -np.inf)
 
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:
-        cost = np.asarray(ctx.cost_m, dtype=np.float64)
-        return self._resolve(ctx, peers, np.where(np.isfinite(cost), -cost, -np.inf))
+        return self._resolve(ctx, peers, self.score_all(ctx))
 
 
 class RandomStrategy(Strategy):
@@ -272,6 +330,7 @@ class RandomStrategy(Strategy):
         self._target: tuple[float, float] | None = None
 
     def reset(self) -> None:
+        """Forget the current random target."""
         self._target = None
 
     def _choose(self, ctx: AllocationContext, peers: Sequence[PeerState]) -> Assignment:

@@ -22,7 +22,7 @@ import zmq
 
 from companion.config import SwarmConfig
 from companion.link.bus import BusCore, PeerInfo
-from companion.link.codec import Claim, CodecError, Message
+from companion.link.codec import MAX_FRAME_BYTES, Claim, CodecError, Message
 from companion.link.curve import ZAP_DOMAIN, CurveError, ZapHandler, load_keypair, load_public_key
 
 __all__ = ["BusError", "SwarmBus", "peer_endpoint"]
@@ -45,7 +45,8 @@ class SwarmBus:
     ``peer_endpoints`` maps peer id -> its PUB endpoint; ``gcs_endpoint`` (optional) is the
     ground-station command PUB. ``clock`` gives seconds (monotonic); ``epoch`` defaults to a
     random 32-bit number so a restarted drone starts a fresh sequence. ``curve_keys_dir``
-    overrides ``cfg.curve_keys_dir``.
+    overrides ``cfg.curve_keys_dir``. ``map_shape`` = (n_channels, width_cells) drops map
+    messages of another shape (pass it: the Agent's fuse would reject them anyway).
     """
 
     def __init__(
@@ -61,11 +62,17 @@ class SwarmBus:
         context: zmq.Context | None = None,
         epoch: int | None = None,
         curve_keys_dir: str | Path | None = None,
+        map_shape: tuple[int, int] | None = None,
     ) -> None:
         self.my_id = int(my_id)
         self.cfg = cfg
         self.core = BusCore(
-            self.my_id, cfg, geom_crc, clock, epoch=secrets.randbits(32) if epoch is None else epoch
+            self.my_id,
+            cfg,
+            geom_crc,
+            clock,
+            epoch=secrets.randbits(32) if epoch is None else epoch,
+            map_shape=map_shape,
         )
         self._own_context = context is None
         self._ctx = zmq.Context() if context is None else context
@@ -140,6 +147,7 @@ class SwarmBus:
         sub = self._ctx.socket(zmq.SUB)
         sub.linger = 0
         sub.rcvhwm = self.cfg.hwm_messages
+        sub.maxmsgsize = MAX_FRAME_BYTES  # a peer sending more is disconnected by ZMQ
         if mine is not None and server_key is not None:
             sub.curve_serverkey = server_key
             sub.curve_publickey, sub.curve_secretkey = mine

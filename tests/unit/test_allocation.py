@@ -52,7 +52,8 @@ def _inputs() -> tuple[list[Frontier], dict[int, tuple[np.ndarray, np.ndarray]]]
     trav = planner.traversable(obstacle, explored)
     win = planner.window(explored, STARTS.values())
     per_drone = {
-        i: planner.frontier_targets(planner.cost_field(trav, xy, win), fronts) for i, xy in STARTS.items()
+        i: planner.frontier_targets(planner.cost_field(trav, xy, win), fronts, trav)
+        for i, xy in STARTS.items()
     }
     return fronts, per_drone
 

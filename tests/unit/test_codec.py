@@ -68,12 +68,13 @@ def test_map_delta_round_trip_is_identity_on_quantised_values() -> None:
     rng = np.random.default_rng(1)
     idx = np.unique(rng.integers(0, 18 * 480 * 480, 5000))
     vidx = np.unique(rng.integers(0, 480 * 480, 3000))
-    msg = MapDelta(sender=2, seq=3, width_cells=480, n_channels=18, snapshot=4, map_index=idx,
+    msg = MapDelta(sender=2, seq=3, width_cells=480, n_channels=18, snapshot=4, map_index=idx, labels={"chair": 0, "red sofa": 3},
                    map_value=rng.integers(0, 256, idx.size, dtype=np.uint8), value_index=vidx,
                    mean_q=rng.integers(0, 256, vidx.size, dtype=np.uint8),
                    var_q=rng.integers(0, 256, vidx.size, dtype=np.uint8))  # fmt: skip
     out = decode(encode(msg))
     assert type(out) is MapDelta and out.snapshot == 4 and out.sender == 2
+    assert out.labels == {"chair": 0, "red sofa": 3}
     for name in ("map_index", "map_value", "value_index", "mean_q", "var_q"):
         assert np.array_equal(getattr(out, name), getattr(msg, name)), name
 
@@ -189,7 +190,11 @@ def test_geometry_checksum_distinguishes_maps() -> None:
         (_frame(7, {"command": "selfdestruct"}), "unknown ground-station command"),
         (_frame(8, {"labels": {"a": "b"}}), "str -> int table"),
         (_frame(6, {"target": 1}, b"junk"), "trailing bytes"),
+        (_frame(1, {"x_m": 10**400, "y_m": 2, "z_m": 3, "yaw_rad": 0}), "'x_m' is not a finite number"),
+        (HEADER.pack(MAGIC, FORMAT_VERSION, 1, 1, 0, 0, 1, 200000) + b"[" * 100000 + b"]" * 100000, "not valid"),
         (_frame(4, {"w": 480}), "bad or missing header fields"),
+        (_frame(4, {"w": float("inf"), "c": 1, "n": 0, "nv": 0, "ib": 0, "vb": 0, "snap": 0, "ic": "var",
+                    "vc": "var"}), "bad or missing header fields"),
         (_frame(4, {"w": 480, "c": 18, "n": 1, "nv": 0, "ib": 1, "vb": 0, "snap": 0, "ic": "var", "vc": "var"},
                 b"notzstd"), "bad zstd body"),
     ],
@@ -241,3 +246,62 @@ def test_fuzzed_frames_only_raise_codec_error(noise: bytes, pos: int, byte: int)
             decode(bytes(data))
         except CodecError:
             pass
+
+
+_JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    lambda kids: st.lists(kids, max_size=3) | st.dictionaries(st.text(max_size=4), kids, max_size=3),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, len(SMALL) + 1), st.text(max_size=10), _JSON)
+def test_fuzzed_json_fields_only_raise_codec_error(which: int, key: str, value: object) -> None:
+    """Any JSON value in any (or an extra) field of any message type decodes or raises CodecError only."""
+    if which < len(SMALL):
+        frame = encode(SMALL[which])
+        mtype = frame[3]
+        meta = json.loads(frame[HEADER.size :].decode())
+    else:  # a map message header
+        msg = decode(encode(MapDelta(width_cells=4, n_channels=2, snapshot=1)))
+        assert isinstance(msg, MapDelta)
+        mtype = 4
+        meta = {"w": 4, "c": 2, "n": 0, "nv": 0, "ib": 0, "vb": 0, "snap": 0, "ic": "var", "vc": "var"}
+    target = key if not meta or key.startswith("x") else list(meta)[len(key) % len(meta)]
+    meta[target] = value
+    try:
+        text = json.dumps(meta)
+    except ValueError:
+        return
+    try:
+        decode(_frame(mtype, json.loads(text)))
+    except CodecError:
+        pass
+
+
+def test_semantic_map_fuses_a_decoded_delta_with_label_remap() -> None:
+    """SemanticMap.fuse of a decoded delta (with the sender's label table) puts each label in the receiver's slot."""
+    from companion.core.grid import geometry_from_map_config
+    from companion.core.semantic_map import SemanticMap
+
+    geom = geometry_from_map_config(CFG.map.width_cells, CFG.map.cell_m, (0.0, 0.0))
+    sender, receiver = SemanticMap(CFG.map, geom), SemanticMap(CFG.map, geom)
+    sender.set_goal("chair")
+    receiver.set_goal("chair")
+    sofa_tx, lamp_rx = sender.slot_for("sofa"), receiver.slot_for("lamp")
+    sofa_rx = receiver.slot_for("sofa")
+    assert sofa_tx == lamp_rx != sofa_rx  # the same label sits in different slots
+    rng = np.random.default_rng(4)
+    rc = rng.integers(0, CFG.map.width_cells, (500, 2))
+    for ch, value in ((0, 255), (1, 255), (2, 200), (2 + sofa_tx, 150)):
+        sender.integrate_cells(ch, rc[ch * 100 : ch * 100 + 120], value)
+    enc = MapDeltaEncoder(CFG.map.n_channels, CFG.map.width_cells, CFG.value_map.mu0, CFG.value_map.var0)
+    w = CFG.map.width_cells
+    prior = np.full((w, w), 0.5, np.float32)
+    msg = decode(encode(enc.encode_delta(sender.data, prior, prior, labels=sender.labels)))
+    assert isinstance(msg, MapDelta) and msg.labels == sender.labels
+    receiver.fuse((msg.map_index, msg.map_value), peer_labels=msg.labels)
+    assert np.array_equal(receiver.data[:3], sender.data[:3])  # obstacle, explored, goal slot
+    assert np.array_equal(receiver.data[2 + sofa_rx], sender.data[2 + sofa_tx])
+    assert not receiver.data[2 + lamp_rx].any()
