@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import child_env
+from tests.conftest import child_env, goalswarm_argv
 
 HERE = Path(__file__).resolve().parent
-ENTRY = [sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())"]
+ENTRY = goalswarm_argv()
 
 
 def _check(runs: Path) -> dict:

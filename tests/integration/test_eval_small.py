@@ -99,11 +99,8 @@ def test_cli_eval(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "| goalswarm |" in proc.stdout
     _check_results(out, 2)
-    # through the imported module: under `python -m companion.cli` the sub-command's companion.cli.CliError
-    # is not the __main__ module's CliError (reported to the integrator), so the error would be a traceback
-    entry = [sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())"]
     bad = subprocess.run(
-        [*entry, "eval", "--config", str(f), "--seeds", "9-3", "--out", str(out)],
+        goalswarm_argv("eval", "--config", str(f), "--seeds", "9-3", "--out", str(out)),
         env=env,
         capture_output=True,
         text=True,

@@ -29,7 +29,9 @@ def _inside_or_closer(p: float, v: float, lo: float, hi: float) -> bool:
 
 @settings(max_examples=500, deadline=None)
 @given(x=pos, y=pos, z=alt, vx=anyf, vy=anyf, vz=anyf, wz=anyf)
-def test_fenced_setpoint_stays_inside(x: float, y: float, z: float, vx: float, vy: float, vz: float, wz: float) -> None:
+def test_fenced_setpoint_stays_inside(
+    x: float, y: float, z: float, vx: float, vy: float, vz: float, wz: float
+) -> None:
     """A fenced command is finite, within the speed limits, keeps an inside drone inside for the next
     tick (and brings an outside one closer), never climbs above max_alt_m and never descends below min_alt_m."""
     out = fence_velocity(VelocityCommand(vx, vy, vz, wz), Pose(x, y, z), z, FENCE, DT)
