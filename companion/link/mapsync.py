@@ -8,12 +8,15 @@ by ``codec`` (the contract names ``codec.MapDeltaEncoder``).
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.link import cellcode
 from companion.link.messages import FullMap, MapDelta
+
+M = TypeVar("M", bound=MapDelta)
 
 __all__ = ["MapDeltaEncoder", "PeerValueLayers", "fuse_map"]
 
@@ -73,17 +76,7 @@ class MapDeltaEncoder:
         self._last_mean_q = mean_q
         self._last_var_q = var_q
         self.snapshot += 1
-        return MapDelta(
-            width_cells=self.width_cells,
-            n_channels=self.n_channels,
-            snapshot=self.snapshot,
-            labels=dict(labels or {}),
-            map_index=map_index.astype(np.int64),
-            map_value=map_data.ravel()[map_index].copy(),
-            value_index=value_index.astype(np.int64),
-            mean_q=mean_q.ravel()[value_index].copy(),
-            var_q=var_q.ravel()[value_index].copy(),
-        )
+        return self._message(MapDelta, map_data, map_index, mean_q, var_q, value_index, labels)
 
     def full_map(
         self,
@@ -99,7 +92,20 @@ class MapDeltaEncoder:
         var_q = cellcode.quantise_var(value_var)
         off_prior = (mean_q != self._prior_mean_q) | (var_q != self._prior_var_q)
         value_index = np.flatnonzero(off_prior.ravel())
-        return FullMap(
+        return self._message(FullMap, map_data, map_index, mean_q, var_q, value_index, labels)
+
+    def _message(
+        self,
+        cls: type[M],
+        map_data: NDArray[np.uint8],
+        map_index: NDArray[np.intp],
+        mean_q: NDArray[np.uint8],
+        var_q: NDArray[np.uint8],
+        value_index: NDArray[np.intp],
+        labels: Mapping[str, int] | None,
+    ) -> M:
+        """A map message of the cells ``map_index`` and value cells ``value_index`` at the current snapshot."""
+        return cls(
             width_cells=self.width_cells,
             n_channels=self.n_channels,
             snapshot=self.snapshot,
