@@ -5,7 +5,6 @@ landing. Plus the same link against a real ArduPilot SITL when one is installed.
 
 from __future__ import annotations
 
-import importlib.util
 import shutil
 import socket
 import subprocess
@@ -22,10 +21,6 @@ from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES, Flavor
 from companion.mission_config import LinkConfig
 from tests.conftest import child_env, free_port, goalswarm_argv
-
-pytestmark = pytest.mark.skipif(
-    importlib.util.find_spec("sitl.cli") is None, reason="goalswarm sitl (sitl.cli) is not in this checkout"
-)
 
 LINK = LinkConfig(connect_timeout_s=20, ready_timeout_s=20, takeoff_timeout_s=30, land_timeout_s=30)
 

@@ -11,7 +11,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import subprocess
@@ -33,10 +32,6 @@ from tests.integration.test_companion_link import LINK, _wait_ready
 from tests.unit.test_app import Cmd, Obs
 
 ROOT = Path(__file__).resolve().parents[2]
-
-needs_sitl = pytest.mark.skipif(
-    importlib.util.find_spec("sitl.cli") is None, reason="goalswarm sitl (sitl.cli) is not in this checkout"
-)
 
 
 class TurningAgent:
@@ -72,7 +67,6 @@ class RecordingClient:
 
 
 @pytest.mark.slow
-@needs_sitl
 def test_app_flies_sitl_with_camera(tmp_path: Path) -> None:
     """Frames from the SITL stream reach the agent with poses matching the autopilot; STOP lands."""
     base, cam_base = free_port(), free_port()
@@ -117,11 +111,6 @@ def test_app_flies_sitl_with_camera(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@needs_sitl
-@pytest.mark.skipif(
-    importlib.util.find_spec("companion.agent") is None,
-    reason="needs the Agent (companion/agent.py), written by the integrator on main",
-)
 # ArduPilot only in the suite (about 2 min here); the same mission over PX4 ("px4" here, speed-up 1)
 # passed by hand in 136 s - PX4 flight itself is in test_companion_link.py for both flavours.
 @pytest.mark.parametrize("flavor", ["ardupilot"])

@@ -47,8 +47,6 @@ def test_demo_grid_world(tmp_path: Path) -> None:
 def test_demo_default_house(tmp_path: Path) -> None:
     """`goalswarm demo` on the default house with the real world, detector backend, bus and Agent
     (budget cut to 40 ticks to keep the suite fast; the full demo uses 500)."""
-    for mod in ("sitl.world", "sitl.scene.generate", "sitl.detector", "companion.agent"):
-        pytest.importorskip(mod, reason=f"{mod} not merged yet")
     proc = subprocess.run(
         [*ENTRY, "demo", "--runs", str(tmp_path)],
         env=child_env(),

@@ -125,15 +125,8 @@ def test_ray_local_cluster(tmp_path: Path) -> None:
 
 
 def _real_backends_ref() -> str:
-    """The real Agent when it is merged, else the scripted agent, on the real world."""
-    for mod in ("sitl.world", "sitl.detector", "sitl.scene.generate"):
-        pytest.importorskip(mod, reason=f"{mod} not merged yet")
-    try:
-        import companion.agent  # noqa: F401
-
-        return "sitl.eval.backends:default_backends"
-    except ImportError:
-        return "test_eval_runner:scripted_backends"
+    """The real Agent on the real world, detector backend and bus."""
+    return "sitl.eval.backends:default_backends"
 
 
 @pytest.mark.slow

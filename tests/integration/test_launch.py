@@ -3,7 +3,6 @@ log path and makes the launch exit non-zero; Ctrl-C stops every child and exits 
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -88,10 +87,6 @@ def test_bad_mission_is_one_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(
-    importlib.util.find_spec("companion.agent") is None or importlib.util.find_spec("sitl.cli") is None,
-    reason="needs the Agent (companion.agent) and goalswarm sitl (sitl.cli), merged on main",
-)
 def test_ctrl_c_stops_everything(tmp_path: Path) -> None:
     """SIGINT to launch while the mission runs: every child is stopped, exit status 130."""
     mission = _mission(tmp_path, max_ticks=2000)
