@@ -26,7 +26,6 @@ import math
 from collections import Counter
 from dataclasses import dataclass, replace
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -34,18 +33,20 @@ from companion.agent_swarm import SwarmView
 from companion.config import CompanionConfig
 from companion.core.allocation import Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
-from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb
+from companion.core.frontiers import Frontier, extract_frontiers, score_ucb
 from companion.core.geofence import Fence, fence_velocity
+from companion.core.goal import localize_goal
 from companion.core.grid import GridGeometry
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
 from companion.core.projection import project_depth, project_mask
 from companion.core.replan import replan
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
-from companion.core.types import Pose, VelocityCommand, wrap_angle
+from companion.core.steering import approach, face, path_waypoint
+from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
 from companion.link.bus import Bus
-from companion.link.codec import GoalFound, Heartbeat, MapDeltaEncoder, PeerValueLayers
+from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.perception.client import Detector
 from companion.perception.gate import ConfirmationGate, filter_small
 
@@ -289,30 +290,10 @@ class Agent:
                 self._confirmed = True
 
     def _exchange(self, obs: Observation) -> None:
-        sw = self.swarm
-        if sw.bus is None:
-            return
-        pose = obs.pose
-        if sw.bus.heartbeat_due():
-            a = self._assignment
-            tgt = a.target_xy if a is not None and a.mode == "explore" else None
-            sw.send(
-                Heartbeat(
-                    x_m=pose.x_m,
-                    y_m=pose.y_m,
-                    z_m=pose.z_m,
-                    yaw_rad=pose.yaw_rad,
-                    phase=self.altitude.phase.value,
-                    mode=a.mode if a is not None else "idle",
-                    claim_frontier_id=a.frontier_id if a is not None else None,
-                    claim_x_m=tgt[0] if tgt else None,
-                    claim_y_m=tgt[1] if tgt else None,
-                )
-            )
-        if sw.bus.full_map_requested():
-            sw.publish_map(self.own_map, self.value_map, full=True)
-        elif obs.tick > 0 and obs.tick % self.cfg.timing.sync_every_ticks == 0:
-            self.stats["sync_cells"] += sw.publish_map(self.own_map, self.value_map, full=False)
+        a = self._assignment
+        self.swarm.heartbeat(obs.pose, self.altitude.phase.value, a)
+        sync = obs.tick > 0 and obs.tick % self.cfg.timing.sync_every_ticks == 0
+        self.stats["sync_cells"] += self.swarm.sync(self.own_map, self.value_map, sync)
 
     # ------------------------------------------------------------------ coordinate
     def _cost_field(self, pose: Pose) -> NDArray[np.float64]:
@@ -335,35 +316,23 @@ class Agent:
         peers: list[PeerState],
         my_xy: XY,
     ) -> GoalTarget | None:
-        """The goal to exploit, if one is localized: its viewpoint, its confidence mu~ and every drone's cost.
-
-        mu~ is the larger of the median combined value-map mean over the disc of radius R around
-        the goal blob, and the median confidence the goal channel holds on the blob (confirmed
-        detections write their gate value there; a peer's blob arrives with its map).
-        """
-        goal_u8 = self.semantic_map.data[GOAL_CHANNEL]
-        goal = goal_u8 > 0
-        if (
-            not (self._confirmed or self.swarm.goals)
-            or int(np.count_nonzero(goal)) < self.cfg.agent.goal_min_cells
-        ):
+        """The goal to exploit once one is confirmed (by us or a peer): see :func:`localize_goal`."""
+        if not (self._confirmed or self.swarm.goals):
             return None
-        _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
-        best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))  # largest blob: ghosts are small
-        rc = np.argwhere(labels == best)
-        vp = self.planner.viewpoint(self.planner.cost_field(trav, my_xy, window), rc)
-        if vp is None:
-            self.stats["goal_unreachable"] += 1
-            return None
-        cr, cc = int(round(cents[best][1])), int(round(cents[best][0]))
-        offs = disc_offsets(self._ucb_radius_cells)
-        rr, ccs = offs[:, 0] + cr, offs[:, 1] + cc
-        ok = self.geometry.in_bounds(rr, ccs)
-        mu_bvm = float(np.median(mean[rr[ok], ccs[ok]])) if ok.any() else 0.0
-        mu_det = float(np.median(goal_u8[rc[:, 0], rc[:, 1]])) / 255.0
-        positions = {self.id: my_xy} | {p.id: p.xy for p in peers}
-        costs = self.planner.goal_costs(trav, vp, positions, window)
-        return GoalTarget(vp, max(mu_bvm, mu_det), costs)
+        goal = localize_goal(
+            self.semantic_map.data[GOAL_CHANNEL],
+            mean,
+            self.planner,
+            trav,
+            window,
+            {self.id: my_xy} | {p.id: p.xy for p in peers},
+            my_xy,
+            self._ucb_radius_cells,
+            self.cfg.agent.goal_min_cells,
+        )
+        if goal is None:
+            self.stats["goal_not_localized"] += 1
+        return goal
 
     def _allocate(self, obs: Observation) -> None:
         pose = obs.pose
@@ -414,36 +383,16 @@ class Agent:
             horiz = self._approach(pose, target)
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
 
-    def _path_waypoint(self, xy: tuple[float, float]) -> tuple[float, float] | None:
-        """The point ``waypoint_lookahead_m`` ahead along the last planned path, from its point nearest ``xy``."""
-        path = self._path
-        if path.shape[0] == 0:
-            return None
-        i = int(np.argmin(np.hypot(path[:, 0] - xy[0], path[:, 1] - xy[1])))
-        rest = np.vstack([np.asarray([xy]), path[i:]])
-        seg = np.hypot(np.diff(rest[:, 0]), np.diff(rest[:, 1]))
-        acc = np.cumsum(seg)
-        look = self.cfg.planner.waypoint_lookahead_m
-        j = int(np.searchsorted(acc, look))
-        p = rest[min(j + 1, rest.shape[0] - 1)]
-        return (float(p[0]), float(p[1]))
+    def _path_waypoint(self, xy: XY) -> XY | None:
+        return path_waypoint(self._path, xy, self.cfg.planner.waypoint_lookahead_m)
 
-    def _face(self, pose: Pose, xy: tuple[float, float]) -> VelocityCommand:
+    def _face(self, pose: Pose, xy: XY) -> VelocityCommand:
         """Hover and turn toward ``xy`` (keep a candidate detection in view until it is confirmed)."""
-        dt = self.cfg.timing.dt_s
-        err = wrap_angle(math.atan2(xy[1] - pose.y_m, xy[0] - pose.x_m) - pose.yaw_rad)
-        max_turn = math.radians(self.cfg.navigation.max_turn_deg)
-        return VelocityCommand(0.0, 0.0, 0.0, max(-max_turn, min(max_turn, err)) / dt, pose.cam_pitch_rad)
+        return face(pose, xy, math.radians(self.cfg.navigation.max_turn_deg), self.cfg.timing.dt_s)
 
-    def _approach(self, pose: Pose, target: tuple[float, float]) -> VelocityCommand:
+    def _approach(self, pose: Pose, target: XY) -> VelocityCommand:
         """Straight at the goal point, slowing so the last tick lands within the STOP radius."""
-        dt = self.cfg.timing.dt_s
-        dx, dy = target[0] - pose.x_m, target[1] - pose.y_m
-        d = math.hypot(dx, dy)
-        speed = min(self.cfg.navigation.max_step_m, 0.7 * d) / dt
-        return VelocityCommand(
-            speed * dx / max(d, 1e-9), speed * dy / max(d, 1e-9), 0.0, 0.0, pose.cam_pitch_rad
-        )
+        return approach(pose, target, self.cfg.navigation.max_step_m, self.cfg.timing.dt_s)
 
     def _fly_home(self, obs: Observation) -> AgentCommand:
         assert self._returning is not None

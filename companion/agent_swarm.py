@@ -12,8 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from companion.core.allocation import PeerClaim, PeerState
+from companion.core.allocation import Assignment, PeerClaim, PeerState
 from companion.core.semantic_map import SemanticMap
+from companion.core.types import Pose
 from companion.core.value_map import ValueMap
 from companion.link.bus import GCS_ID, Bus
 from companion.link.codec import (
@@ -124,6 +125,35 @@ class SwarmView:
         except Exception as err:  # the bus adapters count their own failures; this is the last guard
             self.stats["send_failed"] += 1
             log.warning("swarm send of %s failed: %s", type(msg).__name__, err)
+
+    def heartbeat(self, pose: Pose, phase: str, assignment: Assignment | None) -> None:
+        """Send a heartbeat (pose, phase, mode, current claim) when the bus says one is due."""
+        if self.bus is None or not self.bus.heartbeat_due():
+            return
+        a = assignment
+        tgt = a.target_xy if a is not None and a.mode == "explore" else None
+        self.send(
+            Heartbeat(
+                x_m=pose.x_m,
+                y_m=pose.y_m,
+                z_m=pose.z_m,
+                yaw_rad=pose.yaw_rad,
+                phase=phase,
+                mode=a.mode if a is not None else "idle",
+                claim_frontier_id=a.frontier_id if a is not None else None,
+                claim_x_m=tgt[0] if tgt else None,
+                claim_y_m=tgt[1] if tgt else None,
+            )
+        )
+
+    def sync(self, own: SemanticMap, value: ValueMap, delta_due: bool) -> int:
+        """A full map if a peer asked for one, else a delta when ``delta_due``; returns delta cells sent."""
+        if self.bus is None:
+            return 0
+        if self.bus.full_map_requested():
+            self.publish_map(own, value, full=True)
+            return 0
+        return self.publish_map(own, value, full=False) if delta_due else 0
 
     def publish_map(self, own: SemanticMap, value: ValueMap, full: bool) -> int:
         """Send our own map's delta (or a full map) with our value layers; returns the cell count sent."""

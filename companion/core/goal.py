@@ -1,0 +1,57 @@
+"""Localizing the goal on the map: which blob of the goal channel, its viewpoint and its confidence mu~."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.core.allocation import GoalTarget
+from companion.core.frontiers import disc_offsets
+from companion.core.planner import Planner, Window
+
+__all__ = ["localize_goal"]
+
+XY = tuple[float, float]
+
+
+def localize_goal(
+    goal_u8: NDArray[np.uint8],
+    mean: NDArray[np.float32],
+    planner: Planner,
+    traversable: NDArray[np.bool_],
+    window: Window,
+    positions_xy: Mapping[int, XY],
+    my_xy: XY,
+    radius_cells: float,
+    min_cells: int,
+) -> GoalTarget | None:
+    """The goal to exploit, or None: no blob of ``min_cells`` cells, or no reachable viewpoint next to it.
+
+    ``goal_u8`` is the goal channel (W, W) holding confirmed detections' confidences (0..255); the
+    largest 8-connected blob is the goal (ghost detections are small). The viewpoint is
+    :meth:`Planner.viewpoint` from ``my_xy``. mu~ is the larger of the median value-map ``mean`` over
+    the disc of ``radius_cells`` around the blob's centroid and the blob's median confidence; every
+    drone in ``positions_xy`` gets its geodesic cost to the viewpoint.
+    """
+    goal = goal_u8 > 0
+    if int(np.count_nonzero(goal)) < min_cells:
+        return None
+    _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    rc = np.argwhere(labels == best)
+    vp = planner.viewpoint(planner.cost_field(traversable, my_xy, window), rc)
+    if vp is None:
+        return None
+    w = goal_u8.shape[0]
+    cr, cc = int(round(cents[best][1])), int(round(cents[best][0]))
+    offs = disc_offsets(radius_cells)
+    rr, ccs = offs[:, 0] + cr, offs[:, 1] + cc
+    ok = (rr >= 0) & (rr < w) & (ccs >= 0) & (ccs < w)
+    mu_bvm = float(np.median(mean[rr[ok], ccs[ok]])) if ok.any() else 0.0
+    mu_det = float(np.median(goal_u8[rc[:, 0], rc[:, 1]])) / 255.0
+    return GoalTarget(
+        vp, max(mu_bvm, mu_det), planner.goal_costs(traversable, vp, dict(positions_xy), window)
+    )
