@@ -15,6 +15,7 @@ PY="${PYTHON:-python3}"
 # MAVProxy (interop tests) without its GUI dependencies: it pins opencv-python, which shares the cv2
 # package with opencv-python-headless (uninstalling either one deletes cv2), and pulls in vtk.
 .venv/bin/python -m pip install -q --no-deps MAVProxy pynmeagps defusedxml pyserial
+export PATH="$PWD/.venv/bin:$PATH"   # as an activated venv: its scripts (mavproxy.py, goalswarm) first
 case "$what" in
   demo) exec .venv/bin/goalswarm demo ;;
   test)

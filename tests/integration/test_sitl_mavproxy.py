@@ -6,6 +6,7 @@ import queue
 import re
 import shutil
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -15,7 +16,9 @@ from sitl_proc import sitl_process
 
 from tests.conftest import child_env, free_port
 
-MAVPROXY = shutil.which("mavproxy.py")
+# the venv's script beside this interpreter first (CI runs .venv/bin/python without activating the venv)
+_LOCAL = Path(sys.executable).parent / "mavproxy.py"
+MAVPROXY = str(_LOCAL) if _LOCAL.is_file() else shutil.which("mavproxy.py")
 
 
 def _expect(lines: queue.Queue, pattern: str, timeout_s: float, seen: list[str]) -> re.Match:
