@@ -11,7 +11,7 @@ PY="${PYTHON:-python3}"
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first and pinned: 2.13.0 is the local CPU build; an unpinned torch is a multi-GB CUDA download.
 .venv/bin/python -m pip install -q torch==2.13.0
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q -e '.[test,ray]'
 # MAVProxy (interop tests) without its GUI dependencies: it pins opencv-python, which shares the cv2
 # package with opencv-python-headless (uninstalling either one deletes cv2), and pulls in vtk.
 .venv/bin/python -m pip install -q --no-deps MAVProxy pynmeagps defusedxml pyserial
