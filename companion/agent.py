@@ -137,7 +137,6 @@ class Agent:
         self._confirmed = False
         self._announced = False
         self._returning: tuple[float, float] | None = None
-        self._last: AgentCommand | None = None
         self._gated_now = False
         self._candidate: tuple[tuple[float, float], int] | None = None  # unconfirmed detection, expiry tick
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
@@ -226,7 +225,6 @@ class Agent:
             self._path = self.planner.path(self._field, target) if target is not None else np.zeros((0, 2))
         cmd = self._navigate(obs)
         self._subtask_tick += 1
-        self._last = cmd
         return cmd
 
     # ------------------------------------------------------------------ perceive + map

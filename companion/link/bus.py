@@ -39,7 +39,7 @@ from companion.link.codec import (
     encode,
 )
 
-__all__ = ["GCS_ID", "Bus", "BusCore", "HubEndpoint", "InMemoryHub", "PeerInfo"]
+__all__ = ["GCS_ID", "Bus", "BusCore", "CoreQueries", "HubEndpoint", "InMemoryHub", "PeerInfo"]
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +262,25 @@ class BusCore:
         return True
 
 
-class HubEndpoint:
+class CoreQueries:
+    """The :class:`Bus` queries answered from a bus adapter's :class:`BusCore` (``self.core``)."""
+
+    core: BusCore
+
+    def heartbeat_due(self) -> bool:
+        return self.core.heartbeat_due()
+
+    def peers(self) -> dict[int, PeerInfo]:
+        return self.core.peers()
+
+    def active_claims(self) -> dict[int, Claim]:
+        return self.core.active_claims()
+
+    def full_map_requested(self) -> bool:
+        return self.core.full_map_requested()
+
+
+class HubEndpoint(CoreQueries):
     """One drone's (or the ground station's) end of an :class:`InMemoryHub`; a :class:`Bus`."""
 
     def __init__(self, hub: InMemoryHub, my_id: int) -> None:
@@ -304,18 +322,6 @@ class HubEndpoint:
             if msg is not None:
                 out.append(msg)
         return out
-
-    def heartbeat_due(self) -> bool:
-        return self.core.heartbeat_due()
-
-    def peers(self) -> dict[int, PeerInfo]:
-        return self.core.peers()
-
-    def active_claims(self) -> dict[int, Claim]:
-        return self.core.active_claims()
-
-    def full_map_requested(self) -> bool:
-        return self.core.full_map_requested()
 
 
 class InMemoryHub:

@@ -21,8 +21,8 @@ from types import TracebackType
 import zmq
 
 from companion.config import SwarmConfig
-from companion.link.bus import BusCore, PeerInfo
-from companion.link.codec import MAX_FRAME_BYTES, Claim, CodecError, Message
+from companion.link.bus import BusCore, CoreQueries
+from companion.link.codec import MAX_FRAME_BYTES, CodecError, Message
 from companion.link.curve import ZAP_DOMAIN, CurveError, ZapHandler, load_keypair, load_public_key
 
 __all__ = ["BusError", "SwarmBus", "peer_endpoint"]
@@ -39,7 +39,7 @@ def peer_endpoint(cfg: SwarmConfig, drone_id: int) -> str:
     return cfg.pub_endpoint_template.format(port=cfg.pub_base_port + drone_id, id=drone_id)
 
 
-class SwarmBus:
+class SwarmBus(CoreQueries):
     """One drone's end of the ZMQ swarm bus; implements :class:`~companion.link.bus.Bus`.
 
     ``peer_endpoints`` maps peer id -> its PUB endpoint; ``gcs_endpoint`` (optional) is the
@@ -216,18 +216,6 @@ class SwarmBus:
     def pump_auth(self) -> int:
         """Answer pending CURVE handshakes now (``receive`` does this too); returns how many."""
         return self._zap.handle() if self._zap is not None else 0
-
-    def heartbeat_due(self) -> bool:
-        return self.core.heartbeat_due()
-
-    def peers(self) -> dict[int, PeerInfo]:
-        return self.core.peers()
-
-    def active_claims(self) -> dict[int, Claim]:
-        return self.core.active_claims()
-
-    def full_map_requested(self) -> bool:
-        return self.core.full_map_requested()
 
     @property
     def subscriptions(self) -> list[str]:
