@@ -1,13 +1,18 @@
-"""ZMQ CURVE keys for the swarm bus and a ZAP handler that admits only listed public keys.
+"""ZMQ CURVE keys for the swarm bus and the detector link, a ZAP handler that admits only listed
+public keys, and a handshake monitor that tells why a CURVE handshake failed.
 
 Key directory layout (written by ``goalswarm keys generate``), ZMQ certificate files:
-``drone-<id>.key`` (public key) and ``drone-<id>.key_secret`` (public + secret), and the ground
-station's ``gcs.key`` / ``gcs.key_secret``. Every drone's directory holds every public key of the
-swarm and its own secret file. A peer is admitted when its public key is one of the ``*.key``
-files of the directory; anything else is refused, logged and counted.
+``drone-<id>.key`` (public key) and ``drone-<id>.key_secret`` (public + secret), the ground
+station's ``gcs.key`` / ``gcs.key_secret`` and the detector server's ``detector.key`` /
+``detector.key_secret``. Every drone's directory holds every public key of the swarm and its own
+secret file. A peer is admitted when its public key is one of the ``*.key`` files of the
+directory; anything else is refused, logged and counted.
 
-:class:`ZapHandler` answers ZAP requests (RFC 27) without a thread: the bus polls its socket in
-the same loop as its subscribers, so a handshake completes within one ``receive()`` call.
+:class:`ZapHandler` answers ZAP requests (RFC 27) without a thread: the bus (and the detector
+server) polls its socket in the same loop as its own sockets, so a handshake completes within one
+``receive()`` (or serve-loop) step. A ZAP handler only sees CURVE clients whose hello it could
+decrypt; a plaintext client (mechanism mismatch) or a client holding the wrong server key fails
+earlier, inside ZMQ, which :class:`HandshakeMonitor` reports from the socket's monitor events.
 """
 
 from __future__ import annotations
@@ -17,18 +22,24 @@ from pathlib import Path
 
 import zmq
 import zmq.auth
+import zmq.utils.monitor
 import zmq.utils.z85
 
 __all__ = [
+    "HANDSHAKE_EVENTS",
     "ZAP_ENDPOINT",
     "CurveError",
+    "HandshakeMonitor",
     "KeyPair",
     "ZapHandler",
+    "explain_handshake_failure",
     "generate_keys",
     "key_name",
     "list_keys",
     "load_keypair",
     "load_public_key",
+    "make_curve_client",
+    "make_curve_server",
 ]
 
 log = logging.getLogger(__name__)
@@ -103,6 +114,19 @@ def list_keys(keys_dir: Path) -> list[tuple[str, bytes, bool]]:
     return out
 
 
+def make_curve_server(sock: zmq.Socket, mine: KeyPair) -> None:
+    """Make ``sock`` (before bind) a CURVE server with our key pair, checked by the ZAP handler."""
+    sock.curve_server = True
+    sock.curve_publickey, sock.curve_secretkey = mine
+    sock.zap_domain = ZAP_DOMAIN.encode()
+
+
+def make_curve_client(sock: zmq.Socket, mine: KeyPair, server_key: bytes) -> None:
+    """Make ``sock`` (before connect) a CURVE client with our key pair that pins ``server_key``."""
+    sock.curve_serverkey = server_key
+    sock.curve_publickey, sock.curve_secretkey = mine
+
+
 class ZapHandler:
     """ZAP responder for one ZMQ context: CURVE clients whose public key is listed are admitted.
 
@@ -170,4 +194,94 @@ class ZapHandler:
 
     def close(self) -> None:
         """Close the ZAP socket."""
+        self.socket.close(0)
+
+
+HANDSHAKE_EVENTS = (
+    zmq.EVENT_HANDSHAKE_SUCCEEDED
+    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+    | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+)
+"""Monitor events (libzmq >= 4.3) :class:`HandshakeMonitor` listens to."""
+
+
+def explain_handshake_failure(event: int, value: int, *, server: bool, curve: bool) -> str | None:
+    """Why a handshake failed, in one line, from a monitor ``event`` and its ``value``.
+
+    ``server``: the event is of the side that binds; ``curve``: that side uses CURVE. None for an
+    event that is not a handshake failure (e.g. ``EVENT_HANDSHAKE_SUCCEEDED``).
+    """
+    if event == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+        if server:
+            return f"client key not authorised (ZAP status {value})"
+        return f"the server refused our key (ZAP status {value}: not authorised there)"
+    if event == zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL:
+        if value == zmq.PROTOCOL_ERROR_ZMTP_MECHANISM_MISMATCH:
+            other = {
+                (True, True): "a plaintext client",
+                (True, False): "a CURVE client; this server is plaintext",
+                (False, True): "the server does not use CURVE",
+                (False, False): "the server requires CURVE",
+            }[(server, curve)]
+            return f"security mechanism mismatch ({other})"
+        if value == zmq.PROTOCOL_ERROR_ZMTP_CRYPTOGRAPHIC:
+            if server:
+                return "CURVE hello not decryptable (the client has the wrong server key)"
+            return "CURVE cryptographic error (wrong server key?)"
+        return f"ZMTP protocol error 0x{value:08x}"
+    if event == zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL:
+        if server:
+            return "handshake failed (no detail)"
+        if curve:
+            return "the server dropped the CURVE handshake (wrong server key?)"
+        return "the server dropped the handshake (does it require CURVE?)"
+    return None
+
+
+class HandshakeMonitor:
+    """Handshake outcomes of one socket, read without blocking from its ZMQ monitor socket.
+
+    ``succeeded`` counts completed handshakes, ``failed`` failed ones (ZAP refusals included);
+    :meth:`poll` returns the one-line reasons of the failures since the last call.
+    """
+
+    def __init__(self, sock: zmq.Socket, *, server: bool, curve: bool) -> None:
+        self._watched = sock
+        self.server = server
+        self.curve = curve
+        self.socket = sock.get_monitor_socket(HANDSHAKE_EVENTS)
+        self.socket.linger = 0
+        self.succeeded = 0
+        self.failed = 0
+
+    def poll(self) -> list[tuple[int, str]]:
+        """(event, reason) of every handshake failure since the last call (non-blocking)."""
+        out: list[tuple[int, str]] = []
+        while True:
+            try:
+                msg = zmq.utils.monitor.recv_monitor_message(self.socket, zmq.NOBLOCK)
+            except zmq.Again:
+                return out
+            except zmq.ZMQError as err:  # the monitor socket is gone: nothing more to read
+                log.debug("handshake monitor closed: %s", err)
+                return out
+            except (ValueError, IndexError, TypeError) as err:  # a torn monitor message
+                log.debug("unreadable monitor event: %s", err)
+                continue
+            event, value = int(msg["event"]), int(msg["value"])
+            if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+                self.succeeded += 1
+                continue
+            reason = explain_handshake_failure(event, value, server=self.server, curve=self.curve)
+            if reason is not None:
+                self.failed += 1
+                out.append((event, reason))
+
+    def close(self) -> None:
+        """Stop monitoring and close the monitor socket (call before closing the watched socket)."""
+        try:
+            self._watched.disable_monitor()
+        except zmq.ZMQError:
+            pass
         self.socket.close(0)

@@ -1,10 +1,11 @@
-"""``goalswarm keys``: generate and list the CURVE keys of the swarm bus.
+"""``goalswarm keys``: generate and list the CURVE keys of the swarm bus and the detector link.
 
 ``goalswarm keys generate --dir D --id N [--id M ...] [--name gcs] [--force]`` writes
 ``drone-N.key`` / ``drone-N.key_secret`` (ZMQ certificate files, keys from zmq.curve_keypair);
 ``goalswarm keys list --dir D`` prints each key's name, public key and whether its secret is there.
 Give every drone a directory with all public keys and its own secret, and set
-``swarm.curve_keys_dir`` to it.
+``swarm.curve_keys_dir`` (and ``perception.curve_keys_dir`` for the detector link) to it; the
+detector server's keys are ``--name detector`` (``goalswarm detector --curve-dir``).
 """
 
 from __future__ import annotations
@@ -20,12 +21,16 @@ __all__ = ["build_parser", "run"]
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """Parser of ``goalswarm keys``."""
-    p = argparse.ArgumentParser(prog=prog, description="Generate and list CURVE keys for the swarm bus.")
+    p = argparse.ArgumentParser(
+        prog=prog, description="Generate and list CURVE keys for the swarm bus and the detector link."
+    )
     sub = p.add_subparsers(dest="action", required=True)
     gen = sub.add_parser("generate", help="create keypairs for drones (--id) and/or named nodes (--name)")
     gen.add_argument("--dir", type=Path, required=True, help="key directory (created if missing)")
     gen.add_argument("--id", type=int, action="append", default=[], help="drone id (repeatable)")
-    gen.add_argument("--name", action="append", default=[], help="named node, e.g. gcs (repeatable)")
+    gen.add_argument(
+        "--name", action="append", default=[], help="named node, e.g. gcs or detector (repeatable)"
+    )
     gen.add_argument("--force", action="store_true", help="replace existing keys")
     ls = sub.add_parser("list", help="list the keys in a directory")
     ls.add_argument("--dir", type=Path, required=True)

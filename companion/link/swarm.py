@@ -23,7 +23,14 @@ import zmq
 from companion.config import SwarmConfig
 from companion.link.bus import BusCore, CoreQueries
 from companion.link.codec import MAX_FRAME_BYTES, CodecError, Message
-from companion.link.curve import ZAP_DOMAIN, CurveError, ZapHandler, load_keypair, load_public_key
+from companion.link.curve import (
+    CurveError,
+    ZapHandler,
+    load_keypair,
+    load_public_key,
+    make_curve_client,
+    make_curve_server,
+)
 
 __all__ = ["BusError", "SwarmBus", "peer_endpoint"]
 
@@ -120,9 +127,7 @@ class SwarmBus(CoreQueries):
         self._pub.linger = 0
         self._pub.sndhwm = self.cfg.hwm_messages
         if mine is not None:
-            self._pub.curve_server = True
-            self._pub.curve_publickey, self._pub.curve_secretkey = mine
-            self._pub.zap_domain = ZAP_DOMAIN.encode()
+            make_curve_server(self._pub, mine)
         try:
             self._pub.bind(pub_endpoint)
         except zmq.ZMQError as err:
@@ -149,8 +154,7 @@ class SwarmBus(CoreQueries):
         sub.rcvhwm = self.cfg.hwm_messages
         sub.maxmsgsize = MAX_FRAME_BYTES  # a peer sending more is disconnected by ZMQ
         if mine is not None and server_key is not None:
-            sub.curve_serverkey = server_key
-            sub.curve_publickey, sub.curve_secretkey = mine
+            make_curve_client(sub, mine, server_key)
         sub.setsockopt(zmq.SUBSCRIBE, b"")
         try:
             sub.connect(endpoint)
