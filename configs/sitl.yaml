@@ -74,6 +74,10 @@ detector:
   stream_wait_ms: 100.0      # a request may arrive before the detector's copy of its camera frame
   stream_capacity_frames: 16 # 4 s of frames at 4 Hz per vehicle
 
+detector_server:              # goalswarm detector's link
+  curve_keys_dir: null       # CURVE keys dir: detector.key_secret + every client's <name>.key (admitted); null = plain TCP
+  curve_key_name: detector   # the server's own keys are <curve_keys_dir>/detector.key(_secret)
+
 autopilot:
   flavor: ardupilot          # or px4
   origin_lat_deg: 47.397742  # geodetic position of world (0, 0, 0) (PX4 SITL default home)

@@ -164,6 +164,18 @@ class DetectorNoiseConfig(StrictModel):
         return self
 
 
+class DetectorServerConfig(StrictModel):
+    """The detector server's link (``goalswarm detector``): optional CURVE (docs/protocol.md)."""
+
+    curve_keys_dir: str | None = Field(
+        None,
+        description="directory of CURVE keys: the server's secret and its clients' public keys; None = plain",
+    )
+    curve_key_name: str = Field(
+        "detector", min_length=1, description="name of the server's own key files (<name>.key_secret)"
+    )
+
+
 class AutopilotConfig(StrictModel):
     """MAVLink autopilot emulation (sitl/autopilot.py; docs/notes/mavsitl.md)."""
 
@@ -207,6 +219,7 @@ class SitlConfig(StrictModel):
     scene: SceneConfig = Field(default_factory=SceneConfig)
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     detector: DetectorNoiseConfig = Field(default_factory=DetectorNoiseConfig)
+    detector_server: DetectorServerConfig = Field(default_factory=DetectorServerConfig)
     autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
     camera_rate_hz: float = Field(4.0, gt=0, description="camera stream rate per vehicle")
     render_threads: int = Field(0, ge=0, le=64, description="raycast threads per camera (0 = cores, max 4)")

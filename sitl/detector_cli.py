@@ -4,14 +4,18 @@
     goalswarm detector --backend sitl --instances labels.json
     goalswarm detector --backend sitl --scene 7 --camera tcp://127.0.0.1:6001 --camera tcp://127.0.0.1:6002
     goalswarm detector --backend sam3 --weights /models/sam3 --bind tcp://0.0.0.0:5555
+    goalswarm detector --backend sitl --scene 7 --curve-dir keys
 
 The SITL backend needs the ground truth of each frame: either the requests carry the frame's
 instance-id image (and depth) as ``camera_meta`` arrays (docs/protocol.md), or the server
 subscribes to the SITL's camera streams (``--camera tcp://127.0.0.1:6001``, repeat per vehicle)
 and finds a request's frame by ``meta.vehicle_id`` and ``frame_id``. The scene (``--scene SEED|FILE``, or just
 its labels with ``--instances FILE``, a JSON list of ``{"id", "category", "description"}``) gives
-the instances' categories and descriptions. Prints one ``serving`` line when ready; stops on
-SIGTERM/SIGINT.
+the instances' categories and descriptions. With ``--curve-dir DIR`` (or
+``detector_server.curve_keys_dir`` of ``--config``) the link uses ZMQ CURVE: the server's key pair
+is ``DIR/detector.key_secret`` (``--curve-name``) and only clients whose public key is a ``*.key``
+file of DIR get answers; refused attempts are logged and counted in the final line. Prints one
+``serving`` line when ready; stops on SIGTERM/SIGINT.
 """
 
 from __future__ import annotations
@@ -29,9 +33,9 @@ import numpy as np
 
 from companion.cli import CliError
 from companion.config import load_config
-from sitl.config import SitlConfig
+from sitl.config import DetectorServerConfig, SitlConfig
 
-__all__ = ["LabelledInstance", "LabelledScene", "build_parser", "load_instances", "run"]
+__all__ = ["LabelledInstance", "LabelledScene", "build_parser", "load_instances", "run", "server_config"]
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +99,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         metavar="URL",
         help="sitl: subscribe to a SITL camera stream (repeat per vehicle) for frames' ground truth",
     )
-    p.add_argument("--config", type=Path, help="sitl: sitl.yaml for the detector noise model")
+    p.add_argument(
+        "--config", type=Path, help="sitl.yaml: the detector noise model (sitl) and detector_server (CURVE)"
+    )
+    p.add_argument("--curve-dir", type=Path, help="CURVE keys directory (goalswarm keys generate)")
+    p.add_argument("--curve-name", help="name of the server's own key files (default: from the config)")
     p.add_argument("--seed", type=int, default=0, help="sitl: seed of the noise model (default 0)")
     p.add_argument("--no-noise", action="store_true", help="sitl: deterministic scores, no misses/ghosts")
     p.add_argument("--weights", type=Path, help="sam3: local directory of the SAM3 weights")
@@ -125,12 +133,12 @@ def _scene(args: argparse.Namespace) -> object:
         raise CliError(str(err)) from None
 
 
-def _backend(args: argparse.Namespace) -> object:
+def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:
     if args.backend == "sitl":
         from sitl.detector import GroundTruthStore, SitlDetectorBackend
         from sitl.textmatch import TextMatcher, TextMatchError
 
-        cfg = load_config(args.config, SitlConfig).detector
+        cfg = sitl_cfg.detector
         if args.no_noise:
             cfg = cfg.model_copy(update={"enabled": False})
         scene = _scene(args)
@@ -153,21 +161,45 @@ def _backend(args: argparse.Namespace) -> object:
         raise CliError(str(err)) from None
 
 
+def server_config(args: argparse.Namespace, sitl_cfg: SitlConfig) -> DetectorServerConfig:
+    """The server's link settings: ``detector_server`` of the config, with ``--curve-*`` on top."""
+    update: dict[str, str] = {}
+    if args.curve_dir is not None:
+        update["curve_keys_dir"] = str(args.curve_dir)
+    if args.curve_name is not None:
+        if not args.curve_name.strip():
+            raise CliError("--curve-name must not be empty")
+        update["curve_key_name"] = args.curve_name
+    return sitl_cfg.detector_server.model_copy(update=update)
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the backend and serve until stopped; returns the exit status."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
     import zmq
 
+    from companion.link.curve import CurveError, list_keys, load_keypair
     from sitl.detector_server import DetectorServer
 
-    backend = _backend(args)
-    server = DetectorServer(backend, args.bind)  # type: ignore[arg-type]
+    sitl_cfg = load_config(args.config, SitlConfig)
+    link = server_config(args, sitl_cfg)
+    if link.curve_keys_dir is not None:  # before the (slow) backend loads
+        try:
+            load_keypair(Path(link.curve_keys_dir), link.curve_key_name)
+            list_keys(Path(link.curve_keys_dir))
+        except CurveError as err:
+            raise CliError(str(err)) from None
+    backend = _backend(args, sitl_cfg)
+    server = DetectorServer(backend, args.bind, cfg=link)  # type: ignore[arg-type]
     try:
         server.open()
     except zmq.ZMQError as err:
         server.close()
         raise CliError(f"cannot bind {args.bind}: {err}") from None
+    except CurveError as err:
+        server.close()
+        raise CliError(str(err)) from None
     subscriber = None
     if args.backend == "sitl" and args.camera:
         from sitl.detector_stream import CameraStreamSubscriber
@@ -177,12 +209,20 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    print(f"detector: serving backend {args.backend} on {args.bind}", flush=True)
+    security = f" with CURVE (keys {link.curve_keys_dir})" if server.curve else ""
+    print(f"detector: serving backend {args.backend} on {args.bind}{security}", flush=True)
     try:
         served = server.serve(stop=stop, max_requests=args.max_requests)
     finally:
         server.close()
         if subscriber is not None:
             subscriber.stop()
-    print(f"detector: stopped after {served} requests ({server.stats.errors} errors)", flush=True)
+    st = server.stats
+    auth = f"{st.admitted} clients admitted, " if server.curve else ""
+    print(
+        f"detector: stopped after {served} requests ({st.errors} errors, {auth}{st.refused} connections "
+        f"refused: {st.refused_key} unknown keys, {st.refused_handshake} failed handshakes; "
+        f"{st.handshakes_aborted} handshakes aborted)",
+        flush=True,
+    )
     return 0
