@@ -137,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("the Agent (companion.agent) is not available in this build") from None
     from companion.app import AppSettings, CompanionApp, GcsTap
     from companion.core.grid import geometry_from_map_config
+    from companion.link.curve import CurveError
     from companion.link.mavlink import AutopilotLink, AutopilotLinkError
     from companion.link.messages import geometry_checksum
     from companion.link.swarm import BusError, SwarmBus
@@ -166,7 +167,11 @@ def run(args: argparse.Namespace) -> int:
         except BusError as err:
             raise CliError(str(err)) from None
         camera = ZmqCameraSource(args.camera or default_camera_url(args.id), decode)
-        detector = FrameMetaDetector(DetectorClient.from_config(cfg.perception))
+        try:
+            client = DetectorClient.from_config(cfg.perception, node_id=args.id)
+        except CurveError as err:
+            raise CliError(f"detector link: {err}") from None
+        detector = FrameMetaDetector(client)
         rng = np.random.default_rng([args.seed, args.id])
         agent = agent_mod.Agent(args.id, cfg, detector, bus, rng, n_agents)
         try:

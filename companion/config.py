@@ -156,6 +156,13 @@ class PerceptionConfig(StrictModel):
         le=1,
         description="gate on score * min(1, mask fraction / this); 1.0 = eq. 5 as written (see notes)",
     )
+    curve_keys_dir: str | None = Field(
+        None,
+        description="directory of CURVE keys (this drone's secret, the server's public key); None = plain TCP",
+    )
+    curve_server_key: str = Field(
+        "detector", min_length=1, description="name of the detector server's key file (<name>.key)"
+    )
 
 
 class FrontierConfig(StrictModel):

@@ -5,6 +5,13 @@ timeout the socket is closed (linger 0, so nothing queued survives) and reopened
 sent again, at most ``retries`` times; then :meth:`DetectorClient.detect` returns None ("no
 answer"). A call therefore never takes longer than about ``timeout_ms * (retries + 1)``. An error
 reply or a malformed reply also gives None; every outcome is counted in :attr:`DetectorClient.stats`.
+
+With CURVE keys (``perception.curve_keys_dir``) the socket is a CURVE client that pins the server's
+public key. ZMQ never tells a REQ socket that its handshake failed - the request just gets no
+reply - so the client watches its socket's handshake events (:class:`~companion.link.curve.
+HandshakeMonitor`): a refused key, a wrong server key or a plaintext/CURVE mismatch ends the query
+at once with None, ``stats.handshake_failures`` counted and a one-line reason in ``last_error``
+(logged as a warning when it changes), instead of waiting out every timeout.
 """
 
 from __future__ import annotations
@@ -12,12 +19,20 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import zmq
 
 from companion.config import PerceptionConfig
+from companion.link.curve import (
+    HandshakeMonitor,
+    KeyPair,
+    load_keypair,
+    load_public_key,
+    make_curve_client,
+)
 from companion.perception.protocol import (
     Detection,
     DetectRequest,
@@ -39,7 +54,8 @@ class Detector(Protocol):
 
 @dataclass(slots=True)
 class ClientStats:
-    """Counters of a client: requests sent, replies used, timeouts, error replies, bad replies, reconnects."""
+    """Counters of a client: requests sent, replies used, timeouts, error replies, bad replies,
+    reconnects, failed connection handshakes (refused key, wrong server key, CURVE mismatch)."""
 
     requests: int = 0
     replies: int = 0
@@ -47,6 +63,7 @@ class ClientStats:
     errors: int = 0
     bad_replies: int = 0
     reconnects: int = 0
+    handshake_failures: int = 0
     last_rtt_ms: float = 0.0
     last_server_ms: float = 0.0
 
@@ -57,7 +74,8 @@ class DetectorClient:
     ``endpoint`` e.g. ``tcp://127.0.0.1:5555``; ``timeout_ms`` per attempt; ``retries`` re-sends
     after a timeout; ``context`` a shared :class:`zmq.Context` (a private one when None);
     ``default_meta`` is merged into every request's camera metadata (e.g. ``{"vehicle_id": 2}`` so a
-    SITL detector fed by the camera streams finds the drone's frames).
+    SITL detector fed by the camera streams finds the drone's frames); ``curve`` = (our key pair,
+    the server's public key) makes it a CURVE client (None: plain TCP).
     """
 
     def __init__(
@@ -70,6 +88,7 @@ class DetectorClient:
         jpeg_quality: int = 90,
         min_mask_px: int = 0,
         default_meta: dict[str, Any] | None = None,
+        curve: tuple[KeyPair, bytes] | None = None,
     ) -> None:
         if timeout_ms < 1 or retries < 0:
             raise ValueError(f"timeout_ms must be >= 1 and retries >= 0, got {timeout_ms}, {retries}")
@@ -82,8 +101,12 @@ class DetectorClient:
         self.default_meta = dict(default_meta or {})
         self._own_context = context is None
         self._ctx = zmq.Context() if context is None else context
+        self.curve = curve
         self._sock: zmq.Socket | None = None
+        self._monitor: HandshakeMonitor | None = None
+        self._poller: zmq.Poller | None = None
         self._req_id = 0
+        self._reported: str | None = None
         self.stats = ClientStats()
         self.last_error: str | None = None
 
@@ -93,8 +116,20 @@ class DetectorClient:
         cfg: PerceptionConfig,
         context: zmq.Context | None = None,
         default_meta: dict[str, Any] | None = None,
+        node_id: int | str | None = None,
     ) -> DetectorClient:
-        """A client with the endpoint, timeout, retries, encoding and mask floor of ``cfg``."""
+        """A client with the endpoint, timeout, retries, encoding and mask floor of ``cfg``.
+
+        With ``cfg.curve_keys_dir`` set it uses CURVE with the key pair of ``node_id`` (drone id,
+        or a name) and the server key ``cfg.curve_server_key``; a missing key raises
+        :class:`~companion.link.curve.CurveError` (one line).
+        """
+        curve = None
+        if cfg.curve_keys_dir is not None:
+            if node_id is None:
+                raise ValueError("perception.curve_keys_dir is set: the client needs its node id")
+            keys = Path(cfg.curve_keys_dir)
+            curve = (load_keypair(keys, node_id), load_public_key(keys, cfg.curve_server_key))
         return cls(
             cfg.endpoint,
             cfg.timeout_ms,
@@ -104,20 +139,49 @@ class DetectorClient:
             jpeg_quality=cfg.jpeg_quality,
             min_mask_px=cfg.min_mask_px,
             default_meta=default_meta,
+            curve=curve,
         )
 
     def _socket(self) -> zmq.Socket:
         if self._sock is None:
             sock = self._ctx.socket(zmq.REQ)
             sock.setsockopt(zmq.LINGER, 0)
+            if self.curve is not None:
+                make_curve_client(sock, *self.curve)
+            self._monitor = HandshakeMonitor(sock, server=False, curve=self.curve is not None)
+            self._poller = zmq.Poller()
+            self._poller.register(sock, zmq.POLLIN)
+            self._poller.register(self._monitor.socket, zmq.POLLIN)
             sock.connect(self.endpoint)
             self._sock = sock
         return self._sock
 
     def _drop_socket(self) -> None:
+        if self._monitor is not None:
+            self._monitor.close()
+            self._monitor = None
+        self._poller = None
         if self._sock is not None:
             self._sock.close(linger=0)
             self._sock = None
+
+    def _wait(self, sock: zmq.Socket) -> list[bytes] | str | None:
+        """The reply's frames, a handshake failure's reason, or None after ``timeout_ms``."""
+        poller, monitor = self._poller, self._monitor
+        if poller is None or monitor is None:  # only when called without _socket()
+            return None
+        deadline = time.perf_counter() + self.timeout_ms / 1000.0
+        while True:
+            left_ms = max(0, round((deadline - time.perf_counter()) * 1000.0))
+            ready = dict(poller.poll(left_ms))
+            if sock in ready:
+                return sock.recv_multipart()
+            if monitor.socket in ready:
+                failures = monitor.poll()
+                if failures:
+                    return failures[-1][1]
+            if left_ms == 0 or not ready:
+                return None
 
     def detect(
         self, prompt: str, frame_id: int, rgb: np.ndarray, camera_meta: dict[str, Any] | None = None
@@ -143,9 +207,12 @@ class DetectorClient:
                 log.warning("detector send failed: %s", err)
                 self._reconnect()
                 continue
-            if sock.poll(self.timeout_ms, zmq.POLLIN):
-                reply_frames = sock.recv_multipart()
-                return self._handle(reply_frames, t0)
+            got = self._wait(sock)
+            if isinstance(got, list):
+                return self._handle(got, t0)
+            if isinstance(got, str):
+                self._handshake_failed(got)
+                return None
             self.stats.timeouts += 1
             log.info(
                 "detector %s: no reply in %d ms (attempt %d)", self.endpoint, self.timeout_ms, attempt + 1
@@ -157,6 +224,18 @@ class DetectorClient:
     def _reconnect(self) -> None:
         self._drop_socket()
         self.stats.reconnects += 1
+
+    def _handshake_failed(self, reason: str) -> None:
+        """No retry: the same keys would fail the same way; the next query tries a fresh socket."""
+        self.stats.handshake_failures += 1
+        mode = "CURVE" if self.curve is not None else "plaintext"
+        self.last_error = f"detector {self.endpoint}: {mode} handshake failed: {reason}"
+        if self.last_error != self._reported:
+            log.warning("%s; no detections until this is fixed", self.last_error)
+            self._reported = self.last_error
+        else:
+            log.debug("%s", self.last_error)
+        self._reconnect()
 
     def _handle(self, frames: list[bytes], t0: float) -> list[Detection] | None:
         self.stats.last_rtt_ms = (time.perf_counter() - t0) * 1000.0
@@ -180,6 +259,7 @@ class DetectorClient:
             return None
         self.stats.replies += 1
         self.last_error = None
+        self._reported = None
         return [d for d in reply.detections if d.area_px >= self.min_mask_px]
 
     def close(self) -> None:
