@@ -99,6 +99,11 @@ class MissionConfig(StrictModel):
     gcs_bind: str = Field("127.0.0.1:8080", min_length=1)
     sitl_config: str | None = Field(None, description="configs/sitl.yaml-like file; None = defaults")
     companion_config: str | None = Field(None, description="configs/companion.yaml-like; None = defaults")
+    curve_keys_dir: str | None = Field(
+        None,
+        description="CURVE keys of every drone, the detector (and gcs): turns CURVE on for the swarm "
+        "bus and the detector link; None = as the companion config says",
+    )
     seed: int = Field(0, ge=0, description="seed of every companion's RNG (plus the drone id)")
     drones: list[DroneConfig] = Field(default_factory=list, description="per-drone overrides")
     link: LinkConfig = Field(default_factory=LinkConfig)
@@ -139,7 +144,7 @@ class MissionConfig(StrictModel):
     def resolve(self, base: Path) -> MissionConfig:
         """Copy with relative file paths made relative to ``base`` (the mission file's folder)."""
         out = self.model_copy(deep=True)
-        for key in ("sitl_config", "companion_config"):
+        for key in ("sitl_config", "companion_config", "curve_keys_dir"):
             value = getattr(out, key)
             if value and not Path(value).is_absolute():
                 setattr(out, key, str((base / value).resolve()))
@@ -160,7 +165,7 @@ def load_mission(path: str | Path) -> MissionConfig:
 def _base_for(path: Path, mission: MissionConfig) -> Path:
     """Folder that relative paths in ``mission`` are taken from: the file's, else its parent's."""
     for base in (path.resolve().parent, path.resolve().parent.parent):
-        names = [v for v in (mission.sitl_config, mission.companion_config) if v]
+        names = [v for v in (mission.sitl_config, mission.companion_config, mission.curve_keys_dir) if v]
         if all((base / n).exists() for n in names):
             return base
     return path.resolve().parent

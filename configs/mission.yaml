@@ -21,6 +21,7 @@ start_gcs: false             # true: also the swarm monitor on gcs_bind
 gcs_bind: 127.0.0.1:8080
 sitl_config: configs/sitl.yaml
 companion_config: configs/companion.yaml
+curve_keys_dir: null         # a `goalswarm keys generate` dir (drone-1..N, detector, gcs): CURVE on bus + detector link
 seed: 0
 drones: []                   # per-drone overrides: - {id: 1, mavlink: "tcp:10.0.0.5:5760", camera: ..., offset_enu_m: [x, y, z]}
 link:

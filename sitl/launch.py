@@ -9,6 +9,11 @@ exited (goal found or budget spent, landed); then a per-drone summary is printed
 is stopped and the exit status is 0 - or 1 when any process failed (a companion's non-zero exit,
 or the SITL / detector / gcs dying early: reported with its exit code and log path). Ctrl-C stops
 all children cleanly (companions first, so they land) and exits 130.
+
+``curve_keys_dir`` in the mission (a ``goalswarm keys generate`` directory with ``drone-1`` ..
+``drone-N``, ``detector`` and, with the ground station, ``gcs``) turns CURVE on for the swarm bus
+and the detector link at once; a companion config that sets ``perception.curve_keys_dir`` itself
+gets a CURVE detector too. Missing keys are one line before anything starts.
 """
 
 from __future__ import annotations
@@ -31,7 +36,7 @@ from companion.cli import CliError
 from companion.mission_config import MissionConfig, load_mission
 from companion.missionlog import summary_path
 
-__all__ = ["Child", "build_parser", "companion_config_for", "run"]
+__all__ = ["Child", "build_parser", "check_curve_keys", "companion_config_for", "detector_curve", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -138,12 +143,44 @@ def mission_sitl_scene(mission: MissionConfig) -> Any:
 
 def companion_config_for(mission: MissionConfig, origin_xy: tuple[float, float]) -> dict[str, Any]:
     """The companion configuration every drone of the mission gets: shared map origin, all peers,
-    the detector endpoint."""
+    the detector endpoint, and the mission's CURVE keys (if any) for the bus and the detector."""
     cfg = mission.companion()
     cfg.map.origin_enu_m = origin_xy
     cfg.swarm.peers = list(range(1, mission.n_drones + 1))
     cfg.perception.endpoint = mission.detector_url()
+    if mission.curve_keys_dir is not None:
+        cfg.swarm.curve_keys_dir = mission.curve_keys_dir
+        cfg.perception.curve_keys_dir = mission.curve_keys_dir
     return cfg.model_dump(mode="json")
+
+
+def detector_curve(mission: MissionConfig) -> tuple[str, str] | None:
+    """(keys dir, server key name) the detector serves CURVE with, or None for plain TCP: the
+    mission's keys, else the companion config's ``perception.curve_keys_dir``."""
+    perception = mission.companion().perception
+    keys = mission.curve_keys_dir or perception.curve_keys_dir
+    return None if keys is None else (keys, perception.curve_server_key)
+
+
+def check_curve_keys(mission: MissionConfig) -> None:
+    """Every secret key the mission's CURVE processes will load exists; CliError (one line) if not."""
+    from companion.link.curve import CurveError, load_keypair, load_public_key
+
+    drones = range(1, mission.n_drones + 1)
+    bus = mission.curve_keys_dir or mission.companion().swarm.curve_keys_dir
+    det = detector_curve(mission)
+    need: list[tuple[str, int | str]] = []
+    if bus is not None:
+        need += [(bus, i) for i in drones] + ([(bus, "gcs")] if mission.start_gcs else [])
+    if det is not None:
+        need += [(det[0], i) for i in drones] + ([det] if mission.start_detector else [])
+    try:
+        for keys, node in dict.fromkeys(need):
+            load_keypair(Path(keys), node)
+        if det is not None and not mission.start_detector:
+            load_public_key(Path(det[0]), det[1])
+    except CurveError as err:
+        raise CliError(f"CURVE: {err}") from None
 
 
 def _children(
@@ -171,6 +208,9 @@ def _children(
     if mission.sitl_config:
         sitl_args += ["--config", mission.sitl_config]
         det_args += ["--config", mission.sitl_config]
+    curve = detector_curve(mission)
+    if curve is not None:
+        det_args += ["--curve-dir", curve[0], "--curve-name", curve[1]]
     out = [Child("sitl", _goalswarm(python, "-v", *sitl_args), logs / "sitl.log", True)]
     if mission.start_detector:
         out.append(Child("detector", _goalswarm(python, "-v", *det_args), logs / "detector.log", True))
@@ -241,6 +281,7 @@ def _prepare(args: argparse.Namespace) -> tuple[MissionConfig, Path, tuple[float
     mission = load_mission(args.mission)
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     run_dir = args.run_dir or Path(mission.run_dir) / f"{mission.name}-{stamp}"
+    check_curve_keys(mission)
     run_dir.mkdir(parents=True, exist_ok=True)
     try:
         origin = scene_center(mission)

@@ -127,3 +127,29 @@ def test_children_argv(tmp_path: Path) -> None:
     assert g[g.index("--origin") + 1 : g.index("--origin") + 3] == ["1.0", "2.0"]
     assert g[g.index("--telemetry") + 1] == "udpin:127.0.0.1:14550"
     assert all(k.log_path.parent == tmp_path / "logs" for k in kids.values())
+
+
+def test_curve_mission_wires_bus_and_detector(tmp_path: Path) -> None:
+    """`curve_keys_dir` in a mission turns CURVE on for the bus and the detector link of every
+    process; a missing key is one line before anything starts (no process is started)."""
+    from companion.cli import CliError
+    from companion.link.curve import generate_keys
+    from companion.mission_config import MissionConfig
+    from sitl.launch import _children, check_curve_keys, companion_config_for
+
+    keys = tmp_path / "keys"
+    m = MissionConfig(n_drones=2, curve_keys_dir=str(keys))
+    for node in (1, 2):
+        generate_keys(keys, node)
+    with pytest.raises(CliError, match="no secret key detector.key_secret"):
+        check_curve_keys(m)
+    generate_keys(keys, "detector")
+    check_curve_keys(m)
+    cfg = companion_config_for(m, (0.0, 0.0))
+    assert cfg["swarm"]["curve_keys_dir"] == cfg["perception"]["curve_keys_dir"] == str(keys)
+    det = {k.name: k for k in _children(m, tmp_path, "python", (0.0, 0.0))}["detector"].argv
+    assert det[det.index("--curve-dir") + 1] == str(keys) and det[det.index("--curve-name") + 1] == "detector"
+    plain = {k.name: k for k in _children(MissionConfig(), tmp_path, "python", (0.0, 0.0))}["detector"]
+    assert "--curve-dir" not in plain.argv
+    with pytest.raises(CliError, match="no secret key gcs.key_secret"):
+        check_curve_keys(m.model_copy(update={"start_gcs": True}))
