@@ -221,8 +221,7 @@ def run(args: argparse.Namespace) -> int:
     auth = f"{st.admitted} clients admitted, " if server.curve else ""
     print(
         f"detector: stopped after {served} requests ({st.errors} errors, {auth}{st.refused} connections "
-        f"refused: {st.refused_key} unknown keys, {st.refused_handshake} failed handshakes; "
-        f"{st.handshakes_aborted} handshakes aborted)",
+        f"refused: {st.refused_key} unknown keys, {st.refused_handshake} failed handshakes)",
         flush=True,
     )
     return 0

@@ -54,8 +54,9 @@ class ServerStats:
     """Counters: requests answered, error replies, detections returned, and connection handshakes:
     ``admitted`` (CURVE clients with a listed key), ``refused_key`` (CURVE clients with an unlisted
     key), ``refused_handshake`` (plaintext clients on a CURVE server, clients with the wrong server
-    key, CURVE clients on a plaintext server); ``handshakes_aborted`` counts connections that closed
-    mid-handshake (a client that timed out; not a refusal)."""
+    key, CURVE clients on a plaintext server, and connections closed mid-handshake: a plaintext
+    client often hangs up on the mismatch before the server reads its greeting, and a client that
+    gives up waiting looks the same)."""
 
     requests: int = 0
     errors: int = 0
@@ -63,7 +64,6 @@ class ServerStats:
     admitted: int = 0
     refused_key: int = 0
     refused_handshake: int = 0
-    handshakes_aborted: int = 0
 
     @property
     def refused(self) -> int:
@@ -184,11 +184,6 @@ class DetectorServer:
             self.stats.refused_key = self._zap.refused
         if self._monitor is not None:
             for event, reason in self._monitor.poll():
-                if event == zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL:
-                    # the connection broke mid-handshake, e.g. a client that gave up waiting
-                    self.stats.handshakes_aborted += 1
-                    log.info("a connection on %s closed during its handshake", self.bind)
-                    continue
                 if event != zmq.EVENT_HANDSHAKE_FAILED_AUTH:  # ZAP refusals are counted by the handler
                     self.stats.refused_handshake += 1
                 st = self.stats

@@ -231,8 +231,8 @@ def explain_handshake_failure(event: int, value: int, *, server: bool, curve: bo
             return "CURVE cryptographic error (wrong server key?)"
         return f"ZMTP protocol error 0x{value:08x}"
     if event == zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL:
-        if server:
-            return "handshake failed (no detail)"
+        if server:  # a peer that hung up first, e.g. a plaintext client that saw the mismatch first
+            return "connection closed during the handshake (a plaintext client, or one that gave up)"
         if curve:
             return "the server dropped the CURVE handshake (wrong server key?)"
         return "the server dropped the handshake (does it require CURVE?)"

@@ -117,7 +117,7 @@ def test_unknown_key_and_plaintext_clients_are_refused_and_counted(curve: CurveS
         raw.close()
         ctx.term()
     key = load_public_key(curve.impostor, 1).decode()
-    text = curve.wait_log(f"key {key} not authorised", "security mechanism mismatch (a plaintext client)")
+    text = curve.wait_log(f"key {key} not authorised", "a plaintext client")
     totals = [tuple(int(v) for v in m.groups()) for m in TOTALS.finditer(text)]
     assert totals, text[-2000:]
     refused, unknown, failed = max(totals)

@@ -39,6 +39,7 @@ CRYPTO = zmq.PROTOCOL_ERROR_ZMTP_CRYPTOGRAPHIC
         (FAILED_PROTOCOL, MISMATCH, False, False, "(the server requires CURVE)"),
         (FAILED_PROTOCOL, CRYPTO, True, True, "the client has the wrong server key"),
         (FAILED_PROTOCOL, 0x10000003, True, True, "ZMTP protocol error 0x10000003"),
+        (NO_DETAIL, 0, True, True, "closed during the handshake (a plaintext client, or one that gave up)"),
         (NO_DETAIL, 0, False, True, "wrong server key?"),
         (NO_DETAIL, 0, False, False, "does it require CURVE?"),
     ],
