@@ -1,10 +1,15 @@
-"""``goalswarm keys``: generate and list the CURVE keys of the swarm bus.
+"""``goalswarm keys``: generate and list the CURVE keys of the swarm bus; make MAVLink signing keys.
 
 ``goalswarm keys generate --dir D --id N [--id M ...] [--name gcs] [--force]`` writes
 ``drone-N.key`` / ``drone-N.key_secret`` (ZMQ certificate files, keys from zmq.curve_keypair);
 ``goalswarm keys list --dir D`` prints each key's name, public key and whether its secret is there.
 Give every drone a directory with all public keys and its own secret, and set
 ``swarm.curve_keys_dir`` to it.
+
+``goalswarm keys signing --out FILE [--passphrase TEXT] [--force]`` writes a MAVLink 2 signing key
+(32 bytes as 64 hex characters, mode 0600): random, or SHA-256 of the passphrase, which is the key
+MAVProxy's ``signing setup PASSPHRASE`` installs. Give it to ``goalswarm sitl --signing-key`` and
+the companion's ``link.signing.key_file`` (docs/protocol.md, "MAVLink signing").
 """
 
 from __future__ import annotations
@@ -14,13 +19,16 @@ from pathlib import Path
 
 from companion.cli import CliError
 from companion.link.curve import CurveError, generate_keys, list_keys
+from companion.link.signing import SigningKeyError, generate_key, key_from_passphrase, write_key
 
 __all__ = ["build_parser", "run"]
 
 
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """Parser of ``goalswarm keys``."""
-    p = argparse.ArgumentParser(prog=prog, description="Generate and list CURVE keys for the swarm bus.")
+    p = argparse.ArgumentParser(
+        prog=prog, description="Generate and list CURVE keys for the swarm bus; make MAVLink signing keys."
+    )
     sub = p.add_subparsers(dest="action", required=True)
     gen = sub.add_parser("generate", help="create keypairs for drones (--id) and/or named nodes (--name)")
     gen.add_argument("--dir", type=Path, required=True, help="key directory (created if missing)")
@@ -29,11 +37,25 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     gen.add_argument("--force", action="store_true", help="replace existing keys")
     ls = sub.add_parser("list", help="list the keys in a directory")
     ls.add_argument("--dir", type=Path, required=True)
+    sg = sub.add_parser("signing", help="write a MAVLink 2 signing key (companion <-> autopilot)")
+    sg.add_argument("--out", type=Path, required=True, help="key file to write (64 hex characters)")
+    sg.add_argument(
+        "--passphrase", default=None, help="derive the key as MAVProxy does (SHA-256); default random"
+    )
+    sg.add_argument("--force", action="store_true", help="replace an existing file")
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``keys generate`` or ``keys list``; user errors raise :class:`CliError`."""
+    if args.action == "signing":
+        try:
+            key = key_from_passphrase(args.passphrase) if args.passphrase is not None else generate_key()
+            write_key(args.out, key, overwrite=args.force)
+        except SigningKeyError as err:
+            raise CliError(str(err)) from None
+        print(f"wrote {args.out} (MAVLink signing key, 32 bytes)")
+        return 0
     try:
         if args.action == "generate":
             nodes: list[int | str] = [*args.id, *args.name]
