@@ -95,3 +95,8 @@ autopilot:
   yaw_gain_1_s: 2.0
   telemetry_rate_hz: 10.0
   arrive_radius_m: 0.1
+
+signing:                     # MAVLink 2 signing (docs/protocol.md, "MAVLink signing")
+  key_file: null             # installed on every vehicle at start (32 raw bytes or 64 hex; `goalswarm keys signing`)
+  store_dir: null            # vehicle i persists its key + timestamp in DIR/vehicle<i>.signing; null = memory only
+  trust_primary_link: false  # true: the primary port accepts unsigned frames, as ArduPilot's channel 0 (USB)

@@ -2,8 +2,8 @@
 
 A :class:`Flavor` names the MAVLink autopilot type, the flight modes with their ``custom_mode``
 encodings, which mode plays which role (offboard control, hold, takeoff, land, return), the
-parameter set, and the timing of the setpoint-loss failsafe. Everything else in the emulation is
-shared. Mode behaviours are one of :class:`Behavior`.
+parameter set, the timing of the setpoint-loss failsafe and the MAVLink signing exceptions.
+Everything else in the emulation is shared. Mode behaviours are one of :class:`Behavior`.
 """
 
 from __future__ import annotations
@@ -58,6 +58,10 @@ class Flavor:
     offboard_needs_stream: bool  # PX4: refuses OFFBOARD without a recent setpoint
     int_params_bytewise: bool  # PX4 packs INT32 parameters bytewise into the float field
     flight_sw_version: int
+    # MAVLink signing: message ids accepted unsigned while a key is installed, and whether
+    # SETUP_SIGNING is refused while armed (ArduPilot GCS_Signing.cpp; PX4 mavlink_sign_control.cpp)
+    unsigned_ok_msgs: frozenset[int] = frozenset()
+    setup_signing_disarmed_only: bool = False
     by_name: dict[str, ModeSpec] = field(init=False, repr=False, compare=False)
     by_custom: dict[int, ModeSpec] = field(init=False, repr=False, compare=False)
 
@@ -112,6 +116,8 @@ ARDUPILOT = Flavor(
     offboard_needs_stream=False,
     int_params_bytewise=False,
     flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | 255,  # 4.5.7 official
+    unsigned_ok_msgs=frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_RADIO}),
+    setup_signing_disarmed_only=True,  # "ERROR: Won't setup signing when armed"
 )
 
 _PX4_MODES = (
@@ -142,6 +148,13 @@ PX4 = Flavor(
     offboard_needs_stream=True,
     int_params_bytewise=True,
     flight_sw_version=(1 << 24) | (15 << 16) | (0 << 8) | 255,  # v1.15.0 release
+    unsigned_ok_msgs=frozenset(
+        {
+            mavlink.MAVLINK_MSG_ID_RADIO_STATUS,
+            mavlink.MAVLINK_MSG_ID_ADSB_VEHICLE,
+            mavlink.MAVLINK_MSG_ID_COLLISION,
+        }
+    ),
 )
 
 FLAVORS: dict[str, Flavor] = {"ardupilot": ARDUPILOT, "px4": PX4}

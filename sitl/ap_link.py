@@ -3,7 +3,11 @@
 A :class:`VehicleLink` is one vehicle's MAVLink 2 endpoint set and its encoder (system id = vehicle
 id, component 1). Everything it sends goes to every connected client and into the vehicle's
 ``.tlog``; incoming bytes are parsed per peer with ``robust_parsing`` so garbage, truncated frames
-and bad CRCs are dropped (and counted) without losing the stream. Sockets are non-blocking and
+and bad CRCs are dropped (and counted) without losing the stream. With a MAVLink 2 signing key
+installed (:mod:`sitl.ap_signing`) everything sent is signed and every received message, wherever
+it was recovered from, must pass :meth:`VehicleSigning.check`; the others are dropped, counted
+per reason (``signing_unsigned``, ``signing_bad_signature``, ``signing_replay``,
+``signing_old_timestamp``) and logged once per peer. Sockets are non-blocking and
 registered on the caller's :class:`selectors.BaseSelector`; :meth:`VehicleLink.on_readable` is
 called when one is readable and returns the parsed messages.
 
@@ -21,6 +25,9 @@ import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from companion.link.signing import Verdict
+from sitl.ap_signing import VehicleSigning
 
 __all__ = ["TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
 
@@ -59,11 +66,13 @@ class TlogWriter:
 
 
 class _Peer:
-    """Parser state of one remote end."""
+    """Parser state of one remote end (``label``: its address, for the log)."""
 
-    def __init__(self) -> None:
+    def __init__(self, label: str) -> None:
+        self.label = label
         self.parser = new_parser()
         self.last_rx_s = time.monotonic()
+        self.signing_warned = False
 
     def take_stale(
         self, now_s: float, stale_s: float, counters: dict[str, int]
@@ -127,6 +136,7 @@ class TcpServer:
         self.sock.setblocking(False)
         self.clients: dict[socket.socket, _Peer] = {}
         self.address = f"tcp:{host}:{port}"
+        self.trusted = False  # accepts unsigned frames while signing is on (ArduPilot's channel 0)
 
     def send(self, frame: bytes) -> None:
         for c in list(self.clients):
@@ -163,9 +173,10 @@ class UdpEndpoint:
         self.peers: dict[tuple[str, int], _Peer] = {}
         self.remote = remote
         if remote is not None:
-            self.peers[remote] = _Peer()
+            self.peers[remote] = _Peer(f"udp {remote[0]}:{remote[1]}")
         host, port = self.sock.getsockname()
         self.address = f"udp:{host}:{port}" + (f"->{remote[0]}:{remote[1]}" if remote else "")
+        self.trusted = False  # accepts unsigned frames while signing is on (ArduPilot's channel 0)
 
     def send(self, frame: bytes) -> None:
         for addr in list(self.peers):
@@ -174,8 +185,9 @@ class UdpEndpoint:
             except OSError:
                 pass  # nobody listening (ECONNREFUSED on loopback) or buffer full: datagram lost
 
-    def receive(self, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
-        out: list[mavlink.MAVLink_message] = []
+    def receive(self, counters: dict[str, int]) -> list[tuple[_Peer, list[mavlink.MAVLink_message]]]:
+        """Read what is queued (up to 64 datagrams): the messages of each, with the peer that sent it."""
+        out: list[tuple[_Peer, list[mavlink.MAVLink_message]]] = []
         for _ in range(64):
             try:
                 data, addr = self.sock.recvfrom(_RECV_BYTES)
@@ -191,29 +203,54 @@ class UdpEndpoint:
                         if a != self.remote:
                             del self.peers[a]
                             break
-                peer = self.peers[addr] = _Peer()
-            out.extend(_parse(peer, data, counters))
+                peer = self.peers[addr] = _Peer(f"udp {addr[0]}:{addr[1]}")
+            out.append((peer, _parse(peer, data, counters)))
         return out
 
     def close(self) -> None:
         self.sock.close()
 
 
-class VehicleLink:
-    """All MAVLink endpoints of one vehicle plus its encoder; implements the autopilot's Outbox."""
+_SIGNING_COUNTERS = {v: f"signing_{v.value}" for v in Verdict if v is not Verdict.OK}
 
-    def __init__(self, sysid: int, selector: selectors.BaseSelector, tlog: TlogWriter | None) -> None:
+
+class VehicleLink:
+    """All MAVLink endpoints of one vehicle plus its encoder; implements the autopilot's Outbox.
+
+    ``unsigned_ok``: message ids admitted unsigned while signing is on (the flavour's);
+    ``trust_primary``: the first endpoint added admits unsigned frames too (ArduPilot's channel 0);
+    ``signing_store``: the vehicle's key store file (None = keys live in memory only).
+    """
+
+    def __init__(
+        self,
+        sysid: int,
+        selector: selectors.BaseSelector,
+        tlog: TlogWriter | None,
+        unsigned_ok: frozenset[int] = frozenset(),
+        trust_primary: bool = False,
+        signing_store: Path | None = None,
+    ) -> None:
         self.sysid = sysid
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=1)
         self.selector = selector
         self.tlog = tlog
         self.tcp: list[TcpServer] = []
         self.udp: list[UdpEndpoint] = []
+        self.trust_primary = trust_primary
+        self.signing = VehicleSigning(self.mav, unsigned_ok, signing_store)
         self.counters: dict[str, int] = {"bad_frames": 0, "rx": 0, "tx": 0}
+        self.counters.update({name: 0 for name in _SIGNING_COUNTERS.values()})
+
+    @property
+    def signing_rejected(self) -> int:
+        """Frames dropped by the signature check so far (all reasons)."""
+        return sum(self.counters[name] for name in _SIGNING_COUNTERS.values())
 
     def add_tcp_server(self, host: str, port: int) -> TcpServer:
         """Listen for TCP clients on ``host:port``."""
         srv = TcpServer(host, port)
+        srv.trusted = self.trust_primary and not (self.tcp or self.udp)
         self.tcp.append(srv)
         self.selector.register(srv.sock, selectors.EVENT_READ, (self, srv, "accept"))
         return srv
@@ -221,6 +258,7 @@ class VehicleLink:
     def add_udp(self, bind: tuple[str, int], remote: tuple[str, int] | None) -> UdpEndpoint:
         """A UDP endpoint bound to ``bind`` that also sends to ``remote``."""
         ep = UdpEndpoint(bind, remote)
+        ep.trusted = self.trust_primary and not (self.tcp or self.udp)
         self.udp.append(ep)
         self.selector.register(ep.sock, selectors.EVENT_READ, (self, ep, "udp"))
         return ep
@@ -234,8 +272,30 @@ class VehicleLink:
         """Our own autopilot's message echoed back (a companion on the same system id is accepted)."""
         return m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1
 
+    def _admit(
+        self, peer: _Peer, trusted: bool, msgs: list[mavlink.MAVLink_message]
+    ) -> list[mavlink.MAVLink_message]:
+        """Others' messages that pass the signature check (all of them while signing is off)."""
+        out = []
+        for m in msgs:
+            if self._own(m):
+                continue
+            verdict = self.signing.check(m, trusted)
+            if verdict is Verdict.OK:
+                out.append(m)
+                continue
+            self.counters[_SIGNING_COUNTERS[verdict]] += 1
+            if not peer.signing_warned:
+                peer.signing_warned = True
+                logger.warning(
+                    "vehicle %d: dropped %s from %s: %s (signing is on); further frames from it are only counted",
+                    self.sysid, m.get_type(), peer.label, verdict.value.replace("_", " "),
+                )  # fmt: skip
+        return out
+
     def send(self, msg: mavlink.MAVLink_message) -> None:
-        """Pack once, send everywhere, log to the tlog."""
+        """Pack once (signed while a key is installed), send everywhere, log to the tlog."""
+        self.signing.stamp()
         frame = msg.pack(self.mav)
         self.counters["tx"] += 1
         for ep in (*self.tcp, *self.udp):
@@ -258,7 +318,7 @@ class VehicleLink:
                 return []
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            endpoint.clients[conn] = _Peer()
+            endpoint.clients[conn] = _Peer(f"tcp {addr[0]}:{addr[1]}")
             self.selector.register(conn, selectors.EVENT_READ, (self, endpoint, "tcp"))
             logger.info("vehicle %d: TCP client %s:%d connected", self.sysid, *addr)
             return []
@@ -276,11 +336,12 @@ class VehicleLink:
             if not data:
                 endpoint._drop(sock, self.selector)
                 return []
-            msgs = _parse(peer, data, self.counters)
+            msgs = self._admit(peer, endpoint.trusted, _parse(peer, data, self.counters))
         else:
             assert isinstance(endpoint, UdpEndpoint)
-            msgs = endpoint.receive(self.counters)
-        msgs = [m for m in msgs if not self._own(m)]
+            msgs = []
+            for udp_peer, got in endpoint.receive(self.counters):
+                msgs.extend(self._admit(udp_peer, endpoint.trusted, got))
         self.counters["rx"] += len(msgs)
         if self.tlog is not None:
             for m in msgs:
@@ -290,16 +351,15 @@ class VehicleLink:
     def flush_stale(self, now_s: float, stale_s: float = 0.3) -> list[mavlink.MAVLink_message]:
         """Messages recovered from partial frames that stopped growing (a corrupted length byte)."""
         out: list[mavlink.MAVLink_message] = []
-        for ep in self.tcp:
-            for peer in ep.clients.values():
-                out.extend(peer.take_stale(now_s, stale_s, self.counters))
-        for ep in self.udp:
-            for peer in ep.peers.values():
-                out.extend(peer.take_stale(now_s, stale_s, self.counters))
-        return [m for m in out if not self._own(m)]
+        for ep in (*self.tcp, *self.udp):
+            peers = ep.clients.values() if isinstance(ep, TcpServer) else ep.peers.values()
+            for peer in peers:
+                out.extend(self._admit(peer, ep.trusted, peer.take_stale(now_s, stale_s, self.counters)))
+        return out
 
     def close(self) -> None:
-        """Close every socket and the tlog."""
+        """Close every socket and the tlog; persist the signing timestamp."""
+        self.signing.save()
         for ep in (*self.tcp, *self.udp):
             try:
                 self.selector.unregister(ep.sock)

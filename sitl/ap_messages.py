@@ -1,8 +1,8 @@
 """Incoming MAVLink messages of the emulated autopilot, except commands (see :mod:`sitl.ap_commands`).
 
 Parameter protocol, mission protocol (no missions: count 0), TIMESYNC, PING, SET_MODE,
-REQUEST_DATA_STREAM, gimbal pitch, and the position-target setpoints with their type_mask and
-frame semantics. A message addressed to another system is ignored; a malformed one (non-finite or
+REQUEST_DATA_STREAM, gimbal pitch, SETUP_SIGNING, and the position-target setpoints with their
+type_mask and frame semantics. A message addressed to another system is ignored; a malformed one (non-finite or
 absurd values, unknown frame) is dropped and counted in ``Autopilot.counters``.
 """
 
@@ -247,6 +247,29 @@ def _gimbal_pitchyaw(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
         set_gimbal_pitch_deg(ap, math.degrees(msg.pitch))
 
 
+def _setup_signing(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+    """Install (or, all zero, clear) the signing key. It only gets here past the link's signature
+    check, so with a key installed it must be signed with that key (docs/protocol.md)."""
+    from sitl.ap_signing import SigningStoreError
+
+    if ap.signing is None:
+        return
+    if ap.armed and ap.flavor.setup_signing_disarmed_only:
+        ap.statustext(M.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")
+        return
+    key = bytes(msg.secret_key)  # ValueError on out-of-range values: dropped and counted
+    try:
+        ap.signing.install(key, int(msg.initial_timestamp))
+    except SigningStoreError as err:
+        logger.warning("vehicle %d: %s", ap.sysid, err)
+        ap.statustext(M.MAV_SEVERITY_WARNING, "ERROR: Failed to save signing key")
+        return
+    logger.info(
+        "vehicle %d: signing %s by SETUP_SIGNING from %d/%d",
+        ap.sysid, "on" if ap.signing.enabled else "off", msg.get_srcSystem(), msg.get_srcComponent(),
+    )  # fmt: skip
+
+
 def dispatch(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     """Route one incoming message; exceptions from bad field values are caught and counted."""
     from sitl.ap_commands import handle_command_int, handle_command_long
@@ -271,6 +294,7 @@ def dispatch(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
         "REQUEST_DATA_STREAM": (_request_data_stream, False),
         "GIMBAL_MANAGER_SET_PITCHYAW": (_gimbal_pitchyaw, True),
         "SET_GPS_GLOBAL_ORIGIN": (_set_origin, True),
+        "SETUP_SIGNING": (_setup_signing, False),
     }
     entry = handlers.get(name)
     if entry is None:

@@ -22,6 +22,7 @@ from sitl.ap_control import Fence, Target, track, track_point
 from sitl.ap_flavor import Behavior, Flavor, ModeSpec
 from sitl.ap_frames import GeoOrigin
 from sitl.ap_params import ParamStore, default_params
+from sitl.ap_signing import VehicleSigning
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import VehicleState
 
@@ -73,6 +74,8 @@ class Autopilot:
 
     ``fence_min_m`` / ``fence_max_m``: horizontal extent of the scene (x, y) in world ENU; the fence
     grows it by the configured margin and caps the height at ``max_alt_m`` above the floor.
+    ``signing``: the link's MAVLink signing state that SETUP_SIGNING changes (None: SETUP_SIGNING
+    is ignored, as by an autopilot built without signing).
     """
 
     def __init__(
@@ -87,8 +90,10 @@ class Autopilot:
         fence_min_xy_m: tuple[float, float],
         fence_max_xy_m: tuple[float, float],
         floor_z_m: float = 0.0,
+        signing: VehicleSigning | None = None,
     ) -> None:
         self.sysid = sysid
+        self.signing = signing
         self.flavor = flavor
         self.vehicle = vehicle
         self.out = outbox

@@ -5,7 +5,8 @@ Ports (all overridable): ArduPilot flavour, vehicle i listens on TCP ``base + st
 ``px4-local-base + (i-1)`` (14580 + i - 1) to ``base + (i-1)`` (14540 + i - 1) and answers whoever
 writes to it; both also send to UDP ``gcs-port`` (14550) for a ground station. Camera PUB of
 vehicle i at ``camera-base-port + i`` (6000 + i). ``--camera-only --autopilot URL`` renders for
-an external autopilot instead (see :mod:`sitl.camera_only`).
+an external autopilot instead (see :mod:`sitl.camera_only`). ``--signing-key FILE`` starts every
+vehicle with that MAVLink 2 signing key installed (docs/protocol.md, "MAVLink signing").
 """
 
 from __future__ import annotations
@@ -24,8 +25,10 @@ import numpy as np
 from companion.cli import CliError
 from companion.config import load_config
 from companion.core.types import Pose
+from companion.link.signing import SigningKeyError, load_key
 from sitl.ap_flavor import FLAVORS
 from sitl.ap_link import TlogWriter, VehicleLink
+from sitl.ap_signing import SigningStoreError
 from sitl.autopilot import Autopilot
 from sitl.config import SitlConfig
 from sitl.sitl_runner import ClockConfig, SitlRunner
@@ -96,6 +99,18 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         help="also serve the SITL detector backend for this world here (e.g. tcp://127.0.0.1:5555)",
     )
     p.add_argument("--tlog-dir", type=Path, default=None, help="write vehicle<i>.tlog files here")
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        help="MAVLink 2 signing key installed on every vehicle at start (default: config signing.key_file)",
+    )
+    p.add_argument(
+        "--signing-store",
+        type=Path,
+        default=None,
+        help="vehicle i keeps its signing key in DIR/vehicle<i>.signing (default: config signing.store_dir)",
+    )
     p.add_argument("--duration", type=float, default=None, help="exit after this many wall seconds")
     p.add_argument("--seed", type=int, default=0, help="RNG seed of the world (camera noise)")
     return p
@@ -105,6 +120,10 @@ def _load_cfg(args: argparse.Namespace) -> SitlConfig:
     cfg = load_config(args.config, SitlConfig) if args.config is not None else SitlConfig()
     if args.flavor is not None:
         cfg.autopilot.flavor = args.flavor
+    if args.signing_key is not None:
+        cfg.signing.key_file = str(args.signing_key)
+    if args.signing_store is not None:
+        cfg.signing.store_dir = str(args.signing_store)
     if args.camera_rate is not None:
         if args.camera_rate < 0:
             raise CliError("--camera-rate must be >= 0")
@@ -179,14 +198,39 @@ def _fence_xy(scene: Any) -> tuple[tuple[float, float], tuple[float, float]]:
     return (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1]))
 
 
+def _signing_setup(link: VehicleLink, key: bytes | None) -> None:
+    """Load the vehicle's key store, then install the configured key (the operator's wins)."""
+    try:
+        link.signing.load()
+        if key is not None:
+            link.signing.install(key)
+    except SigningStoreError as err:
+        if link.tlog is not None:
+            link.tlog.close()  # no sockets yet; a close() would overwrite the store it could not read
+        raise CliError(str(err)) from None
+
+
 def _links(args: argparse.Namespace, cfg: SitlConfig, sel: selectors.BaseSelector) -> list[VehicleLink]:
     px4 = cfg.autopilot.flavor == "px4"
+    flavor = FLAVORS[cfg.autopilot.flavor]
     base = args.base_port if args.base_port is not None else (14540 if px4 else 5760)
     stride = args.port_stride if args.port_stride is not None else (1 if px4 else 10)
-    links = []
+    sc = cfg.signing
+    try:
+        key = load_key(Path(sc.key_file)) if sc.key_file else None
+    except SigningKeyError as err:
+        raise CliError(str(err)) from None
+    links: list[VehicleLink] = []
     for i in range(1, args.vehicles + 1):
         tlog = TlogWriter(args.tlog_dir / f"vehicle{i}.tlog") if args.tlog_dir is not None else None
-        link = VehicleLink(i, sel, tlog)
+        store = Path(sc.store_dir) / f"vehicle{i}.signing" if sc.store_dir else None
+        link = VehicleLink(i, sel, tlog, flavor.unsigned_ok_msgs, sc.trust_primary_link, store)
+        try:
+            _signing_setup(link, key)
+        except CliError:
+            for lk in links:
+                lk.close()
+            raise
         try:
             if px4:
                 link.add_udp(
@@ -271,7 +315,16 @@ def run(args: argparse.Namespace) -> int:
     fmin, fmax = _fence_xy(scene)
     aps = [
         Autopilot(
-            i, flavor, world.vehicle(i), links[i - 1], cfg.autopilot, cfg.vehicle, cfg.camera, fmin, fmax
+            i,
+            flavor,
+            world.vehicle(i),
+            links[i - 1],
+            cfg.autopilot,
+            cfg.vehicle,
+            cfg.camera,
+            fmin,
+            fmax,
+            signing=links[i - 1].signing,
         )
         for i in range(1, args.vehicles + 1)
     ]
@@ -290,7 +343,8 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: runner.stop())
     for i, link in enumerate(links, start=1):
         cam = f" camera {cams.endpoints[i - 1]}" if cams is not None else ""
-        print(f"vehicle {i} ({flavor.name}, sysid {i}): {' '.join(link.addresses)}{cam}")
+        signed = " signing on" if link.signing.enabled else ""
+        print(f"vehicle {i} ({flavor.name}, sysid {i}): {' '.join(link.addresses)}{cam}{signed}")
     if detector is not None:
         print(f"detector: serving backend sitl on {detector.bind}")
     print("ready", flush=True)
@@ -304,8 +358,14 @@ def run(args: argparse.Namespace) -> int:
         if detector is not None:
             detector.close()
     bad = sum(link.counters["bad_frames"] for link in links)
+    rejected = {
+        name: sum(link.counters[f"signing_{name}"] for link in links)
+        for name in ("unsigned", "bad_signature", "replay", "old_timestamp")
+    }
+    detail = ", ".join(f"{name.replace('_', ' ')} {n}" for name, n in rejected.items())
     print(
-        f"stopped after {runner.sim_time_s:.1f} s simulated; {bad} bad frames dropped, {runner.errors} errors",
+        f"stopped after {runner.sim_time_s:.1f} s simulated; {bad} bad frames dropped, "
+        f"{sum(rejected.values())} frames rejected by signing ({detail}), {runner.errors} errors",
         file=sys.stderr,
     )
     return 0

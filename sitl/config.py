@@ -16,6 +16,7 @@ __all__ = [
     "CameraNoiseConfig",
     "DetectorNoiseConfig",
     "SceneConfig",
+    "SigningConfig",
     "SitlConfig",
     "VehicleConfig",
 ]
@@ -199,6 +200,21 @@ class AutopilotConfig(StrictModel):
     arrive_radius_m: float = Field(0.1, gt=0, description="takeoff/RTL legs count as reached within this")
 
 
+class SigningConfig(StrictModel):
+    """MAVLink 2 message signing of the emulated autopilots (sitl/ap_signing.py; docs/protocol.md)."""
+
+    key_file: str | None = Field(
+        None, description="key installed on every vehicle at start (32 raw bytes or 64 hex); None = none"
+    )
+    store_dir: str | None = Field(
+        None,
+        description="vehicle i keeps its key + timestamp in DIR/vehicle<i>.signing; None = in memory only",
+    )
+    trust_primary_link: bool = Field(
+        False, description="the primary endpoint accepts unsigned frames (ArduPilot's channel 0 / USB)"
+    )
+
+
 class SitlConfig(StrictModel):
     """Everything the simulated world needs (configs/sitl.yaml)."""
 
@@ -208,5 +224,6 @@ class SitlConfig(StrictModel):
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
     detector: DetectorNoiseConfig = Field(default_factory=DetectorNoiseConfig)
     autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
+    signing: SigningConfig = Field(default_factory=SigningConfig)
     camera_rate_hz: float = Field(4.0, gt=0, description="camera stream rate per vehicle")
     render_threads: int = Field(0, ge=0, le=64, description="raycast threads per camera (0 = cores, max 4)")
