@@ -152,9 +152,16 @@ def run(args: argparse.Namespace) -> int:
     url = args.mavlink or default_mavlink_url(args.flavor, args.id)
     source = link_cfg.source_system or 200 + args.id
     target = args.id if args.target_system is None else (args.target_system or None)
-    link = AutopilotLink(
-        url, link_cfg, cfg.timing.setpoint_rate_hz * args.speedup, source_system=source, target_system=target
-    )
+    try:
+        link = AutopilotLink(
+            url,
+            link_cfg,
+            cfg.timing.setpoint_rate_hz * args.speedup,
+            source_system=source,
+            target_system=target,
+        )
+    except AutopilotLinkError as err:  # e.g. an unreadable signing key file
+        raise CliError(str(err)) from None
     camera = bus = detector = None
     try:
         try:

@@ -16,9 +16,23 @@ from companion.config import CompanionConfig, StrictModel, load_config
 __all__ = [
     "DroneConfig",
     "LinkConfig",
+    "LinkSigningConfig",
     "MissionConfig",
     "load_mission",
 ]
+
+
+class LinkSigningConfig(StrictModel):
+    """MAVLink 2 signing of the link (companion/link/mavlink_signing.py; docs/protocol.md)."""
+
+    key_file: str | None = Field(
+        None, description="32-byte key file (raw or 64 hex, `goalswarm keys signing`); None = signing off"
+    )
+    link_id: int = Field(0, ge=0, le=255, description="link id the companion's signatures carry")
+    install: bool = Field(
+        False,
+        description="send SETUP_SIGNING with the key after connecting (autopilot disarmed, trusted link)",
+    )
 
 
 class LinkConfig(StrictModel):
@@ -62,6 +76,7 @@ class LinkConfig(StrictModel):
         (0.0, 0.0, 0.0),
         description="added to the autopilot's local position to get the mission frame (per drone)",
     )
+    signing: LinkSigningConfig = Field(default_factory=LinkSigningConfig)
 
 
 class DroneConfig(StrictModel):

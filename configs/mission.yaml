@@ -46,3 +46,7 @@ link:
   origin_lon_deg: 8.545594
   origin_alt_m: 488.0
   offset_enu_m: [0.0, 0.0, 0.0]
+  signing:                   # MAVLink 2 signing (docs/protocol.md, "MAVLink signing")
+    key_file: null           # 32-byte key file (`goalswarm keys signing`); null = unsigned link
+    link_id: 0               # link id in the companion's signatures
+    install: false           # true: send SETUP_SIGNING with the key after connecting (autopilot disarmed)

@@ -12,6 +12,10 @@ onboard-computer heartbeats are ignored), detects the flavour from it, and then 
   ``setpoint_rate_hz``. A new setpoint from :meth:`AutopilotLink.set_velocity` is written at once in
   the caller's thread; the stream only repeats it.
 
+With ``cfg.signing.key_file`` set the link is MAVLink 2 signed both ways
+(:mod:`companion.link.mavlink_signing`); with ``cfg.signing.install`` it first installs the key on
+the autopilot (SETUP_SIGNING) and connects only once the autopilot signs with it.
+
 Flight sequences (takeoff, land, readiness) are in :mod:`companion.link.mavlink_flight`.
 Every failure is an :class:`AutopilotLinkError` with a one-line message.
 """
@@ -24,6 +28,7 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from pymavlink import mavutil
@@ -32,7 +37,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 from companion.core.types import VelocityCommand
 from companion.link.mavlink_commands import AutopilotLinkError, CommandMixin
 from companion.link.mavlink_modes import Flavor, control_mode_name, enu_to_ned_velocity, mode_name
+from companion.link.mavlink_signing import LinkSigner
 from companion.link.mavlink_state import LinkState, TelemetryState
+from companion.link.signing import SigningKeyError, Verdict, load_key
 from companion.mission_config import LinkConfig
 
 __all__ = ["VELOCITY_TYPE_MASK", "AutopilotLink", "AutopilotLinkError", "StreamPolicy"]
@@ -120,6 +127,14 @@ class AutopilotLink(CommandMixin):
         self._cam_pitch_cmd_rad: float | None = None
         self._gimbal_configured = False
         self.setpoints_sent = 0
+        self.signer: LinkSigner | None = None
+        sc = cfg.signing
+        if sc.key_file:
+            try:
+                key = load_key(Path(sc.key_file))
+            except SigningKeyError as err:
+                raise AutopilotLinkError(str(err)) from None
+            self.signer = LinkSigner(key, sc.link_id, self._write_lock, accept_unsigned=sc.install)
 
     # ----------------------------------------------------------------- connection
 
@@ -138,13 +153,17 @@ class AutopilotLink(CommandMixin):
             if msg is None:
                 self._send_heartbeat()  # udpout peers learn our address from it
                 continue
-            if self._accept_autopilot(msg):
+            if self._admit(msg) and self._accept_autopilot(msg):
                 break
         else:
+            rejected = self.signer.rejected if self.signer is not None else 0
+            hint = f" ({rejected} frames failed the signature check: is our key on it?)" if rejected else ""
             self.close()
             raise AutopilotLinkError(
-                f"no autopilot heartbeat on {self.url} within {self.cfg.connect_timeout_s:.0f} s"
+                f"no autopilot heartbeat on {self.url} within {self.cfg.connect_timeout_s:.0f} s{hint}"
             )
+        if self.signer is not None and self.cfg.signing.install:
+            self._install_key(deadline)
         flavor = self._telemetry.flavor
         assert flavor is not None
         log.info("autopilot %d on %s: %s", self._telemetry.system_id, self.url, flavor.value)
@@ -155,7 +174,46 @@ class AutopilotLink(CommandMixin):
         self.request_telemetry()
         return flavor
 
+    def _install_key(self, deadline: float) -> None:
+        """SETUP_SIGNING with our key (repeated every command timeout) until the autopilot's
+        heartbeat arrives signed with it; from then on unsigned frames are refused."""
+        signer = self.signer
+        assert signer is not None and self._conn is not None
+        tel = self._telemetry
+        next_send = self._clock()
+        while self._clock() < deadline:
+            if self._clock() >= next_send:
+                next_send = self._clock() + self.cfg.command_timeout_s
+                self._send(
+                    lambda m: m.setup_signing_send(
+                        tel.system_id, tel.component_id, list(signer.key), int(m.signing.timestamp)
+                    )
+                )
+            msg = self._conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if msg is not None and msg.get_srcSystem() == tel.system_id:
+                if signer.check(msg, self._conn.mav) is Verdict.OK:
+                    signer.accept_unsigned = False
+                    log.info("autopilot %d signs with our key", tel.system_id)
+                    return
+        self.close()
+        raise AutopilotLinkError(
+            f"the autopilot on {self.url} did not take the signing key within "
+            f"{self.cfg.connect_timeout_s:.0f} s (ArduPilot refuses SETUP_SIGNING while armed)"
+        )
+
+    def _admit(self, msg: Any) -> bool:
+        """The signature check of a received message (always True without a key)."""
+        if self.signer is None or msg.get_type() == "BAD_DATA" or self._conn is None:
+            return True
+        return self.signer.admit(msg, self._conn.mav)
+
     def _open(self) -> Any:
+        conn = self._connect_url()
+        if self.signer is not None:
+            self.signer.attach(conn)
+        return conn
+
+    def _connect_url(self) -> Any:
         try:
             return mavutil.mavlink_connection(
                 self.url,
@@ -253,6 +311,8 @@ class AutopilotLink(CommandMixin):
             return
         with self._write_lock:
             old, self._conn = self._conn, new
+            if self.signer is not None and old is not None:
+                LinkSigner.carry_over(old, new)
         with self._lock:
             self._telemetry.reconnects += 1
         try:
@@ -268,7 +328,7 @@ class AutopilotLink(CommandMixin):
             with self._lock:
                 self._telemetry.bad_messages += 1
             return
-        if msg.get_srcSystem() != self._wanted_system:
+        if msg.get_srcSystem() != self._wanted_system or not self._admit(msg):
             return
         if kind == "TIMESYNC":
             if msg.tc1 == 0:
@@ -326,6 +386,8 @@ class AutopilotLink(CommandMixin):
             if conn is None:
                 return False
             try:
+                if self.signer is not None:
+                    self.signer.stamp(conn.mav)
                 fn(conn.mav)
                 return True
             except (OSError, ValueError) as err:
