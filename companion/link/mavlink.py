@@ -148,13 +148,16 @@ class AutopilotLink(CommandMixin):
                 if self._clock() >= deadline:
                     raise
                 time.sleep(0.2)
+        next_hb = self._clock()
         while self._clock() < deadline:
-            msg = self._conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-            if msg is None:
+            if self._clock() >= next_hb:
                 self._send_heartbeat()  # udpout peers learn our address from it
-                continue
-            if self._admit(msg) and self._accept_autopilot(msg):
-                break
+                next_hb = self._clock() + 0.2
+            msg = self._conn.recv_match(blocking=True, timeout=0.2)
+            # every frame goes through the signature check (and its count), a heartbeat decides
+            if msg is not None and self._admit(msg) and msg.get_type() == "HEARTBEAT":
+                if self._accept_autopilot(msg):
+                    break
         else:
             rejected = self.signer.rejected if self.signer is not None else 0
             hint = f" ({rejected} frames failed the signature check: is our key on it?)" if rejected else ""
@@ -175,8 +178,8 @@ class AutopilotLink(CommandMixin):
         return flavor
 
     def _install_key(self, deadline: float) -> None:
-        """SETUP_SIGNING with our key (repeated every command timeout) until the autopilot's
-        heartbeat arrives signed with it; from then on unsigned frames are refused."""
+        """SETUP_SIGNING with our key (repeated every command timeout) until a frame of the
+        autopilot arrives signed with it; from then on unsigned frames are refused."""
         signer = self.signer
         assert signer is not None and self._conn is not None
         tel = self._telemetry
@@ -189,8 +192,9 @@ class AutopilotLink(CommandMixin):
                         tel.system_id, tel.component_id, list(signer.key), int(m.signing.timestamp)
                     )
                 )
-            msg = self._conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
-            if msg is not None and msg.get_srcSystem() == tel.system_id:
+            msg = self._conn.recv_match(blocking=True, timeout=0.2)
+            ours = msg is not None and msg.get_srcSystem() == tel.system_id
+            if ours and msg.get_srcComponent() == tel.component_id:
                 if signer.check(msg, self._conn.mav) is Verdict.OK:
                     signer.accept_unsigned = False
                     log.info("autopilot %d signs with our key", tel.system_id)

@@ -15,6 +15,7 @@ def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subproce
     """Run ``goalswarm sitl ARGS`` until the block ends; waits for its ``ready`` line.
 
     Without ``--scene`` in ``args`` it runs the empty world (``--scene none``: no meshes, no camera).
+    After a clean exit the process's stderr (its stop line with the counters) is ``proc.exit_stderr``.
     """
     if "--scene" not in args:
         args = (*args, "--scene", "none")
@@ -42,6 +43,7 @@ def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subproce
         proc.terminate()
         proc.wait(timeout=15)
         err = proc.stderr.read() if proc.stderr else ""
+        proc.exit_stderr = err  # type: ignore[attr-defined]
         assert proc.returncode == 0 and "Traceback" not in err, (
             f"unclean exit {proc.returncode}: {err[-800:]}"
         )
