@@ -34,6 +34,12 @@ class LinkSigningConfig(StrictModel):
         description="send SETUP_SIGNING with the key after connecting (autopilot disarmed, trusted link)",
     )
 
+    @model_validator(mode="after")
+    def _install_needs_key(self) -> LinkSigningConfig:
+        if self.install and not self.key_file:
+            raise ValueError("install needs key_file")
+        return self
+
 
 class LinkConfig(StrictModel):
     """MAVLink link to one autopilot (companion/link/mavlink.py)."""

@@ -21,6 +21,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.cli import main as goalswarm
+from companion.config import ConfigError, load_config
 from companion.link.mavlink_signing import LinkSigner
 from companion.link.signing import (
     NEW_STREAM_WINDOW_TICKS,
@@ -32,11 +33,12 @@ from companion.link.signing import (
     parse_key,
     signing_timestamp,
 )
+from companion.mission_config import LinkConfig, LinkSigningConfig, load_mission
 from sitl.ap_flavor import ARDUPILOT
 from sitl.ap_link import VehicleLink
 from sitl.ap_signing import SigningStoreError, VehicleSigning
 from sitl.autopilot import Autopilot
-from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
+from sitl.config import AutopilotConfig, CameraConfig, SigningConfig, SitlConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
 
 M = mavlink
@@ -105,6 +107,17 @@ def test_key_files(tmp_path: Path) -> None:
         assert "\n" not in str(info.value)
     with pytest.raises(SigningKeyError, match="cannot read signing key"):
         load_key(tmp_path / "missing")
+
+
+def test_shipped_configs_sign_nothing(tmp_path: Path) -> None:
+    """Signing is off by default on both ends (the shipped YAML mirrors the models); install needs a key."""
+    root = Path(__file__).resolve().parents[2]
+    assert load_mission(root / "configs" / "mission.yaml").link.signing == LinkSigningConfig()
+    assert load_config(root / "configs" / "sitl.yaml", SitlConfig).signing == SigningConfig()
+    bad = tmp_path / "link.yaml"
+    bad.write_text("signing:\n  install: true\n")
+    with pytest.raises(ConfigError, match="install needs key_file"):
+        load_config(bad, LinkConfig)
 
 
 def test_keys_cli_and_sitl_bad_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
