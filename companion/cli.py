@@ -36,7 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("sitl.launch", "SITL + detector + N companions (+ gcs) from a mission file"),
     "eval": ("sitl.eval.cli", "the benchmark: SR/SPL of GoalSwarm and its ablations"),
     "gcs": ("gcs.cli", "swarm monitor web page"),
-    "keys": ("companion.link.keys_cli", "generate and list CURVE keys for the swarm bus and detector"),
+    "keys": ("companion.link.keys_cli", "CURVE keys for the swarm bus and detector; MAVLink signing keys"),
 }
 
 # Small per-frame matrix work is slower with idle BLAS threads spinning (see README).
