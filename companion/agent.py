@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from companion.agent_swarm import SwarmView
 from companion.config import CompanionConfig
-from companion.core.allocation import Assignment, GoalTarget, PeerState, make_strategy
+from companion.core.allocation import AllocationContext, Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
 from companion.core.frontiers import Frontier, extract_frontiers, score_ucb
 from companion.core.geofence import Fence, fence_velocity
@@ -40,7 +40,7 @@ from companion.core.grid import GridGeometry
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
 from companion.core.projection import project_depth, project_mask
-from companion.core.replan import replan
+from companion.core.replan import Replan, replan
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
@@ -55,6 +55,7 @@ __all__ = ["Agent", "AgentCommand", "Observation"]
 log = logging.getLogger(__name__)
 
 GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
+_MAX_BIDS = 32  # bids kept for the snapshot (a house has ~5-20 frontiers at a time)
 XY = tuple[float, float]
 
 
@@ -133,6 +134,7 @@ class Agent:
         self._field: NDArray[np.float64] | None = None
         self._path: NDArray[np.float64] = np.zeros((0, 2))  # world xy (N, 2) of the last replan
         self._frontiers: list[Frontier] = []
+        self._bids: list[list[float]] = []
         self._goal_xy: tuple[float, float] | None = None
         self._confirmed = False
         self._announced = False
@@ -351,6 +353,7 @@ class Agent:
         self._field = plan.field
         self._frontiers = frontiers
         self._assignment = a
+        self._bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
         if a.mode == "exploit" and a.target_xy is not None:
             self._goal_xy = a.target_xy
             if not self._announced and self.prompt is not None:
@@ -360,6 +363,33 @@ class Agent:
                 self._announced = True
         elif a.mode == "explore" and a.target_xy is not None and a.frontier_id is not None:
             self.swarm.claim(a.frontier_id, a.target_xy, a.score, self.cfg.bidding.claim_timeout_s)
+
+    def _bid_list(
+        self,
+        plan: Replan,
+        my_xy: XY,
+        time_s: float,
+        frontiers: list[Frontier],
+        peers: list[PeerState],
+        goal: GoalTarget | None,
+    ) -> list[list[float]]:
+        """[goal x, goal y, score] of every reachable frontier of this replan, best first (at most
+        ``_MAX_BIDS``): what this drone bid, before claims (mission log; empty for unscored strategies)."""
+        if not frontiers:
+            return []
+        ctx = AllocationContext(self.id, my_xy, time_s, frontiers, plan.target_xy, plan.cost_m, peers, goal)
+        scores = self.strategy.score_all(ctx)
+        if scores is None:
+            return []
+        order = [int(i) for i in np.argsort(-scores) if np.isfinite(scores[i])][:_MAX_BIDS]
+        return [
+            [
+                round(float(plan.target_xy[i, 0]), 3),
+                round(float(plan.target_xy[i, 1]), 3),
+                round(float(scores[i]), 4),
+            ]
+            for i in order
+        ]
 
     # ------------------------------------------------------------------ navigate
     def _navigate(self, obs: Observation) -> AgentCommand:
@@ -444,10 +474,13 @@ class Agent:
             "mode": a.mode if a is not None else "idle",
             "target_xy": list(a.target_xy) if a is not None and a.target_xy is not None else None,
             "frontier_id": a.frontier_id if a is not None else None,
+            "yielded_to": a.yielded_to if a is not None else None,
+            "yielded_xy": list(a.yielded_xy) if a is not None and a.yielded_xy is not None else None,
             "goal_xy": list(self._goal_xy) if self._goal_xy is not None else None,
             "confirmed": self._confirmed,
             "phase": self.altitude.phase.value,
             "n_frontiers": len(self._frontiers),
+            "bids": self._bids,
             "explored_cells": int(np.count_nonzero(self.semantic_map.data[1])),
             "stats": dict(self.stats) | {f"swarm_{k}": v for k, v in self.swarm.stats.items()},
         }

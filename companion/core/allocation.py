@@ -107,6 +107,9 @@ class Assignment:
 
     ``target_xy`` world m; ``score`` is what the drone broadcasts in its claim; ``cost_m`` geodesic;
     ``contested``: every reachable frontier was claimed by a stronger peer, so it took the best anyway.
+    ``yielded_to``: the peer whose stronger claim took this drone's best-scored frontier (None when
+    the best was free), and ``yielded_xy`` that frontier's goal point (world m) - what the drone
+    takes over once that peer is lost.
     """
 
     mode: Mode
@@ -115,6 +118,8 @@ class Assignment:
     score: float = -math.inf
     cost_m: float = math.inf
     contested: bool = False
+    yielded_to: int | None = None
+    yielded_xy: tuple[float, float] | None = None
 
 
 IDLE = Assignment("idle")
@@ -220,17 +225,36 @@ class Strategy(ABC):
         if not ok.any():
             return IDLE
         free = ok.copy()
+        taken_by = np.zeros(len(ctx.frontiers), dtype=np.int64)  # peer whose claim took it (0: none)
         for pid, cl in claims:
             d = np.hypot(ctx.target_xy[:, 0] - cl.xy[0], ctx.target_xy[:, 1] - cl.xy[1])
             near = d <= self.cfg.claim_radius_m
             stronger = (cl.score > scores) | ((cl.score == scores) & (pid < ctx.my_id))
-            free &= ~(near & stronger)
+            blocked = near & stronger
+            taken_by[blocked & (taken_by == 0)] = pid
+            free &= ~blocked
         pool = free if free.any() else ok
-        idx = np.flatnonzero(pool)
-        best = int(idx[np.lexsort((np.array([ctx.frontiers[i].id for i in idx]), -scores[idx]))[0]])
+        best = self._best(ctx, scores, pool)
         f = ctx.frontiers[best]
         xy = (float(ctx.target_xy[best, 0]), float(ctx.target_xy[best, 1]))
-        return Assignment("explore", xy, f.id, float(scores[best]), float(ctx.cost_m[best]), not free.any())
+        top = self._best(ctx, scores, ok)
+        yielded = top != best and taken_by[top] != 0
+        return Assignment(
+            "explore",
+            xy,
+            f.id,
+            float(scores[best]),
+            float(ctx.cost_m[best]),
+            not free.any(),
+            int(taken_by[top]) if yielded else None,
+            (float(ctx.target_xy[top, 0]), float(ctx.target_xy[top, 1])) if yielded else None,
+        )
+
+    @staticmethod
+    def _best(ctx: AllocationContext, scores: NDArray[np.float64], pool: NDArray[np.bool_]) -> int:
+        """Index of the highest score in ``pool`` (ties: the lowest frontier id)."""
+        idx = np.flatnonzero(pool)
+        return int(idx[np.lexsort((np.array([ctx.frontiers[i].id for i in idx]), -scores[idx]))[0]])
 
 
 class GoalSwarmStrategy(Strategy):
