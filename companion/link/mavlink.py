@@ -19,6 +19,7 @@ Every failure is an :class:`AutopilotLinkError` with a one-line message.
 from __future__ import annotations
 
 import enum
+import functools
 import logging
 import math
 import threading
@@ -119,22 +120,34 @@ class AutopilotLink(CommandMixin):
         self._last_setpoint_s = -math.inf
         self._cam_pitch_cmd_rad: float | None = None
         self._gimbal_configured = False
+        self._eof_conn: Any = None  # the connection whose TCP peer closed it (reader reopens)
         self.setpoints_sent = 0
 
     # ----------------------------------------------------------------- connection
 
     def connect(self) -> Flavor:
-        """Open the connection, wait for the autopilot heartbeat, start the threads; the flavour."""
+        """Open the connection, wait for the autopilot heartbeat, start the threads; the flavour.
+
+        A TCP connection the autopilot side closes or resets meanwhile (it is still starting, or
+        restarting) is opened again until ``connect_timeout_s``."""
         deadline = self._clock() + self.cfg.connect_timeout_s
-        while self._conn is None:
-            try:
-                self._conn = self._open()
-            except AutopilotLinkError:
-                if self._clock() >= deadline:
-                    raise
-                time.sleep(0.2)
         while self._clock() < deadline:
-            msg = self._conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            if self._conn is None or self._conn is self._eof_conn:
+                self._drop_conn()
+                try:
+                    self._conn = self._open()
+                except AutopilotLinkError:
+                    if self._clock() >= deadline:
+                        raise
+                    time.sleep(0.2)
+                    continue
+            try:
+                msg = self._conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2)
+            except (OSError, ValueError) as err:
+                log.warning("MAVLink %s: %s while connecting", self.url, err)
+                self._eof_conn = self._conn
+                time.sleep(0.2)
+                continue
             if msg is None:
                 self._send_heartbeat()  # udpout peers learn our address from it
                 continue
@@ -157,7 +170,7 @@ class AutopilotLink(CommandMixin):
 
     def _open(self) -> Any:
         try:
-            return mavutil.mavlink_connection(
+            conn = mavutil.mavlink_connection(
                 self.url,
                 source_system=self.source_system,
                 source_component=self.cfg.source_component,
@@ -168,6 +181,15 @@ class AutopilotLink(CommandMixin):
             )
         except (OSError, ValueError) as err:
             raise AutopilotLinkError(f"cannot open MAVLink connection {self.url!r}: {err}") from None
+        if hasattr(conn, "handle_eof"):  # TCP: pymavlink prints on every read after EOF; note it instead
+            conn.handle_eof = conn.handle_disconnect = functools.partial(self._note_eof, conn)
+        return conn
+
+    def _note_eof(self, conn: Any) -> None:
+        """The TCP peer closed ``conn``: the reader stops reading it and reopens."""
+        if self._eof_conn is not conn:
+            log.warning("MAVLink %s: connection closed by the autopilot side", self.url)
+        self._eof_conn = conn
 
     def _accept_autopilot(self, msg: Any) -> bool:
         if msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID or msg.type in _NOT_AUTOPILOT_TYPES:
@@ -192,6 +214,9 @@ class AutopilotLink(CommandMixin):
         for t in self._threads:
             t.join(timeout=2.0)
         self._threads.clear()
+        self._drop_conn()
+
+    def _drop_conn(self) -> None:
         if self._conn is not None:
             try:
                 self._conn.close()
@@ -223,6 +248,16 @@ class AutopilotLink(CommandMixin):
             conn = self._conn
             if conn is None:
                 break
+            if conn is self._eof_conn:
+                # the peer closed this stream (autopilot restarted, cable or relay gone): reading
+                # it again only reads EOF; reopen about once a second until the autopilot is back
+                now = self._clock()
+                if now - last_reconnect_s > 1.0:
+                    last_reconnect_s = now
+                    self._reopen()
+                else:
+                    self._stop.wait(0.05)
+                continue
             t_read = self._clock()
             try:
                 msg = conn.recv_match(blocking=True, timeout=0.05)

@@ -20,12 +20,16 @@ __all__ = ["EKF_LOCAL_OK_FLAGS", "LinkState", "TelemetryState"]
 # horizontal position are good" - what GUIDED flight needs indoors, without GPS.
 EKF_LOCAL_OK_FLAGS = mavlink2.EKF_ATTITUDE | mavlink2.EKF_VELOCITY_HORIZ | mavlink2.EKF_POS_HORIZ_REL
 
+# Messages stamped with the autopilot's time since boot (ms) that it streams in flight.
+_BOOT_STAMPED = frozenset({"LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME"})
+
 
 @dataclass(frozen=True, slots=True)
 class LinkState:
     """Snapshot of the autopilot: what the companion needs to decide, in ENU / SI units.
 
     ``connected`` is False when no autopilot heartbeat arrived for ``LinkConfig.link_lost_s``.
+    ``reboots`` counts autopilot restarts seen on this link (its ``time_boot_ms`` went back).
     ``landed`` is None until EXTENDED_SYS_STATE reports a landed state. ``ekf_ok`` is None when
     the autopilot sends no EKF_STATUS_REPORT (PX4). ``position_age_s`` is inf before the first
     LOCAL_POSITION_NED.
@@ -48,6 +52,14 @@ class LinkState:
     reconnects: int
     bad_messages: int
     status_text: str
+    reboots: int = 0
+
+
+# a time_boot_ms this far below the last one is a restart of the autopilot, not reordering
+_REBOOT_BACKSTEP_MS = 1000
+# ... unless the last one was this close to the uint32 wrap (49.7 days of uptime)
+_WRAP_MARGIN_MS = 60_000
+_UINT32 = 1 << 32
 
 
 @dataclass
@@ -82,10 +94,26 @@ class TelemetryState:
     bad_messages: int = 0
     status_text: str = ""
     offset_enu_m: tuple[float, float, float] = field(default=(0.0, 0.0, 0.0))
+    boot_ms: int | None = None
+    reboots: int = 0
+
+    def note_boot_time(self, time_boot_ms: int) -> bool:
+        """Track the autopilot's ``time_boot_ms``; True when it went back by more than a second
+        (the autopilot restarted: MAVLink's time since boot only grows while it runs)."""
+        t = int(time_boot_ms)
+        last, self.boot_ms = self.boot_ms, t
+        if last is None or t >= last - _REBOOT_BACKSTEP_MS:
+            return False
+        if last > _UINT32 - _WRAP_MARGIN_MS and t < _WRAP_MARGIN_MS:
+            return False  # the counter wrapped
+        self.reboots += 1
+        return True
 
     def apply(self, msg: object, now_s: float) -> None:
         """Update from one message of the autopilot (unknown types are ignored)."""
         kind = msg.get_type()  # type: ignore[attr-defined]
+        if kind in _BOOT_STAMPED:
+            self.note_boot_time(msg.time_boot_ms)  # type: ignore[attr-defined]
         if kind == "HEARTBEAT":
             self.custom_mode = int(msg.custom_mode)  # type: ignore[attr-defined]
             self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
@@ -168,4 +196,5 @@ class TelemetryState:
             reconnects=self.reconnects,
             bad_messages=self.bad_messages,
             status_text=self.status_text,
+            reboots=self.reboots,
         )
