@@ -8,9 +8,11 @@ sends nothing and the loop waits. The mission ends when the agent STOPs (hover, 
 on the swarm bus, land), the step budget is spent (land), the ground station aborts (the agent's
 ``return_to`` plans the way back through its map at the current altitude and STOPs at the start,
 then land; an agent without it flies the own flown path back; land in place without a path), the
-vehicle is landed by the pilot/failsafe, or the link stays lost past ``reconnect_timeout_s``
-(the autopilot's failsafe acts). Every tick is appended to the mission log; at the end the final
-map (.npz) and a summary JSON are written.
+vehicle is landed by the pilot/failsafe, the link stays lost past ``reconnect_timeout_s``
+(the autopilot's failsafe acts), or the autopilot restarted under it (its time since boot went
+back: an autopilot that reboots in flight has dropped the vehicle; the companion stops commanding
+and never re-arms it - that is the pilot's call - and ends with ``autopilot_rebooted``). Every tick
+is appended to the mission log; at the end the final map (.npz) and a summary JSON are written.
 
 The agent, bus, camera and link are injected; the agent only needs the shape of
 ``companion.agent.Agent`` (:class:`AgentLike`).
@@ -32,8 +34,9 @@ from companion.app_return import Breadcrumbs, follow_velocity
 from companion.config import CompanionConfig
 from companion.core.types import Pose, VelocityCommand
 from companion.link.camera import CameraFrame, CameraSource, FrameMetaDetector
-from companion.link.mavlink import AutopilotLink, AutopilotLinkError
+from companion.link.mavlink import AutopilotLink, AutopilotLinkError, StreamPolicy
 from companion.link.mavlink_flight import FlightController
+from companion.link.mavlink_state import LinkState
 from companion.link.messages import GoalFound
 from companion.missionlog import MissionLog
 
@@ -132,6 +135,7 @@ class CompanionApp:
         self._start_xy: tuple[float, float] | None = None  # first observed position (agent's frame)
         self._aborting = False
         self._t_start = clock()
+        self._reboots = link.state().reboots  # restarts seen before this mission are not ours
 
     # ----------------------------------------------------------------- run
 
@@ -165,6 +169,8 @@ class CompanionApp:
             if self._handle_gcs():
                 return
             st = self.link.state()
+            if self._rebooted(st):
+                return
             if not st.connected:
                 if not self._wait_for_link():
                     return
@@ -263,12 +269,20 @@ class CompanionApp:
         return False
 
     def _wait_for_link(self) -> bool:
-        """Link lost: the autopilot's failsafe acts; wait for it to come back. True = resume."""
+        """Link lost: the autopilot's failsafe acts; wait for it to come back. True = resume.
+
+        Every wait step (0.1 s) is logged (phase ``link_lost``), so the log shows the outage. The
+        link is back with the heartbeat *and* a fresh position (its ``time_boot_ms`` tells a
+        restarted autopilot from one that kept running)."""
         log.warning("drone %d: autopilot link lost, waiting (failsafe acts)", self.settings.drone_id)
         t0 = self._clock()
         while self._clock() - t0 < self.settings.reconnect_timeout_s:
             st = self.link.state()
-            if st.connected:
+            back = st.connected and st.position_age_s <= self.link.cfg.link_lost_s
+            self._log_tick(st.pose, None, None, phase="link_back" if back else "link_lost")
+            if back:
+                if self._rebooted(st):
+                    return False
                 if not st.armed or st.landed:
                     self.outcome.reason, self.outcome.landed = "landed_by_pilot_or_failsafe", True
                     return False
@@ -277,6 +291,21 @@ class CompanionApp:
             self._sleep(0.1)
         self.outcome.reason = "link_lost"
         return False
+
+    def _rebooted(self, st: LinkState) -> bool:
+        """True (and the mission ends, commanding off) once the autopilot has restarted."""
+        if st.reboots <= self._reboots:
+            return False
+        log.error(
+            "drone %d: the autopilot restarted in flight (mode %s, armed %s): not re-arming it",
+            self.settings.drone_id,
+            st.mode,
+            st.armed,
+        )
+        self.link.set_stream(StreamPolicy.OFF)
+        self.outcome.reason = "autopilot_rebooted"
+        self.outcome.landed = bool(st.landed) or not st.armed
+        return True
 
     def _announce_goal(self, goal_xy: tuple[float, float]) -> None:
         self.outcome.goal_xy = (float(goal_xy[0]), float(goal_xy[1]))
@@ -378,14 +407,31 @@ class CompanionApp:
             log.warning("agent snapshot failed: %s", err)
             return {}
 
+    def _fault_state(self) -> dict[str, Any]:
+        """What the log needs to tell faults apart: the detector client's counters, the peers the
+        bus knows (lost or not) and their live claims (world m); empty parts are left out."""
+        out: dict[str, Any] = {}
+        stats = getattr(getattr(self.detector, "client", None), "stats", None)
+        if stats is not None:
+            out["detector"] = stats
+        if self.bus is not None:
+            try:
+                out["peers"] = {str(p): {"lost": i.lost} for p, i in self.bus.peers().items()}
+                out["claims"] = {str(p): [c.x_m, c.y_m, c.score] for p, c in self.bus.active_claims().items()}
+            except Exception as err:  # a bus without these queries only loses the log fields
+                log.debug("bus state not logged: %s", err)
+        return out
+
     def _log_tick(
         self, pose: Pose | None, cmd: AgentCommandLike | None, frame: CameraFrame | None, phase: str
     ) -> None:
         st = self.link.state()
+        now = self._clock()
         rec: dict[str, Any] = {
             "drone": self.settings.drone_id,
             "tick": self.outcome.steps,
-            "wall_s": round(self._clock() - self._t_start, 4),
+            "wall_s": round(now - self._t_start, 4),
+            "clock_s": round(now, 4),  # the app's clock (monotonic: comparable across processes)
             "phase": phase,
             "mode": st.mode,
             "armed": st.armed,
@@ -394,7 +440,11 @@ class CompanionApp:
             "pose": pose,
             "ap_pose": st.pose,
             "frame_id": frame.frame_id if frame is not None else None,
+            "setpoints_sent": self.link.setpoints_sent,
+            "reconnects": st.reconnects,
+            "reboots": st.reboots,
         }
+        rec.update(self._fault_state())
         if cmd is not None:
             rec.update(
                 velocity=cmd.velocity,

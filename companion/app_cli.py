@@ -10,8 +10,8 @@ camera stream (``--camera``), the detector (``perception.endpoint``) and the swa
 ``drone<id>.jsonl``, ``drone<id>_map.npz`` and ``drone<id>_summary.json`` under ``--log-dir``.
 
 Exit status: 0 mission ended (goal found or budget spent, landed), 1 an internal error (landed),
-3 the autopilot link failed or was lost for good, 4 aborted from the ground station, 2 bad input,
-130 interrupted.
+3 the autopilot link failed or was lost for good, or the autopilot restarted in flight (the
+companion does not re-arm it), 4 aborted from the ground station, 2 bad input, 130 interrupted.
 """
 
 from __future__ import annotations
@@ -202,7 +202,7 @@ def run(args: argparse.Namespace) -> int:
         )
         if out.reason == "interrupted":
             return 130
-        if out.reason in ("autopilot_error", "link_lost"):
+        if out.reason in ("autopilot_error", "link_lost", "autopilot_rebooted"):
             return EXIT_LINK
         if out.reason == "error":
             return 1
