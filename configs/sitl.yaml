@@ -89,6 +89,8 @@ autopilot:
   rtl_alt_m: 2.0             # under 2.5-3 m ceilings
   land_speed_m_s: 0.5        # ArduPilot LAND_SPEED 50 cm/s
   land_disarm_s: 2.0         # PX4 COM_DISARM_LAND default
+  land_detect_s: 1.0         # land detector: 1 s of ~zero climb rate while descending = landed, on any surface
+  land_detect_vz_m_s: 0.2    # ArduPilot: climb rate within +-20 cm/s (PX4 LNDMC_Z_VEL_MAX 0.25)
   preflight_disarm_s: 10.0   # ArduPilot DISARM_DELAY / PX4 COM_DISARM_PRFLT default
   ekf_init_s: 1.0
   pos_gain_1_s: 1.0

@@ -4,7 +4,9 @@
 transitions a real autopilot makes by itself: takeoff done -> hold (PX4) or stay in GUIDED
 (ArduPilot); RTL climb -> return -> land; touchdown -> disarm; armed on the ground too long ->
 disarm; setpoint loss in GUIDED (velocity target stops after GUID_TIMEOUT) or OFFBOARD (failsafe
-after COM_OF_LOSS_T to the mode COM_OBL_RC_ACT names).
+after COM_OF_LOSS_T to the mode COM_OBL_RC_ACT names). Touchdown is decided as both autopilots'
+land detectors do, not by height: a descent whose climb rate stays within
+``land_detect_vz_m_s`` for ``land_detect_s`` has landed - on the floor or on furniture.
 """
 
 from __future__ import annotations
@@ -52,11 +54,18 @@ def _takeoff(ap: Autopilot) -> tuple[float, float, float, float] | None:
     return vx, vy, vz, 0.0
 
 
-def _land(ap: Autopilot) -> tuple[float, float, float, float]:
+def _land(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
     p = _pos(ap)
     goal = np.array([ap.hold_m[0], ap.hold_m[1], p[2]])
     vx, vy, _ = track_point(goal, p, ap.speed_limit_m_s, ap.vcfg.max_vz_m_s, ap.cfg.pos_gain_1_s)
+    if not ap.on_ground:
+        # land detector: commanded down, yet the climb rate stays ~0 (something is underneath)
+        still = abs(ap.state.vz_m_s) <= ap.cfg.land_detect_vz_m_s
+        ap.land_still_s = ap.land_still_s + dt_s if still else 0.0
+        if ap.land_still_s >= ap.cfg.land_detect_s:
+            ap.rest_z_m = float(p[2])
     if ap.on_ground:
+        ap.land_still_s = 0.0
         _touchdown(ap)
         return 0.0, 0.0, -0.1, 0.0
     return vx, vy, -ap.cfg.land_speed_m_s, 0.0
@@ -70,7 +79,7 @@ def _touchdown(ap: Autopilot) -> None:
         ap.disarm("Disarming motors" if ap.flavor.name == "ardupilot" else "Disarmed by landing")
 
 
-def _rtl(ap: Autopilot) -> tuple[float, float, float, float]:
+def _rtl(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
     p = _pos(ap)
     rtl_alt = ap.param("RTL_ALT") / 100.0 if ap.flavor.name == "ardupilot" else ap.param("RTL_RETURN_ALT")
     cruise_z = min(max(float(ap.home_m[2]) + rtl_alt, p[2]), float(ap.fence.max_m[2]))
@@ -89,7 +98,7 @@ def _rtl(ap: Autopilot) -> tuple[float, float, float, float]:
         else:
             vx, vy, vz = track_point(goal, p, ap.speed_limit_m_s, ap.vcfg.max_vz_m_s, ap.cfg.pos_gain_1_s)
             return vx, vy, vz, 0.0
-    return _land(ap)
+    return _land(ap, dt_s)
 
 
 def _offboard(ap: Autopilot) -> tuple[float, float, float, float]:
@@ -115,7 +124,8 @@ def _offboard(ap: Autopilot) -> tuple[float, float, float, float]:
 
 def step_modes(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
     """Velocity command for this step (world ENU) and the mode's own transitions."""
-    del dt_s
+    if ap.rest_z_m is not None and not ap.on_ground:
+        ap.rest_z_m = None  # it left the surface it had landed on
     if not ap.armed:
         # motors off: a vehicle in the air falls (descends at full rate) until it hits the floor
         return _ZERO if ap.on_ground else (0.0, 0.0, -ap.vcfg.max_vz_m_s, 0.0)
@@ -127,9 +137,9 @@ def step_modes(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
         return takeoff
     behavior = ap.mode.behavior
     if behavior is Behavior.LAND:
-        return _land(ap)
+        return _land(ap, dt_s)
     if behavior is Behavior.RTL:
-        return _rtl(ap)
+        return _rtl(ap, dt_s)
     if ap.on_ground:
         preflight = ap.cfg.preflight_disarm_s
         since = ap.landed_at_s if ap.flown and ap.landed_at_s is not None else ap.armed_at_s

@@ -118,6 +118,8 @@ class Autopilot:
         self.flown = False  # left the ground since arming
         self.armed_at_s = 0.0
         self.landed_at_s: float | None = None
+        self.rest_z_m: float | None = None  # height the land detector found the vehicle resting at
+        self.land_still_s = 0.0  # how long a descent has not descended (land detector)
         self.flight_s = 0.0
         self.speed_limit_m_s = vehicle_cfg.max_speed_m_s
         self.counters: dict[str, int] = {"bad_setpoint": 0, "ignored_setpoint": 0, "fence": 0}
@@ -192,9 +194,12 @@ class Autopilot:
 
     @property
     def on_ground(self) -> bool:
-        """Touching the floor (the vehicle model's flag or within 3 cm of home height)."""
+        """Touching the floor (the vehicle model's flag or within 3 cm of home height), or resting
+        where the land detector found it (a descent that stopped on furniture)."""
         s = self.vehicle.state
-        return bool(getattr(s, "landed", False)) or s.z_m <= float(self.home_m[2]) + 0.03
+        if bool(getattr(s, "landed", False)) or s.z_m <= float(self.home_m[2]) + 0.03:
+            return True
+        return self.rest_z_m is not None and abs(s.z_m - self.rest_z_m) <= 0.03
 
     @property
     def landed_state(self) -> int:
@@ -252,6 +257,7 @@ class Autopilot:
         prev = self.mode
         self.mode = spec
         self.hold_m = self._pos().copy()
+        self.land_still_s = 0.0
         if spec.behavior is Behavior.RTL:
             self.rtl_phase = "climb"
         if spec.behavior is Behavior.TAKEOFF:

@@ -189,6 +189,12 @@ class AutopilotConfig(StrictModel):
     rtl_alt_m: float = Field(2.0, gt=0, description="RTL_ALT / RTL_RETURN_ALT, kept under indoor ceilings")
     land_speed_m_s: float = Field(0.5, gt=0, description="descent speed of LAND (ArduPilot LAND_SPEED)")
     land_disarm_s: float = Field(2.0, ge=0, description="disarm this long after touchdown (COM_DISARM_LAND)")
+    land_detect_s: float = Field(
+        1.0, gt=0, description="land detector: descending, climb rate this long inside the band = landed"
+    )
+    land_detect_vz_m_s: float = Field(
+        0.2, gt=0, description="land detector climb-rate band, m/s (ArduPilot 20 cm/s; PX4 LNDMC_Z_VEL_MAX)"
+    )
     preflight_disarm_s: float = Field(
         10.0, ge=0, description="armed on the ground without takeoff -> disarm (DISARM_DELAY); 0 = never"
     )
