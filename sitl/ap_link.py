@@ -119,7 +119,7 @@ def _parse(peer: _Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.M
 class TcpServer:
     """Listening TCP socket; every accepted client is a peer (ArduPilot SITL's serial0 style)."""
 
-    def __init__(self, host: str, port: int) -> None:
+    def __init__(self, host: str, port: int, selector: selectors.BaseSelector | None = None) -> None:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.sock.bind((host, port))
@@ -127,6 +127,7 @@ class TcpServer:
         self.sock.setblocking(False)
         self.clients: dict[socket.socket, _Peer] = {}
         self.address = f"tcp:{host}:{port}"
+        self.selector = selector  # where the clients are registered (a dropped one is unregistered)
 
     def send(self, frame: bytes) -> None:
         for c in list(self.clients):
@@ -138,7 +139,10 @@ class TcpServer:
                 self._drop(c)
 
     def _drop(self, c: socket.socket, sel: selectors.BaseSelector | None = None) -> None:
+        """Forget a client: out of the selector *before* closing, or its file descriptor number,
+        reused by the next client, would still be registered (and that client never read)."""
         self.clients.pop(c, None)
+        sel = sel or self.selector
         if sel is not None:
             try:
                 sel.unregister(c)
@@ -213,7 +217,7 @@ class VehicleLink:
 
     def add_tcp_server(self, host: str, port: int) -> TcpServer:
         """Listen for TCP clients on ``host:port``."""
-        srv = TcpServer(host, port)
+        srv = TcpServer(host, port, self.selector)
         self.tcp.append(srv)
         self.selector.register(srv.sock, selectors.EVENT_READ, (self, srv, "accept"))
         return srv
@@ -258,8 +262,13 @@ class VehicleLink:
                 return []
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            try:
+                self.selector.register(conn, selectors.EVENT_READ, (self, endpoint, "tcp"))
+            except (KeyError, ValueError) as err:  # never send to a client that cannot be read
+                logger.warning("vehicle %d: TCP client %s:%d refused: %s", self.sysid, *addr, err)
+                conn.close()
+                return []
             endpoint.clients[conn] = _Peer()
-            self.selector.register(conn, selectors.EVENT_READ, (self, endpoint, "tcp"))
             logger.info("vehicle %d: TCP client %s:%d connected", self.sysid, *addr)
             return []
         if kind == "tcp":

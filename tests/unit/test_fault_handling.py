@@ -3,10 +3,16 @@
 - allocation records the frontier a drone yielded to a stronger peer claim, and takes it once the
   claim is gone (what a peer does when the claimant is lost);
 - the MAVLink telemetry state counts an autopilot restart when its time since boot goes back;
-- the SITL's land detector lands a descent that stops on furniture, as ArduPilot/PX4 do.
+- the SITL's land detector lands a descent that stops on furniture, as ArduPilot/PX4 do;
+- the SITL's TCP server still reads a client that reconnects after the previous one vanished.
 """
 
 from __future__ import annotations
+
+import selectors
+import socket
+import struct
+import time
 
 import numpy as np
 import pytest
@@ -17,6 +23,7 @@ from companion.core.allocation import AllocationContext, PeerClaim, PeerState, m
 from companion.core.frontiers import Frontier
 from companion.link.mavlink_state import TelemetryState
 from sitl.ap_flavor import ARDUPILOT, PX4, Flavor
+from sitl.ap_link import VehicleLink
 from sitl.autopilot import Autopilot
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
@@ -145,3 +152,47 @@ def test_rest_height_is_forgotten_once_the_vehicle_leaves() -> None:
     assert cmd(ap, out, M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 0.5) == M.MAV_RESULT_ACCEPTED
     _run(ap, veh, 3.0)
     assert veh.state.z_m > 1.2 and ap.rest_z_m is None and not ap.on_ground
+
+
+def _serve_once(link: VehicleLink, sel: selectors.BaseSelector, timeout_s: float = 1.0) -> list:
+    out: list = []
+    for key, _ in sel.select(timeout=timeout_s):
+        lk, endpoint, kind = key.data
+        out.extend(lk.on_readable(endpoint, kind, key.fileobj))
+    return out
+
+
+def test_tcp_client_dropped_while_sending_does_not_deafen_the_next() -> None:
+    """A TCP client that vanishes while the SITL sends to it is dropped and unregistered: the next
+    client (which gets the same file descriptor number) is read, so its commands arrive."""
+    sel = selectors.DefaultSelector()
+    link = VehicleLink(1, sel, None)
+    srv = link.add_tcp_server("127.0.0.1", 0)
+    port = srv.sock.getsockname()[1]
+    gone = socket.create_connection(("127.0.0.1", port))
+    _serve_once(link, sel)  # accept
+    assert len(srv.clients) == 1
+    gone.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+    gone.close()  # reset: the next sends fail
+    hb = link.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4)
+    for _ in range(50):
+        if not srv.clients:
+            break
+        link.send(hb)
+        time.sleep(0.01)
+    assert not srv.clients, "the dead client was never dropped"
+    new = socket.create_connection(("127.0.0.1", port))
+    try:
+        _serve_once(link, sel)  # accept (very likely on the dead client's descriptor number)
+        gcs = M.MAVLink(None, srcSystem=255, srcComponent=190)
+        new.sendall(gcs.heartbeat_encode(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 4).pack(gcs))
+        got = []
+        for _ in range(20):
+            got += _serve_once(link, sel, 0.1)
+            if got:
+                break
+        assert [m.get_type() for m in got] == ["HEARTBEAT"] and got[0].get_srcSystem() == 255
+    finally:
+        new.close()
+        link.close()
+        sel.close()
