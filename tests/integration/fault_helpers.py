@@ -129,6 +129,9 @@ class TcpRelay:
         self._cut = threading.Event()
         self._stop = threading.Event()
         self.dropped_bytes = 0
+        self.forwarded_bytes = 0
+        self.upstream_bytes = 0  # of those, client -> server
+        self._clients: set[socket.socket] = set()
         self.connections = 0
         self._thread = threading.Thread(target=self._run, name="tcp-relay", daemon=True)
         self._thread.start()
@@ -160,6 +163,9 @@ class TcpRelay:
                     continue
                 try:
                     dst.sendall(data)
+                    self.forwarded_bytes += len(data)
+                    if src in self._clients:
+                        self.upstream_bytes += len(data)
                 except OSError:
                     self._drop(src, dst)  # type: ignore[arg-type]
 
@@ -174,6 +180,7 @@ class TcpRelay:
             client.close()  # the server is down: the client sees its connection closed
             return
         self.connections += 1
+        self._clients.add(client)
         for a, b in ((client, server), (server, client)):
             a.setblocking(True)
             self._sel.register(a, selectors.EVENT_READ, b)
@@ -240,3 +247,66 @@ class Telemetry:
 def speed_m_s(msg: Any) -> float:
     """Horizontal speed of a LOCAL_POSITION_NED, m/s."""
     return float((msg.vx**2 + msg.vy**2) ** 0.5)
+
+
+class UdpRelay:
+    """A UDP relay on loopback for the PX4 convention, that can be cut.
+
+    The autopilot sends to ``port`` (its client port); the relay passes that on to ``client_port``
+    (where the companion listens) from a second socket, and what the companion sends back to that
+    socket goes to whoever the autopilot's datagrams came from. :meth:`cut` drops every datagram
+    both ways until :meth:`restore`.
+    """
+
+    def __init__(self, client_port: int) -> None:
+        self.client = ("127.0.0.1", client_port)
+        self._ap_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._ap_side.bind(("127.0.0.1", 0))
+        self.port = int(self._ap_side.getsockname()[1])
+        self._client_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._client_side.bind(("127.0.0.1", 0))
+        self._autopilot: tuple[str, int] | None = None
+        self._cut = threading.Event()
+        self._stop = threading.Event()
+        self.dropped = 0
+        self._sel = selectors.DefaultSelector()
+        self._sel.register(self._ap_side, selectors.EVENT_READ)
+        self._sel.register(self._client_side, selectors.EVENT_READ)
+        self._thread = threading.Thread(target=self._run, name="udp-relay", daemon=True)
+        self._thread.start()
+
+    def cut(self) -> None:
+        """Drop everything from now on."""
+        self._cut.set()
+
+    def restore(self) -> None:
+        """Forward again."""
+        self._cut.clear()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            for key, _ in self._sel.select(timeout=0.05):
+                sock = key.fileobj
+                try:
+                    data, addr = sock.recvfrom(65536)  # type: ignore[union-attr]
+                except OSError:
+                    continue
+                if self._cut.is_set():
+                    self.dropped += 1
+                    continue
+                try:
+                    if sock is self._ap_side:
+                        self._autopilot = addr
+                        self._client_side.sendto(data, self.client)
+                    elif self._autopilot is not None:
+                        self._ap_side.sendto(data, self._autopilot)
+                except OSError:
+                    pass  # nobody listening yet: the datagram is lost, as on a radio link
+
+    def close(self) -> None:
+        """Stop the thread and close both sockets."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._sel.close()
+        self._ap_side.close()
+        self._client_side.close()

@@ -34,16 +34,18 @@ from companion.config import CompanionConfig
 from companion.core.types import VelocityCommand
 from companion.link.camera import ZmqCameraSource
 from companion.link.mavlink import AutopilotLink
-from companion.link.mavlink_modes import ARDUCOPTER_MODES
+from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES
 from companion.mission_config import LinkConfig
 from companion.missionlog import MissionLog
+from sitl.ap_flavor import px4_custom_mode
 from sitl.config import SitlConfig
 from tests.conftest import child_env, free_port, goalswarm_argv
-from tests.integration.fault_helpers import LogTail, TcpRelay, Telemetry, speed_m_s, wait_for
+from tests.integration.fault_helpers import LogTail, TcpRelay, Telemetry, UdpRelay, speed_m_s, wait_for
 from tests.unit.test_app import Cmd, Obs
 
 SPEEDUP = 2.0
 CUT_S = 5.0  # wall seconds: past link_lost_s (3 s), so the companion loses and reopens the link
+PX4_CUT_S = 2.0  # wall seconds at real time: twice COM_OF_LOSS_T (the companion keeps its link)
 PATROL_M_S = 0.3  # along y, where the start room of the built-in house has 2.7 m either side
 PATROL_HALF_M = 0.5
 AP = SitlConfig().autopilot
@@ -79,10 +81,11 @@ class PatrolAgent:
         return {"dir": self.dir}
 
 
-def _sitl_argv(base: int, cam: int, gcs: int) -> list[str]:
+def _sitl_argv(flavor: str, base: int, cam: int, gcs: int, speedup: float) -> list[str]:
+    extra = ["--px4-local-base", str(free_port(socket.SOCK_DGRAM))] if flavor == "px4" else []
     return goalswarm_argv(
-        "sitl", "--vehicles", "1", "--scene", "7", "--flavor", "ardupilot", "--base-port", str(base),
-        "--gcs-port", str(gcs), "--camera-base-port", str(cam - 1), "--speedup", str(SPEEDUP),
+        "sitl", "--vehicles", "1", "--scene", "7", "--flavor", flavor, "--base-port", str(base),
+        "--gcs-port", str(gcs), "--camera-base-port", str(cam - 1), "--speedup", str(speedup), *extra,
     )  # fmt: skip
 
 
@@ -98,18 +101,33 @@ def _start_sitl(argv: list[str]) -> subprocess.Popen[str]:
 
 
 @pytest.fixture
-def flight(tmp_path: Path) -> Iterator[dict]:
-    """SITL + observer + relay + the app flying its patrol in a thread; torn down afterwards."""
-    base, cam, gcs = free_port(), free_port(), free_port(socket.SOCK_DGRAM)
-    argv = _sitl_argv(base, cam, gcs)
+def flight(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[dict]:
+    """SITL + observer + relay + the app flying its patrol in a thread; torn down afterwards.
+
+    ArduPilot: TCP relay, SITL at SPEEDUP. PX4: UDP relay, SITL in real time (PX4's 1 s
+    COM_OF_LOSS_T would be half a second of wall time at speed-up 2: a stall of the loaded machine,
+    not the fault, could trip it)."""
+    flavor = getattr(request, "param", "ardupilot")
+    speedup = SPEEDUP if flavor == "ardupilot" else 1.0
+    cam, gcs = free_port(), free_port(socket.SOCK_DGRAM)
+    relay: TcpRelay | UdpRelay
+    if flavor == "ardupilot":
+        base = free_port()
+        relay = TcpRelay(base)
+        url = f"tcp:127.0.0.1:{relay.port}"
+    else:
+        client = free_port(socket.SOCK_DGRAM)
+        relay = UdpRelay(client)
+        base, url = relay.port, f"udpin:127.0.0.1:{client}"
+    argv = _sitl_argv(flavor, base, cam, gcs, speedup)
     obs = Telemetry(gcs)
     procs = [_start_sitl(argv)]
-    relay = TcpRelay(base)
-    link = AutopilotLink(f"tcp:127.0.0.1:{relay.port}", LINK, 10.0 * SPEEDUP, source_system=201)
+    link = AutopilotLink(url, LINK, 10.0 * speedup, source_system=201)
     camera = ZmqCameraSource(f"tcp://127.0.0.1:{cam}", _camera_decoder())
     stop = threading.Event()
-    settings = AppSettings(drone_id=1, goal="chair", max_ticks=100_000, speedup=SPEEDUP)
+    settings = AppSettings(drone_id=1, goal="chair", max_ticks=100_000, speedup=speedup)
     result: dict[str, Outcome | BaseException] = {}
+    thread: threading.Thread | None = None
     try:
         link.connect()
         app = CompanionApp(
@@ -125,9 +143,12 @@ def flight(tmp_path: Path) -> Iterator[dict]:
         thread = threading.Thread(target=fly, name="companion", daemon=True)
         thread.start()
         yield {"argv": argv, "procs": procs, "relay": relay, "obs": obs, "stop": stop, "thread": thread,
-               "result": result, "log": LogTail(tmp_path / "drone1.jsonl"), "tmp": tmp_path}  # fmt: skip
+               "result": result, "log": LogTail(tmp_path / "drone1.jsonl"), "tmp": tmp_path,
+               "gcs": gcs, "link": link}  # fmt: skip
     finally:
         stop.set()
+        if thread is not None:
+            thread.join(timeout=30)  # the app lands after the STOP
         link.close()
         camera.close()
         relay.close()
@@ -210,3 +231,73 @@ def test_setpoint_cut_then_sitl_restart(flight: dict) -> None:
     assert hbs and not any(m.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED for m in hbs), "re-armed"
     (flight["tmp"] / "faults_report.json").write_text(json.dumps(report))
     print(f"faults link: {json.dumps(report)}", file=sys.stderr)
+
+
+def _gcs_set_mode(port: int, name: str) -> int:
+    """Play the pilot: a ground station on the SITL's GCS port selects PX4 mode ``name``; the ACK."""
+    from pymavlink import mavutil
+
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, dialect="ardupilotmega")
+    try:
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=10) is not None
+        main = PX4_MAIN_MODES[name]
+        for _ in range(3):
+            gcs.mav.command_long_send(
+                1, 1, m2.MAV_CMD_DO_SET_MODE, 0, m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, 0, 0, 0, 0, 0
+            )
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
+            if ack is not None and ack.command == m2.MAV_CMD_DO_SET_MODE:
+                return int(ack.result)
+        raise AssertionError(f"no ACK for mode {name}")
+    finally:
+        gcs.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flight", ["px4"], indirect=True)
+def test_px4_setpoint_cut_failsafe_and_offboard_again(flight: dict) -> None:
+    """PX4: with the setpoint stream cut the vehicle keeps its last velocity for COM_OF_LOSS_T, then
+    the offboard-loss failsafe switches to POSCTL (COM_OBL_RC_ACT 0) and it holds within that
+    timeout + its velocity lag + one telemetry period. When the link returns the companion does not
+    fight the failsafe: it stays paused but streams setpoints again, so the pilot's OFFBOARD
+    request is accepted (PX4 wants the stream first); then the companion moves the vehicle again."""
+    obs, relay, log, link = flight["obs"], flight["relay"], flight["log"], flight["link"]
+    report: dict[str, float] = {}
+    wait_for(lambda: _moving(obs, time.monotonic() - 0.3), 60, "the patrol flying", log.poll)
+    relay.cut()
+    t_cut = time.monotonic()
+    ts_cut = obs.positions(t_cut - 0.5, t_cut)[-1][1].time_boot_ms
+    time.sleep(PX4_CUT_S)
+    relay.restore()
+    t_back = time.monotonic()
+    cut = [(m.time_boot_ms, m) for t, m in obs.positions(t_cut, t_back)]
+    coast = [m for ts, m in cut if ts <= ts_cut + (AP.setpoint_timeout_s - 0.5) * 1000]
+    assert coast and all(speed_m_s(m) > 0.8 * PATROL_M_S for m in coast), "stopped before COM_OF_LOSS_T"
+    hold = next(ts for ts, m in cut if speed_m_s(m) < 0.05)
+    report["hold_after_s"] = (hold - ts_cut) / 1000.0
+    assert report["hold_after_s"] <= AP.setpoint_timeout_s + 3 * VEH.tau_s + 1.0 / AP.telemetry_rate_hz
+    held = [m for ts, m in cut if ts >= hold]
+    assert max(abs(m.x - held[0].x) + abs(m.y - held[0].y) for m in held) < 0.15, "drifted in hold"
+    posctl = px4_custom_mode(PX4_MAIN_MODES["POSCTL"])
+    wait_for(lambda: link.state().mode == "POSCTL", 10, "the companion seeing POSCTL", log.poll)
+    assert link.taken_over(), "the companion fights the failsafe"
+    # the pilot hands control back: accepted only because the companion streams again
+    sent = link.setpoints_sent
+    wait_for(lambda: link.setpoints_sent > sent + 3, 10, "keep-alive setpoints", log.poll)
+    t_sel = time.monotonic()
+    assert _gcs_set_mode(flight["gcs"], "OFFBOARD") == m2.MAV_RESULT_ACCEPTED
+    t_moving = wait_for(lambda: _moving(obs, t_sel), 30, "the vehicle moving again", log.poll)
+    report["moving_after_offboard_s"] = t_moving - t_sel
+    log.poll()
+    paused = [r for r in log.between(t_back, t_sel) if r["phase"] == "paused"]
+    assert paused and all(r["mode"] == "POSCTL" for r in paused)
+    assert any(r["phase"] == "patrol" and r["mode"] == "OFFBOARD" for r in log.after(t_sel))
+    hbs = [m.custom_mode for _, m in obs.heartbeats(t_cut, t_sel)]
+    assert posctl in hbs and all(
+        m.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED for _, m in obs.heartbeats(t_cut)
+    )
+    flight["stop"].set()
+    flight["thread"].join(timeout=30)
+    out = flight["result"].get("out")
+    assert isinstance(out, Outcome) and out.reason == "goal_found" and out.landed, out
+    print(f"faults px4: {json.dumps(report)}", file=sys.stderr)

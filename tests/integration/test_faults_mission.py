@@ -204,7 +204,9 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
     assert str(victim) in (surv[k - 1].get("claims") or {}), "the claim was gone before the loss"
     assert all(str(victim) not in (r.get("claims") or {}) for r in surv[k:]), "claim of a lost peer kept"
     assert report["lost_after_s"] <= TAKEOVER_S
-    assert not any((r.get("agent") or {}).get("yielded_to") == victim for r in surv[k:]), "yields to the dead"
+    # the snapshot shows the last allocation: from the first replan after the loss on, no yield to it
+    replanned = [r for r in surv[k:] if r["tick"] >= surv[k]["tick"] + CFG.agent.replan_every_ticks]
+    assert replanned and not any((r.get("agent") or {}).get("yielded_to") == victim for r in replanned)
     window = [r for r in surv[k:] if r["clock_s"] <= t_kill + TAKEOVER_S]
     took = [
         r
