@@ -174,7 +174,8 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
     surv = logs[survivor].records
 
     # --- fault B: detector outage
-    down = [r for r in surv if t_down <= r["clock_s"] <= t_up]
+    # the new server cannot answer before its start at t_down + OUTAGE_S (it serves from t_up on)
+    down = [r for r in surv if t_down <= r["clock_s"] <= t_down + OUTAGE_S]
     assert down, "no ticks logged during the outage"
     assert {_replies(r) for r in down} == {_replies(down[0])}, "a reply arrived while the server was dead"
     assert not any(r.get("stop") or (r.get("agent") or {}).get("confirmed") for r in down), "false STOP"
@@ -184,7 +185,7 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
     assert all(r["mode"] == "GUIDED" and r["commanding"] for r in down)
     assert down[-1]["setpoints_sent"] - down[0]["setpoints_sent"] >= 100, "setpoints stopped"
     assert _path_m(down) > 2.0, "the survivor stopped flying without its detector"
-    back = [r for r in surv if r["clock_s"] > t_up and _replies(r) > _replies(down[-1])]
+    back = [r for r in surv if r["clock_s"] > t_down + OUTAGE_S and _replies(r) > _replies(down[-1])]
     assert back, "no detector reply after the server came back"
     report["replies_back_after_s"] = back[0]["clock_s"] - t_up
 
