@@ -8,6 +8,7 @@ clock is system-wide, so a test compares it directly with its own ``time.monoton
 from __future__ import annotations
 
 import json
+import os
 import selectors
 import socket
 import threading
@@ -17,8 +18,6 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-
-from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 Record = dict[str, Any]
@@ -68,13 +67,26 @@ def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, step: Callabl
     raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
 
 
-def free_base(offsets: tuple[int, ...]) -> int:
+def _ephemeral_low() -> int:
+    """Lowest port the kernel hands out to outgoing connections (Linux; 32768 elsewhere)."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+_cursor = [20000 + (os.getpid() * 97) % 8000]  # where the next search starts (per process)
+
+
+def free_base(offsets: tuple[int, ...] = (0,)) -> int:
     """A port ``b`` such that every ``b + k`` for ``k`` in ``offsets`` is free on loopback now (TCP
-    and UDP): the multi-vehicle port conventions need runs of ports, not one."""
-    for _ in range(200):
-        b = free_port()
-        if b + max(offsets) > 65000:
-            continue
+    and UDP). Taken below the ephemeral range: a port from ``bind(0)`` can be given to some
+    outgoing connection (ZMQ's, pymavlink's) before the process meant to listen on it binds it."""
+    span = max(offsets) + 1
+    top = _ephemeral_low() - span
+    for _ in range(2000):
+        b = _cursor[0]
+        _cursor[0] = b + span if b + 2 * span < top else 20000
         try:
             for k in offsets:
                 for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
@@ -83,7 +95,7 @@ def free_base(offsets: tuple[int, ...]) -> int:
         except OSError:
             continue
         return b
-    raise RuntimeError(f"no free run of ports {offsets}")
+    raise RuntimeError(f"no free run of ports {offsets} below {top}")
 
 
 def mission_files(tmp_path: Path, **extra: Any) -> Path:
@@ -91,7 +103,7 @@ def mission_files(tmp_path: Path, **extra: Any) -> Path:
     mission = yaml.safe_load((ROOT / "configs" / "mission.yaml").read_text())
     comp = yaml.safe_load((ROOT / "configs" / "companion.yaml").read_text())
     comp["swarm"]["pub_base_port"] = free_base((1, 2))
-    comp["swarm"]["gcs_endpoint"] = f"tcp://127.0.0.1:{free_port()}"
+    comp["swarm"]["gcs_endpoint"] = f"tcp://127.0.0.1:{free_base()}"
     (tmp_path / "companion.yaml").write_text(yaml.safe_dump(comp))
     mission.update(
         run_dir=str(tmp_path / "runs"),
@@ -99,7 +111,7 @@ def mission_files(tmp_path: Path, **extra: Any) -> Path:
         px4_base_port=free_base((0, 1)),
         px4_local_base_port=free_base((0, 1)),
         camera_base_port=free_base((1, 2)),
-        detector_port=free_port(),
+        detector_port=free_base(),
         gcs_udp_port=0,
         sitl_config=str(ROOT / "configs" / "sitl.yaml"),
         companion_config=str(tmp_path / "companion.yaml"),

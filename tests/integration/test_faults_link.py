@@ -17,7 +17,6 @@ ground-station port records what the vehicle does. Two faults in one flight, ass
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -39,8 +38,16 @@ from companion.mission_config import LinkConfig
 from companion.missionlog import MissionLog
 from sitl.ap_flavor import px4_custom_mode
 from sitl.config import SitlConfig
-from tests.conftest import child_env, free_port, goalswarm_argv
-from tests.integration.fault_helpers import LogTail, TcpRelay, Telemetry, UdpRelay, speed_m_s, wait_for
+from tests.conftest import child_env, goalswarm_argv
+from tests.integration.fault_helpers import (
+    LogTail,
+    TcpRelay,
+    Telemetry,
+    UdpRelay,
+    free_base,
+    speed_m_s,
+    wait_for,
+)
 from tests.unit.test_app import Cmd, Obs
 
 SPEEDUP = 2.0
@@ -82,7 +89,7 @@ class PatrolAgent:
 
 
 def _sitl_argv(flavor: str, base: int, cam: int, gcs: int, speedup: float) -> list[str]:
-    extra = ["--px4-local-base", str(free_port(socket.SOCK_DGRAM))] if flavor == "px4" else []
+    extra = ["--px4-local-base", str(free_base())] if flavor == "px4" else []
     return goalswarm_argv(
         "sitl", "--vehicles", "1", "--scene", "7", "--flavor", flavor, "--base-port", str(base),
         "--gcs-port", str(gcs), "--camera-base-port", str(cam - 1), "--speedup", str(speedup), *extra,
@@ -109,14 +116,14 @@ def flight(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[dict]:
     not the fault, could trip it)."""
     flavor = getattr(request, "param", "ardupilot")
     speedup = SPEEDUP if flavor == "ardupilot" else 1.0
-    cam, gcs = free_port(), free_port(socket.SOCK_DGRAM)
+    cam, gcs = free_base(), free_base()
     relay: TcpRelay | UdpRelay
     if flavor == "ardupilot":
-        base = free_port()
+        base = free_base()
         relay = TcpRelay(base)
         url = f"tcp:127.0.0.1:{relay.port}"
     else:
-        client = free_port(socket.SOCK_DGRAM)
+        client = free_base()
         relay = UdpRelay(client)
         base, url = relay.port, f"udpin:127.0.0.1:{client}"
     argv = _sitl_argv(flavor, base, cam, gcs, speedup)
