@@ -39,7 +39,7 @@ from companion.core.goal import localize_goal
 from companion.core.grid import GridGeometry
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
-from companion.core.projection import project_depth, project_mask
+from companion.core.projection import LocalObservation, project_depth, project_mask
 from companion.core.replan import replan
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
@@ -48,7 +48,9 @@ from companion.core.value_map import ValueMap
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.perception.client import Detector
+from companion.perception.deferred import DeferredDetector, PendingQueries, PendingQuery, max_wait_ticks
 from companion.perception.gate import ConfirmationGate, filter_small
+from companion.perception.protocol import Detection
 
 __all__ = ["Agent", "AgentCommand", "Observation"]
 
@@ -56,6 +58,7 @@ log = logging.getLogger(__name__)
 
 GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
 XY = tuple[float, float]
+FrameContext = tuple[LocalObservation, NDArray[np.float32], Pose]  # what fusing a detection needs
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,7 +90,8 @@ class Agent:
 
     ``origin_xy_m`` is the mission's map centre (identical for every drone), used when
     ``cfg.map.origin_enu_m`` is not set. ``detector`` may be None (no perception: pure exploration)
-    and ``bus`` None (alone).
+    and ``bus`` None (alone). A :class:`~companion.perception.deferred.DeferredDetector` answers on
+    later ticks; each answer is fused with the projection, depth and pose of the frame it is about.
     """
 
     def __init__(
@@ -123,6 +127,8 @@ class Agent:
         )
         p = cfg.perception
         self.gate = ConfirmationGate(p.tau_gate, p.confirm_count, p.confirm_window, p.gate_area_ref_frac)
+        self._deferred = isinstance(detector, DeferredDetector)
+        self._pending: PendingQueries[FrameContext] = PendingQueries(max_wait_ticks(p, cfg.timing.dt_s))
         self.planner = Planner(cfg.planner, self.geometry)
         self.nav = DepthSectorController(cfg.navigation, cfg.timing.dt_s, rng, cfg.camera)
         self.altitude = AltitudeManager(cfg.altitude, cfg.timing.dt_s, cfg.camera)
@@ -174,6 +180,7 @@ class Agent:
         self._announced = False
         self._returning = None
         self._candidate = None
+        self._pending.clear()
         self.swarm.goals.clear()
 
     def return_to(self, xy_m: tuple[float, float]) -> None:
@@ -245,16 +252,46 @@ class Agent:
             and self._subtask_tick % cfg.perception.query_every_ticks == 0
         )
         self._gated_now = False
-        if not query:
-            return
-        assert self.detector is not None and self.prompt is not None
-        frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
-        try:
-            dets = self.detector.detect(self.prompt, frame_id, obs.rgb)
-        except Exception as err:  # a detector adapter that raises is treated as no answer
-            self.stats["detector_error"] += 1
-            log.warning("detector failed: %s", err)
+        if query:
+            assert self.detector is not None and self.prompt is not None
+            frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
             dets = None
+            try:
+                if self._deferred:
+                    self.detector.submit(self.prompt, frame_id, obs.rgb)  # type: ignore[attr-defined]
+                    self._pending.add(PendingQuery(frame_id, obs.tick, (local, obs.depth_m, pose)))
+                else:
+                    dets = self.detector.detect(self.prompt, frame_id, obs.rgb)
+            except Exception as err:  # a detector adapter that raises is treated as no answer
+                self.stats["detector_error"] += 1
+                log.warning("detector failed: %s", err)
+                self._fuse(None, local, obs.depth_m, pose)
+            else:
+                if not self._deferred:
+                    self._fuse(dets, local, obs.depth_m, pose)
+        if self._deferred:
+            self._collect(obs.tick)
+
+    def _collect(self, tick: int) -> None:
+        """Fuse the deferred detector's answers that arrived, each with the frame it is about."""
+        try:
+            answers = self.detector.collect()  # type: ignore[union-attr]
+        except Exception as err:  # a broken adapter: nothing arrived this tick
+            self.stats["detector_error"] += 1
+            log.warning("detector collect failed: %s", err)
+            answers = []
+        for context, dets in self._pending.resolve(answers, tick, self.stats):
+            self._fuse(dets, *context)
+
+    def _fuse(
+        self,
+        dets: list[Detection] | None,
+        local: LocalObservation,
+        depth_m: NDArray[np.float32],
+        pose: Pose,
+    ) -> None:
+        """Gate one detector answer (None = no answer) and fuse it with the frame it is about."""
+        cfg = self.cfg
         if dets is not None:
             dets = filter_small(dets, cfg.perception.min_mask_px)
         res = self.gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)
@@ -269,7 +306,7 @@ class Agent:
         if res.gated and res.best is not None:
             self.stats["gated"] += 1
             try:
-                rc = project_mask(res.best.mask, obs.depth_m, pose, cfg.camera, cfg.map, self.geometry)
+                rc = project_mask(res.best.mask, depth_m, pose, cfg.camera, cfg.map, self.geometry)
             except ValueError as err:
                 self.stats["mask_error"] += 1
                 log.warning("detection mask dropped: %s", err)

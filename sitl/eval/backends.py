@@ -169,6 +169,11 @@ class _HubAdapter:
         """One tick of hub time."""
         self.hub.step()
 
+    @property
+    def stats(self) -> dict[str, int]:
+        """The hub's counters (``deliveries``, ``lost``, ...)."""
+        return dict(self.hub.stats)
+
 
 def _agent(agent_id: int, cfg: CompanionConfig, detector: Any, bus: Any, rng: Any, n_agents: int) -> Any:
     from companion.agent import Agent

@@ -15,7 +15,15 @@ from pydantic import Field, model_validator
 from companion.config import CompanionConfig, ConfigError, StrictModel, parse_config
 from sitl.config import SitlConfig
 
-__all__ = ["BusSimConfig", "EvalConfig", "RunSpec", "SeedSplit", "deep_merge"]
+__all__ = [
+    "BusSimConfig",
+    "EvalConfig",
+    "FaultConfig",
+    "OdomNoiseConfig",
+    "RunSpec",
+    "SeedSplit",
+    "deep_merge",
+]
 
 
 def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
@@ -29,6 +37,67 @@ def deep_merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]
     return out
 
 
+class OdomNoiseConfig(StrictModel):
+    """Odometry error of the pose the Agent sees (docs/evaluation.md, "Faults"); defaults = typical indoor VIO.
+
+    Dead reckoning in the horizontal plane: every tick the true displacement is scaled by ``1 + s``
+    (``s`` drawn once per drone and episode, N(0, ``scale_sigma``)) and rotated by the heading error,
+    and a random walk of ``xy_walk_m_per_sqrt_m`` per square-root metre flown is added. The heading
+    error is a random walk of ``yaw_walk_rad_per_sqrt_s`` per square-root second. White measurement
+    noise is added on top (x, y, z, yaw); height has no drift (a downward rangefinder holds it).
+    With the defaults the horizontal error after a flight is about 1-2 % of the distance flown.
+    """
+
+    scale_sigma: float = Field(
+        0.01, ge=0, le=0.5, allow_inf_nan=False, description="std of the odometry scale error (fraction)"
+    )
+    xy_walk_m_per_sqrt_m: float = Field(
+        0.02, ge=0, le=1, allow_inf_nan=False, description="xy random walk per axis, m per sqrt(m) flown"
+    )
+    yaw_walk_rad_per_sqrt_s: float = Field(
+        0.002, ge=0, le=1, allow_inf_nan=False, description="heading random walk, rad per sqrt(s)"
+    )
+    xy_white_m: float = Field(0.02, ge=0, le=1, allow_inf_nan=False, description="white noise per axis, m")
+    z_white_m: float = Field(0.02, ge=0, le=1, allow_inf_nan=False, description="white noise of height, m")
+    yaw_white_rad: float = Field(
+        0.005, ge=0, le=0.5, allow_inf_nan=False, description="white noise of heading, rad"
+    )
+
+
+class FaultConfig(StrictModel):
+    """Faults injected into one configuration's runs; every default is "no fault"."""
+
+    bus_loss_prob: float | None = Field(
+        None,
+        ge=0,
+        lt=1,
+        allow_inf_nan=False,
+        description="each swarm-bus delivery is lost with this probability; None = the eval's bus.loss_prob",
+    )
+    bus_latency_ticks: int | None = Field(
+        None, ge=1, description="swarm-bus latency in ticks; None = the eval's bus.latency_ticks"
+    )
+    odom_noise: OdomNoiseConfig | None = Field(
+        None, description="odometry error of the pose the Agent sees; None = the true pose"
+    )
+    detector_latency_s: float = Field(
+        0.0,
+        ge=0,
+        le=60,
+        allow_inf_nan=False,
+        description="detections of a frame reach the Agent this many seconds later, rounded up to whole ticks",
+    )
+
+    def any(self) -> bool:
+        """Whether any fault is switched on."""
+        return (
+            self.bus_loss_prob is not None
+            or self.bus_latency_ticks is not None
+            or self.odom_noise is not None
+            or self.detector_latency_s > 0.0
+        )
+
+
 class RunSpec(StrictModel):
     """One configuration of the comparison: an allocation strategy flown by ``n_agents`` drones."""
 
@@ -37,6 +106,9 @@ class RunSpec(StrictModel):
     )
     n_agents: int = Field(..., ge=1, le=16)
     overrides: dict[str, Any] = Field(default_factory=dict, description="merged into the companion config")
+    faults: FaultConfig = Field(
+        default_factory=FaultConfig, description="faults of this configuration's runs"
+    )
 
 
 class BusSimConfig(StrictModel):
@@ -121,6 +193,14 @@ class EvalConfig(StrictModel):
         data = deep_merge(data, spec.overrides)
         data["strategy"] = spec.strategy
         return parse_config(data, CompanionConfig, f"eval config {name!r}")
+
+    def bus_for(self, name: str) -> BusSimConfig:
+        """The simulated bus of configuration ``name``: ``bus`` with the configuration's fault overrides."""
+        f = self.configs[name].faults
+        return BusSimConfig(
+            latency_ticks=f.bus_latency_ticks if f.bus_latency_ticks is not None else self.bus.latency_ticks,
+            loss_prob=f.bus_loss_prob if f.bus_loss_prob is not None else self.bus.loss_prob,
+        )
 
     def sitl_config(self) -> SitlConfig:
         """The SITL config: defaults + ``sitl`` overrides."""

@@ -31,7 +31,8 @@ class RngTree:
 
     Children have fixed spawn keys, so a drone's stream does not depend on how many drones fly:
     0 = episode layout, 1 = world, 2 = detector noise, 3 = swarm bus, 100 + i = drone i (1-based),
-    200 + i = drone i's detector.
+    200 + i = drone i's detector, 300 + i = drone i's odometry error (only drawn from when the
+    configuration injects odometry noise, so the other streams are the same with or without it).
     """
 
     def __init__(self, scene_seed: int, index: int) -> None:
@@ -54,6 +55,9 @@ class RngTree:
 
     def agent(self, agent_id: int) -> np.random.Generator:
         return self._child(100 + int(agent_id))
+
+    def odometry(self, agent_id: int) -> np.random.Generator:
+        return self._child(300 + int(agent_id))
 
 
 @dataclass(frozen=True)

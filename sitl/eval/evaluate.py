@@ -8,7 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from sitl.eval.config import EvalConfig
+from sitl.eval.config import EvalConfig, FaultConfig
 from sitl.eval.parallel import EpisodeStore, UnitKey, execute, plan_units
 from sitl.eval.plots import plot_coverage, plot_episode_file, plot_sr_spl
 from sitl.eval.report import aggregate, write_results, write_table
@@ -20,6 +20,12 @@ logger = logging.getLogger(__name__)
 
 class RunDirError(ValueError):
     """The output folder holds a run of a different evaluation config (one-line message)."""
+
+
+def _comparable(spec: dict[str, Any]) -> dict[str, Any]:
+    """A configuration's recorded definition without a "no faults" entry (runs recorded before faults existed)."""
+    no_faults = json.loads(FaultConfig().model_dump_json())
+    return {k: v for k, v in spec.items() if not (k == "faults" and v == no_faults)}
 
 
 def _check_run_dir(out_dir: Path, eval_cfg: EvalConfig) -> None:
@@ -34,7 +40,7 @@ def _check_run_dir(out_dir: Path, eval_cfg: EvalConfig) -> None:
         if theirs is not None:
             for name, spec in mine["configs"].items():
                 old = theirs.get("configs", {}).get(name)
-                if old is not None and old != spec:
+                if old is not None and _comparable(old) != _comparable(spec):
                     raise RunDirError(
                         f"{out_dir}: configuration {name!r} differs from the run recorded there"
                     )

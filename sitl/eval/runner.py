@@ -6,6 +6,11 @@ command to the vehicle (velocity setpoint + gimbal pitch); then ``World.step(dt)
 simulated swarm bus clock. A STOP ends the subtask at once (right or wrong); the next subtask
 starts where the drones are. Everything random comes from the episode's :class:`RngTree`, so the
 same (configuration, seed, episode) gives identical records.
+
+A configuration's ``faults`` (:class:`~sitl.eval.config.FaultConfig`, :mod:`sitl.eval.faults`) change
+the swarm bus's loss and latency, give the Agent a drifting odometry pose instead of the true one
+(commands are turned back into the true frame) and delay detector answers by whole ticks; with no
+faults the loop is exactly the one above. A faulted episode's record has a ``faults`` summary.
 """
 
 from __future__ import annotations
@@ -22,8 +27,9 @@ import numpy as np
 from companion.config import CompanionConfig
 from companion.core.grid import GridGeometry, geometry_from_map_config
 from sitl.eval.backends import FrameDetector, SimBackends
-from sitl.eval.config import EvalConfig
+from sitl.eval.config import EvalConfig, FaultConfig
 from sitl.eval.episodes import Episode, RngTree, generate_episode
+from sitl.eval.faults import DelayedFrameDetector, OdometryError, latency_ticks
 from sitl.eval.groundtruth import GroundTruth
 from sitl.eval.metrics import path_length_m, spl_term
 
@@ -154,10 +160,18 @@ def _fly(
 ) -> EpisodeOutcome:
     """The tick loop of :func:`run_episode` on a built world."""
     sitl_cfg = eval_cfg.sitl_config()
-    hub = backends.hub(n_agents, cfg, truth.geometry, eval_cfg.bus, tree.hub())
+    faults = _faults(eval_cfg, name)
+    bus_cfg = eval_cfg.bus_for(name) if name in eval_cfg.configs else eval_cfg.bus
+    hub = backends.hub(n_agents, cfg, truth.geometry, bus_cfg, tree.hub())
     ids = list(range(1, n_agents + 1))
-    detectors = {i: FrameDetector(backends.detector(scene, sitl_cfg, tree.detector(i))) for i in ids}
+    delay = latency_ticks(faults.detector_latency_s, cfg.timing.dt_s)
+    detectors = {i: _frame_detector(backends.detector(scene, sitl_cfg, tree.detector(i)), delay) for i in ids}
     agents = {i: backends.agent(i, cfg, detectors[i], hub.bus(i), tree.agent(i), n_agents) for i in ids}
+    odom = (
+        {i: OdometryError(faults.odom_noise, world.pose(i), tree.odometry(i)) for i in ids}
+        if faults.odom_noise is not None
+        else {}
+    )
     dt_s = cfg.timing.dt_s
     budget = cfg.timing.subtask_budget_ticks
     tick = 0
@@ -182,7 +196,10 @@ def _fly(
             for i in ids:
                 frame = world.render(i)
                 detectors[i].put(tick, frame.instance_id, frame.depth_m)
-                obs = backends.observation(frame.rgb, frame.depth_m, world.pose(i), tick, time_s)
+                pose = world.pose(i)
+                if odom:  # the Agent flies on its odometry; the world (and the score) on the true pose
+                    pose = odom[i].observe(pose, time_s)
+                obs = backends.observation(frame.rgb, frame.depth_m, pose, tick, time_s)
                 cmd = agents[i].step(obs)
                 vel = cmd.velocity
                 veh = world.vehicle(i)
@@ -190,7 +207,10 @@ def _fly(
                     veh.command(0.0, 0.0, 0.0, 0.0)
                     stopper = i
                     break
-                veh.command(vel.vx_m_s, vel.vy_m_s, vel.vz_m_s, vel.yaw_rate_rad_s)
+                vx, vy = (
+                    odom[i].to_true_velocity(vel.vx_m_s, vel.vy_m_s) if odom else (vel.vx_m_s, vel.vy_m_s)
+                )
+                veh.command(vx, vy, vel.vz_m_s, vel.yaw_rate_rad_s)
                 veh.set_gimbal_pitch(vel.cam_pitch_rad)
             steps += 1
             if stopper is None:
@@ -222,11 +242,39 @@ def _fly(
         "detector_queries": int(sum(d.queries for d in detectors.values())),
         "wall_s": time.perf_counter() - t_wall,
     }
+    if faults.any():
+        record["faults"] = _fault_summary(hub, detectors, odom, delay)
     out = EpisodeOutcome(record)
     if keep_artifacts:
         out.fused_map = _fused(agent_list)
         out.trajectories = [np.asarray(trajectories[i], dtype=np.float64) for i in ids]
         out.geometry = truth.geometry
+    return out
+
+
+def _faults(eval_cfg: EvalConfig, name: str) -> FaultConfig:
+    """The faults of configuration ``name`` (none for a run outside the eval config, e.g. the demo)."""
+    spec = eval_cfg.configs.get(name)
+    return spec.faults if spec is not None else FaultConfig()
+
+
+def _frame_detector(backend: Any, delay_ticks: int) -> FrameDetector:
+    """The per-drone detector adapter: answers within the tick, or ``delay_ticks`` ticks later."""
+    return DelayedFrameDetector(backend, delay_ticks) if delay_ticks > 0 else FrameDetector(backend)
+
+
+def _fault_summary(
+    hub: Any, detectors: dict[int, FrameDetector], odom: dict[int, OdometryError], delay_ticks: int
+) -> dict[str, Any]:
+    """What the faults did in one episode: bus deliveries and losses, detector delay, odometry drift."""
+    stats = getattr(hub, "stats", None)
+    out: dict[str, Any] = {"detector_delay_ticks": int(delay_ticks)}
+    if isinstance(stats, dict):
+        out["bus_deliveries"] = int(stats.get("deliveries", 0))
+        out["bus_lost"] = int(stats.get("lost", 0))
+    if odom:
+        out["odom_error_m"] = [round(o.horizontal_error_m(), 4) for o in odom.values()]
+        out["odom_distance_m"] = [round(o.distance_m, 3) for o in odom.values()]
     return out
 
 

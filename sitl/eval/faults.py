@@ -1,0 +1,151 @@
+"""Faults the lockstep runner injects per configuration (``RunSpec.faults``, docs/evaluation.md "Faults").
+
+- :class:`OdometryError`: the pose the Agent sees is dead-reckoned with a drifting error; the world
+  keeps flying (and success is scored at) the true pose. The Agent's velocity setpoints are in its
+  own, drifted frame, as an autopilot flying on that odometry would take them, so they are turned
+  back into the true frame before the vehicle gets them (:meth:`OdometryError.to_true_velocity`).
+- :class:`DelayedFrameDetector`: detections of the frame of tick t reach the Agent on tick t + k
+  (a :class:`~companion.perception.deferred.DeferredDetector`); :func:`latency_ticks` gives k.
+
+The swarm-bus faults (loss, latency) need no code here: :meth:`EvalConfig.bus_for` hands them to the
+simulated hub.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from companion.core.types import Pose
+from sitl.eval.backends import FrameDetector
+from sitl.eval.config import OdomNoiseConfig
+
+__all__ = ["DelayedFrameDetector", "OdometryError", "latency_ticks"]
+
+logger = logging.getLogger(__name__)
+
+# digits kept when converting seconds to ticks, so 0.25 s / 0.25 s is exactly 1 tick
+_TICK_ROUND_DIGITS = 9
+
+
+def latency_ticks(latency_s: float, dt_s: float) -> int:
+    """Detector latency ``latency_s`` (s) as whole ticks of ``dt_s`` (s), rounded up (0.25 s at 0.25 s = 1)."""
+    if not (latency_s >= 0 and math.isfinite(latency_s)):
+        raise ValueError(f"latency must be a finite number of seconds >= 0, got {latency_s!r}")
+    if not (dt_s > 0 and math.isfinite(dt_s)):
+        raise ValueError(f"dt_s must be a positive number of seconds, got {dt_s!r}")
+    return int(math.ceil(round(latency_s / dt_s, _TICK_ROUND_DIGITS)))
+
+
+class OdometryError:
+    """One drone's odometry error over an episode (model: :class:`~sitl.eval.config.OdomNoiseConfig`).
+
+    The error starts at zero at ``start`` (the mission frame is set at takeoff). Call :meth:`observe`
+    once per tick with the true pose and the world time (s); it returns the pose the Agent sees.
+    Horizontal error e (m) and heading error psi (rad) evolve as, with true displacement d since the
+    last call and dt the time since it:
+
+        e   += ((1 + s) R(psi) - I) d + xy_walk * sqrt(|d|) * N(0, I2)
+        psi += yaw_walk * sqrt(dt) * N(0, 1)
+
+    and the observed pose is (x, y) + e + N(0, xy_white^2 I2), z + N(0, z_white^2),
+    yaw + psi + N(0, yaw_white^2). All draws come from ``rng``. With every sigma 0 the observed
+    pose is the true pose exactly.
+    """
+
+    def __init__(self, cfg: OdomNoiseConfig, start: Pose, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self._rng = rng
+        self.scale = float(cfg.scale_sigma * rng.standard_normal())
+        self.err_xy_m = np.zeros(2, dtype=np.float64)
+        self.err_yaw_rad = 0.0
+        self._last_xy = (float(start.x_m), float(start.y_m))
+        self._last_time_s: float | None = None
+        self.distance_m = 0.0
+
+    def _advance(self, pose: Pose, time_s: float) -> None:
+        cfg = self.cfg
+        dx, dy = pose.x_m - self._last_xy[0], pose.y_m - self._last_xy[1]
+        dist = math.hypot(dx, dy)
+        c, s = math.cos(self.err_yaw_rad), math.sin(self.err_yaw_rad)
+        k = 1.0 + self.scale
+        drift = np.array([k * (c * dx - s * dy) - dx, k * (s * dx + c * dy) - dy])
+        walk = cfg.xy_walk_m_per_sqrt_m * math.sqrt(dist) * self._rng.standard_normal(2)
+        self.err_xy_m = self.err_xy_m + drift + walk
+        dt = 0.0 if self._last_time_s is None else max(0.0, time_s - self._last_time_s)
+        self.err_yaw_rad += cfg.yaw_walk_rad_per_sqrt_s * math.sqrt(dt) * float(self._rng.standard_normal())
+        self._last_xy = (float(pose.x_m), float(pose.y_m))
+        self._last_time_s = float(time_s)
+        self.distance_m += dist
+
+    def observe(self, pose: Pose, time_s: float) -> Pose:
+        """The pose the Agent sees for the true ``pose`` at world time ``time_s`` (s)."""
+        self._advance(pose, time_s)
+        cfg = self.cfg
+        w = self._rng.standard_normal(4)
+        yaw = pose.yaw_rad + (self.err_yaw_rad + cfg.yaw_white_rad * float(w[3]))
+        if yaw > math.pi or yaw < -math.pi:  # a true yaw inside [-pi, pi] with no error is kept as is
+            yaw = (yaw + math.pi) % (2.0 * math.pi) - math.pi
+        return Pose(
+            pose.x_m + (float(self.err_xy_m[0]) + cfg.xy_white_m * float(w[0])),
+            pose.y_m + (float(self.err_xy_m[1]) + cfg.xy_white_m * float(w[1])),
+            pose.z_m + cfg.z_white_m * float(w[2]),
+            yaw,
+            pose.roll_rad,
+            pose.pitch_rad,
+            pose.cam_pitch_rad,
+        )
+
+    def to_true_velocity(self, vx_m_s: float, vy_m_s: float) -> tuple[float, float]:
+        """A horizontal velocity (m/s) commanded in the drifted frame, in the true frame: R(-psi) v / (1 + s)."""
+        c, s = math.cos(self.err_yaw_rad), math.sin(self.err_yaw_rad)
+        k = 1.0 + self.scale
+        return ((c * vx_m_s + s * vy_m_s) / k, (-s * vx_m_s + c * vy_m_s) / k)
+
+    def horizontal_error_m(self) -> float:
+        """The drift part of the horizontal error now (m, white noise excluded)."""
+        return float(np.hypot(*self.err_xy_m))
+
+
+class DelayedFrameDetector(FrameDetector):
+    """A :class:`FrameDetector` whose answers arrive ``delay_ticks`` ticks after the query.
+
+    The runner calls :meth:`put` once per tick (it is also the clock). A query (:meth:`submit`) is
+    answered from its frame's ground truth at once, so the detector noise draws are the same as
+    without latency, and held until ``delay_ticks`` more frames have been put; :meth:`collect`
+    returns the answers due. ``detect`` (an answer within the tick) is refused with a one-line error.
+    """
+
+    def __init__(self, backend: Any, delay_ticks: int, keep: int = 4) -> None:
+        if delay_ticks < 0:
+            raise ValueError(f"delay_ticks must be >= 0, got {delay_ticks}")
+        super().__init__(backend, keep)
+        self.delay_ticks = int(delay_ticks)
+        self._now = -1
+        self._queue: deque[tuple[int, int, list[Any] | None]] = deque()  # (due tick, frame id, answer)
+
+    def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray) -> None:
+        """Register frame ``frame_id`` (the current tick)."""
+        super().put(frame_id, instance_id, depth_m)
+        self._now = int(frame_id)
+
+    def submit(self, prompt: str, frame_id: int, rgb: np.ndarray | None = None) -> None:
+        """Ask about frame ``frame_id``; the answer is due ``delay_ticks`` ticks from now."""
+        answer = super().detect(prompt, frame_id, rgb)
+        self._queue.append((self._now + self.delay_ticks, int(frame_id), answer))
+
+    def collect(self) -> list[tuple[int, list[Any] | None]]:
+        """The (frame id, detections or None) answers due by the current tick, oldest first."""
+        out: list[tuple[int, list[Any] | None]] = []
+        while self._queue and self._queue[0][0] <= self._now:
+            _, frame_id, answer = self._queue.popleft()
+            out.append((frame_id, answer))
+        return out
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray | None = None) -> list[Any] | None:
+        """Refused: this detector answers late (``submit`` then ``collect``)."""
+        raise RuntimeError("DelayedFrameDetector answers late: call submit() and collect(), not detect()")
