@@ -20,6 +20,9 @@ sitl: {}                       # overrides of configs/sitl.yaml
 dev_seeds: {first: 0, last: 999}             # tune here
 val_unseen_seeds: {first: 10000, last: 10024}  # report here; nobody tunes on these
 
+# Each configuration may also inject faults (docs/evaluation.md "Faults", configs/eval/faults_2subtasks.yaml);
+# the defaults, i.e. no fault:
+#   faults: {bus_loss_prob: null, bus_latency_ticks: null, odom_noise: null, detector_latency_s: 0.0}
 configs:
   goalswarm:      {strategy: goalswarm, n_agents: 2}
   single:         {strategy: single, n_agents: 1}
