@@ -14,14 +14,14 @@ sitl:
 configs:
   goalswarm:         {strategy: goalswarm, n_agents: 2}
   goalswarm_loss30:  {strategy: goalswarm, n_agents: 2, faults: {bus_loss_prob: 0.3}}
-  goalswarm_odom:                    # typical indoor VIO drift (the OdomNoiseConfig defaults), ~1-2 % of distance
+  goalswarm_odom:                    # typical indoor VIO drift (the OdomNoiseConfig defaults), ~1.3 % of distance
     strategy: goalswarm
     n_agents: 2
     faults:
       odom_noise:
         scale_sigma: 0.01            # std of the scale error, drawn once per drone and episode
-        xy_walk_m_per_sqrt_m: 0.02   # xy random walk per axis, m per sqrt(m) flown
-        yaw_walk_rad_per_sqrt_s: 0.002  # heading random walk, rad per sqrt(s) (~0.9 deg after 1 min)
+        xy_walk_m_per_sqrt_m: 0.06   # xy random walk per axis, m per sqrt(m) flown
+        yaw_walk_rad_per_sqrt_s: 0.003  # heading random walk, rad per sqrt(s) (~1.3 deg after 1 min)
         xy_white_m: 0.02             # white noise per axis, m
         z_white_m: 0.02              # white noise of height, m (no drift: rangefinder)
         yaw_white_rad: 0.005         # white noise of heading, rad (0.3 deg)

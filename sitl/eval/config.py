@@ -45,17 +45,18 @@ class OdomNoiseConfig(StrictModel):
     and a random walk of ``xy_walk_m_per_sqrt_m`` per square-root metre flown is added. The heading
     error is a random walk of ``yaw_walk_rad_per_sqrt_s`` per square-root second. White measurement
     noise is added on top (x, y, z, yaw); height has no drift (a downward rangefinder holds it).
-    With the defaults the horizontal error after a flight is about 1-2 % of the distance flown.
+    With the defaults the horizontal error at the end of an eval episode's flight (~35 m of searching)
+    is about 1.3 % of the distance flown (median), 2.3 % RMS on a 60 m straight line (docs/evaluation.md).
     """
 
     scale_sigma: float = Field(
         0.01, ge=0, le=0.5, allow_inf_nan=False, description="std of the odometry scale error (fraction)"
     )
     xy_walk_m_per_sqrt_m: float = Field(
-        0.02, ge=0, le=1, allow_inf_nan=False, description="xy random walk per axis, m per sqrt(m) flown"
+        0.06, ge=0, le=1, allow_inf_nan=False, description="xy random walk per axis, m per sqrt(m) flown"
     )
     yaw_walk_rad_per_sqrt_s: float = Field(
-        0.002, ge=0, le=1, allow_inf_nan=False, description="heading random walk, rad per sqrt(s)"
+        0.003, ge=0, le=1, allow_inf_nan=False, description="heading random walk, rad per sqrt(s)"
     )
     xy_white_m: float = Field(0.02, ge=0, le=1, allow_inf_nan=False, description="white noise per axis, m")
     z_white_m: float = Field(0.02, ge=0, le=1, allow_inf_nan=False, description="white noise of height, m")
