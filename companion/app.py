@@ -39,6 +39,7 @@ from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_state import LinkState
 from companion.link.messages import GoalFound
 from companion.missionlog import MissionLog
+from companion.perception.background import BackgroundDetector
 
 __all__ = ["AgentCommandLike", "AgentLike", "AppSettings", "BusLike", "CompanionApp", "GcsTap", "Outcome"]
 
@@ -113,7 +114,7 @@ class CompanionApp:
         make_observation: ObservationFactory,
         mission_log: MissionLog,
         bus: GcsTap | None = None,
-        detector: FrameMetaDetector | None = None,
+        detector: FrameMetaDetector | BackgroundDetector | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
@@ -414,6 +415,13 @@ class CompanionApp:
         stats = getattr(getattr(self.detector, "client", None), "stats", None)
         if stats is not None:
             out["detector"] = stats
+        if isinstance(self.detector, BackgroundDetector):
+            d = self.detector
+            out["detector_queue"] = {
+                "submitted": d.submitted,
+                "answered": d.answered,
+                "superseded": d.superseded,
+            }
         if self.bus is not None:
             try:
                 out["peers"] = {str(p): {"lost": i.lost} for p, i in self.bus.peers().items()}

@@ -30,6 +30,7 @@ from companion.cli import CliError
 from companion.config import CompanionConfig, load_config
 from companion.link.camera import CameraFrame, FrameMetaDetector, ZmqCameraSource
 from companion.mission_config import LinkConfig
+from companion.perception.background import BackgroundDetector
 
 __all__ = ["build_parser", "default_camera_url", "default_mavlink_url", "run"]
 
@@ -179,6 +180,8 @@ def run(args: argparse.Namespace) -> int:
         except CurveError as err:
             raise CliError(f"detector link: {err}") from None
         detector = FrameMetaDetector(client)
+        if cfg.perception.background_queries:
+            detector = BackgroundDetector(detector)
         rng = np.random.default_rng([args.seed, args.id])
         agent = agent_mod.Agent(args.id, cfg, detector, bus, rng, n_agents)
         try:

@@ -163,6 +163,11 @@ class PerceptionConfig(StrictModel):
     curve_server_key: str = Field(
         "detector", min_length=1, description="name of the detector server's key file (<name>.key)"
     )
+    background_queries: bool = Field(
+        True,
+        description="the companion asks the detector on a worker thread (the loop never waits for a "
+        "reply; answers are fused with the frame they are about); False = block for each reply",
+    )
 
 
 class FrontierConfig(StrictModel):

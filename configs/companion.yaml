@@ -49,6 +49,7 @@ perception:
   gate_area_ref_frac: 0.02   # gate on s*min(1, |m|/(HW)/0.02): masks >= 2 % of the frame count fully; 1.0 = eq. 5 literally
   curve_keys_dir: null       # CURVE keys dir (goalswarm keys generate): drone-<id>.key_secret + detector.key; null = plain TCP
   curve_server_key: detector # the detector server's key is <curve_keys_dir>/detector.key
+  background_queries: true   # ask the detector on a worker thread: the loop never waits for it
 
 frontier:
   min_size_cells: 8          # 40 cm of boundary at 5 cm: drops speckle frontiers

@@ -7,6 +7,7 @@ wants what the camera sees now, not a backlog). Frames a decoder rejects are dro
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -147,14 +148,19 @@ class FrameMetaDetector:
         """Remember ``frame`` as the one the next detections are for."""
         self._frame = frame
 
-    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> Any:
-        """Forward to the client, with the attached frame's meta when it is that frame."""
+    def bind(self, prompt: str, frame_id: int, rgb: np.ndarray) -> Callable[[], Any]:
+        """The query about ``rgb`` with the attached frame's meta taken now, to run later
+        (:class:`~companion.perception.background.BackgroundDetector` runs it on its thread)."""
         frame = self._frame
         same = frame is not None and np.shape(rgb)[:2] == frame.rgb.shape[:2]
         meta = dict(frame.meta) if same and frame is not None else None
         if meta is not None and "depth_m" not in meta and frame is not None:
             meta["depth_m"] = frame.depth_m
-        return self.client.detect(prompt, frame_id, rgb, camera_meta=meta)
+        return functools.partial(self.client.detect, prompt, frame_id, rgb, camera_meta=meta)
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> Any:
+        """Forward to the client, with the attached frame's meta when it is that frame."""
+        return self.bind(prompt, frame_id, rgb)()
 
     def close(self) -> None:
         """Close the wrapped client when it can be closed."""
