@@ -109,10 +109,15 @@ def test_unknown_key_and_plaintext_clients_are_refused_and_counted(curve: CurveS
     ctx = zmq.Context()
     raw = ctx.socket(zmq.REQ)
     raw.linger = 0
+    raw.sndtimeo = 2000  # a REQ whose every handshake fails may have no pipe to queue the request on
     raw.connect(curve.endpoint)
     try:
-        raw.send_multipart(encode_request(DetectRequest("couch", 1, rgb, meta, req_id=1)))
-        assert raw.poll(1000, zmq.POLLIN) == 0  # ZMQ drops it during the handshake: never any reply
+        try:
+            raw.send_multipart(encode_request(DetectRequest("couch", 1, rgb, meta, req_id=1)))
+        except zmq.Again:
+            pass  # refused before the request could even be queued: no reply either
+        else:
+            assert raw.poll(1000, zmq.POLLIN) == 0  # ZMQ drops it during the handshake: never any reply
     finally:
         raw.close()
         ctx.term()

@@ -228,8 +228,12 @@ def test_setpoint_cut_then_sitl_restart(flight: dict) -> None:
     recs = log.after(t_kill)
     down = [r for r in recs if not r["connected"]]
     up = [r for r in recs if r["connected"] and r["clock_s"] >= t_ready]
-    assert down and up and down[0]["clock_s"] < up[0]["clock_s"], "no lost -> connected in the log"
+    # A restart quicker than link_lost_s (3 s) is seen as a reboot without a "link lost" tick first;
+    # either way the companion must have opened a new connection and be connected to the new SITL.
+    assert up, "the companion never connected to the restarted SITL"
+    assert not down or down[0]["clock_s"] < up[0]["clock_s"], "lost again after reconnecting"
     assert up[-1]["reboots"] == 1 and up[-1]["reconnects"] > again[0]["reconnects"]
+    report["link_lost_logged"] = float(bool(down))
     report["restart_ready_s"] = t_ready - t_kill
     report["reconnected_after_ready_s"] = up[0]["clock_s"] - t_ready
     assert not any(r["phase"] == "patrol" for r in recs if r["clock_s"] >= t_ready), "flew a rebooted vehicle"
