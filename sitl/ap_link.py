@@ -22,7 +22,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
+__all__ = ["Peer", "TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
 
 logger = logging.getLogger(__name__)
 _MAX_UDP_PEERS = 8
@@ -58,8 +58,8 @@ class TlogWriter:
         self._f.close()
 
 
-class _Peer:
-    """Parser state of one remote end."""
+class Peer:
+    """Parser state of one remote end (a TCP client or a UDP address)."""
 
     def __init__(self) -> None:
         self.parser = new_parser()
@@ -96,7 +96,7 @@ def _rescan(data: bytes, counters: dict[str, int], depth: int) -> list[mavlink.M
     return out
 
 
-def _parse(peer: _Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
+def _parse(peer: Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
     peer.last_rx_s = time.monotonic()
     try:
         msgs = peer.parser.parse_buffer(data) or []
@@ -125,7 +125,7 @@ class TcpServer:
         self.sock.bind((host, port))
         self.sock.listen(4)
         self.sock.setblocking(False)
-        self.clients: dict[socket.socket, _Peer] = {}
+        self.clients: dict[socket.socket, Peer] = {}
         self.address = f"tcp:{host}:{port}"
 
     def send(self, frame: bytes) -> None:
@@ -160,10 +160,10 @@ class UdpEndpoint:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
-        self.peers: dict[tuple[str, int], _Peer] = {}
+        self.peers: dict[tuple[str, int], Peer] = {}
         self.remote = remote
         if remote is not None:
-            self.peers[remote] = _Peer()
+            self.peers[remote] = Peer()
         host, port = self.sock.getsockname()
         self.address = f"udp:{host}:{port}" + (f"->{remote[0]}:{remote[1]}" if remote else "")
 
@@ -191,7 +191,7 @@ class UdpEndpoint:
                         if a != self.remote:
                             del self.peers[a]
                             break
-                peer = self.peers[addr] = _Peer()
+                peer = self.peers[addr] = Peer()
             out.extend(_parse(peer, data, counters))
         return out
 
@@ -258,7 +258,7 @@ class VehicleLink:
                 return []
             conn.setblocking(False)
             conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            endpoint.clients[conn] = _Peer()
+            endpoint.clients[conn] = Peer()
             self.selector.register(conn, selectors.EVENT_READ, (self, endpoint, "tcp"))
             logger.info("vehicle %d: TCP client %s:%d connected", self.sysid, *addr)
             return []
@@ -276,10 +276,15 @@ class VehicleLink:
             if not data:
                 endpoint._drop(sock, self.selector)
                 return []
-            msgs = _parse(peer, data, self.counters)
-        else:
-            assert isinstance(endpoint, UdpEndpoint)
-            msgs = endpoint.receive(self.counters)
+            return self.ingest(peer, data)
+        assert isinstance(endpoint, UdpEndpoint)
+        return self._accept(endpoint.receive(self.counters))
+
+    def ingest(self, peer: Peer, data: bytes) -> list[mavlink.MAVLink_message]:
+        """Bytes received from ``peer``: its complete, valid messages from others (the rest is counted)."""
+        return self._accept(_parse(peer, data, self.counters))
+
+    def _accept(self, msgs: list[mavlink.MAVLink_message]) -> list[mavlink.MAVLink_message]:
         msgs = [m for m in msgs if not self._own(m)]
         self.counters["rx"] += len(msgs)
         if self.tlog is not None:
@@ -292,11 +297,15 @@ class VehicleLink:
         out: list[mavlink.MAVLink_message] = []
         for ep in self.tcp:
             for peer in ep.clients.values():
-                out.extend(peer.take_stale(now_s, stale_s, self.counters))
+                out.extend(self.ingest_stale(peer, now_s, stale_s))
         for ep in self.udp:
             for peer in ep.peers.values():
-                out.extend(peer.take_stale(now_s, stale_s, self.counters))
-        return [m for m in out if not self._own(m)]
+                out.extend(self.ingest_stale(peer, now_s, stale_s))
+        return out
+
+    def ingest_stale(self, peer: Peer, now_s: float, stale_s: float) -> list[mavlink.MAVLink_message]:
+        """Messages recovered from ``peer``'s partial frame if it is older than ``stale_s`` seconds."""
+        return [m for m in peer.take_stale(now_s, stale_s, self.counters) if not self._own(m)]
 
     def close(self) -> None:
         """Close every socket and the tlog."""
