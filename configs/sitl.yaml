@@ -95,3 +95,4 @@ autopilot:
   yaw_gain_1_s: 2.0
   telemetry_rate_hz: 10.0
   arrive_radius_m: 0.1
+  home_max_alt_diff_m: 50000.0  # ArduCopter EKF_ORIGIN_MAX_ALT_KM: home within 50 km of the origin vertically

@@ -24,6 +24,7 @@ __all__ = ["ack", "handle_command_int", "handle_command_long", "set_gimbal_pitch
 
 M = mavlink
 _GIMBAL_COMPONENTS = (0, 1, M.MAV_COMP_ID_GIMBAL)
+_MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
 
 
 def ack(ap: Autopilot, msg: mavlink.MAVLink_message, command: int, result: int) -> None:
@@ -92,6 +93,8 @@ def _message_interval(ap: Autopilot, msg_id: float, interval_us: float) -> int:
     if mid not in BUILDERS:
         return M.MAV_RESULT_DENIED
     iv = int(interval_us)
+    if iv > _MAX_INTERVAL_US:
+        return M.MAV_RESULT_DENIED  # MESSAGE_INTERVAL could not report it
     ap.streams.set_interval(mid, None if iv == 0 else (-1.0 if iv < 0 else iv / 1e6))
     return M.MAV_RESULT_ACCEPTED
 
@@ -107,6 +110,8 @@ def _set_home(ap: Autopilot, p1: float, lat: float, lon: float, alt: float) -> i
             or abs(lon) > 180
         ):
             return M.MAV_RESULT_DENIED
+        if abs(alt - ap.geo.alt_m) > ap.cfg.home_max_alt_diff_m:
+            return M.MAV_RESULT_FAILED  # ArduCopter's set_home: too far from the EKF origin vertically
         ap.home_m = np.array(ap.geo.to_enu(lat, lon, alt))
     ap.send_built(M.MAVLINK_MSG_ID_HOME_POSITION)
     return M.MAV_RESULT_ACCEPTED

@@ -197,6 +197,9 @@ class AutopilotConfig(StrictModel):
     yaw_gain_1_s: float = Field(2.0, gt=0, description="yaw controller P gain, (rad/s) per rad")
     telemetry_rate_hz: float = Field(10.0, gt=0, description="default rate of the position/attitude stream")
     arrive_radius_m: float = Field(0.1, gt=0, description="takeoff/RTL legs count as reached within this")
+    home_max_alt_diff_m: float = Field(
+        50_000.0, gt=0, description="DO_SET_HOME this far above/below the EKF origin is refused (ArduCopter 50 km)"
+    )
 
 
 class SitlConfig(StrictModel):
