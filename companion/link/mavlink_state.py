@@ -52,7 +52,11 @@ class LinkState:
 
 @dataclass
 class TelemetryState:
-    """Mutable latest-value store filled from autopilot messages (reader thread only)."""
+    """Mutable latest-value store filled from autopilot messages (reader thread only).
+
+    ``bad_messages`` counts BAD_DATA frames and messages dropped for unusable values (a non-finite
+    LOCAL_POSITION_NED or ATTITUDE, a SYS_STATUS battery above 100 %).
+    """
 
     flavor: Flavor | None = None
     system_id: int = 0
@@ -91,13 +95,19 @@ class TelemetryState:
             self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
             self.heartbeat_time_s = now_s
         elif kind == "LOCAL_POSITION_NED":
-            self.x_ned_m, self.y_ned_m, self.z_ned_m = float(msg.x), float(msg.y), float(msg.z)  # type: ignore[attr-defined]
-            self.vx_ned_m_s, self.vy_ned_m_s, self.vz_ned_m_s = float(msg.vx), float(msg.vy), float(msg.vz)  # type: ignore[attr-defined]
+            pv = tuple(float(v) for v in (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))  # type: ignore[attr-defined]
+            if not all(math.isfinite(v) for v in pv):
+                self.bad_messages += 1  # NaN / inf would poison the pose the whole loop plans with
+                return
+            self.x_ned_m, self.y_ned_m, self.z_ned_m, self.vx_ned_m_s, self.vy_ned_m_s, self.vz_ned_m_s = pv
             self.have_position = True
             self.position_time_s = now_s
         elif kind == "ATTITUDE":
-            self.roll_rad, self.pitch_rad = float(msg.roll), float(msg.pitch)  # type: ignore[attr-defined]
-            self.yaw_ned_rad = float(msg.yaw)  # type: ignore[attr-defined]
+            rpy = (float(msg.roll), float(msg.pitch), float(msg.yaw))  # type: ignore[attr-defined]
+            if not all(math.isfinite(v) for v in rpy):
+                self.bad_messages += 1
+                return
+            self.roll_rad, self.pitch_rad, self.yaw_ned_rad = rpy
             self.have_attitude = True
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)  # type: ignore[attr-defined]
@@ -109,6 +119,9 @@ class TelemetryState:
             self.gps_fix_type = int(msg.fix_type)  # type: ignore[attr-defined]
         elif kind == "SYS_STATUS":
             remaining = int(msg.battery_remaining)  # type: ignore[attr-defined]
+            if remaining > 100:
+                self.bad_messages += 1  # battery_remaining is 0..100 %, or -1 when not sent
+                return
             self.battery_pct = float(remaining) if remaining >= 0 else None
         elif kind == "MOUNT_STATUS":
             self.cam_pitch_rad = math.radians(float(msg.pointing_a) / 100.0)  # type: ignore[attr-defined]
