@@ -160,7 +160,11 @@ def run(args: argparse.Namespace) -> int:
         try:
             bus = GcsTap(
                 SwarmBus.from_config(
-                    args.id, cfg.swarm, geometry_checksum(geometry, cfg.map.n_channels), time.monotonic
+                    args.id,
+                    cfg.swarm,
+                    geometry_checksum(geometry, cfg.map.n_channels),
+                    time.monotonic,
+                    map_shape=(cfg.map.n_channels, cfg.map.width_cells),
                 )
             )
         except BusError as err:

@@ -30,8 +30,8 @@ from companion.link.codec import (
     CodecError,
     FullMap,
     GcsCommand,
+    GeometryError,
     Heartbeat,
-    MapDelta,
     MapRequest,
     Message,
     VersionError,
@@ -91,7 +91,8 @@ class BusCore:
     ``claims_released``, ``claims_expired``, ``map_requests_sent``, ``full_maps_received``
     (adapters add their own, e.g. ``send_dropped``, ``auth_refused``). With ``map_shape``
     = (n_channels, width_cells), map messages of another shape count as ``wrong_geometry``
-    (the header checksum alone cannot vouch for the body's own size fields).
+    (the header checksum alone cannot vouch for the body's own size fields), found before the
+    body is decompressed.
     """
 
     def __init__(
@@ -168,22 +169,18 @@ class BusCore:
         """Decode and validate one frame; returns the message, or None (dropped and counted)."""
         self.stats["bytes_received"] += len(data)
         try:
-            msg = decode(data)
+            msg = decode(data, self.map_shape)
         except VersionError:
             self.stats["wrong_version"] += 1
+            return None
+        except GeometryError:
+            self.stats["wrong_geometry"] += 1
             return None
         except CodecError as err:
             self.stats["malformed"] += 1
             log.debug("dropped a malformed frame: %s", err)
             return None
         if msg.geom_crc != self.geom_crc and not (isinstance(msg, GcsCommand) and msg.geom_crc == 0):
-            self.stats["wrong_geometry"] += 1
-            return None
-        if (
-            self.map_shape is not None
-            and isinstance(msg, MapDelta)
-            and (msg.n_channels, msg.width_cells) != self.map_shape
-        ):
             self.stats["wrong_geometry"] += 1
             return None
         if msg.sender == self.my_id:

@@ -57,6 +57,7 @@ __all__ = [
     "CodecError",
     "FullMap",
     "GcsCommand",
+    "GeometryError",
     "GoalFound",
     "Heartbeat",
     "LabelTable",
@@ -84,6 +85,10 @@ class CodecError(ValueError):
 
 class VersionError(CodecError):
     """A well-formed header with a format version this build does not speak."""
+
+
+class GeometryError(CodecError):
+    """A map message whose own size fields (channels, width) are not the receiver's map shape."""
 
 
 _TYPES: dict[int, type[Message]] = {
@@ -202,7 +207,13 @@ def encode(msg: Message) -> bytes:
     return header + text + body
 
 
-def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dict[str, int]) -> MapDelta:
+def _decode_map(
+    cls: type[Message],
+    meta: dict[str, Any],
+    body: bytes,
+    base: dict[str, int],
+    map_shape: tuple[int, int] | None,
+) -> MapDelta:
     try:
         w, c, n, nv = (int(meta[k]) for k in ("w", "c", "n", "nv"))
         ib, vb, snap = int(meta["ib"]), int(meta["vb"]), int(meta["snap"])
@@ -212,6 +223,11 @@ def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dic
     labels = _check_value("labels", "dict[str, int]", meta.get("labels", {}))
     if not (1 <= w <= MAX_WIDTH_CELLS and 1 <= c <= MAX_CHANNELS):
         raise CodecError(f"map message: geometry {c}x{w}x{w} out of range")
+    if map_shape is not None and (c, w) != tuple(map_shape):
+        # before the body is decompressed: a few kB of zstd can claim gigabytes of cells
+        raise GeometryError(
+            f"map message of {c}x{w}x{w} cells, the map is {map_shape[0]}x{map_shape[1]}x{map_shape[1]}"
+        )
     if not (0 <= n <= c * w * w and 0 <= nv <= w * w and 0 <= ib <= 5 * n and 0 <= vb <= 5 * nv):
         raise CodecError("map message: counts out of range")
     expected = ib + n + vb + 2 * nv
@@ -243,8 +259,12 @@ def _decode_map(cls: type[Message], meta: dict[str, Any], body: bytes, base: dic
     )
 
 
-def decode(data: bytes) -> Message:
-    """Parse wire bytes into a message; raises :class:`CodecError` (or :class:`VersionError`)."""
+def decode(data: bytes, map_shape: tuple[int, int] | None = None) -> Message:
+    """Parse wire bytes into a message; raises :class:`CodecError` (or :class:`VersionError`).
+
+    With ``map_shape`` = (n_channels, width_cells), a map message of another shape raises
+    :class:`GeometryError` before its body is decompressed (receivers should always pass it).
+    """
     if not isinstance(data, bytes | bytearray | memoryview):
         raise CodecError(f"expected bytes, got {type(data).__name__}")
     data = bytes(data)
@@ -271,7 +291,7 @@ def decode(data: bytes) -> Message:
     body = data[HEADER.size + jlen :]
     base = {"sender": sender, "seq": seq, "epoch": epoch, "geom_crc": geom}
     if issubclass(cls, MapDelta):
-        return _decode_map(cls, meta, body, base)
+        return _decode_map(cls, meta, body, base, map_shape)
     if body:
         raise CodecError(f"{cls.__name__} has trailing bytes")
     fields = _plain_fields(cls)
@@ -287,4 +307,6 @@ def decode(data: bytes) -> Message:
             raise CodecError(f"{cls.__name__}: missing field {f.name!r}")
     if cls is GcsCommand and kwargs["command"] not in GCS_COMMANDS:
         raise CodecError(f"unknown ground-station command {kwargs['command']!r}")
+    if cls is GoalFound and not 0.0 <= kwargs["confidence"] <= 1.0:
+        raise CodecError(f"goal confidence {kwargs['confidence']} outside [0, 1]")
     return cls(**base, **kwargs)
