@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -123,12 +124,11 @@ def rle_encode(mask: np.ndarray) -> list[int]:
 def rle_decode(counts: list[int], height_px: int, width_px: int) -> np.ndarray:
     """Inverse of :func:`rle_encode`; raises :class:`ProtocolError` if the runs do not fill H x W."""
     n = height_px * width_px
-    try:
-        runs = np.asarray(counts, dtype=np.int64)
-    except (TypeError, ValueError):
-        raise ProtocolError("mask counts must be a list of integers") from None
-    if runs.ndim != 1 or (runs.size and runs.min() < 0) or int(runs.sum()) != n:
+    if not isinstance(counts, list | tuple) or not all(_is_int(c) for c in counts):
+        raise ProtocolError("mask counts must be a list of integers")
+    if len(counts) > n + 1 or any(not 0 <= c <= n for c in counts) or sum(counts) != n:
         raise ProtocolError(f"mask counts do not sum to {height_px}x{width_px} pixels")
+    runs = np.asarray(counts, dtype=np.int64)
     values = np.zeros(runs.size, dtype=bool)
     values[1::2] = True
     return np.repeat(values, runs).reshape(height_px, width_px)
@@ -153,6 +153,22 @@ def _json_header(frame: bytes) -> dict[str, Any]:
     if header.get("v") != PROTOCOL_VERSION:
         raise ProtocolError(f"unsupported protocol version {header.get('v')!r} (expected {PROTOCOL_VERSION})")
     return header
+
+
+def _is_int(value: Any) -> bool:
+    """A JSON integer (``bool`` is an ``int`` in Python but not one here)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _finite(value: Any) -> float | None:
+    """A JSON number as a finite float, else None (NaN / Infinity literals, integers beyond float)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    try:
+        number = float(value)
+    except OverflowError:
+        return None
+    return number if math.isfinite(number) else None
 
 
 def _int_field(header: dict[str, Any], key: str, default: int | None = None) -> int:
@@ -237,7 +253,8 @@ def decode_request(frames: list[bytes]) -> DetectRequest:
         raise ProtocolError(f"header lists {len(arrays)} arrays but {len(frames) - 2} frames follow")
     camera_meta: dict[str, Any] = dict(meta)
     for spec, blob in zip(arrays, frames[2:], strict=True):
-        camera_meta[_array_name(spec)] = _decode_array(spec, blob)
+        name = _array_name(spec)
+        camera_meta[name] = _decode_array(name, spec, blob)
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     return DetectRequest(prompt=prompt, frame_id=frame_id, rgb=rgb, camera_meta=camera_meta, req_id=req_id)
 
@@ -248,17 +265,20 @@ def _array_name(spec: Any) -> str:
     return str(spec["name"])
 
 
-def _decode_array(spec: dict[str, Any], blob: bytes) -> np.ndarray:
+def _decode_array(name: str, spec: dict[str, Any], blob: bytes) -> np.ndarray:
     dtype, shape = spec.get("dtype"), spec.get("shape")
     if not isinstance(dtype, str) or dtype not in _ARRAY_DTYPES:
-        raise ProtocolError(f"array {spec['name']!r} has unsupported dtype {dtype!r}")
-    if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
-        raise ProtocolError(f"array {spec['name']!r} has a bad shape")
+        raise ProtocolError(f"array {name!r} has unsupported dtype {dtype!r}")
+    if not isinstance(shape, list) or not all(_is_int(s) and s >= 0 for s in shape):
+        raise ProtocolError(f"array {name!r} has a bad shape")
     dt = np.dtype(dtype)
-    n = int(np.prod(shape, dtype=np.float64)) if shape else 1
+    n = math.prod(shape)  # exact: a huge shape must not overflow into a small byte count
     if len(blob) != n * dt.itemsize:
-        raise ProtocolError(f"array {spec['name']!r}: {len(blob)} bytes for {dtype} of shape {shape}")
-    return np.frombuffer(blob, dtype=dt).reshape(shape)
+        raise ProtocolError(f"array {name!r}: {len(blob)} bytes for {dtype} of shape {shape}")
+    try:
+        return np.frombuffer(blob, dtype=dt).reshape(shape)
+    except ValueError as err:  # more dimensions than numpy supports
+        raise ProtocolError(f"array {name!r}: {err}") from None
 
 
 def encode_reply(reply: DetectReply, height_px: int, width_px: int) -> list[bytes]:
@@ -297,16 +317,16 @@ def decode_reply(frames: list[bytes]) -> DetectReply:
     error = header.get("error")
     if error is not None and not isinstance(error, str):
         raise ProtocolError("reply field 'error' must be a string or null")
-    server_ms = header.get("server_ms", 0.0)
-    if not isinstance(server_ms, int | float):
-        raise ProtocolError("reply field 'server_ms' must be a number")
+    server_ms = _finite(header.get("server_ms", 0.0))
+    if server_ms is None:
+        raise ProtocolError("reply field 'server_ms' must be a finite number")
     raw = header.get("detections", [])
     if not isinstance(raw, list):
         raise ProtocolError("reply field 'detections' must be a list")
     dets = [_decode_detection(d) for d in raw]
     return DetectReply(
         detections=dets,
-        server_ms=float(server_ms),
+        server_ms=server_ms,
         error=error,
         req_id=_int_field(header, "req_id", 0),
         frame_id=_int_field(header, "frame_id", -1),
@@ -320,23 +340,23 @@ def _decode_detection(d: Any) -> Detection:
     if m.get("order") != "row-major":
         raise ProtocolError(f"unsupported mask order {m.get('order')!r}")
     size = m.get("size")
-    if not (isinstance(size, list) and len(size) == 2 and all(isinstance(s, int) and s > 0 for s in size)):
+    if not (isinstance(size, list) and len(size) == 2 and all(_is_int(s) and s > 0 for s in size)):
         raise ProtocolError("mask 'size' must be [H, W]")
     if size[0] * size[1] > _MAX_PIXELS:
         raise ProtocolError(f"mask size {size[0]}x{size[1]} is too large")
     box = d.get("box_xyxy")
     if not (isinstance(box, list) and len(box) == 4 and all(isinstance(v, int) for v in box)):
         raise ProtocolError("'box_xyxy' must be 4 integers")
-    score = d.get("score")
-    if not isinstance(score, int | float):
-        raise ProtocolError("'score' must be a number")
+    score = _finite(d.get("score"))
+    if score is None or not 0.0 <= score <= 1.0:
+        raise ProtocolError("'score' must be a number in [0, 1]")
     label = d.get("label", "")
     inst = d.get("instance_id", -1)
     if not isinstance(label, str) or not isinstance(inst, int):
         raise ProtocolError("'label' must be a string and 'instance_id' an integer")
     mask = rle_decode(m.get("counts", []), size[0], size[1])
     return Detection(
-        score=float(score),
+        score=score,
         box_xyxy=(box[0], box[1], box[2], box[3]),
         mask=mask,
         label=label,
