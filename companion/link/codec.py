@@ -232,6 +232,10 @@ def _decode_map(
         raise CodecError("map message: counts out of range")
     expected = ib + n + vb + 2 * nv
     try:
+        # a zstd frame header may declare any size, and decompress() allocates what it declares
+        declared = zstandard.frame_content_size(body) if body else 0
+        if declared > expected:
+            raise CodecError(f"map message: body declares {declared} bytes, expected {expected}")
         raw = zstandard.ZstdDecompressor().decompress(body, max_output_size=expected) if body else b""
     except zstandard.ZstdError as err:
         raise CodecError(f"map message: bad zstd body: {err}") from None

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -133,6 +134,23 @@ def test_map_message_of_another_shape_is_refused_before_decompression() -> None:
     ep.inject(frame)
     hub.step()
     assert ep.receive() == [] and ep.stats["wrong_geometry"] == 1 and ep.stats["malformed"] == 0
+
+
+def _zstd_frame(declared: int, payload: bytes) -> bytes:
+    """A single-segment zstd frame of one raw block whose header declares ``declared`` content bytes."""
+    header = struct.pack("<IB", 0xFD2FB528, 0xE0) + struct.pack("<Q", declared)  # 8-byte content size
+    return header + ((len(payload) << 3) | 1).to_bytes(3, "little") + payload  # last block, raw
+
+
+def test_zstd_body_declaring_a_huge_size_is_malformed_not_a_memory_error() -> None:
+    """A map body whose zstd header declares 2**60 bytes is a CodecError: decompress() would first try
+    to allocate what the header declares (MemoryError out of the bus before the fix; fuzz find)."""
+    payload = bytes(2)  # one map cell: index gap 0 (u16), value 0
+    assert (
+        decode(_map_frame(32, 6, 1, _zstd_frame(3, payload + b"\x00")), map_shape=(6, 32)).map_index.size == 1
+    )  # type: ignore[attr-defined]
+    with pytest.raises(CodecError, match="declares"):
+        decode(_map_frame(32, 6, 1, _zstd_frame(2**60, payload + b"\x00")), map_shape=(6, 32))
 
 
 # ----------------------------------------------------------------------- detector protocol
