@@ -32,8 +32,11 @@ def loads_or_none(text: bytes) -> Any:
 
 
 def dumps(doc: Any) -> bytes:
-    """Compact UTF-8 JSON (lone surrogates kept as escapes)."""
-    return json.dumps(doc, separators=(",", ":")).encode("utf-8", "surrogatepass")
+    """Compact UTF-8 JSON (lone surrogates kept as escapes); b'' when the document nests too deep."""
+    try:
+        return json.dumps(doc, separators=(",", ":")).encode("utf-8", "surrogatepass")
+    except RecursionError:
+        return b""
 
 
 def _containers(doc: Any, out: list[Any], depth: int = 0) -> None:

@@ -167,7 +167,7 @@ class DetectorTarget:
         elif r < 0.6 or len(frames) == 1:  # the JSON header
             doc = loads_or_none(frames[0])
             if doc is not None:
-                frames[0] = dumps(mutate_json(doc, rng, _EXTRA_KEYS))
+                frames[0] = dumps(mutate_json(doc, rng, _EXTRA_KEYS)) or frames[0]
         elif i == 1 or r < 0.75:  # the image
             frames[1] = self._mutate_image(frames[1], rng)
         else:  # an array frame: cut, grown, or bytes changed

@@ -67,6 +67,7 @@ MAX_FRAMES = 12
 GOAL = "chair"
 _LABELS = ["chair", "table", "sofa", "bed", "plant", "tv"]
 _EXTRA_KEYS = ["extra", "x_m", "labels", "n", "command", "prompt", "\x00"]
+_MAX_BODY_BYTES = 1 << 20  # bodies the mutator re-compresses (larger ones are left alone)
 _BODY_LEVEL = 1  # zstd level of re-compressed mutated bodies (speed; any level decodes the same)
 
 
@@ -212,15 +213,18 @@ class SwarmTarget:
         if op <= 2:  # a JSON value (top level or inside a table), or a key added / removed
             meta = loads_or_none(text)
             if isinstance(meta, dict):
-                text = dumps(mutate_json(meta, rng, _EXTRA_KEYS))
+                text = dumps(mutate_json(meta, rng, _EXTRA_KEYS)) or text
         elif op == 3:  # raw JSON bytes
             t = bytearray(text)
             if t:
                 t[int(rng.integers(len(t)))] = int(rng.choice(list(b'{}[]",:0123456789-eE.ntf\\ ')))
             text = bytes(t)
         elif op == 4 and body:  # the decompressed map body: bytes changed, cut or grown, re-compressed
-            try:
-                raw = bytearray(zstandard.ZstdDecompressor().decompress(body, max_output_size=1 << 20))
+            try:  # (a mutated header may declare any size: decompress() would allocate it)
+                small = 0 <= zstandard.frame_content_size(body) <= _MAX_BODY_BYTES
+                raw = bytearray(
+                    zstandard.ZstdDecompressor().decompress(body, _MAX_BODY_BYTES) if small else b""
+                )
             except zstandard.ZstdError:
                 raw = bytearray()
             if raw:
