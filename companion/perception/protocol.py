@@ -235,12 +235,16 @@ def decode_request(frames: list[bytes]) -> DetectRequest:
     encoding = header.get("encoding")
     if not isinstance(encoding, str) or encoding not in _ENCODINGS:
         raise ProtocolError(f"unknown image encoding {encoding!r}")
-    bgr = None
-    if frames[1]:
-        try:
-            bgr = cv2.imdecode(np.frombuffer(frames[1], dtype=np.uint8), cv2.IMREAD_COLOR)
-        except cv2.error:
-            bgr = None
+    # checked before OpenCV sees the image: a 200-byte PNG whose chunk claimed 4 GB made it allocate 4 GB
+    declared = _image_size(frames[1], encoding)
+    if declared is None:
+        raise ProtocolError(f"image frame could not be decoded: not a well-formed {encoding}")
+    if declared != (height, width):
+        raise ProtocolError(f"image is {declared[1]}x{declared[0]}, header says {width}x{height}")
+    try:
+        bgr = cv2.imdecode(np.frombuffer(frames[1], dtype=np.uint8), cv2.IMREAD_COLOR)
+    except cv2.error:
+        bgr = None
     if bgr is None:
         raise ProtocolError("image frame could not be decoded")
     if bgr.shape[:2] != (height, width):
@@ -257,6 +261,57 @@ def decode_request(frames: list[bytes]) -> DetectRequest:
         camera_meta[name] = _decode_array(name, spec, blob)
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     return DetectRequest(prompt=prompt, frame_id=frame_id, rgb=rgb, camera_meta=camera_meta, req_id=req_id)
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+_JPEG_NO_LENGTH = {0x01, *range(0xD0, 0xD8)}  # TEM, RST0-7: markers without a length field
+
+
+def _image_size(buf: bytes, encoding: str) -> tuple[int, int] | None:
+    """(height, width) from a PNG's IHDR or a JPEG's frame header, None unless the container is sound.
+
+    PNG: the signature, IHDR first, and every chunk up to IEND within the buffer. JPEG: SOI, then
+    segments within the buffer up to the first SOFn (before any SOS). Decoders allocate what these
+    headers declare, so they are checked against the frame before the image is decoded.
+    """
+    if encoding == "png":
+        if buf[:8] != _PNG_SIGNATURE or buf[12:16] != b"IHDR" or len(buf) < 33:
+            return None
+        size = (int.from_bytes(buf[20:24], "big"), int.from_bytes(buf[16:20], "big"))
+        at = 8
+        while at + 12 <= len(buf):
+            n = int.from_bytes(buf[at : at + 4], "big")
+            if at + 12 + n > len(buf):
+                return None
+            if buf[at + 4 : at + 8] == b"IEND":
+                return size
+            at += 12 + n
+        return None
+    if buf[:2] != b"\xff\xd8":
+        return None
+    at = 2
+    while at + 4 <= len(buf):
+        if buf[at] != 0xFF:
+            return None
+        marker = buf[at + 1]
+        if marker == 0xFF:  # fill byte
+            at += 1
+            continue
+        if marker in _JPEG_NO_LENGTH:
+            at += 2
+            continue
+        n = int.from_bytes(buf[at + 2 : at + 4], "big")
+        if n < 2 or at + 2 + n > len(buf) or marker == 0xDA:  # SOS before any frame header
+            return None
+        if marker in _JPEG_SOF:
+            return (
+                (int.from_bytes(buf[at + 5 : at + 7], "big"), int.from_bytes(buf[at + 7 : at + 9], "big"))
+                if n >= 7
+                else None
+            )
+        at += 2 + n
+    return None
 
 
 def _array_name(spec: Any) -> str:

@@ -10,6 +10,7 @@ import json
 import math
 import struct
 
+import cv2
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -235,3 +236,38 @@ def test_bad_array_specs_are_protocol_errors_and_error_replies(spec: object) -> 
 
 class _Ctx:
     """Stands in for the zmq.Context the server never uses here (handle() opens no socket)."""
+
+
+def _png_request(image: bytes) -> list[bytes]:
+    frames = _request_frames()
+    return [frames[0], image, *frames[2:]]
+
+
+def test_image_whose_container_claims_gigabytes_is_refused_before_opencv(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A PNG whose last chunk claims 4 GB (fuzz find: OpenCV allocated 4 GB for a 200-byte request), and a
+    JPEG whose frame header says 30000 x 30000 while the request says 8 x 6, are ProtocolErrors raised
+    before the image is decoded."""
+    import companion.perception.protocol as protocol
+
+    frames = _png_request(_request_frames()[1])
+    assert decode_request(frames).rgb.shape == (6, 8, 3)
+    png = bytearray(frames[1])
+    iend = png.rindex(b"IEND") - 4
+    png[iend : iend + 4] = (4_076_863_488).to_bytes(4, "big")
+    ok, jpg = cv2.imencode(".jpg", np.zeros((6, 8, 3), np.uint8))
+    jpeg = bytearray(jpg.tobytes())
+    sof = jpeg.index(b"\xff\xc0")
+    jpeg[sof + 5 : sof + 9] = (30000).to_bytes(2, "big") * 2
+
+    def no_decoding(*args: object) -> None:
+        raise AssertionError("the image must be refused before it is decoded")
+
+    monkeypatch.setattr(protocol.cv2, "imdecode", no_decoding)
+    with pytest.raises(ProtocolError, match="not a well-formed png"):
+        decode_request(_png_request(bytes(png)))
+    head = json.loads(frames[0])
+    head["encoding"] = "jpeg"
+    with pytest.raises(ProtocolError, match="30000x30000, header says 8x6"):
+        decode_request([json.dumps(head).encode(), bytes(jpeg), *frames[2:]])
