@@ -198,7 +198,7 @@ class AutopilotConfig(StrictModel):
     telemetry_rate_hz: float = Field(10.0, gt=0, description="default rate of the position/attitude stream")
     arrive_radius_m: float = Field(0.1, gt=0, description="takeoff/RTL legs count as reached within this")
     home_max_alt_diff_m: float = Field(
-        50_000.0, gt=0, description="DO_SET_HOME this far above/below the EKF origin is refused (ArduCopter 50 km)"
+        50_000.0, gt=0, description="DO_SET_HOME farther above/below the EKF origin is refused (ArduCopter)"
     )
 
 
