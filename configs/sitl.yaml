@@ -101,6 +101,7 @@ autopilot:
   yaw_gain_1_s: 2.0
   telemetry_rate_hz: 10.0
   arrive_radius_m: 0.1
+  home_max_alt_diff_m: 50000.0  # ArduCopter EKF_ORIGIN_MAX_ALT_KM: home within 50 km of the origin vertically
 
 signing:                     # MAVLink 2 signing (docs/protocol.md, "MAVLink signing")
   key_file: null             # installed on every vehicle at start (32 raw bytes or 64 hex; `goalswarm keys signing`)

@@ -29,7 +29,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.link.signing import Verdict
 from sitl.ap_signing import VehicleSigning
 
-__all__ = ["TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
+__all__ = ["Peer", "TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
 
 logger = logging.getLogger(__name__)
 _MAX_UDP_PEERS = 8
@@ -65,10 +65,10 @@ class TlogWriter:
         self._f.close()
 
 
-class _Peer:
-    """Parser state of one remote end (``label``: its address, for the log)."""
+class Peer:
+    """Parser state of one remote end, a TCP client or a UDP address (``label``: its address, for the log)."""
 
-    def __init__(self, label: str) -> None:
+    def __init__(self, label: str = "?") -> None:
         self.label = label
         self.parser = new_parser()
         self.last_rx_s = time.monotonic()
@@ -105,7 +105,7 @@ def _rescan(data: bytes, counters: dict[str, int], depth: int) -> list[mavlink.M
     return out
 
 
-def _parse(peer: _Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
+def _parse(peer: Peer, data: bytes, counters: dict[str, int]) -> list[mavlink.MAVLink_message]:
     peer.last_rx_s = time.monotonic()
     try:
         msgs = peer.parser.parse_buffer(data) or []
@@ -134,7 +134,7 @@ class TcpServer:
         self.sock.bind((host, port))
         self.sock.listen(4)
         self.sock.setblocking(False)
-        self.clients: dict[socket.socket, _Peer] = {}
+        self.clients: dict[socket.socket, Peer] = {}
         self.address = f"tcp:{host}:{port}"
         self.trusted = False  # accepts unsigned frames while signing is on (ArduPilot's channel 0)
         self.selector = selector  # where the clients are registered (a dropped one is unregistered)
@@ -174,10 +174,10 @@ class UdpEndpoint:
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind(bind)
         self.sock.setblocking(False)
-        self.peers: dict[tuple[str, int], _Peer] = {}
+        self.peers: dict[tuple[str, int], Peer] = {}
         self.remote = remote
         if remote is not None:
-            self.peers[remote] = _Peer(f"udp {remote[0]}:{remote[1]}")
+            self.peers[remote] = Peer(f"udp {remote[0]}:{remote[1]}")
         host, port = self.sock.getsockname()
         self.address = f"udp:{host}:{port}" + (f"->{remote[0]}:{remote[1]}" if remote else "")
         self.trusted = False  # accepts unsigned frames while signing is on (ArduPilot's channel 0)
@@ -189,9 +189,9 @@ class UdpEndpoint:
             except OSError:
                 pass  # nobody listening (ECONNREFUSED on loopback) or buffer full: datagram lost
 
-    def receive(self, counters: dict[str, int]) -> list[tuple[_Peer, list[mavlink.MAVLink_message]]]:
+    def receive(self, counters: dict[str, int]) -> list[tuple[Peer, list[mavlink.MAVLink_message]]]:
         """Read what is queued (up to 64 datagrams): the messages of each, with the peer that sent it."""
-        out: list[tuple[_Peer, list[mavlink.MAVLink_message]]] = []
+        out: list[tuple[Peer, list[mavlink.MAVLink_message]]] = []
         for _ in range(64):
             try:
                 data, addr = self.sock.recvfrom(_RECV_BYTES)
@@ -207,7 +207,7 @@ class UdpEndpoint:
                         if a != self.remote:
                             del self.peers[a]
                             break
-                peer = self.peers[addr] = _Peer(f"udp {addr[0]}:{addr[1]}")
+                peer = self.peers[addr] = Peer(f"udp {addr[0]}:{addr[1]}")
             out.append((peer, _parse(peer, data, counters)))
         return out
 
@@ -277,7 +277,7 @@ class VehicleLink:
         return m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1
 
     def _admit(
-        self, peer: _Peer, trusted: bool, msgs: list[mavlink.MAVLink_message]
+        self, peer: Peer, trusted: bool, msgs: list[mavlink.MAVLink_message]
     ) -> list[mavlink.MAVLink_message]:
         """Others' messages that pass the signature check (all of them while signing is off)."""
         out = []
@@ -328,7 +328,7 @@ class VehicleLink:
                 logger.warning("vehicle %d: TCP client %s:%d refused: %s", self.sysid, *addr, err)
                 conn.close()
                 return []
-            endpoint.clients[conn] = _Peer(f"tcp {addr[0]}:{addr[1]}")
+            endpoint.clients[conn] = Peer(f"tcp {addr[0]}:{addr[1]}")
             logger.info("vehicle %d: TCP client %s:%d connected", self.sysid, *addr)
             return []
         if kind == "tcp":
@@ -345,12 +345,19 @@ class VehicleLink:
             if not data:
                 endpoint._drop(sock, self.selector)
                 return []
-            msgs = self._admit(peer, endpoint.trusted, _parse(peer, data, self.counters))
-        else:
-            assert isinstance(endpoint, UdpEndpoint)
-            msgs = []
-            for udp_peer, got in endpoint.receive(self.counters):
-                msgs.extend(self._admit(udp_peer, endpoint.trusted, got))
+            return self.ingest(peer, data, endpoint.trusted)
+        assert isinstance(endpoint, UdpEndpoint)
+        msgs = []
+        for udp_peer, got in endpoint.receive(self.counters):
+            msgs.extend(self._admit(udp_peer, endpoint.trusted, got))
+        return self._record(msgs)
+
+    def ingest(self, peer: Peer, data: bytes, trusted: bool = False) -> list[mavlink.MAVLink_message]:
+        """Bytes received from ``peer`` (on a ``trusted`` port or not): its complete, valid messages
+        from others that pass the signature check (the rest is counted)."""
+        return self._record(self._admit(peer, trusted, _parse(peer, data, self.counters)))
+
+    def _record(self, msgs: list[mavlink.MAVLink_message]) -> list[mavlink.MAVLink_message]:
         self.counters["rx"] += len(msgs)
         if self.tlog is not None:
             for m in msgs:
@@ -363,8 +370,15 @@ class VehicleLink:
         for ep in (*self.tcp, *self.udp):
             peers = ep.clients.values() if isinstance(ep, TcpServer) else ep.peers.values()
             for peer in peers:
-                out.extend(self._admit(peer, ep.trusted, peer.take_stale(now_s, stale_s, self.counters)))
+                out.extend(self.ingest_stale(peer, now_s, stale_s, ep.trusted))
         return out
+
+    def ingest_stale(
+        self, peer: Peer, now_s: float, stale_s: float, trusted: bool = False
+    ) -> list[mavlink.MAVLink_message]:
+        """Messages recovered from ``peer``'s partial frame if it is older than ``stale_s`` seconds
+        (others' only, signature-checked)."""
+        return self._admit(peer, trusted, peer.take_stale(now_s, stale_s, self.counters))
 
     def close(self) -> None:
         """Close every socket and the tlog; persist the signing timestamp."""
