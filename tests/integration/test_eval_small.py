@@ -74,7 +74,9 @@ def test_small_eval_two_workers_and_resume(tmp_path: Path) -> None:
     assert again["units"]["ran"] == 0
     assert _stats(again) == _stats(res)
     # simulate an interruption: keep 10 records and a torn last line
+    # (records sorted by seed first: two workers write them in whichever order they finish)
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    lines.sort(key=lambda line: (json.loads(line)["seed"], json.loads(line)["config"]))
     (tmp_path / "episodes.jsonl").write_text("\n".join(lines[:10]) + "\n" + lines[10][:40])
     store = EpisodeStore(tmp_path)
     assert len(store.load()) == 10 and store.bad_lines == 1

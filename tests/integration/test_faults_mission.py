@@ -20,7 +20,8 @@ B. "Detector server down for 30 s: no false STOP; detection resumes when it retu
    survivor gets no reply, never gates, confirms or STOPs, counts the timeouts, stays in GUIDED and
    keeps streaming setpoints and flying; after it the replies come again.
 
-The mission ends by the survivor's budget or its goal, with a summary; the launch reports the
+The goal is a statue, which the built-in house does not have: the mission cannot end before
+the faults, and it ends by the survivor's budget, with a summary; the launch reports the
 killed companion. Everything asserted is read from the companions' mission logs; their ``clock_s``
 is time.monotonic(), system-wide, so it is compared with the test's own fault times.
 """
@@ -94,7 +95,9 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
     """A companion SIGKILLed while its peer yields to it: lost within peer_timeout_s + 1.5 s, its
     claim released with the loss (within 5 s); detector down 30 s: no gate, no STOP, timeouts
     counted, still flying, replies again after; the survivor finishes the mission."""
-    mission = mission_files(tmp_path, speedup=2.0, max_ticks=190, start_detector=False)
+    # a statue: the one category the built-in house lacks, so the mission cannot end by its goal before
+    # both faults and any STOP is false; 480 ticks (60 s at speed-up 2) outlast the 30 s outage
+    mission = mission_files(tmp_path, speedup=2.0, max_ticks=480, start_detector=False, goal="statue")
     port = yaml.safe_load(mission.read_text())["detector_port"]
     run_dir = tmp_path / "run"
     det, det_log = _start(goalswarm_argv(*_detector_args(port)), tmp_path / "detector1.log")
@@ -223,7 +226,7 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
     summary = json.loads((run_dir / "launch_summary.json").read_text())
     assert launch.returncode == 1 and summary["failed"] == [f"companion{victim}"], out
     s = summary["drones"][survivor - 1]
-    assert s["exit_code"] == 0 and s["reason"] in ("goal_found", "budget") and s["landed"], s
+    assert s["exit_code"] == 0 and s["reason"] == "budget" and s["landed"], s
     report["survivor_steps"] = s["steps"]
     report["survivor_reason"] = s["reason"]
     (tmp_path / "faults_report.json").write_text(json.dumps(report))
