@@ -304,6 +304,7 @@ class CompanionApp:
             st.armed,
         )
         self.link.set_stream(StreamPolicy.OFF)
+        self._log_tick(st.pose, None, None, phase="autopilot_rebooted")  # the log shows when it was seen
         self.outcome.reason = "autopilot_rebooted"
         self.outcome.landed = bool(st.landed) or not st.armed
         return True

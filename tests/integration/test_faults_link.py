@@ -227,17 +227,23 @@ def test_setpoint_cut_then_sitl_restart(flight: dict) -> None:
     log.poll()
     recs = log.after(t_kill)
     down = [r for r in recs if not r["connected"]]
-    # "connected" stays true for up to link_lost_s (3 s) after the last heartbeat of the killed SITL,
-    # and a restart quicker than that is seen as a reboot with no "link lost" tick at all: the
-    # companion is back when it is connected after its last lost tick, over a new connection.
-    last_down_s = max((r["clock_s"] for r in down), default=t_kill)
-    up = [r for r in recs if r["connected"] and r["clock_s"] >= max(t_ready, last_down_s)]
-    assert up, "the companion never connected to the restarted SITL"
-    assert up[-1]["reboots"] == 1 and up[-1]["reconnects"] > again[0]["reconnects"]
+    # "connected" stays true for up to link_lost_s (3 s) after the last heartbeat of the killed SITL
+    # (ticks then still go to the dead socket), and a restart quicker than that is seen as a reboot with
+    # no "link lost" tick at all. The companion is back when it logs the reboot: seen only in a
+    # heartbeat of the new SITL, over a new connection.
+    seen = [r for r in recs if r["phase"] == "autopilot_rebooted"]
+    assert seen, "the companion never logged the restarted SITL"
+    up = seen[0]
+    assert (
+        up["connected"] and up["clock_s"] >= t_ready and not any(r["clock_s"] > up["clock_s"] for r in down)
+    )
+    assert up["reboots"] == 1 and up["reconnects"] > again[0]["reconnects"]
     report["link_lost_logged"] = float(bool(down))
     report["restart_ready_s"] = t_ready - t_kill
-    report["reconnected_after_ready_s"] = up[0]["clock_s"] - t_ready
-    assert not any(r["phase"] == "patrol" for r in recs if r["clock_s"] >= t_ready), "flew a rebooted vehicle"
+    report["reconnected_after_ready_s"] = up["clock_s"] - t_ready
+    assert not any(r["phase"] == "patrol" for r in recs if r["clock_s"] >= up["clock_s"]), (
+        "flew a rebooted vehicle"
+    )
     time.sleep(1.0)  # the rebooted vehicle is left as it is: on the ground, disarmed
     hbs = [m for _, m in obs.heartbeats(t_ready)]
     assert hbs and not any(m.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED for m in hbs), "re-armed"
