@@ -122,7 +122,21 @@ def mission_files(tmp_path: Path, **extra: Any) -> Path:
     return path
 
 
-class TcpRelay:
+class _Cuttable:
+    """The switch of a relay: :meth:`cut` drops everything from now on, :meth:`restore` forwards again."""
+
+    _cut: threading.Event
+
+    def cut(self) -> None:
+        """Drop everything from now on."""
+        self._cut.set()
+
+    def restore(self) -> None:
+        """Forward again."""
+        self._cut.clear()
+
+
+class TcpRelay(_Cuttable):
     """A TCP relay on loopback between a MAVLink client and a TCP server, that can be cut.
 
     Every connection to ``port`` gets its own upstream connection to ``upstream_port``. While
@@ -147,14 +161,6 @@ class TcpRelay:
         self.connections = 0
         self._thread = threading.Thread(target=self._run, name="tcp-relay", daemon=True)
         self._thread.start()
-
-    def cut(self) -> None:
-        """Drop everything from now on."""
-        self._cut.set()
-
-    def restore(self) -> None:
-        """Forward again."""
-        self._cut.clear()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -261,7 +267,7 @@ def speed_m_s(msg: Any) -> float:
     return float((msg.vx**2 + msg.vy**2) ** 0.5)
 
 
-class UdpRelay:
+class UdpRelay(_Cuttable):
     """A UDP relay on loopback for the PX4 convention, that can be cut.
 
     The autopilot sends to ``port`` (its client port); the relay passes that on to ``client_port``
@@ -286,14 +292,6 @@ class UdpRelay:
         self._sel.register(self._client_side, selectors.EVENT_READ)
         self._thread = threading.Thread(target=self._run, name="udp-relay", daemon=True)
         self._thread.start()
-
-    def cut(self) -> None:
-        """Drop everything from now on."""
-        self._cut.set()
-
-    def restore(self) -> None:
-        """Forward again."""
-        self._cut.clear()
 
     def _run(self) -> None:
         while not self._stop.is_set():
