@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
+import subprocess
 import sys
 from pathlib import Path
 
@@ -42,3 +44,15 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
 @pytest.fixture
 def repo_root() -> Path:
     return ROOT
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 10.0, sig: int = signal.SIGTERM) -> None:
+    """Send ``sig`` to a child still running, wait up to ``timeout_s``, then SIGKILL it (5 s more)."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(sig)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=5)

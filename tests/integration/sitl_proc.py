@@ -7,7 +7,7 @@ import subprocess
 import time
 from collections.abc import Iterator
 
-from tests.conftest import child_env, goalswarm_argv
+from tests.conftest import child_env, goalswarm_argv, stop_process
 
 
 @contextlib.contextmanager
@@ -48,13 +48,7 @@ def sitl_process(*args: str, ready_timeout_s: float = 30.0) -> Iterator[subproce
             f"unclean exit {proc.returncode}: {err[-800:]}"
         )
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+        stop_process(proc)
         for s in (proc.stdout, proc.stderr):
             if s is not None:
                 s.close()

@@ -20,7 +20,7 @@ from companion.link.mavlink import AutopilotLink
 from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES, Flavor
 from companion.mission_config import LinkConfig
-from tests.conftest import child_env, free_port, goalswarm_argv
+from tests.conftest import child_env, free_port, goalswarm_argv, stop_process
 
 LINK = LinkConfig(connect_timeout_s=20, ready_timeout_s=20, takeoff_timeout_s=30, land_timeout_s=30)
 
@@ -66,12 +66,7 @@ def sitl(request) -> Iterator[tuple[Flavor, str, int]]:
         _wait_ready(proc)
         yield flavor, url, gcs_port
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=5)
+        stop_process(proc)
 
 
 def _gcs_set_mode(gcs_port: int, flavor: Flavor, name: str) -> None:

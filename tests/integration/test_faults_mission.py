@@ -42,7 +42,7 @@ import pytest
 import yaml
 
 from companion.config import CompanionConfig
-from tests.conftest import child_env, goalswarm_argv
+from tests.conftest import child_env, goalswarm_argv, stop_process
 from tests.integration.fault_helpers import ROOT, LogTail, Record, mission_files, wait_for
 
 OUTAGE_S = 30.0  # the fault as specified
@@ -164,13 +164,8 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
             t.poll()
     finally:
         for p in (launch, det, det2):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-                try:
-                    p.wait(timeout=20)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(timeout=5)
+            if p is not None:
+                stop_process(p, timeout_s=20)
         for fh in (det_log, det2_log):
             if fh is not None:
                 fh.close()

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 from sitl_proc import sitl_process
 
-from tests.conftest import child_env, free_port
+from tests.conftest import child_env, free_port, stop_process
 
 # the venv's script beside this interpreter first (CI runs .venv/bin/python without activating the venv)
 _LOCAL = Path(sys.executable).parent / "mavproxy.py"
@@ -71,11 +71,6 @@ def test_mavproxy_reads_mode_and_params(tmp_path: Path) -> None:
             _expect(lines, r"RTL_ALT\s+250", 10, seen)
             send("exit")
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+            stop_process(proc)
     parm = (tmp_path / "mav.parm").read_text()
     assert re.search(r"SYSID_THISMAV\s+1", parm) and "FENCE_ALT_MAX" in parm

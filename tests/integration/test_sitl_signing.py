@@ -25,7 +25,7 @@ from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_modes import Flavor
 from companion.link.signing import Verdict, check_frame, write_key
 from companion.mission_config import LinkConfig, LinkSigningConfig
-from tests.conftest import child_env, free_port
+from tests.conftest import child_env, free_port, stop_process
 
 PASSPHRASE = "goalswarm-test"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()  # MAVProxy's key for the passphrase
@@ -203,11 +203,6 @@ def test_mavproxy_signing_setup(tmp_path: Path) -> None:
             assert not [s for s in seen[start:] if "COMPONENT_ARM_DISARM" in s], seen[start:]
             send("exit")
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
+            stop_process(proc)
     assert (store / "vehicle1.signing").read_bytes()[:32] == KEY
     assert _rejected(sitl.exit_stderr)["unsigned"] >= 1
