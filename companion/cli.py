@@ -13,7 +13,9 @@ import argparse
 import importlib
 import logging
 import os
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 
 __all__ = ["COMMANDS", "CliError", "main"]
@@ -41,6 +43,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 # Small per-frame matrix work is slower with idle BLAS threads spinning (see README).
 _THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _raise_interrupt(signum: int, frame: object) -> None:
+    """SIGTERM handler of every command: unwind like Ctrl-C (children stopped, logs closed, exit 130).
+    Commands with their own shutdown (sitl, detector, companion, launch, gcs) install their own."""
+    raise KeyboardInterrupt
 
 
 def _top_parser() -> argparse.ArgumentParser:
@@ -94,6 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(rest)
     from companion.config import ConfigError
 
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt) if main_thread else None
     try:
         return int(module.run(args) or 0)
     except (CliError, ConfigError) as err:
@@ -102,6 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"goalswarm {name}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, old_sigterm)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
     "AgentConfig",
@@ -351,6 +351,15 @@ class CompanionConfig(StrictModel):
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)
 
+    @field_validator("strategy")
+    @classmethod
+    def _known_strategy(cls, value: str) -> str:
+        from companion.core.allocation import STRATEGIES  # late: allocation imports this module
+
+        if value not in STRATEGIES:
+            raise ValueError(f"unknown strategy {value!r} (known: {', '.join(sorted(STRATEGIES))})")
+        return value
+
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -358,7 +367,7 @@ M = TypeVar("M", bound=BaseModel)
 def _format_error(source: str, err: ValidationError) -> str:
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"]) or "<root>"
-    msg = first["msg"]
+    msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
         msg = "unknown key"
     more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""

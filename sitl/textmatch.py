@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["TextMatchError", "TextMatcher", "bundled_model_path"]
+__all__ = ["CategoryMatch", "TextMatchError", "TextMatcher", "bundled_model_path", "match_category"]
 
 log = logging.getLogger(__name__)
 
@@ -72,3 +74,47 @@ class TextMatcher:
         p = self.embed([prompt.strip().lower()])[0]
         d = self.embed([t.strip().lower() for t in descriptions])
         return np.clip(d @ p, -1.0, 1.0).astype(np.float32)
+
+
+@dataclass(frozen=True, slots=True)
+class CategoryMatch:
+    """The category a free-text target resolves to: ``category`` None when none clears the threshold.
+
+    ``similarity`` is the cosine similarity of the phrase to ``best`` (the most similar category,
+    matched or not).
+    """
+
+    phrase: str
+    category: str | None
+    best: str | None
+    similarity: float
+    threshold: float
+
+    def describe(self) -> str:
+        """One line: which category the phrase matched (or that it matched none)."""
+        if self.category is not None:
+            return f"{self.phrase!r} matches category {self.category!r} (similarity {self.similarity:.2f})"
+        if self.best is None:
+            return f"{self.phrase!r} matches no category (the vocabulary is empty)"
+        return (
+            f"{self.phrase!r} matches no category (closest {self.best!r}, similarity "
+            f"{self.similarity:.2f} < match threshold {self.threshold:.2f})"
+        )
+
+
+def match_category(
+    matcher: TextMatcher | Any, phrase: str, categories: Sequence[str], threshold: float
+) -> CategoryMatch:
+    """Resolve a free-text target to one of ``categories`` as the SITL detector does
+    (sitl/detector.py, step 1): the most similar category, if its similarity is >= ``threshold``
+    (``detector.match_threshold``). ``matcher`` is anything with :meth:`TextMatcher.similarity`."""
+    vocab = list(dict.fromkeys(categories))
+    key = phrase.strip().lower()
+    if key in vocab:
+        return CategoryMatch(phrase, key, key, 1.0, threshold)
+    if not vocab:
+        return CategoryMatch(phrase, None, None, -1.0, threshold)
+    sims = np.asarray(matcher.similarity(key, vocab), dtype=np.float64)
+    j = int(np.argmax(sims))
+    s = float(sims[j])
+    return CategoryMatch(phrase, vocab[j] if s >= threshold else None, vocab[j], s, threshold)

@@ -17,6 +17,7 @@ from companion.cli import CliError
 from companion.config import load_config
 from sitl.eval.config import EvalConfig
 from sitl.eval.episodes import parse_seed_range
+from sitl.eval.progress import eval_progress, progress_wanted
 
 __all__ = ["build_parser", "run"]
 
@@ -51,28 +52,6 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     return p
 
 
-def _progress(enabled: bool) -> Any:
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    return Progress(
-        TextColumn("[bold]eval[/bold] {task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TextColumn("ETA"),
-        TimeRemainingColumn(),
-        disable=not enabled,
-        transient=False,
-    )
-
-
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; prints the table."""
     from sitl.eval.evaluate import RunDirError, evaluate
@@ -93,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             import ray  # noqa: F401
         except ImportError:
             raise CliError("--ray needs the 'ray' package (pip install 'goalswarm[ray]')") from None
-    progress = _progress(not args.no_progress and sys.stderr.isatty())
+    progress = eval_progress(progress_wanted(args.no_progress))
     state: dict[str, Any] = {}
 
     def on_start(total: int, done: int) -> None:

@@ -174,6 +174,10 @@ class EvalConfig(StrictModel):
         for name, spec in self.configs.items():
             if spec.n_agents > self.max_agents:
                 raise ValueError(f"config {name!r}: n_agents {spec.n_agents} > max_agents {self.max_agents}")
+        # every run's companion and SITL config must be valid now, not fail each unit later
+        for name in self.configs:
+            self.companion_config(name)
+        self.sitl_config()
         return self
 
     def select(self, names: list[str]) -> EvalConfig:

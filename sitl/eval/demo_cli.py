@@ -22,7 +22,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from companion.cli import CliError  # noqa: E402
-from sitl.eval.config import EvalConfig, RunSpec  # noqa: E402
+from companion.config import parse_config  # noqa: E402
+from sitl.eval.config import EvalConfig  # noqa: E402
+from sitl.eval.progress import demo_progress, progress_wanted  # noqa: E402
 
 __all__ = ["build_parser", "run"]
 
@@ -32,7 +34,11 @@ logger = logging.getLogger(__name__)
 def build_parser(prog: str) -> argparse.ArgumentParser:
     """Arguments of ``goalswarm demo``."""
     p = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
-    p.add_argument("--target", default="chair", help="object to search for (default: chair)")
+    p.add_argument(
+        "--target",
+        default="chair",
+        help="object to search for, free text matched to a category as the detector does (default: chair)",
+    )
     p.add_argument("--drones", type=int, default=2, help="number of drones (default 2)")
     p.add_argument("--episode", type=int, default=0, help="episode index: start poses (default 0)")
     p.add_argument(
@@ -47,7 +53,53 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         default="sitl.eval.backends:default_backends",
         help="module:function building the simulated parts (default: the real world and Agent)",
     )
+    p.add_argument(
+        "--no-progress", action="store_true", help="no progress bar (shown when stderr is a terminal)"
+    )
     return p
+
+
+def _demo_config(args: argparse.Namespace) -> EvalConfig:
+    """The one-configuration eval config of the demo; ConfigError (one line) for a bad flag value."""
+    if args.drones < 1 or args.drones > 16:
+        raise CliError("--drones must be in 1..16")
+    if args.ticks is not None and args.ticks < 1:
+        raise CliError("--ticks must be >= 1")
+    if not args.target.strip():
+        raise CliError("--target must not be empty")
+    companion: dict[str, Any] = {}
+    if args.ticks is not None:
+        companion["timing"] = {"subtask_budget_ticks": args.ticks}
+    data = {
+        "configs": {"demo": {"strategy": args.strategy, "n_agents": args.drones}},
+        "baseline": "demo",
+        "subtasks_per_episode": 1,
+        "max_agents": max(args.drones, 2),
+        "companion": companion,
+    }
+    return parse_config(data, EvalConfig, "demo")
+
+
+def _target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig) -> str:
+    """The category of the house that ``target`` (free text) names, by the SITL detector's matcher."""
+    from sitl.textmatch import TextMatcher, TextMatchError, match_category
+
+    have = sorted(truth.footprints)
+    vocab = list(getattr(scene, "categories", []) or []) + have
+    threshold = eval_cfg.sitl_config().detector.match_threshold
+    if target.strip().lower() in have:
+        return target.strip().lower()
+    try:
+        match = match_category(TextMatcher(), target, vocab, threshold)
+    except TextMatchError as err:
+        raise CliError(str(err)) from None
+    if match.category is None:
+        raise CliError(f"--target {match.describe()}; the default house has: {', '.join(have)}")
+    if match.category not in have:
+        raise CliError(
+            f"--target {match.describe()}, but the default house has none (it has: {', '.join(have)})"
+        )
+    return match.category
 
 
 def _demo_scene(backends: Any) -> Any:
@@ -65,25 +117,12 @@ def _demo_scene(backends: Any) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Fly the demo and write its outputs; exit status 0 whether or not the target was found."""
+    eval_cfg = _demo_config(args)  # before anything slow loads
     from sitl.eval.episodes import generate_episode
     from sitl.eval.parallel import resolve_backends
     from sitl.eval.plots import map_image, plot_trajectories
-    from sitl.eval.runner import SceneCache, run_episode
+    from sitl.eval.runner import EpisodeProgress, SceneCache, run_episode
 
-    if args.drones < 1 or args.drones > 16:
-        raise CliError("--drones must be in 1..16")
-    if args.ticks is not None and args.ticks < 1:
-        raise CliError("--ticks must be >= 1")
-    companion: dict[str, Any] = {}
-    if args.ticks is not None:
-        companion["timing"] = {"subtask_budget_ticks": args.ticks}
-    eval_cfg = EvalConfig(
-        configs={"demo": RunSpec(strategy=args.strategy, n_agents=args.drones)},
-        baseline="demo",
-        subtasks_per_episode=1,
-        max_agents=max(args.drones, 2),
-        companion=companion,
-    )
     try:
         backends = _demo_scene(resolve_backends(args.backends))
     except (ImportError, AttributeError) as err:
@@ -91,9 +130,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = eval_cfg.companion_config("demo")
     t0 = time.perf_counter()
     scene, truth, _ = SceneCache(backends).get(0, eval_cfg, cfg)
-    if args.target not in truth.footprints:
-        have = ", ".join(sorted(truth.footprints))
-        raise CliError(f"no {args.target!r} in the default house (it has: {have})")
+    category = _target_category(args.target, scene, truth, eval_cfg)
     ep = generate_episode(
         truth,
         tuple(scene.start_xy),
@@ -105,9 +142,34 @@ def run(args: argparse.Namespace) -> int:
         start_min_sep_m=eval_cfg.start_min_sep_m,
         start_z_m=cfg.altitude.takeoff_m + cfg.map.floor_z_m,
     )
-    ep = dataclasses.replace(ep, subtasks=(args.target,))
-    print(f"demo: {args.drones} drone(s) searching the default house for {args.target!r} ...", flush=True)
-    out = run_episode("demo", cfg, args.drones, ep, scene, truth, eval_cfg, backends, keep_artifacts=True)
+    ep = dataclasses.replace(ep, subtasks=(category,))
+    matched = f" (category {category!r})" if category != args.target else ""
+    print(
+        f"demo: {args.drones} drone(s) searching the default house for {args.target!r}{matched} ...",
+        flush=True,
+    )
+    budget = cfg.timing.subtask_budget_ticks
+    with demo_progress(progress_wanted(args.no_progress)) as progress:
+        task = progress.add_task("demo", total=budget, coverage="-", state="")
+
+        def on_tick(p: EpisodeProgress) -> None:
+            cov = "-" if p.coverage is None else f"{100 * p.coverage:.0f} %"
+            state = " ".join(f"{i}:{m}" for i, m in enumerate(p.modes, start=1))
+            progress.update(task, completed=p.steps, coverage=cov, state=state)
+
+        out = run_episode(
+            "demo",
+            cfg,
+            args.drones,
+            ep,
+            scene,
+            truth,
+            eval_cfg,
+            backends,
+            keep_artifacts=True,
+            prompts=(args.target,),
+            on_tick=on_tick,
+        )
     wall_s = time.perf_counter() - t0
     st = out.record["subtasks"][0]
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
@@ -125,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
     cov = out.record["coverage"][-1][1] if out.record["coverage"] else None
     summary = {
         "target": args.target,
+        "category": category,
         "drones": args.drones,
         "strategy": args.strategy,
         "sr": 1.0 if st["success"] else 0.0,

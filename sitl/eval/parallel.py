@@ -13,6 +13,7 @@ import json
 import logging
 import multiprocessing as mp
 import os
+import signal
 import sys
 import traceback
 from collections.abc import Callable, Iterator
@@ -129,6 +130,13 @@ def _init_worker(ref: BackendsRef, eval_json: str) -> None:
     )
 
 
+def _init_pool_worker(ref: BackendsRef, eval_json: str) -> None:
+    """Initializer of a pool worker: Ctrl-C (sent to the whole process group) is the parent's to
+    handle; it terminates the pool, so a worker never dies half-way through a traceback of its own."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker(ref, eval_json)
+
+
 def _work(job: tuple[UnitKey, bool]) -> tuple[UnitKey, EpisodeOutcome | None, str | None]:
     key, keep = job
     try:
@@ -155,7 +163,7 @@ def _iter_pool(
             yield _work(job)
         return
     ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers, initializer=_init_worker, initargs=(ref, eval_json))
+    pool = ctx.Pool(workers, initializer=_init_pool_worker, initargs=(ref, eval_json))
     try:
         yield from pool.imap_unordered(_work, jobs, chunksize=1)
         pool.close()
@@ -228,15 +236,18 @@ def execute(
         else _iter_pool(jobs, workers, backends_ref, eval_json)
     )
     ran = failed = 0
-    for key, outcome, error in it:
-        ran += 1
-        if error is not None or outcome is None:
-            failed += 1
-            logger.warning("episode %s failed: %s", key, error)
-            store.error(key, error or "no result")
-        else:
-            store.save_artifact(outcome)
-            store.append(outcome.record)
-        if on_done is not None:
-            on_done(key, error is None)
+    try:
+        for key, outcome, error in it:
+            ran += 1
+            if error is not None or outcome is None:
+                failed += 1
+                logger.warning("episode %s failed: %s", key, error)
+                store.error(key, error or "no result")
+            else:
+                store.save_artifact(outcome)
+                store.append(outcome.record)
+            if on_done is not None:
+                on_done(key, error is None)
+    finally:
+        it.close()  # on an interrupt: terminate the pool (or cancel the Ray tasks) now, not at GC
     return ran, failed

@@ -19,6 +19,7 @@ import logging
 import math
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -33,7 +34,7 @@ from sitl.eval.faults import DelayedFrameDetector, OdometryError, latency_ticks
 from sitl.eval.groundtruth import GroundTruth
 from sitl.eval.metrics import path_length_m, spl_term
 
-__all__ = ["EpisodeOutcome", "SceneCache", "run_episode", "run_unit"]
+__all__ = ["EpisodeOutcome", "EpisodeProgress", "SceneCache", "run_episode", "run_unit"]
 
 logger = logging.getLogger(__name__)
 
@@ -46,6 +47,25 @@ class EpisodeOutcome:
     fused_map: np.ndarray | None = None
     trajectories: list[np.ndarray] = field(default_factory=list)
     geometry: GridGeometry | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeProgress:
+    """Where a running episode is, after a tick: for a progress display (``run_episode(on_tick=...)``).
+
+    ``tick`` counts every tick of the episode, ``steps`` / ``budget_ticks`` those of the current
+    subtask ``subtask`` (0-based) of ``n_subtasks``; ``coverage`` is the team's latest sampled
+    coverage of the free space (fraction, None before the first sample); ``modes`` each drone's
+    last command mode (explore, exploit, ...; "stop" once it stopped).
+    """
+
+    tick: int
+    steps: int
+    budget_ticks: int
+    subtask: int
+    n_subtasks: int
+    coverage: float | None
+    modes: tuple[str, ...]
 
 
 class SceneCache:
@@ -109,12 +129,18 @@ def run_episode(
     eval_cfg: EvalConfig,
     backends: SimBackends,
     keep_artifacts: bool = False,
+    prompts: tuple[str, ...] | None = None,
+    on_tick: Callable[[EpisodeProgress], None] | None = None,
 ) -> EpisodeOutcome:
     """Fly one episode with ``n_agents`` drones under companion config ``cfg``; returns its record.
 
     The record holds one entry per subtask (success, STOP, false STOP, steps, l*, l, SPL, collisions)
-    and the team's coverage over the episode's ticks.
+    and the team's coverage over the episode's ticks. ``prompts`` (one per subtask) are the texts
+    the drones search for instead of the subtasks' category names (the score stays by category);
+    ``on_tick`` is called after every tick.
     """
+    if prompts is not None and len(prompts) != len(episode.subtasks):
+        raise ValueError(f"{len(prompts)} prompts for {len(episode.subtasks)} subtasks")
     t_wall = time.perf_counter()
     if cfg.map.origin_enu_m is None:
         g = truth.geometry
@@ -137,6 +163,8 @@ def run_episode(
             scene,
             tree,
             t_wall,
+            prompts,
+            on_tick,
         )
     finally:
         close = getattr(world, "close", None)
@@ -157,6 +185,8 @@ def _fly(
     scene: Any,
     tree: RngTree,
     t_wall: float,
+    prompts: tuple[str, ...] | None = None,
+    on_tick: Callable[[EpisodeProgress], None] | None = None,
 ) -> EpisodeOutcome:
     """The tick loop of :func:`run_episode` on a built world."""
     sitl_cfg = eval_cfg.sitl_config()
@@ -182,9 +212,10 @@ def _fly(
         trajectories[i].append((p.x_m, p.y_m))
     subtasks: list[dict[str, Any]] = []
     agent_list = [agents[i] for i in ids]
+    modes = ["idle"] * n_agents
     for k, category in enumerate(episode.subtasks):
         for i in ids:
-            agents[i].set_goal(category)
+            agents[i].set_goal(prompts[k] if prompts is not None else category)
         start_xy = {i: (world.pose(i).x_m, world.pose(i).y_m) for i in ids}
         paths: dict[int, list[tuple[float, float]]] = {i: [start_xy[i]] for i in ids}
         coll0 = {i: int(world.vehicle(i).state.collisions) for i in ids}
@@ -201,10 +232,12 @@ def _fly(
                     pose = odom[i].observe(pose, time_s)
                 obs = backends.observation(frame.rgb, frame.depth_m, pose, tick, time_s)
                 cmd = agents[i].step(obs)
+                modes[i - 1] = str(getattr(cmd, "mode", "?"))
                 vel = cmd.velocity
                 veh = world.vehicle(i)
                 if cmd.stop or vel.stop:
                     veh.command(0.0, 0.0, 0.0, 0.0)
+                    modes[i - 1] = "stop"
                     stopper = i
                     break
                 vx, vy = (
@@ -225,6 +258,11 @@ def _fly(
                 cov = _coverage(agent_list, truth)
                 if cov is not None:
                     coverage.append([tick, cov])
+            if on_tick is not None:
+                last_cov = coverage[-1][1] if coverage else None
+                on_tick(
+                    EpisodeProgress(tick, steps, budget, k, len(episode.subtasks), last_cov, tuple(modes))
+                )
         subtasks.append(_score(k, category, stopper, steps, paths, shortest, truth, world, ids, coll0))
     cov = _coverage(agent_list, truth)
     if cov is not None and (not coverage or coverage[-1][0] != tick):
