@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from companion.config import CompanionConfig, StrictModel, load_config
 
@@ -128,6 +128,13 @@ class MissionConfig(StrictModel):
     seed: int = Field(0, ge=0, description="seed of every companion's RNG (plus the drone id)")
     drones: list[DroneConfig] = Field(default_factory=list, description="per-drone overrides")
     link: LinkConfig = Field(default_factory=LinkConfig)
+
+    @field_validator("goal", "name", "scene")
+    @classmethod
+    def _not_blank(cls, value: str) -> str:
+        if not value.strip():
+            raise ValueError("must not be blank")
+        return value
 
     @model_validator(mode="after")
     def _drones_in_range(self) -> MissionConfig:

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import socket
 import time
 
 from companion.cli import CliError
 from companion.config import CompanionConfig, load_config
+from companion.link.endpoints import EndpointError, parse_endpoint
 from gcs.config import GcsConfig
 
 __all__ = ["build_parser", "run"]
@@ -38,18 +40,11 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
 
 
 def _scene_centre(spec: str) -> tuple[float, float]:
-    from sitl.scene.generate import default_house, generate_house
-
-    if spec == "default":
-        scene = default_house()
-    elif spec.lstrip("-").isdigit():
-        scene = generate_house(int(spec))
-    else:
-        try:
-            from sitl.scene.io import load_scene
-        except ImportError:
-            raise ValueError("scene files need sitl.scene.io, not in this build; give --origin X Y") from None
-        scene = load_scene(spec)
+    try:
+        from sitl.scene.spec import load_scene_spec
+    except ImportError:
+        raise ValueError("scenes need the sitl package, not in this build; give --origin X Y") from None
+    scene = load_scene_spec(spec)
     cx, cy = scene.center_xy()
     return float(cx), float(cy)
 
@@ -59,6 +54,21 @@ def _split_bind(bind: str) -> tuple[str, int]:
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
         raise CliError(f"--bind must be HOST:PORT, got {bind!r}")
     return host, int(port)
+
+
+def _listen(host: str, port: int) -> socket.socket:
+    """The web page's listening socket, bound now so a used port fails before anything is printed."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError as err:
+        sock.close()
+        raise CliError(f"--bind {host}:{port}: cannot listen: {err.strerror or err}") from None
+    sock.set_inheritable(True)
+    return sock
 
 
 def configure(args: argparse.Namespace) -> tuple[GcsConfig, CompanionConfig]:
@@ -76,6 +86,11 @@ def configure(args: argparse.Namespace) -> tuple[GcsConfig, CompanionConfig]:
         cfg.command_endpoint = args.command_endpoint
     if args.telemetry:
         cfg.telemetry_endpoint = args.telemetry
+    if cfg.command_endpoint:
+        try:
+            parse_endpoint(cfg.command_endpoint, "--command-endpoint")
+        except EndpointError as err:
+            raise CliError(str(err)) from None
     ccfg = load_config(cfg.companion_config, CompanionConfig)
     if args.base_port is not None:
         ccfg.swarm.pub_base_port = args.base_port
@@ -103,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
 
     cfg, ccfg = configure(args)
     host, port = _split_bind(cfg.bind)
+    listener = _listen(host, port)
     geom = mission_geometry(ccfg, cfg.map_origin_enu_m)
     if ccfg.map.origin_enu_m is None and cfg.map_origin_enu_m is None:
         print("gcs: warning: no map origin given (--origin / --scene / map.origin_enu_m); using (0, 0)")
@@ -117,8 +133,10 @@ def run(args: argparse.Namespace) -> int:
             geom_crc=geometry_checksum(geom, ccfg.map.n_channels),
             clock=time.monotonic,
             map_shape=(ccfg.map.n_channels, ccfg.map.width_cells),
+            pub_name="--command-endpoint (the ground-command PUB)",
         )
     except BusError as err:
+        listener.close()
         raise CliError(str(err)) from None
     telemetry = None
     if cfg.telemetry_endpoint:
@@ -126,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
             telemetry = MavlinkTelemetry(cfg.telemetry_endpoint)
         except TelemetryError as err:
             bus.close()
+            listener.close()
             raise CliError(str(err)) from None
     t0 = time.monotonic()
     runtime = GcsRuntime(cfg, ccfg, geom, bus, lambda: time.monotonic() - t0, telemetry)  # s since start
@@ -137,9 +156,13 @@ def run(args: argparse.Namespace) -> int:
         f"commands on {command_ep}",
         flush=True,
     )
+    server = uvicorn.Server(
+        uvicorn.Config(app, host=host, port=port, log_level="warning", ws_ping_interval=None)
+    )
     try:
-        uvicorn.run(app, host=host, port=port, log_level="warning", ws_ping_interval=None)
+        server.run(sockets=[listener])  # uvicorn ends on SIGTERM / SIGINT
     finally:
+        listener.close()
         if telemetry is not None:
             telemetry.close()
         bus.close()

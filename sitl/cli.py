@@ -141,33 +141,48 @@ def _check(args: argparse.Namespace) -> None:
         raise CliError("--lockstep-dt and --lockstep-timeout must be > 0")
     if args.camera_only and not args.autopilot:
         raise CliError("--camera-only needs --autopilot URL (one per vehicle)")
+    if args.duration is not None and not args.duration > 0:
+        raise CliError(f"--duration must be > 0 seconds, got {args.duration:g}")
+
+
+def _check_ports(args: argparse.Namespace, cfg: SitlConfig) -> None:
+    """The whole port plan (sitl/ports.py): in range, no overlaps, every port free - before loading."""
+    from sitl.ports import PortPlanError, check_free, check_plan, sitl_port_plan
+
+    px4 = cfg.autopilot.flavor == "px4"
+    cameras = args.scene != "none" and args.camera_rate != 0
+    try:
+        plan = sitl_port_plan(
+            0 if args.camera_only else args.vehicles,
+            px4,
+            args.base_port if args.base_port is not None else (14540 if px4 else 5760),
+            args.port_stride if args.port_stride is not None else (1 if px4 else 10),
+            args.px4_local_base,
+            0 if args.camera_only else args.gcs_port,
+            args.camera_base_port if cameras else None,
+            args.detector_bind,
+            args.host,
+        )
+        plan = [r for r in plan if r.count > 0]
+        check_plan(plan)
+        check_free(plan)
+    except PortPlanError as err:
+        raise CliError(str(err)) from None
 
 
 def _load_scene(spec: str, cfg: SitlConfig) -> Any:
     if spec == "none":
         return None
-    if spec == "default":
-        from sitl.scene.generate import DEFAULT_HOUSE_SEED
-
-        spec = str(DEFAULT_HOUSE_SEED)
     try:
-        seed = int(spec)
-    except ValueError:
-        seed = None
-    try:
-        if seed is not None:
-            from sitl.scene.generate import generate_house
+        from sitl.scene.spec import load_scene_spec
 
-            return generate_house(seed, cfg.scene)
-        from sitl.scene.io import load_scene
-
-        return load_scene(Path(spec))
+        return load_scene_spec(spec, cfg.scene)
     except ModuleNotFoundError as err:
         raise CliError(
             f"scenes are not available in this build ({err.name} missing); use --scene none"
         ) from None
     except (OSError, ValueError) as err:
-        raise CliError(f"cannot load scene {spec!r}: {err}") from None
+        raise CliError(f"--scene: {err}") from None
 
 
 def _starts(scene: Any, n: int) -> list[Pose]:
@@ -288,6 +303,7 @@ def run(args: argparse.Namespace) -> int:
     """Start the SITL and serve until interrupted (or ``--duration``)."""
     _check(args)
     cfg = _load_cfg(args)
+    _check_ports(args, cfg)
     scene = _load_scene(args.scene, cfg)
     starts = _starts(scene, args.vehicles)
     world = _build_world(scene, cfg, starts, args.seed)

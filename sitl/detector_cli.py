@@ -117,20 +117,13 @@ def _scene(args: argparse.Namespace) -> object:
     if args.instances is not None:
         return load_instances(args.instances)
     if args.scene is None:
-        raise CliError("--backend sitl needs --scene SEED|FILE or --instances FILE")
-    if args.scene.isdigit():
-        from sitl.scene.generate import generate_house
-
-        return generate_house(int(args.scene))
-    path = Path(args.scene)
-    if not path.is_file():
-        raise CliError(f"--scene {args.scene}: not a seed and no such file")
-    from sitl.scene.io import load_scene
+        raise CliError("--backend sitl needs --scene default|SEED|FILE or --instances FILE")
+    from sitl.scene.spec import load_scene_spec
 
     try:
-        return load_scene(path)
+        return load_scene_spec(args.scene)
     except ValueError as err:
-        raise CliError(str(err)) from None
+        raise CliError(f"--scene: {err}") from None
 
 
 def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:

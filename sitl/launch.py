@@ -74,6 +74,23 @@ class Child:
             self.code = self.proc.poll()
         return self.code
 
+    def last_line(self, limit: int = 300) -> str:
+        """The last non-empty line of the log (a failed command's one-line error), or ''."""
+        try:
+            with self.log_path.open("rb") as fh:
+                fh.seek(0, 2)
+                fh.seek(max(0, fh.tell() - 4096))
+                tail = fh.read().decode("utf-8", errors="replace")
+        except OSError:
+            return ""
+        lines = [ln.strip() for ln in tail.splitlines() if ln.strip()]
+        return lines[-1][:limit] if lines else ""
+
+    def exit_report(self) -> str:
+        """One line: the exit code, the log's last line (the cause) and the log path."""
+        cause = self.last_line()
+        return f"{self.name} exited with code {self.code}{': ' + cause if cause else ''}; log {self.log_path}"
+
     def stop(self, grace_s: float) -> None:
         """SIGTERM, then SIGKILL after ``grace_s``; closes the log file."""
         if self.proc is not None and self.poll() is None:
@@ -117,20 +134,54 @@ def scene_arg(mission: MissionConfig) -> str:
     return str(DEFAULT_HOUSE_SEED)
 
 
+def mission_scene(mission: MissionConfig) -> Any:
+    """The mission's scene as the SITL will load it; CliError (one line) if it names none."""
+    from sitl.scene.spec import load_scene_spec
+
+    try:
+        return load_scene_spec(mission.scene, mission_sitl_scene(mission))
+    except ValueError as err:
+        raise CliError(f"scene: {err}") from None
+
+
 def scene_center(mission: MissionConfig) -> tuple[float, float]:
     """Centre of the mission's scene (the shared map origin, DESIGN §3)."""
-    from sitl.scene.generate import default_house, generate_house
-
-    if mission.scene == "default":
-        scene = default_house()
-    elif mission.scene.lstrip("-").isdigit():
-        scene = generate_house(int(mission.scene), mission_sitl_scene(mission))
-    else:
-        from sitl.scene.io import load_scene
-
-        scene = load_scene(mission.scene)
-    cx, cy = scene.center_xy()
+    cx, cy = mission_scene(mission).center_xy()
     return float(cx), float(cy)
+
+
+def goal_category(mission: MissionConfig, scene: Any) -> str:
+    """One line: the scene category the mission's goal resolves to, by the SITL detector's matcher
+    (sitl/textmatch.py), or a warning that it matches none / one the scene does not hold."""
+    from companion.config import load_config
+    from sitl.config import SitlConfig
+    from sitl.textmatch import TextMatcher, TextMatchError, match_category
+
+    have = sorted({i.category for i in scene.instances})
+    vocab = list(scene.categories) + have
+    threshold = load_config(mission.sitl_config, SitlConfig).detector.match_threshold
+    try:
+        match = match_category(_LazyMatcher(TextMatcher), mission.goal, vocab, threshold)
+    except TextMatchError as err:
+        return f"warning: cannot match the goal to a category: {err}"
+    if match.category is None:
+        return f"warning: goal {match.describe()}; the SITL detector will not find it"
+    if match.category not in have:
+        return f"goal {match.describe()}; the scene has none (it has: {', '.join(have)})"
+    return f"goal {match.describe()}"
+
+
+class _LazyMatcher:
+    """Loads the text model on the first similarity asked for (an exact category name needs none)."""
+
+    def __init__(self, factory: Any) -> None:
+        self._factory = factory
+        self._matcher: Any = None
+
+    def similarity(self, prompt: str, texts: Any) -> Any:
+        if self._matcher is None:
+            self._matcher = self._factory()
+        return self._matcher.similarity(prompt, texts)
 
 
 def mission_sitl_scene(mission: MissionConfig) -> Any:
@@ -282,11 +333,14 @@ def _prepare(args: argparse.Namespace) -> tuple[MissionConfig, Path, tuple[float
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%dT%H%M%SZ")
     run_dir = args.run_dir or Path(mission.run_dir) / f"{mission.name}-{stamp}"
     check_curve_keys(mission)
-    run_dir.mkdir(parents=True, exist_ok=True)
     try:
-        origin = scene_center(mission)
+        scene = mission_scene(mission)  # also loads sitl_config: a missing file fails here
     except ModuleNotFoundError as err:
         raise CliError(f"the simulated world is not available in this build ({err.name} missing)") from None
+    cx, cy = scene.center_xy()
+    origin = (float(cx), float(cy))
+    print(f"launch: {goal_category(mission, scene)}", flush=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "companion.yaml").write_text(
         yaml.safe_dump(companion_config_for(mission, origin)), encoding="utf-8"
     )
@@ -331,7 +385,7 @@ def run(args: argparse.Namespace) -> int:
                     reported.add(kid.name)
                     if code != 0 or kid in infra:
                         failed.append(kid.name)
-                        print(f"launch: {kid.name} exited with code {code}; log {kid.log_path}", flush=True)
+                        print(f"launch: {kid.exit_report()}", flush=True)
 
         while any(k.poll() is None for k in companions):
             report()
@@ -357,7 +411,7 @@ def run(args: argparse.Namespace) -> int:
     for kid in kids:
         if kid.name.startswith("companion") and kid.code not in (0, None) and kid.name not in failed:
             failed.append(kid.name)
-            print(f"launch: {kid.name} exited with code {kid.code}; log {kid.log_path}", flush=True)
+            print(f"launch: {kid.exit_report()}", flush=True)
     rows, table = _summary_table(mission, run_dir, kids)
     print(table, flush=True)
     summary = {

@@ -70,8 +70,10 @@ class SwarmBus(CoreQueries):
         epoch: int | None = None,
         curve_keys_dir: str | Path | None = None,
         map_shape: tuple[int, int] | None = None,
+        pub_name: str = "the swarm PUB",
     ) -> None:
         self.my_id = int(my_id)
+        self._pub_name = pub_name
         self.cfg = cfg
         self.core = BusCore(
             self.my_id,
@@ -131,7 +133,7 @@ class SwarmBus(CoreQueries):
         try:
             self._pub.bind(pub_endpoint)
         except zmq.ZMQError as err:
-            raise BusError(f"cannot bind the swarm PUB on {pub_endpoint}: {err}") from None
+            raise BusError(f"cannot bind {self._pub_name} on {pub_endpoint}: {err}") from None
         targets: list[tuple[int | str, str]] = [(p, e) for p, e in sorted(peers.items())]
         if gcs_endpoint:
             targets.append(("gcs", gcs_endpoint))

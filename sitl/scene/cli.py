@@ -14,6 +14,7 @@ from sitl.scene.generate import generate_house
 from sitl.scene.io import SceneError, load_scene, save_scene
 from sitl.scene.layout import LayoutError
 from sitl.scene.model import Scene
+from sitl.scene.spec import check_seed
 
 __all__ = ["build_parser", "run", "summary"]
 
@@ -24,7 +25,7 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=prog, description="Procedural houses and scene files.")
     sub = p.add_subparsers(dest="action", required=True)
     g = sub.add_parser("generate", help="write a procedural house as GLB with annotations")
-    g.add_argument("--seed", type=int, required=True, help="house seed (same seed -> same house)")
+    g.add_argument("--seed", type=int, required=True, help="house seed >= 0 (same seed -> same house)")
     g.add_argument("--out", type=Path, required=True, help="output .glb file")
     g.add_argument("--config", type=Path, default=None, help="sitl YAML (scene section); default: built-in")
     i = sub.add_parser("info", help="rooms, instance counts per category, bounds, triangle count")
@@ -79,6 +80,11 @@ def _print_summary(path: Path, s: dict) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         if args.action == "generate":
+            check_seed(args.seed)
+            if args.out.suffix.lower() != ".glb":
+                raise CliError(f"--out {args.out}: scenes are written as GLB; name the file *.glb")
+            if args.out.is_dir():
+                raise CliError(f"--out {args.out}: is a folder; name the .glb file to write")
             cfg = load_config(args.config, SitlConfig)
             scene = generate_house(args.seed, cfg.scene)
             save_scene(scene, args.out)

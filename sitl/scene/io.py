@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import struct
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ from numpy.typing import NDArray
 from sitl.config import DEFAULT_CATEGORIES
 from sitl.scene.model import Instance, Room, Scene
 
-__all__ = ["FORMAT_VERSION", "SceneError", "load_scene", "save_scene"]
+__all__ = ["FORMAT_VERSION", "SceneError", "check_scene", "load_scene", "save_scene"]
 
 logger = logging.getLogger(__name__)
 
@@ -251,8 +252,28 @@ def _own_scene(p: Path, doc: dict[str, Any], binary: bytes) -> Scene:
         raise SceneError(f"{p}: corrupt scene annotations or mesh: {err.__class__.__name__}: {err}") from None
 
 
+def check_scene(p: Path, scene: Scene) -> Scene:
+    """``scene`` if its mesh is finite and its start point finite and inside its bounds, else SceneError."""
+    if scene.vertices.size and not np.isfinite(scene.vertices).all():
+        raise SceneError(f"{p}: the mesh has non-finite vertex coordinates")
+    sx, sy = scene.start_xy
+    if not (math.isfinite(sx) and math.isfinite(sy)):
+        raise SceneError(f"{p}: start point ({sx}, {sy}) is not finite")
+    if scene.vertices.size:
+        lo, hi = scene.bounds()
+        if not (lo[0] <= sx <= hi[0] and lo[1] <= sy <= hi[1]):
+            raise SceneError(
+                f"{p}: start point ({sx:g}, {sy:g}) is outside the scene "
+                f"(x {lo[0]:.2f}..{hi[0]:.2f} m, y {lo[1]:.2f}..{hi[1]:.2f} m)"
+            )
+    return scene
+
+
 def load_scene(path: str | Path, category_map: dict[str, str] | None = None) -> Scene:
-    """Read a scene: a GoalSwarm GLB exactly, or an external GLB/OBJ labelled through ``category_map``."""
+    """Read a scene: a GoalSwarm GLB exactly, or an external GLB/OBJ labelled through ``category_map``.
+
+    Raises :class:`SceneError` (one line) for a missing, unreadable or corrupt file, a non-finite
+    mesh or a start point that is not finite or outside the scene."""
     p = Path(path)
     if not p.is_file():
         raise SceneError(f"{p}: no such file")
@@ -268,7 +289,7 @@ def load_scene(path: str | Path, category_map: dict[str, str] | None = None) -> 
     if suffix == ".glb":
         doc, binary = _read_glb(p, data)
         if isinstance(doc.get("asset"), dict) and _KEY in (doc["asset"].get("extras") or {}):
-            return _own_scene(p, doc, binary)
+            return check_scene(p, _own_scene(p, doc, binary))
     from sitl.scene.external import load_external
 
-    return load_external(p, category_map or {c: c for c in DEFAULT_CATEGORIES})
+    return check_scene(p, load_external(p, category_map or {c: c for c in DEFAULT_CATEGORIES}))
