@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import re
 import signal
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ import numpy as np
 from companion.cli import CliError
 from companion.config import CompanionConfig, load_config
 from companion.link.camera import CameraFrame, FrameMetaDetector, ZmqCameraSource
+from companion.link.endpoints import EndpointError, parse_endpoint
 from companion.mission_config import LinkConfig
 from companion.perception.background import BackgroundDetector
 
@@ -123,6 +125,35 @@ def _validate(args: argparse.Namespace) -> None:
         raise CliError(f"--speedup must be in (0, 50], got {args.speedup}")
     if not args.goal.strip():
         raise CliError("--goal must not be empty")
+    if args.camera is not None:
+        try:
+            parse_endpoint(args.camera, "--camera")
+        except EndpointError as err:
+            raise CliError(str(err)) from None
+    if args.mavlink is not None:
+        _check_mavlink_url(args.mavlink)
+
+
+_MAVLINK_NET = re.compile(r"(tcp|tcpin|udp|udpin|udpout|udpbcast):([^:]+):(\d{1,5})")
+
+
+def _check_mavlink_url(url: str) -> None:
+    """``--mavlink`` is a pymavlink network string (``tcp:HOST:PORT`` ...) or an existing serial
+    device (``/dev/ttyUSB0[,BAUD]``); anything else would be opened as a file and never answer."""
+    m = _MAVLINK_NET.fullmatch(url)
+    if m is not None:
+        if not 0 < int(m.group(3)) < 65536:
+            raise CliError(f"--mavlink {url}: port must be in 1..65535")
+        return
+    device = url.split(",", 1)[0]
+    if device.startswith("/dev/") or re.fullmatch(r"COM\d+", device):
+        if device.startswith("/dev/") and not Path(device).exists():
+            raise CliError(f"--mavlink {url}: no such serial device {device}")
+        return
+    raise CliError(
+        "--mavlink must be tcp:HOST:PORT, udpin:HOST:PORT, udpout:HOST:PORT (also tcpin, udp, udpbcast) "
+        f"or a serial device /dev/...[,BAUD], got {url!r}"
+    )
 
 
 def run(args: argparse.Namespace) -> int:

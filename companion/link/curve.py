@@ -18,6 +18,7 @@ earlier, inside ZMQ, which :class:`HandshakeMonitor` reports from the socket's m
 from __future__ import annotations
 
 import logging
+import re
 from pathlib import Path
 
 import zmq
@@ -56,23 +57,39 @@ KeyPair = tuple[bytes, bytes]
 """(public, secret) Z85-encoded 40-byte keys."""
 
 
+_NAME_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")
+
+
 def key_name(node_id: int | str) -> str:
-    """File stem of a node's keys: ``drone-<id>`` for a drone id, ``gcs`` for id 0, else the name itself."""
+    """File stem of a node's keys: ``drone-<id>`` for a drone id, ``gcs`` for id 0, else the name itself.
+
+    A name is a name, never a path: letters, digits, ``_``, ``.`` and ``-`` (not first), at most 64
+    characters; anything else (``../x``, ``a/b``, empty) is a :class:`CurveError`."""
     if isinstance(node_id, int):
         return "gcs" if node_id == 0 else f"drone-{node_id}"
-    return str(node_id)
+    name = str(node_id)
+    if not _NAME_RE.fullmatch(name) or ".." in name:
+        raise CurveError(f"key name {name!r} is not a plain name (letters, digits, '_', '.', '-'; no paths)")
+    return name
 
 
 def generate_keys(keys_dir: Path, node_id: int | str, overwrite: bool = False) -> tuple[Path, Path]:
-    """Create a CURVE keypair for one node (zmq.curve_keypair); returns (public file, secret file)."""
-    keys_dir.mkdir(parents=True, exist_ok=True)
+    """Create a CURVE keypair for one node (zmq.curve_keypair); returns (public file, secret file).
+
+    CurveError (one line) for a bad name or a directory that cannot be created or written."""
     name = key_name(node_id)
     pub = keys_dir / f"{name}.key"
     sec = keys_dir / f"{name}.key_secret"
-    if not overwrite and (pub.exists() or sec.exists()):
-        raise CurveError(f"keys for {name} already exist in {keys_dir} (use --force to replace them)")
-    public, secret = zmq.auth.create_certificates(str(keys_dir), name)
-    Path(secret).chmod(0o600)
+    if keys_dir.exists() and not keys_dir.is_dir():
+        raise CurveError(f"{keys_dir} exists and is not a directory")
+    try:
+        keys_dir.mkdir(parents=True, exist_ok=True)
+        if not overwrite and (pub.exists() or sec.exists()):
+            raise CurveError(f"keys for {name} already exist in {keys_dir} (use --force to replace them)")
+        public, secret = zmq.auth.create_certificates(str(keys_dir), name)
+        Path(secret).chmod(0o600)
+    except OSError as err:
+        raise CurveError(f"cannot write keys in {keys_dir}: {err.strerror or err}") from None
     return Path(public), Path(secret)
 
 

@@ -19,7 +19,7 @@ import argparse
 from pathlib import Path
 
 from companion.cli import CliError
-from companion.link.curve import CurveError, generate_keys, list_keys
+from companion.link.curve import CurveError, generate_keys, key_name, list_keys
 from companion.link.signing import SigningKeyError, generate_key, key_from_passphrase, write_key
 
 __all__ = ["build_parser", "run"]
@@ -68,6 +68,8 @@ def run(args: argparse.Namespace) -> int:
             bad = [i for i in args.id if i < 1 or i > 65535]
             if bad:
                 raise CliError(f"drone ids are 1..65535, got {bad[0]}")
+            for node in nodes:  # every name checked before any file is written
+                key_name(node)
             for node in nodes:
                 public, secret = generate_keys(args.dir, node, overwrite=args.force)
                 print(f"wrote {public} and {secret}")

@@ -86,6 +86,44 @@ def detect_flavor(autopilot: int) -> Flavor | None:
     return None
 
 
+_EARLY_WARN_S = 5.0  # connect(): say what was heard after this long (or a third of the timeout)
+
+
+class HeardLog:
+    """What :meth:`AutopilotLink.connect` received while waiting, for its one-line diagnosis."""
+
+    def __init__(self, wanted_system: int | None) -> None:
+        self.wanted_system = wanted_system
+        self.frames = 0
+        self.autopilots: dict[int, int] = {}  # system id -> autopilot heartbeats heard
+        self.open_error: str | None = None
+
+    def frame(self, msg: Any) -> None:
+        """Note one received message (None: nothing within the poll)."""
+        if msg is None or msg.get_type() == "BAD_DATA":
+            return
+        self.frames += 1
+        if msg.get_type() == "HEARTBEAT":
+            if msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOT_TYPES:
+                sysid = int(msg.get_srcSystem())
+                self.autopilots[sysid] = self.autopilots.get(sysid, 0) + 1
+
+    def summary(self) -> str:
+        """Nothing at all, the open error, autopilots of other system ids, or frames without one."""
+        if self.frames == 0:
+            if self.open_error:
+                return self.open_error
+            return "nothing received at all (is the autopilot running on that address?)"
+        others = sorted(s for s in self.autopilots if s != self.wanted_system)
+        if others:
+            ids = ", ".join(str(s) for s in others)
+            return (
+                f"heard autopilot heartbeats only from system id {ids}, not {self.wanted_system} "
+                "(check --id / --target-system)"
+            )
+        return f"{self.frames} frames received, none an autopilot heartbeat"
+
+
 class AutopilotLink(CommandMixin):
     """Thread-backed MAVLink link to one autopilot; see the module docstring.
 
@@ -147,12 +185,18 @@ class AutopilotLink(CommandMixin):
         restarting) is opened again until ``connect_timeout_s``."""
         deadline = self._clock() + self.cfg.connect_timeout_s
         next_hb = self._clock()
+        heard = HeardLog(self._wanted_system)
+        warn_at = self._clock() + min(_EARLY_WARN_S, self.cfg.connect_timeout_s / 3)
         while self._clock() < deadline:
+            if warn_at is not None and self._clock() >= warn_at:
+                warn_at = None  # once, while still waiting: what has been heard so far
+                log.warning("MAVLink %s: no autopilot heartbeat yet: %s", self.url, heard.summary())
             if self._conn is None or self._conn is self._eof_conn:
                 self._drop_conn()
                 try:
                     self._conn = self._open()
-                except AutopilotLinkError:
+                except AutopilotLinkError as err:
+                    heard.open_error = str(err)
                     if self._clock() >= deadline:
                         raise
                     time.sleep(0.2)
@@ -167,6 +211,7 @@ class AutopilotLink(CommandMixin):
                 self._eof_conn = self._conn
                 time.sleep(0.2)
                 continue
+            heard.frame(msg)
             # every frame goes through the signature check (and its count), a heartbeat decides
             if msg is not None and self._admit(msg) and msg.get_type() == "HEARTBEAT":
                 if self._accept_autopilot(msg):
@@ -176,7 +221,8 @@ class AutopilotLink(CommandMixin):
             hint = f" ({rejected} frames failed the signature check: is our key on it?)" if rejected else ""
             self.close()
             raise AutopilotLinkError(
-                f"no autopilot heartbeat on {self.url} within {self.cfg.connect_timeout_s:.0f} s{hint}"
+                f"no autopilot heartbeat on {self.url} within {self.cfg.connect_timeout_s:.0f} s: "
+                f"{heard.summary()}{hint}"
             )
         if self.signer is not None and self.cfg.signing.install:
             self._install_key(deadline)
