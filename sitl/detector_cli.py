@@ -166,6 +166,20 @@ def server_config(args: argparse.Namespace, sitl_cfg: SitlConfig) -> DetectorSer
     return sitl_cfg.detector_server.model_copy(update=update)
 
 
+def _check_bind(bind: str) -> None:
+    """``--bind`` is a ZMQ endpoint and, for tcp, its port can be bound now (sitl/ports.py)."""
+    from companion.link.endpoints import EndpointError, parse_endpoint
+    from sitl.ports import PortPlanError, PortRange, check_free
+
+    try:
+        ep = parse_endpoint(bind, "--bind")
+        if ep.port is not None:
+            host = "0.0.0.0" if ep.host == "*" else ep.host
+            check_free([PortRange("detector", "tcp", ep.port, 1, 1, True, "--bind", host)])
+    except (EndpointError, PortPlanError) as err:
+        raise CliError(str(err)) from None
+
+
 def run(args: argparse.Namespace) -> int:
     """Start the backend and serve until stopped; returns the exit status."""
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -177,6 +191,7 @@ def run(args: argparse.Namespace) -> int:
 
     sitl_cfg = load_config(args.config, SitlConfig)
     link = server_config(args, sitl_cfg)
+    _check_bind(args.bind)  # before the (slow) backend loads
     if link.curve_keys_dir is not None:  # before the (slow) backend loads
         try:
             load_keypair(Path(link.curve_keys_dir), link.curve_key_name)

@@ -116,12 +116,17 @@ class Sam3Backend:
             raise Sam3Error(
                 f"this transformers has no SAM3 support ({err}); need transformers >= 4.57"
             ) from None
+        try:
+            from safetensors import SafetensorError
+        except ImportError:  # safetensors is a transformers dependency; keep the tuple valid anyway
+            SafetensorError = RuntimeError  # noqa: N806
         dev = ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
         try:
             model = Sam3Model.from_pretrained(str(path), local_files_only=True).to(dev).eval()
             tokenizer = AutoTokenizer.from_pretrained(str(path), local_files_only=True)
-        except (OSError, ValueError, KeyError, RuntimeError) as err:
-            raise Sam3Error(f"cannot load SAM3 from {path}: {str(err).splitlines()[0]}") from None
+        except (OSError, ValueError, KeyError, RuntimeError, SafetensorError) as err:
+            lines = str(err).splitlines() or [type(err).__name__]
+            raise Sam3Error(f"cannot load SAM3 from {path}: {type(err).__name__}: {lines[0]}") from None
         size = model.config.vision_config.image_size
         hw = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
         mean, std, rescale = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5), 1.0 / 255.0

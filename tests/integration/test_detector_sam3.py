@@ -155,3 +155,24 @@ def test_cli_reports_missing_weights(tmp_path: Path) -> None:
     args: argparse.Namespace = parser.parse_args(["--backend", "sam3", "--weights", str(tmp_path / "x")])
     with pytest.raises(CliError, match="does not exist"):
         detector_cli.run(args)
+
+
+def test_corrupt_safetensors_is_one_line(
+    tmp_path: Path, tiny_checkpoint: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """A checkpoint whose model.safetensors is garbage: `goalswarm detector --backend sam3` exits 2 with
+    one line naming the directory and the safetensors error (no SafetensorError traceback)."""
+    from companion.cli import main
+
+    bad = tmp_path / "corrupt"
+    bad.mkdir()
+    for f in tiny_checkpoint.iterdir():
+        (bad / f.name).write_bytes(f.read_bytes())
+    (bad / "model.safetensors").write_bytes(b"\x00\x01not a safetensors file" * 10)
+    with pytest.raises(Sam3Error, match="cannot load SAM3 from") as info:
+        Sam3Backend.from_pretrained(bad, device="cpu")
+    assert "\n" not in str(info.value)
+    capsys.readouterr()
+    assert main(["detector", "--backend", "sam3", "--weights", str(bad), "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("goalswarm detector: cannot load SAM3 from"), err
