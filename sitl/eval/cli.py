@@ -60,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
         raise CliError("--episodes must be >= 1")
     if args.workers < 1:
         raise CliError("--workers must be >= 1")
+    if args.out.exists() and not args.out.is_dir():
+        raise CliError(f"--out {args.out}: exists and is not a folder (give the run's output folder)")
     try:
         seeds = parse_seed_range(args.seeds)
     except ValueError as err:
