@@ -138,8 +138,9 @@ def mission_scene(mission: MissionConfig) -> Any:
     """The mission's scene as the SITL will load it; CliError (one line) if it names none."""
     from sitl.scene.spec import load_scene_spec
 
+    scene_cfg = mission_sitl_scene(mission)  # a bad sitl_config is its own ConfigError
     try:
-        return load_scene_spec(mission.scene, mission_sitl_scene(mission))
+        return load_scene_spec(mission.scene, scene_cfg)
     except ValueError as err:
         raise CliError(f"scene: {err}") from None
 

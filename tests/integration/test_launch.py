@@ -51,13 +51,13 @@ def _pids(text: str) -> list[int]:
     return [int(line.split("(pid ")[1].split(")")[0]) for line in text.splitlines() if "(pid " in line]
 
 
-def test_dead_child_reported_with_code_and_log(tmp_path: Path) -> None:
-    """The SITL dies at once (its config file is invalid): launch names it, its exit code and its
-    log path, stops the rest and exits 1; the run folder has the generated configs."""
+def test_invalid_sitl_config_fails_before_starting(tmp_path: Path) -> None:
+    """The SITL config has an unknown key: launch reads it before starting anything and exits 2 with
+    one line naming the file and the key; no run folder is made. (A child that dies after starting is
+    reported with its own line: tests/integration/test_cli_processes.py.)"""
     bad = tmp_path / "bad_sitl.yaml"
     bad.write_text("no_such_key: 1\n")
     mission = _mission(tmp_path, sitl_config=str(bad))
-    # the mission loader validates only the file path; the SITL process rejects the content
     proc = subprocess.run(
         goalswarm_argv("launch", str(mission), "--run-dir", str(tmp_path / "run"), "--timeout", "60"),
         env=child_env(),
@@ -65,14 +65,9 @@ def test_dead_child_reported_with_code_and_log(tmp_path: Path) -> None:
         text=True,
         timeout=120,
     )
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 1, out
-    assert "sitl exited with code 2" in out and str(tmp_path / "run" / "logs" / "sitl.log") in out
-    assert (tmp_path / "run" / "companion.yaml").exists() and (
-        tmp_path / "run" / "launch_summary.json"
-    ).exists()
-    for pid in _pids(proc.stdout):
-        assert not _alive(pid)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.stderr.strip() == f"goalswarm launch: {bad}: no_such_key: unknown key"
+    assert "started" not in proc.stdout and not (tmp_path / "run").exists()
 
 
 def test_bad_mission_is_one_line(tmp_path: Path) -> None:
