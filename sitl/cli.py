@@ -153,17 +153,17 @@ def _check_ports(args: argparse.Namespace, cfg: SitlConfig) -> None:
     cameras = args.scene != "none" and args.camera_rate != 0
     try:
         plan = sitl_port_plan(
-            0 if args.camera_only else args.vehicles,
+            args.vehicles,
             px4,
             args.base_port if args.base_port is not None else (14540 if px4 else 5760),
             args.port_stride if args.port_stride is not None else (1 if px4 else 10),
             args.px4_local_base,
-            0 if args.camera_only else args.gcs_port,
+            args.gcs_port,
             args.camera_base_port if cameras else None,
             args.detector_bind,
             args.host,
+            autopilots=not args.camera_only,
         )
-        plan = [r for r in plan if r.count > 0]
         check_plan(plan)
         check_free(plan)
     except PortPlanError as err:

@@ -81,21 +81,23 @@ def sitl_port_plan(
     camera_base_port: int | None,
     detector_bind: str | None,
     host: str = "127.0.0.1",
+    autopilots: bool = True,
 ) -> list[PortRange]:
-    """Every port range of a SITL run (module docstring); ``camera_base_port`` None = no cameras."""
+    """Every port range of a SITL run (module docstring); ``camera_base_port`` None = no cameras,
+    ``autopilots`` False = no emulated autopilots (``--camera-only``: no MAVLink or ground-station ports)."""
     if stride < 1:
         raise PortPlanError(f"--port-stride must be >= 1, got {stride}")
     plan: list[PortRange] = []
-    if px4:
+    if autopilots and px4:
         plan.append(
             PortRange("MAVLink", "udp", px4_local_base, n_vehicles, stride, True, "--px4-local-base", host)
         )
         plan.append(
             PortRange("companion MAVLink", "udp", base_port, n_vehicles, stride, False, "--base-port")
         )
-    else:
+    elif autopilots:
         plan.append(PortRange("MAVLink", "tcp", base_port, n_vehicles, stride, True, "--base-port", host))
-    if gcs_port:
+    if gcs_port and autopilots:
         plan.append(PortRange("ground station", "udp", gcs_port, 1, 1, False, "--gcs-port"))
     if camera_base_port is not None:
         plan.append(

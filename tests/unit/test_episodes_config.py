@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.config import ConfigError, load_config
+from companion.config import ConfigError, load_config, parse_config
 from sitl.eval.config import EvalConfig
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -55,12 +55,11 @@ def test_bad_eval_config_is_one_line(tmp_path: Path) -> None:
     f.write_text("baseline: zzz\nconfigs:\n  a: {strategy: goalswarm, n_agents: 2}\n")
     with pytest.raises(ConfigError, match="baseline"):
         load_config(f, EvalConfig)
-    cfg = EvalConfig(
-        configs={"a": {"strategy": "goalswarm", "n_agents": 2, "overrides": {"map": {"cell_m": -1}}}},
-        baseline="a",
-    )
+    # a bad override fails when the eval config is read, not later in each unit (issue 19)
+    bad = {"configs": {"a": {"strategy": "goalswarm", "n_agents": 2, "overrides": {"map": {"cell_m": -1}}}}}
     with pytest.raises(ConfigError) as info:
-        cfg.companion_config("a")
-    assert "\n" not in str(info.value) and "cell_m" in str(info.value)
+        parse_config({**bad, "baseline": "a"}, EvalConfig, "e.yaml")
+    assert "\n" not in str(info.value) and "eval config 'a': map.cell_m" in str(info.value)
+    cfg = EvalConfig(configs={"a": {"strategy": "goalswarm", "n_agents": 2}}, baseline="a")
     with pytest.raises(ConfigError, match="unknown configuration"):
         cfg.select(["b"])
