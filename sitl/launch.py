@@ -151,9 +151,10 @@ def scene_center(mission: MissionConfig) -> tuple[float, float]:
     return float(cx), float(cy)
 
 
-def goal_category(mission: MissionConfig, scene: Any) -> str:
+def goal_category(mission: MissionConfig, scene: Any, matcher: Any = None) -> str:
     """One line: the scene category the mission's goal resolves to, by the SITL detector's matcher
-    (sitl/textmatch.py), or a warning that it matches none / one the scene does not hold."""
+    (sitl/textmatch.py), or a warning that it matches none / one the scene does not hold.
+    ``matcher`` defaults to the bundled model, loaded only if the goal is not a category name."""
     from companion.config import load_config
     from sitl.config import SitlConfig
     from sitl.textmatch import TextMatcher, TextMatchError, match_category
@@ -162,7 +163,7 @@ def goal_category(mission: MissionConfig, scene: Any) -> str:
     vocab = list(scene.categories) + have
     threshold = load_config(mission.sitl_config, SitlConfig).detector.match_threshold
     try:
-        match = match_category(_LazyMatcher(TextMatcher), mission.goal, vocab, threshold)
+        match = match_category(matcher or _LazyMatcher(TextMatcher), mission.goal, vocab, threshold)
     except TextMatchError as err:
         return f"warning: cannot match the goal to a category: {err}"
     if match.category is None:

@@ -80,8 +80,9 @@ def _demo_config(args: argparse.Namespace) -> EvalConfig:
     return parse_config(data, EvalConfig, "demo")
 
 
-def _target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig) -> str:
-    """The category of the house that ``target`` (free text) names, by the SITL detector's matcher."""
+def target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig, matcher: Any = None) -> str:
+    """The category of the house that ``target`` (free text) names, by the SITL detector's matcher
+    (``matcher``: a :class:`~sitl.textmatch.TextMatcher`, loaded here when None and needed)."""
     from sitl.textmatch import TextMatcher, TextMatchError, match_category
 
     have = sorted(truth.footprints)
@@ -90,7 +91,7 @@ def _target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig) 
     if target.strip().lower() in have:
         return target.strip().lower()
     try:
-        match = match_category(TextMatcher(), target, vocab, threshold)
+        match = match_category(matcher or TextMatcher(), target, vocab, threshold)
     except TextMatchError as err:
         raise CliError(str(err)) from None
     if match.category is None:
@@ -130,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = eval_cfg.companion_config("demo")
     t0 = time.perf_counter()
     scene, truth, _ = SceneCache(backends).get(0, eval_cfg, cfg)
-    category = _target_category(args.target, scene, truth, eval_cfg)
+    category = target_category(args.target, scene, truth, eval_cfg)
     ep = generate_episode(
         truth,
         tuple(scene.start_xy),
