@@ -26,7 +26,7 @@ from sitl.config import SitlConfig
 from sitl.eval.config import BusSimConfig, EvalConfig
 from sitl.eval.groundtruth import GroundTruth
 
-__all__ = ["FrameDetector", "SimBackends", "default_backends"]
+__all__ = ["FrameDetector", "SimBackends", "default_backends", "shared_text_matcher"]
 
 logger = logging.getLogger(__name__)
 
@@ -129,6 +129,11 @@ def _matcher() -> Any:
     from sitl.textmatch import TextMatcher
 
     return TextMatcher()
+
+
+def shared_text_matcher() -> Any:
+    """The process's text matcher of the SITL detector backend (the demo resolves --target with it)."""
+    return _matcher()
 
 
 def _detector(scene: Any, sitl_cfg: SitlConfig, rng: np.random.Generator) -> Any:

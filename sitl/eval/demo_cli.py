@@ -82,8 +82,9 @@ def _demo_config(args: argparse.Namespace) -> EvalConfig:
 
 def target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig, matcher: Any = None) -> str:
     """The category of the house that ``target`` (free text) names, by the SITL detector's matcher
-    (``matcher``: a :class:`~sitl.textmatch.TextMatcher`, loaded here when None and needed)."""
-    from sitl.textmatch import TextMatcher, TextMatchError, match_category
+    (``matcher``: a :class:`~sitl.textmatch.TextMatcher`; None = the detector backend's own)."""
+    from sitl.eval.backends import shared_text_matcher
+    from sitl.textmatch import TextMatchError, match_category
 
     have = sorted(truth.footprints)
     vocab = list(getattr(scene, "categories", []) or []) + have
@@ -91,7 +92,7 @@ def target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig, m
     if target.strip().lower() in have:
         return target.strip().lower()
     try:
-        match = match_category(matcher or TextMatcher(), target, vocab, threshold)
+        match = match_category(matcher or shared_text_matcher(), target, vocab, threshold)
     except TextMatchError as err:
         raise CliError(str(err)) from None
     if match.category is None:

@@ -294,3 +294,34 @@ def test_eval_progress_on_a_terminal(tmp_path: Path) -> None:
     assert code == 0, term[-2000:]
     assert "4/4 units" in term and "ETA" in term, term[-2000:]
     assert "| goalswarm |" in out and "\x1b" not in out
+
+
+def test_sigterm_to_launch_stops_every_child(tmp_path: Path) -> None:
+    """SIGTERM to `goalswarm launch` right after it started its children: exit 130, none left running."""
+    base = yaml.safe_load((ROOT / "configs" / "mission.yaml").read_text())
+    base.update(
+        run_dir=str(tmp_path / "runs"), n_drones=1, start_detector=False, gcs_udp_port=0,
+        ardupilot_base_port=free_port() + 100, camera_base_port=free_port() + 100, max_ticks=2000,
+        sitl_config=str(ROOT / "configs/sitl.yaml"), companion_config=str(ROOT / "configs/companion.yaml"),
+    )  # fmt: skip
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(yaml.safe_dump(base))
+    proc = subprocess.Popen(
+        goalswarm_argv("launch", str(mission), "--run-dir", str(tmp_path / "run")),
+        env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    lines: list[str] = []
+    try:
+        assert proc.stdout is not None
+        while not any("started companion1" in ln for ln in lines):
+            line = proc.stdout.readline()
+            assert line, "".join(lines)
+            lines.append(line)
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=60)
+    finally:
+        stop_process(proc)
+    assert proc.returncode == 130, "".join(lines) + rest
+    assert "launch: interrupted, stopping all processes" in rest
+    pids = [int(ln.split("(pid ")[1].split(")")[0]) for ln in lines if "(pid " in ln]
+    assert len(pids) == 2 and _wait_gone(set(pids)) == set()
