@@ -34,6 +34,7 @@ __all__ = [
     "SwarmConfig",
     "TimingConfig",
     "ValueMapConfig",
+    "check_strategy",
     "load_config",
     "parse_config",
 ]
@@ -354,11 +355,16 @@ class CompanionConfig(StrictModel):
     @field_validator("strategy")
     @classmethod
     def _known_strategy(cls, value: str) -> str:
-        from companion.core.allocation import STRATEGIES  # late: allocation imports this module
+        return check_strategy(value)
 
-        if value not in STRATEGIES:
-            raise ValueError(f"unknown strategy {value!r} (known: {', '.join(sorted(STRATEGIES))})")
-        return value
+
+def check_strategy(name: str) -> str:
+    """``name`` if it is a registered allocation strategy, else ValueError (one line, the known names)."""
+    from companion.core.allocation import STRATEGIES  # late: allocation imports this module
+
+    if name not in STRATEGIES:
+        raise ValueError(f"unknown strategy {name!r} (known: {', '.join(sorted(STRATEGIES))})")
+    return name
 
 
 M = TypeVar("M", bound=BaseModel)

@@ -22,7 +22,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 from companion.cli import CliError  # noqa: E402
-from companion.config import parse_config  # noqa: E402
+from companion.config import check_strategy, parse_config  # noqa: E402
 from sitl.eval.config import EvalConfig  # noqa: E402
 from sitl.eval.progress import demo_progress, progress_wanted  # noqa: E402
 
@@ -67,6 +67,10 @@ def _demo_config(args: argparse.Namespace) -> EvalConfig:
         raise CliError("--ticks must be >= 1")
     if not args.target.strip():
         raise CliError("--target must not be empty")
+    try:
+        check_strategy(args.strategy)
+    except ValueError as err:
+        raise CliError(f"--strategy: {err}") from None
     companion: dict[str, Any] = {}
     if args.ticks is not None:
         companion["timing"] = {"subtask_budget_ticks": args.ticks}

@@ -62,9 +62,7 @@ def test_demo_bogus_strategy_fails_before_loading(
 
     monkeypatch.setattr(parallel, "resolve_backends", no_loading)
     line = _one_line(capsys, ["demo", "--strategy", "bogus"])
-    assert line.startswith(
-        "goalswarm demo: demo: <root>: eval config 'demo': strategy: unknown strategy 'bogus'"
-    )
+    assert line.startswith("goalswarm demo: --strategy: unknown strategy 'bogus' (known: goalswarm, greedy,")
 
 
 @pytest.mark.parametrize(
