@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 __all__ = [
     "AgentConfig",
@@ -34,6 +34,7 @@ __all__ = [
     "SwarmConfig",
     "TimingConfig",
     "ValueMapConfig",
+    "check_strategy",
     "load_config",
     "parse_config",
 ]
@@ -351,6 +352,20 @@ class CompanionConfig(StrictModel):
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)
 
+    @field_validator("strategy")
+    @classmethod
+    def _known_strategy(cls, value: str) -> str:
+        return check_strategy(value)
+
+
+def check_strategy(name: str) -> str:
+    """``name`` if it is a registered allocation strategy, else ValueError (one line, the known names)."""
+    from companion.core.allocation import STRATEGIES  # late: allocation imports this module
+
+    if name not in STRATEGIES:
+        raise ValueError(f"unknown strategy {name!r} (known: {', '.join(sorted(STRATEGIES))})")
+    return name
+
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -358,7 +373,7 @@ M = TypeVar("M", bound=BaseModel)
 def _format_error(source: str, err: ValidationError) -> str:
     first = err.errors()[0]
     loc = ".".join(str(p) for p in first["loc"]) or "<root>"
-    msg = first["msg"]
+    msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
         msg = "unknown key"
     more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
