@@ -145,8 +145,14 @@ class PerceptionConfig(StrictModel):
     tau_gate: float = Field(0.3, ge=0, le=1, description="confidence gate tau on v_t")
     confirm_count: int = Field(2, ge=1, description="consecutive gated detections to confirm")
     confirm_window: int = Field(3, ge=1, description="sliding window of queries for confirmation")
-    timeout_ms: int = Field(250, ge=1, description="per-request reply timeout")
-    retries: int = Field(1, ge=0, description="lazy-pirate retries per query before 'no detection'")
+    timeout_ms: int = Field(
+        1000,
+        ge=1,
+        description="deadline of one query from its send: a reply within it is used, a later one dropped",
+    )
+    retries: int = Field(
+        1, ge=0, description="re-sends (on a fresh socket) when the server's connection drops mid-query"
+    )
     jpeg_quality: int = Field(90, ge=10, le=100)
     encoding: str = Field("jpeg", pattern="^(jpeg|png)$", description="image encoding on the wire")
     min_mask_px: int = Field(20, ge=0, description="masks smaller than this are dropped")

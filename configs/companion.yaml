@@ -41,8 +41,8 @@ perception:
   tau_gate: 0.3              # (paper)
   confirm_count: 2           # (paper) consecutive detections
   confirm_window: 3          # sliding window of 3 queries: 2 of them consecutive
-  timeout_ms: 250            # one tick: a slow server never delays the loop more than this
-  retries: 1                 # lazy pirate: one reconnect+resend, then "no detection"
+  timeout_ms: 1000           # a query's deadline: a reply within it is used (queries run on a worker thread)
+  retries: 1                 # re-sends on a fresh socket when the server's connection drops mid-query
   jpeg_quality: 90
   encoding: jpeg             # jpeg or png (OpenCV) on the wire
   min_mask_px: 20

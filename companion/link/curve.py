@@ -243,17 +243,23 @@ class HandshakeMonitor:
     """Handshake outcomes of one socket, read without blocking from its ZMQ monitor socket.
 
     ``succeeded`` counts completed handshakes, ``failed`` failed ones (ZAP refusals included);
-    :meth:`poll` returns the one-line reasons of the failures since the last call.
+    :meth:`poll` returns the one-line reasons of the failures since the last call. With
+    ``watch_disconnects`` it also counts, in ``disconnected``, the connections that dropped after
+    their handshake (a client learns so that its server died or restarted).
     """
 
-    def __init__(self, sock: zmq.Socket, *, server: bool, curve: bool) -> None:
+    def __init__(
+        self, sock: zmq.Socket, *, server: bool, curve: bool, watch_disconnects: bool = False
+    ) -> None:
         self._watched = sock
         self.server = server
         self.curve = curve
-        self.socket = sock.get_monitor_socket(HANDSHAKE_EVENTS)
+        events = HANDSHAKE_EVENTS | (zmq.EVENT_DISCONNECTED if watch_disconnects else 0)
+        self.socket = sock.get_monitor_socket(events)
         self.socket.linger = 0
         self.succeeded = 0
         self.failed = 0
+        self.disconnected = 0
 
     def poll(self) -> list[tuple[int, str]]:
         """(event, reason) of every handshake failure since the last call (non-blocking)."""
@@ -272,6 +278,9 @@ class HandshakeMonitor:
             event, value = int(msg["event"]), int(msg["value"])
             if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
                 self.succeeded += 1
+                continue
+            if event == zmq.EVENT_DISCONNECTED:
+                self.disconnected += 1
                 continue
             reason = explain_handshake_failure(event, value, server=self.server, curve=self.curve)
             if reason is not None:

@@ -1,7 +1,7 @@
 """Detector queries on a worker thread, so the flight loop never waits for the detector server.
 
-The ZMQ :class:`~companion.perception.client.DetectorClient` blocks for its reply: up to
-``timeout_ms * (retries + 1)`` (0.5 s by default) when the server is down, which would stall the
+The ZMQ :class:`~companion.perception.client.DetectorClient` blocks for its reply: up to its
+deadline ``timeout_ms`` (1 s by default) when the server is slow or down, which would stall the
 companion's 10 Hz loop and repeat the last setpoint meanwhile. :class:`BackgroundDetector` is a
 :class:`~companion.perception.deferred.DeferredDetector` over any blocking detector: ``submit`` hands
 the query to one worker thread and returns at once; ``collect`` returns the answers that came back

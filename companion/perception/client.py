@@ -1,22 +1,29 @@
-"""ZMQ detector client with the lazy-pirate pattern: a down or slow server never blocks the loop.
+"""ZMQ detector client: a down, slow or restarted server never blocks past one query's deadline.
 
-Each query sends one request on a REQ socket and polls for the reply for ``timeout_ms``. On a
-timeout the socket is closed (linger 0, so nothing queued survives) and reopened, and the request is
-sent again, at most ``retries`` times; then :meth:`DetectorClient.detect` returns None ("no
-answer"). A call therefore never takes longer than about ``timeout_ms * (retries + 1)``. An error
-reply or a malformed reply also gives None; every outcome is counted in :attr:`DetectorClient.stats`.
+Each query sends one request on a REQ socket and waits for its reply up to ``timeout_ms`` from the
+first send (the query's deadline): a reply that comes at any time within it is used, however slow
+the server. A slow server is never sent the request twice (a REP server answers one request after
+another, so a re-send would only queue behind the first and delay every later query). The request
+is re-sent only when the server's connection drops mid-query (the server died or restarted: what
+it was working on is lost), at most ``retries`` times within the same deadline, each on a fresh
+socket (lazy pirate). When the deadline passes the socket is closed (linger 0), so the late reply is
+dropped, and :meth:`DetectorClient.detect` returns None ("no answer"); a call therefore never takes
+much longer than ``timeout_ms``. :func:`query_outcome` is this behaviour as a pure function of the
+server's reply time (the evaluation's detector-latency fault uses it). An error reply or a
+malformed reply also gives None; every outcome is counted in :attr:`DetectorClient.stats`.
 
 With CURVE keys (``perception.curve_keys_dir``) the socket is a CURVE client that pins the server's
 public key. ZMQ never tells a REQ socket that its handshake failed - the request just gets no
 reply - so the client watches its socket's handshake events (:class:`~companion.link.curve.
 HandshakeMonitor`): a refused key, a wrong server key or a plaintext/CURVE mismatch ends the query
 at once with None, ``stats.handshake_failures`` counted and a one-line reason in ``last_error``
-(logged as a warning when it changes), instead of waiting out every timeout.
+(logged as a warning when it changes), instead of waiting out the deadline.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,7 +48,7 @@ from companion.perception.protocol import (
     encode_request,
 )
 
-__all__ = ["ClientStats", "Detector", "DetectorClient"]
+__all__ = ["ClientStats", "Detector", "DetectorClient", "query_outcome"]
 
 log = logging.getLogger(__name__)
 
@@ -54,8 +61,9 @@ class Detector(Protocol):
 
 @dataclass(slots=True)
 class ClientStats:
-    """Counters of a client: requests sent, replies used, timeouts, error replies, bad replies,
-    reconnects, failed connection handshakes (refused key, wrong server key, CURVE mismatch)."""
+    """Counters of a client: requests sent (re-sends included), replies used, queries past their
+    deadline, error replies, bad replies, reconnects, server connections dropped mid-query, failed
+    connection handshakes (refused key, wrong server key, CURVE mismatch)."""
 
     requests: int = 0
     replies: int = 0
@@ -63,16 +71,29 @@ class ClientStats:
     errors: int = 0
     bad_replies: int = 0
     reconnects: int = 0
+    disconnects: int = 0
     handshake_failures: int = 0
     last_rtt_ms: float = 0.0
     last_server_ms: float = 0.0
 
 
+def query_outcome(reply_ms: float, timeout_ms: float) -> tuple[bool, float]:
+    """What :meth:`DetectorClient.detect` does with a live server that replies ``reply_ms`` after the
+    request: (answered, ms until detect returns). A reply within the deadline ``timeout_ms`` is used
+    when it comes; a later one is dropped and the call gives up at the deadline (a live server's
+    connection does not drop, so nothing is re-sent)."""
+    if not (reply_ms >= 0 and math.isfinite(reply_ms)):
+        raise ValueError(f"reply_ms must be a finite number of ms >= 0, got {reply_ms!r}")
+    if reply_ms <= timeout_ms:
+        return True, float(reply_ms)
+    return False, float(timeout_ms)
+
+
 class DetectorClient:
     """Lazy-pirate REQ client of the detector server (wire format in :mod:`.protocol`).
 
-    ``endpoint`` e.g. ``tcp://127.0.0.1:5555``; ``timeout_ms`` per attempt; ``retries`` re-sends
-    after a timeout; ``context`` a shared :class:`zmq.Context` (a private one when None);
+    ``endpoint`` e.g. ``tcp://127.0.0.1:5555``; ``timeout_ms`` the deadline of one query from its
+    first send; ``retries`` re-sends when the server's connection drops mid-query; ``context`` a shared :class:`zmq.Context` (a private one when None);
     ``default_meta`` is merged into every request's camera metadata (e.g. ``{"vehicle_id": 2}`` so a
     SITL detector fed by the camera streams finds the drone's frames); ``curve`` = (our key pair,
     the server's public key) makes it a CURVE client (None: plain TCP).
@@ -148,7 +169,9 @@ class DetectorClient:
             sock.setsockopt(zmq.LINGER, 0)
             if self.curve is not None:
                 make_curve_client(sock, *self.curve)
-            self._monitor = HandshakeMonitor(sock, server=False, curve=self.curve is not None)
+            self._monitor = HandshakeMonitor(
+                sock, server=False, curve=self.curve is not None, watch_disconnects=True
+            )
             self._poller = zmq.Poller()
             self._poller.register(sock, zmq.POLLIN)
             self._poller.register(self._monitor.socket, zmq.POLLIN)
@@ -165,14 +188,15 @@ class DetectorClient:
             self._sock.close(linger=0)
             self._sock = None
 
-    def _wait(self, sock: zmq.Socket) -> list[bytes] | str | None:
-        """The reply's frames, a handshake failure's reason, or None after ``timeout_ms``."""
+    def _wait(self, sock: zmq.Socket, deadline: float) -> list[bytes] | str | bool | None:
+        """The reply's frames, a handshake failure's reason, True when the server's connection
+        dropped, or None when ``deadline`` (perf_counter s) passed first."""
         poller, monitor = self._poller, self._monitor
         if poller is None or monitor is None:  # only when called without _socket()
             return None
-        deadline = time.perf_counter() + self.timeout_ms / 1000.0
+        dropped = monitor.disconnected
         while True:
-            left_ms = max(0, round((deadline - time.perf_counter()) * 1000.0))
+            left_ms = max(0, math.ceil((deadline - time.perf_counter()) * 1000.0))
             ready = dict(poller.poll(left_ms))
             if sock in ready:
                 return sock.recv_multipart()
@@ -180,6 +204,8 @@ class DetectorClient:
                 failures = monitor.poll()
                 if failures:
                     return failures[-1][1]
+                if monitor.disconnected > dropped:
+                    return True
             if left_ms == 0 or not ready:
                 return None
 
@@ -198,26 +224,46 @@ class DetectorClient:
             log.warning("detector request not sent: %s", err)
             return None
         t0 = time.perf_counter()
-        for attempt in range(self.retries + 1):
+        deadline = t0 + self.timeout_ms / 1000.0
+        sends = 0
+        while True:
             sock = self._socket()
+            if sends == 0 and self._monitor is not None:
+                # a drop between queries is not this query's (the socket reconnected by itself);
+                # a handshake that failed meanwhile is
+                failures = self._monitor.poll()
+                if failures:
+                    self._handshake_failed(failures[-1][1])
+                    return None
             self.stats.requests += 1
+            sends += 1
             try:
                 sock.send_multipart(frames, copy=False)
             except zmq.ZMQError as err:
                 log.warning("detector send failed: %s", err)
                 self._reconnect()
+                if sends > self.retries:
+                    break
                 continue
-            got = self._wait(sock)
+            got = self._wait(sock, deadline)
             if isinstance(got, list):
                 return self._handle(got, t0)
             if isinstance(got, str):
                 self._handshake_failed(got)
                 return None
-            self.stats.timeouts += 1
-            log.info(
-                "detector %s: no reply in %d ms (attempt %d)", self.endpoint, self.timeout_ms, attempt + 1
-            )
-            self._reconnect()
+            if got is True:
+                self.stats.disconnects += 1
+                self._reconnect()
+                if sends <= self.retries and time.perf_counter() < deadline:
+                    log.info("detector %s: connection dropped mid-query, re-sending", self.endpoint)
+                    continue
+                self.last_error = "connection dropped"
+                log.info("detector %s: connection dropped mid-query, no re-sends left", self.endpoint)
+                return None
+            break
+        self.stats.timeouts += 1
+        log.info("detector %s: no reply within the %d ms deadline", self.endpoint, self.timeout_ms)
+        self._reconnect()
         self.last_error = "timeout"
         return None
 

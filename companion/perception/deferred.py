@@ -5,9 +5,9 @@ arrived with ``collect``: ``(frame_id, detections)``, detections None for "no an
 evaluation uses one to model detector latency (``sitl.eval.faults.DelayedFrameDetector``). The Agent
 keeps what it needs to fuse each answer (the frame's map projection, depth and pose) in
 :class:`PendingQueries`, so a late answer is fused with the frame it was asked about, never with the
-current one. An answer older than the detector client's whole wait (``timeout_ms * (retries + 1)``,
-:func:`max_wait_ticks`) counts as no answer, as it does for the blocking ZMQ client, whose reply
-after that wait is dropped with the socket.
+current one. An answer that comes later than the companion's worker could possibly deliver it
+(:func:`max_wait_ticks`: a query waits behind at most one in flight, and each takes at most the
+client's deadline ``timeout_ms``) counts as no answer.
 """
 
 from __future__ import annotations
@@ -45,10 +45,16 @@ class DeferredDetector(Protocol):
 
 
 def max_wait_ticks(cfg: PerceptionConfig, dt_s: float) -> int:
-    """Whole ticks of ``dt_s`` seconds within the client's wait ``timeout_ms * (retries + 1)``."""
+    """Ticks of ``dt_s`` seconds by which an answer has come: ``2 * timeout_ms``, rounded up.
+
+    The companion's worker (:class:`~companion.perception.background.BackgroundDetector`) holds one
+    query in flight and one waiting, and the client ends each query by its deadline ``timeout_ms``
+    (:class:`~companion.perception.client.DetectorClient`), so a query is answered (or given up on)
+    at most two deadlines after it was submitted.
+    """
     if not (dt_s > 0 and math.isfinite(dt_s)):
         raise ValueError(f"dt_s must be a positive number of seconds, got {dt_s!r}")
-    return int(math.floor(round(cfg.timeout_ms * (cfg.retries + 1) / (1000.0 * dt_s), 9)))
+    return int(math.ceil(round(2 * cfg.timeout_ms / (1000.0 * dt_s), 9)))
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,8 +4,14 @@
   keeps flying (and success is scored at) the true pose. The Agent's velocity setpoints are in its
   own, drifted frame, as an autopilot flying on that odometry would take them, so they are turned
   back into the true frame before the vehicle gets them (:meth:`OdometryError.to_true_velocity`).
-- :class:`DelayedFrameDetector`: detections of the frame of tick t reach the Agent on tick t + k
-  (a :class:`~companion.perception.deferred.DeferredDetector`); :func:`latency_ticks` gives k.
+- :class:`DelayedFrameDetector`: a detector server that replies ``latency_s`` after each request,
+  seen through what the companion ships: its query worker
+  (:class:`~companion.perception.background.BackgroundDetector`: one query in flight, one waiting,
+  a newer query replacing the waiting one) and its client
+  (:class:`~companion.perception.client.DetectorClient`: a reply within the deadline
+  ``perception.timeout_ms`` is used, a later one is lost, :func:`~companion.perception.client.
+  query_outcome`). It is a :class:`~companion.perception.deferred.DeferredDetector`; an answer is
+  collected on the first tick at or after it arrives.
 
 The swarm-bus faults (loss, latency) need no code here: :meth:`EvalConfig.bus_for` hands them to the
 simulated hub.
@@ -15,12 +21,12 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
 from typing import Any
 
 import numpy as np
 
 from companion.core.types import Pose
+from companion.perception.client import query_outcome
 from sitl.eval.backends import FrameDetector
 from sitl.eval.config import OdomNoiseConfig
 
@@ -112,38 +118,81 @@ class OdometryError:
 
 
 class DelayedFrameDetector(FrameDetector):
-    """A :class:`FrameDetector` whose answers arrive ``delay_ticks`` ticks after the query.
+    """A :class:`FrameDetector` behind the companion's worker and client, with a server that takes
+    ``latency_s`` (s) per request; ticks are ``dt_s`` (s) apart and the client's deadline is
+    ``timeout_ms`` (ms, ``perception.timeout_ms``).
 
-    The runner calls :meth:`put` once per tick (it is also the clock). A query (:meth:`submit`) is
-    answered from its frame's ground truth at once, so the detector noise draws are the same as
-    without latency, and held until ``delay_ticks`` more frames have been put; :meth:`collect`
-    returns the answers due. ``detect`` (an answer within the tick) is refused with a one-line error.
+    The runner calls :meth:`put` once per tick (frame id = tick; it is also the clock). A query
+    (:meth:`submit`) is answered from its frame's ground truth at once, so the detector noise draws
+    are the same as without latency; what the Agent gets, and when, follows the shipped path:
+
+    - the worker sends one query at a time: a query submitted while one is in flight waits, and a
+      newer one replaces a waiting one, which is answered "no answer" at once (``superseded``);
+    - a sent query's reply comes ``latency_s`` later; within the deadline it is the answer
+      (``answered``), past it the client gives up at the deadline and the answer is None
+      (``timed_out``); the waiting query is sent when the one in flight ends.
+
+    :meth:`collect` returns the answers that arrived by the current tick, in the order they arrived.
+    ``detect`` (an answer within the tick) is refused with a one-line error.
     """
 
-    def __init__(self, backend: Any, delay_ticks: int, keep: int = 4) -> None:
-        if delay_ticks < 0:
-            raise ValueError(f"delay_ticks must be >= 0, got {delay_ticks}")
+    def __init__(self, backend: Any, latency_s: float, dt_s: float, timeout_ms: float, keep: int = 4) -> None:
+        self.delay_ticks = latency_ticks(latency_s, dt_s)  # also checks both
+        if not (timeout_ms > 0 and math.isfinite(timeout_ms)):
+            raise ValueError(f"timeout_ms must be a positive number of ms, got {timeout_ms!r}")
         super().__init__(backend, keep)
-        self.delay_ticks = int(delay_ticks)
-        self._now = -1
-        self._queue: deque[tuple[int, int, list[Any] | None]] = deque()  # (due tick, frame id, answer)
+        self.latency_s = float(latency_s)
+        self.dt_s = float(dt_s)
+        self.timeout_ms = float(timeout_ms)
+        self.answered = 0
+        self.timed_out = 0
+        self.superseded = 0
+        self._now_s = -math.inf
+        self._in_flight: tuple[float, int, list[Any] | None] | None = None  # (ends s, frame, answer)
+        self._waiting: tuple[int, list[Any] | None] | None = None
+        self._arrived: list[tuple[int, list[Any] | None]] = []
 
     def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray) -> None:
         """Register frame ``frame_id`` (the current tick)."""
         super().put(frame_id, instance_id, depth_m)
-        self._now = int(frame_id)
+        self._now_s = round(int(frame_id) * self.dt_s, _TICK_ROUND_DIGITS)
+        self._advance()
+
+    def _send(self, at_s: float, frame_id: int, answer: list[Any] | None) -> None:
+        ok, elapsed_ms = query_outcome(self.latency_s * 1000.0, self.timeout_ms)
+        ends_s = round(at_s + elapsed_ms / 1000.0, _TICK_ROUND_DIGITS)
+        self._in_flight = (ends_s, frame_id, answer if ok else None)
+        if ok:
+            self.answered += 1
+        else:
+            self.timed_out += 1
+
+    def _advance(self) -> None:
+        """Deliver the queries that ended by now, sending the waiting one as each ends."""
+        while self._in_flight is not None and self._in_flight[0] <= self._now_s:
+            ends_s, frame_id, answer = self._in_flight
+            self._arrived.append((frame_id, answer))
+            self._in_flight = None
+            if self._waiting is not None:
+                self._send(ends_s, *self._waiting)
+                self._waiting = None
 
     def submit(self, prompt: str, frame_id: int, rgb: np.ndarray | None = None) -> None:
-        """Ask about frame ``frame_id``; the answer is due ``delay_ticks`` ticks from now."""
+        """Ask about frame ``frame_id`` now (see the class doc for when the answer comes)."""
         answer = super().detect(prompt, frame_id, rgb)
-        self._queue.append((self._now + self.delay_ticks, int(frame_id), answer))
+        self._advance()
+        if self._in_flight is None:
+            self._send(self._now_s, int(frame_id), answer)
+            return
+        if self._waiting is not None:
+            self.superseded += 1
+            self._arrived.append((self._waiting[0], None))
+        self._waiting = (int(frame_id), answer)
 
     def collect(self) -> list[tuple[int, list[Any] | None]]:
-        """The (frame id, detections or None) answers due by the current tick, oldest first."""
-        out: list[tuple[int, list[Any] | None]] = []
-        while self._queue and self._queue[0][0] <= self._now:
-            _, frame_id, answer = self._queue.popleft()
-            out.append((frame_id, answer))
+        """The (frame id, detections or None) answers that arrived by the current tick, oldest first."""
+        self._advance()
+        out, self._arrived = self._arrived, []
         return out
 
     def detect(self, prompt: str, frame_id: int, rgb: np.ndarray | None = None) -> list[Any] | None:

@@ -165,7 +165,12 @@ def _fly(
     hub = backends.hub(n_agents, cfg, truth.geometry, bus_cfg, tree.hub())
     ids = list(range(1, n_agents + 1))
     delay = latency_ticks(faults.detector_latency_s, cfg.timing.dt_s)
-    detectors = {i: _frame_detector(backends.detector(scene, sitl_cfg, tree.detector(i)), delay) for i in ids}
+    detectors = {
+        i: _frame_detector(
+            backends.detector(scene, sitl_cfg, tree.detector(i)), faults.detector_latency_s, cfg
+        )
+        for i in ids
+    }
     agents = {i: backends.agent(i, cfg, detectors[i], hub.bus(i), tree.agent(i), n_agents) for i in ids}
     odom = (
         {i: OdometryError(faults.odom_noise, world.pose(i), tree.odometry(i)) for i in ids}
@@ -258,9 +263,12 @@ def _faults(eval_cfg: EvalConfig, name: str) -> FaultConfig:
     return spec.faults if spec is not None else FaultConfig()
 
 
-def _frame_detector(backend: Any, delay_ticks: int) -> FrameDetector:
-    """The per-drone detector adapter: answers within the tick, or ``delay_ticks`` ticks later."""
-    return DelayedFrameDetector(backend, delay_ticks) if delay_ticks > 0 else FrameDetector(backend)
+def _frame_detector(backend: Any, latency_s: float, cfg: CompanionConfig) -> FrameDetector:
+    """The per-drone detector adapter: answers within the tick, or, with a server latency of
+    ``latency_s`` > 0, as the companion's worker and client would (:class:`DelayedFrameDetector`)."""
+    if latency_s <= 0:
+        return FrameDetector(backend)
+    return DelayedFrameDetector(backend, latency_s, cfg.timing.dt_s, cfg.perception.timeout_ms)
 
 
 def _fault_summary(
@@ -269,6 +277,10 @@ def _fault_summary(
     """What the faults did in one episode: bus deliveries and losses, detector delay, odometry drift."""
     stats = getattr(hub, "stats", None)
     out: dict[str, Any] = {"detector_delay_ticks": int(delay_ticks)}
+    delayed = [d for d in detectors.values() if isinstance(d, DelayedFrameDetector)]
+    if delayed:  # what the companion's worker and client did with the slow server's replies
+        for key in ("answered", "timed_out", "superseded"):
+            out[f"detector_{key}"] = sum(int(getattr(d, key)) for d in delayed)
     if isinstance(stats, dict):
         out["bus_deliveries"] = int(stats.get("deliveries", 0))
         out["bus_lost"] = int(stats.get("lost", 0))

@@ -103,7 +103,8 @@ def test_late_detection_is_fused_k_ticks_later_at_the_frame_pose() -> None:
 
 
 def test_answer_past_the_client_wait_is_no_answer() -> None:
-    """An answer arriving later than timeout_ms * (retries + 1) is counted as a timeout and not fused."""
+    """An answer arriving later than the worker can deliver one (max_wait_ticks) is counted as a timeout
+    and not fused."""
     cfg = small_config()
     k = max_wait_ticks(cfg.perception, cfg.timing.dt_s) + 1
     inner = BoxDetector(cfg)
@@ -118,10 +119,13 @@ def test_answer_past_the_client_wait_is_no_answer() -> None:
 
 def test_pending_queries_bookkeeping() -> None:
     """Answers are matched by frame id; unknown ids and malformed items are dropped and counted;
-    a query whose wait ran out is expired as no answer; the wait is floor(500 ms / 250 ms) = 2 ticks."""
+    a query whose wait ran out is expired as no answer; the wait is two deadlines, 2 x 1000 ms / 250 ms
+    = 8 ticks (rounded up: 2 x 300 ms / 250 ms = 3 ticks)."""
     from collections import Counter
 
-    assert max_wait_ticks(CompanionConfig().perception, 0.25) == 2
+    perception = CompanionConfig().perception
+    assert max_wait_ticks(perception, 0.25) == 8
+    assert max_wait_ticks(perception.model_copy(update={"timeout_ms": 300}), 0.25) == 3
     pq: PendingQueries[str] = PendingQueries(2)
     pq.add(PendingQuery(10, 10, "a"))
     pq.add(PendingQuery(13, 13, "b"))

@@ -189,7 +189,10 @@ def test_zero_faults_reproduce_the_baseline(rig: dict[str, Any], monkeypatch: py
     base = rig["base"]
     assert "faults" not in base and base["detector_queries"] > 0
     assert rig["base_gated"] > 0  # the detections do steer the agents
-    monkeypatch.setattr(runner, "_frame_detector", lambda backend, k: DelayedFrameDetector(backend, k))
+    def zero_latency(backend: Any, latency_s: float, cfg: CompanionConfig) -> DelayedFrameDetector:
+        return DelayedFrameDetector(backend, latency_s, cfg.timing.dt_s, cfg.perception.timeout_ms)
+
+    monkeypatch.setattr(runner, "_frame_detector", zero_latency)
     zero = _run(rig, cfg, "zero")
     assert all(a.stats["late_answers"] > 0 for a in rig["made"]["agents"])
     assert zero["faults"]["odom_error_m"] == [0.0, 0.0]
@@ -266,38 +269,93 @@ def test_odometry_model_zero_and_frame_consistency() -> None:
 # ----------------------------------------------------------------------------- detector latency
 
 
-def test_delayed_frame_detector_answers_exactly_k_ticks_later() -> None:
-    """A query on tick 5 with k = 2 comes back from collect on tick 7, not before, with the same
-    detections the undelayed adapter gives for that frame (same noise draws); detect() is refused."""
-    frame = np.zeros((6, 8), np.int32)
-    frame[0:5, 1:7] = 4
-    depth = np.full((6, 8), 2.0, np.float32)
+def _late(latency_s: float, timeout_ms: float = 1000.0) -> tuple[FrameDetector, DelayedFrameDetector]:
+    """The undelayed adapter and a delayed one over identical noise streams (ticks of 0.25 s)."""
     now = FrameDetector(EveryInstanceDetector(None, None, np.random.default_rng(5)))
-    late = DelayedFrameDetector(EveryInstanceDetector(None, None, np.random.default_rng(5)), 2)
-    now.put(5, frame, depth)
-    late.put(5, frame, depth)
+    late = DelayedFrameDetector(
+        EveryInstanceDetector(None, None, np.random.default_rng(5)), latency_s, 0.25, timeout_ms
+    )
+    return now, late
+
+
+FRAME = np.zeros((6, 8), np.int32)
+FRAME[0:5, 1:7] = 4
+DEPTH = np.full((6, 8), 2.0, np.float32)
+
+
+def test_delayed_frame_detector_answers_when_the_reply_arrives() -> None:
+    """A 0.5 s server on 0.25 s ticks: a query on tick 5 comes back from collect on tick 7, not before,
+    with the same detections the undelayed adapter gives for that frame (same noise draws);
+    detect() is refused."""
+    now, late = _late(0.5)
+    assert late.delay_ticks == 2
+    now.put(5, FRAME, DEPTH)
+    late.put(5, FRAME, DEPTH)
     expect = now.detect("chair", 5)
     late.submit("chair", 5)
     assert late.collect() == []
-    late.put(6, frame, depth)
+    late.put(6, FRAME, DEPTH)
     assert late.collect() == []
-    late.put(7, frame, depth)
+    late.put(7, FRAME, DEPTH)
     got = late.collect()
     assert [fid for fid, _ in got] == [5] and expect
     assert [(d.score, d.box_xyxy) for d in got[0][1]] == [(d.score, d.box_xyxy) for d in expect]
-    assert late.collect() == []
+    assert late.collect() == [] and (late.answered, late.timed_out, late.superseded) == (1, 0, 0)
     with pytest.raises(RuntimeError, match="submit"):
         late.detect("chair", 7)
 
 
-def test_detector_latency_in_a_run(rig: dict[str, Any]) -> None:
-    """detector_latency_s 0.25 = 1 tick: every answer the Agent fuses arrived late (none timed out),
-    and the record says 1 tick of delay."""
-    cfg = _eval_cfg({"lat": {"strategy": "goalswarm", "n_agents": 1, "faults": {"detector_latency_s": 0.25}}})
+def test_delayed_frame_detector_past_the_deadline_is_no_answer_at_the_deadline() -> None:
+    """A server slower (1.2 s) than the client's deadline (1 s): the query asked on tick 0 ends as
+    no answer on tick 4 (the deadline), as DetectorClient gives up then; the late reply never comes."""
+    _, late = _late(1.2)
+    late.put(0, FRAME, DEPTH)
+    late.submit("chair", 0)
+    for tick in (1, 2, 3):
+        late.put(tick, FRAME, DEPTH)
+        assert late.collect() == []
+    late.put(4, FRAME, DEPTH)
+    assert late.collect() == [(0, None)]
+    for tick in (5, 6):
+        late.put(tick, FRAME, DEPTH)
+        assert late.collect() == []
+    assert (late.answered, late.timed_out) == (0, 1)
+
+
+def test_delayed_frame_detector_queues_like_the_companion_worker() -> None:
+    """One query in flight, one waiting: with a 0.6 s server, queries on ticks 0, 1, 2 give frame 1
+    'no answer' at once (replaced by frame 2 while waiting), frame 0 at 0.6 s (tick 3) and frame 2,
+    sent when frame 0 ended, at 1.2 s (tick 5)."""
+    _, late = _late(0.6)
+    got: dict[int, list[tuple[int, bool]]] = {}
+    for tick in range(7):
+        late.put(tick, FRAME, DEPTH)
+        if tick <= 2:
+            late.submit("chair", tick)
+        got[tick] = [(fid, dets is not None) for fid, dets in late.collect()]
+    assert got[2] == [(1, False)]
+    assert got[3] == [(0, True)] and got[5] == [(2, True)]
+    assert got[0] == got[1] == got[4] == got[6] == []
+    assert (late.answered, late.timed_out, late.superseded) == (2, 0, 1)
+
+
+@pytest.mark.parametrize(("latency_s", "answered"), [(0.25, True), (1.5, False)])
+def test_detector_latency_in_a_run(rig: dict[str, Any], latency_s: float, answered: bool) -> None:
+    """A 0.25 s server (within the client's 1 s deadline): every answer the Agent fuses arrived a
+    tick late and none timed out. A 1.5 s server (past the deadline): the client gets nothing,
+    every query is 'no answer' and nothing is fused, as the shipped client does against such a
+    server (tests/integration/test_detector_server.py checks the client against a real one)."""
+    faults = {"detector_latency_s": latency_s}
+    cfg = _eval_cfg({"lat": {"strategy": "goalswarm", "n_agents": 1, "faults": faults}})
     rec = _run(rig, cfg, "lat")
-    assert rec["faults"]["detector_delay_ticks"] == 1
+    assert rec["faults"]["detector_delay_ticks"] == latency_ticks(latency_s, 0.25)
     stats = Counter()
     for a in rig["made"]["agents"]:
         stats.update(a.stats)
-    assert stats["late_answers"] > 0 and stats["late_answer_timeout"] == 0
+    if answered:
+        assert stats["late_answers"] > 0 and stats["late_answer_timeout"] == 0
+        assert rec["faults"]["detector_answered"] > 0 and rec["faults"]["detector_timed_out"] == 0
+    else:
+        assert rec["faults"]["detector_answered"] == 0 and rec["faults"]["detector_timed_out"] > 0
+        assert stats["gated"] == 0 and stats["no_answer"] == stats["queries"] > 0
     assert stats["queries"] == stats["late_answers"] + stats["late_answer_timeout"]

@@ -64,12 +64,77 @@ def test_answers_and_counts(run_server) -> None:
         assert client.stats.requests == 1 and client.stats.replies == 1 and client.last_error is None
 
 
-def test_slow_server_gives_none_after_retries(run_server) -> None:
-    """A server slower than the timeout gives None after retries+1 attempts, each a reconnect."""
+def test_slow_server_gives_none_at_the_deadline_without_resending(run_server) -> None:
+    """A server slower than the deadline gives None once: a live slow server is never sent the
+    request again (it would only queue behind the first), however many retries are allowed."""
     with DetectorClient(run_server(400.0), timeout_ms=50, retries=2) as client:
         assert client.detect("chair", 1, RGB) is None
-        assert client.stats.timeouts == 3 and client.stats.reconnects == 3 and client.stats.requests == 3
-        assert client.last_error == "timeout"
+        assert client.stats.timeouts == 1 and client.stats.reconnects == 1 and client.stats.requests == 1
+        assert client.stats.disconnects == 0 and client.last_error == "timeout"
+
+
+def test_late_reply_within_the_deadline_is_used(run_server) -> None:
+    """A reply 300 ms late (more than the old per-attempt wait) is used when the deadline allows it."""
+    with DetectorClient(run_server(300.0), timeout_ms=10000, retries=1) as client:
+        dets = client.detect("chair", 1, RGB)
+        assert dets is not None and client.stats.requests == 1 and client.stats.timeouts == 0
+
+
+def _dropping_server(endpoint: str, ctx: zmq.Context, answer_after_restart: bool) -> threading.Thread:
+    """A REP server that reads the first request and dies (closes its socket) without answering;
+    with ``answer_after_restart`` a new one binds the same address and answers one request."""
+
+    def run() -> None:
+        rep = ctx.socket(zmq.REP)
+        rep.setsockopt(zmq.LINGER, 0)
+        rep.bind(endpoint)
+        if rep.poll(10000):
+            rep.recv_multipart()
+        rep.close(linger=0)
+        if not answer_after_restart:
+            return
+        again = DetectorServer(_Backend(0.0), endpoint, context=ctx)
+        again.serve(max_requests=1, poll_ms=20)
+        again.close()
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t
+
+
+@pytest.mark.parametrize("retries", [0, 1])
+def test_connection_dropped_mid_query_is_resent_on_a_fresh_socket(retries: int) -> None:
+    """A server that dies with the request (its connection drops) is sent it again on a new socket
+    when retries allow, and the restarted server's answer is used; with no retries the query ends
+    at once with 'connection dropped' instead of waiting out the 20 s deadline."""
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    ctx = zmq.Context()
+    t = _dropping_server(endpoint, ctx, answer_after_restart=retries > 0)
+    try:
+        with DetectorClient(endpoint, timeout_ms=20000, retries=retries, context=ctx) as client:
+            dets = client.detect("chair", 1, RGB)
+            assert client.stats.disconnects == 1 and client.stats.timeouts == 0
+            if retries:
+                assert dets is not None and client.stats.requests == 2 and client.stats.replies == 1
+            else:
+                assert dets is None and client.last_error == "connection dropped"
+                assert client.stats.requests == 1
+    finally:
+        t.join(timeout=20)
+        ctx.term()
+
+
+def test_query_outcome_models_the_client() -> None:
+    """query_outcome: a reply within the deadline is used when it comes, a later one is given up on
+    at the deadline; a negative or NaN reply time is refused."""
+    from companion.perception.client import query_outcome
+
+    assert query_outcome(120.0, 1000) == (True, 120.0)
+    assert query_outcome(1000.0, 1000) == (True, 1000.0)
+    assert query_outcome(1000.5, 1000) == (False, 1000.0)
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError):
+            query_outcome(bad, 1000)
 
 
 def test_error_reply_is_none_and_counted(run_server) -> None:
