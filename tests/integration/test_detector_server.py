@@ -18,6 +18,8 @@ from companion.perception.client import DetectorClient
 from companion.perception.protocol import DetectRequest, decode_reply, encode_request
 from tests.conftest import child_env, free_port, goalswarm_argv
 
+ROOT = Path(__file__).resolve().parents[2]
+
 pytestmark = pytest.mark.slow  # each server start loads torch and the text model
 
 INSTANCES = [
@@ -160,29 +162,144 @@ def test_corrupt_image_gets_error_reply_and_server_keeps_serving(shared: Shared)
 
 
 def test_killed_server_gives_no_detection_then_recovers(server: Server) -> None:
-    """After SIGKILL the client returns None after its retries (never hangs); once restarted it detects again.
+    """After SIGKILL a query gets None at its deadline (never hangs); once restarted, the same client
+    detects again.
 
-    The elapsed-time check is not a speed target: it only proves the call is bounded by
-    timeout_ms * (retries + 1) (with a wide margin) instead of blocking on a dead server.
+    The reply times here are not the test's to control, so no outcome depends on one: the queries
+    to a live server have a 60 s deadline (whenever the answer comes, it is used), and the query
+    to the dead server gets no reply at all, whatever its deadline (0.3 s). Only the bound on that
+    query's wait is a time check, with a 10 s margin: it proves the call ends instead of blocking.
     """
     rgb, meta = _frame()
-    timeout_ms, retries = 300, 1
-    with DetectorClient(f"tcp://127.0.0.1:{server.port}", timeout_ms, retries) as client:
+    live_ms, dead_ms = 60000, 300
+    with DetectorClient(f"tcp://127.0.0.1:{server.port}", live_ms, retries=1) as client:
         first = client.detect("sofa", 1, rgb, meta)
         assert first and first[0].instance_id == 1
         server.kill()
+        client.timeout_ms = dead_ms
         t0 = time.monotonic()
         assert client.detect("sofa", 2, rgb, meta) is None
         elapsed_s = time.monotonic() - t0
-        assert client.stats.timeouts == retries + 1 and client.last_error == "timeout"
-        assert elapsed_s < timeout_ms * (retries + 1) / 1000.0 + 2.0
+        # the drop may be seen before the query (nothing re-sent) or during it (one re-send that the
+        # dead server cannot answer either): one timeout in both cases
+        assert client.stats.timeouts == 1 and client.last_error == "timeout"
+        assert client.stats.requests - 1 in (1, 2)
+        assert elapsed_s < dead_ms / 1000.0 + 10.0
+        client.timeout_ms = live_ms
         server.start()
         got = None
-        for frame_id in range(3, 40):  # the restarted server needs a moment to accept connections
+        for frame_id in range(3, 6):  # a query sent while the new server still binds waits for it
             got = client.detect("sofa", frame_id, rgb, meta)
             if got is not None:
                 break
         assert got and got[0].instance_id == 1
+
+
+class _WithMeta:
+    """The companion's frame adapter, reduced: each query carries the frame's instance ids and depth."""
+
+    def __init__(self, client: DetectorClient, meta: dict[str, np.ndarray]) -> None:
+        self.client = client
+        self.meta = meta
+
+    def bind(self, prompt: str, frame_id: int, rgb: np.ndarray):  # noqa: ANN201 - a job
+        return lambda: self.client.detect(prompt, frame_id, rgb, self.meta)
+
+    def close(self) -> None:
+        self.client.close()
+
+
+def _predicted(latency_s: float, timeout_ms: float, dt_s: float) -> bool:
+    """Whether the eval's model (sitl.eval.faults.DelayedFrameDetector) says a lone query is answered."""
+    from sitl.eval.faults import DelayedFrameDetector
+
+    class One:
+        def detect(self, prompt, instance_id, depth_m):  # noqa: ANN001, ANN202
+            return ["hit"]
+
+    model = DelayedFrameDetector(One(), latency_s, dt_s, timeout_ms)
+    ids, depth = np.zeros((2, 2), np.int32), np.zeros((2, 2), np.float32)
+    model.put(0, ids, depth)
+    model.submit("sofa", 0)
+    for tick in range(1, 1000):
+        model.put(tick, ids, depth)
+        got = model.collect()
+        if got:
+            assert [fid for fid, _ in got] == [0]
+            return got[0][1] is not None
+    raise AssertionError("the model never answered")
+
+
+LATENCIES_S = (0.0, 0.3, 1.6)  # within the shipped 1 s deadline (0.3 s was lost by the old client), past it
+
+
+@pytest.fixture(scope="module")
+def slow_servers(tmp_path_factory: pytest.TempPathFactory):
+    """One detector server per latency of LATENCIES_S (its own sitl.yaml ``detector.latency_ms``),
+    started together."""
+    tmp = tmp_path_factory.mktemp("latency")
+    labels = tmp / "labels.json"
+    labels.write_text(json.dumps(INSTANCES))
+    servers = {}
+    for latency_s in LATENCIES_S:
+        cfg = tmp / f"sitl-{latency_s}.yaml"
+        cfg.write_text(f"detector:\n  latency_ms: {latency_s * 1000.0}\n")
+        servers[latency_s] = Server(labels, free_port(), tmp, "--config", str(cfg))
+    starts = [threading.Thread(target=s.start) for s in servers.values()]
+    for t in starts:
+        t.start()
+    for t in starts:
+        t.join()
+    yield servers
+    for srv in servers.values():
+        srv.stop()
+
+
+@pytest.mark.parametrize("latency_s", LATENCIES_S)
+def test_eval_latency_model_predicts_the_shipped_client(slow_servers, latency_s: float) -> None:
+    """The real server with an added latency, asked through what the companion ships (its config's
+    perception settings, the DetectorClient and the BackgroundDetector worker), answers or times out
+    each query exactly as the eval's detector-latency model predicts for that latency.
+
+    The server is warmed first (a 60 s-deadline query loads the prompt), and the frame is tiny, so
+    its own work is a few ms beside the latency; the latencies sit far from the 1 s deadline
+    (0.7 s under it, 0.6 s over): an answered case would need the loaded machine to add 0.7 s, and
+    a timed-out case cannot be answered however fast the machine is.
+    """
+    from companion.config import CompanionConfig, load_config
+    from companion.perception.background import BackgroundDetector
+
+    srv = slow_servers[latency_s]
+    endpoint = f"tcp://127.0.0.1:{srv.port}"
+    shipped = load_config(ROOT / "configs" / "companion.yaml", CompanionConfig)
+    perception = shipped.perception.model_copy(update={"endpoint": endpoint})
+    ids = np.zeros((24, 32), dtype=np.int32)
+    ids[4:20, 4:28] = 1
+    rgb = np.zeros((24, 32, 3), dtype=np.uint8)
+    meta = {"instance_id": ids, "depth_m": np.full((24, 32), 2.0, dtype=np.float32)}
+    with DetectorClient(endpoint, timeout_ms=60000, retries=0) as warm:
+        assert warm.detect("sofa", 0, rgb, meta) is not None
+    want = _predicted(latency_s, perception.timeout_ms, shipped.timing.dt_s)
+    assert want == (latency_s < 1.0)
+    client = DetectorClient.from_config(perception)
+    worker = BackgroundDetector(_WithMeta(client, meta), join_timeout_s=10.0)
+    outcomes = []
+    try:
+        for frame_id in range(1, 4):  # one at a time, as the Agent's queries every 0.75 s are
+            worker.submit("sofa", frame_id, rgb)
+            end = time.monotonic() + 60.0
+            got: list = []
+            while not got and time.monotonic() < end:
+                time.sleep(0.02)
+                got = worker.collect()
+            assert [fid for fid, _ in got] == [frame_id]
+            outcomes.append(got[0][1] is not None)
+            if got[0][1] is not None:
+                assert got[0][1][0].instance_id == 1
+    finally:
+        worker.close()
+    assert outcomes == [want] * 3
+    assert client.stats.timeouts == (0 if want else 3) and client.stats.requests == 3
 
 
 def test_ground_truth_from_the_sitl_camera_stream(shared: Shared) -> None:
