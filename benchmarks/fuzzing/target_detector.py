@@ -18,7 +18,9 @@ second. Its noise generator is seeded per input from the input's CRC32, the stor
 on and there is no added latency.
 
 Fine: an error reply (the server's documented answer to a bad request), a reply the client
-drops and counts (``bad_replies``, ``errors``). A crash: any exception out of either, and these
+drops and counts (``bad_replies``, ``errors``). A crash: any exception out of either; an exception
+the backend raised, which the server turns into a "backend failure" error reply so that it keeps
+serving (the target re-raises the backend's own exception, with its traceback); and these
 invariants:
 
 - the server answers with exactly one frame that :func:`decode_reply` accepts, echoing the
@@ -87,6 +89,27 @@ class LexicalMatcher:
     def similarity(self, prompt: str, descriptions: Sequence[str]) -> np.ndarray:
         """Similarity float32 (N,) of ``prompt`` to each description."""
         return np.asarray([_similarity(prompt, d) for d in descriptions], dtype=np.float32)
+
+
+class _Recording:
+    """The backend as the server sees it, keeping the exception it raised (the server swallows it)."""
+
+    def __init__(self, backend: SitlDetectorBackend) -> None:
+        self.backend = backend
+        self.raised: BaseException | None = None
+
+    @property
+    def latency_ms(self) -> float:
+        return float(self.backend.latency_ms)
+
+    def detect_request(self, req: DetectRequest) -> list[Detection]:
+        try:
+            return self.backend.detect_request(req)
+        except (ProtocolError, ValueError):  # the backend's documented refusal of a bad request
+            raise
+        except Exception as err:
+            self.raised = err
+            raise
 
 
 class DetectorTarget:
@@ -206,8 +229,11 @@ class DetectorTarget:
         self._client(frames, seed)
 
     def _server(self, frames: list[bytes], seed: int) -> None:
-        server = DetectorServer(self._backend(seed), "inproc://fuzz-detector", context=self.ctx)
+        backend = _Recording(self._backend(seed))
+        server = DetectorServer(backend, "inproc://fuzz-detector", context=self.ctx)
         reply = server.handle(frames)
+        if backend.raised is not None:  # a backend bug, answered "backend failure" by the server
+            raise backend.raised
         if not (isinstance(reply, list) and len(reply) == 1 and isinstance(reply[0], bytes)):
             raise InvariantError(f"server replied with {type(reply).__name__} of {len(reply)} frames")
         if server.stats.requests != 1:
@@ -220,6 +246,8 @@ class DetectorTarget:
             req = decode_request(frames)
         except ProtocolError:
             req = None
+        if rep.error is not None and rep.error.startswith("backend failure"):
+            raise InvariantError(f"the server reported a backend failure: {rep.error}")
         if req is None or rep.error is not None:
             self.stats["server_errors"] += 1
             if req is None and rep.error is None:
