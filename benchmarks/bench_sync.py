@@ -1,20 +1,31 @@
-"""Map-sync bandwidth: bytes of a 25-tick MapDelta and of a FullMap, on a rendered and a synthetic house.
+"""Map-sync bandwidth: bytes of a 25-tick MapDelta and of a FullMap, on maps the real Agent built.
 
-``HouseExplorer`` flies one drone through the built-in rendered house (``sitl.scene.default_house``,
-Embree depth, ``companion.core.projection``, ``SemanticMap`` / ``ValueMap``): the ``sync_*``
-metrics. ``SyntheticExplorer`` needs no sitl and is also the map source of the bus tests: a 16 m x
-12 m house of six rooms (walls 10 cm thick, 1 m doors) with furniture, inside the 24 m / 5 cm /
-18-channel map of the paper. One drone flies 0.25 m per tick (turning away from walls, with seeded
-heading noise) and each tick sees a 5 m x 42 degree fan of rays that stop at the first wall. Seen
-cells become explored (255), hit cells obstacles (255), hit furniture also raises its semantic
-channel; every third tick the value map is updated over the view with a cone confidence
-(eqs. 6-8) and a detection score v_t that is non-zero (uniform 0.2..0.6) only while a goal object
-(2 of the 12) is in view: the ``sync_synth_*`` metrics. The encoder runs every 25 ticks, as in
-the loop.
+``sync_*``: the real companion :class:`~companion.agent.Agent` flies alone in the evaluation's
+lockstep world (``sitl.eval.runner.run_episode`` with the default backends: rendered house, vehicle
+model, SITL detector), in house ``AGENT_SEED`` (10000, the first of the table's seeds), from the
+episode's first start, with the configuration of ``configs/eval/table1_2subtasks.yaml``. Its goal
+is ``ABSENT_GOAL`` ("piano"), which no generated house holds (every house has every furniture
+category), so the subtask runs its whole budget (500 ticks) exploring: the largest map a subtask
+gives. Every 25 ticks (``timing.sync_every_ticks``, as the loop sends them) the Agent's own map and
+value layers (what ``SwarmView.publish_map`` encodes) go through a ``MapDeltaEncoder``;
+``sync_full_bytes`` is the FullMap after the subtask, ``sync_coverage`` the fraction of the house's
+true free space explored by then. ``sync_explored_full_*`` is a fully explored house: the same drone
+flies ``FULL_SUBTASKS`` such subtasks back to back (its map is kept from one goal to the next) and
+the FullMap is taken at the end (not in ``--quick``).
 
-Metrics (prefix ``sync_`` / ``sync_synth_``): ``bytes_p50`` / ``bytes_max`` (bytes of one encoded
-25-tick delta), ``full_bytes`` (a FullMap at the end of the run), ``encode_ms_p50``,
-``decode_ms_p50``, ``explored_m2``; and ``sync_raw_map_bytes`` (the map as float32, for comparison).
+``sync_randomwalk_synthetic_*`` (a stand-in, no sitl needed; also the map source of the bus tests):
+``SyntheticExplorer``, a random walk in a 16 m x 12 m house of six rooms (walls 10 cm thick, 1 m
+doors) with furniture, inside the 24 m / 5 cm / 18-channel map of the paper. One drone flies 0.25 m
+per tick (turning away from walls, with seeded heading noise) and each tick sees a 5 m x 42 degree
+fan of rays that stop at the first wall. Seen cells become explored (255), hit cells obstacles
+(255), hit furniture also raises its semantic channel; every third tick the value map is updated
+over the view with a cone confidence (eqs. 6-8) and a detection score v_t that is non-zero (uniform
+0.2..0.6) only while a goal object (2 of the 12) is in view.
+
+Metrics: ``sync_`` / ``sync_randomwalk_synthetic_`` + ``bytes_p50`` / ``bytes_max`` (bytes of one
+encoded 25-tick delta), ``full_bytes`` (a FullMap after the subtask), ``encode_ms_p50``,
+``decode_ms_p50``, ``explored_m2``; ``sync_coverage``; ``sync_explored_full_bytes`` / ``_m2`` /
+``_coverage`` / ``_ticks``; and ``sync_raw_map_bytes`` (the map as float32, for comparison).
 """
 
 from __future__ import annotations
@@ -167,96 +178,133 @@ class SyntheticExplorer:
         self._sense()
 
 
-class HouseExplorer:
-    """A drone exploring the built-in rendered house: Embree depth -> projection -> SemanticMap/ValueMap.
-
-    The drone flies at the room altitude with the room camera pitch, 0.25 m a tick on free cells
-    of the ground-truth free space (seeded heading noise, ±30° turns at obstacles). Every third
-    tick its value map takes v_t = 0.8 |mask| / (H W) of the largest goal-category instance in
-    view (eq. 5 with a fixed score), and the goal masks go into semantic slot 0.
-    """
-
-    def __init__(self, seed: int, cfg: CompanionConfig | None = None, goal: str = "chair") -> None:
-        from companion.core.grid import geometry_from_map_config
-        from companion.core.semantic_map import SemanticMap
-        from companion.core.value_map import ValueMap
-        from sitl.camera import RaycastCamera
-        from sitl.scene.generate import default_house
-        from sitl.scene.truth import free_space
-
-        self.cfg = cfg or CompanionConfig()
-        m = self.cfg.map
-        self.scene = default_house()
-        self.geometry = geometry_from_map_config(m.width_cells, m.cell_m, self.scene.center_xy())
-        self.camera = RaycastCamera(self.scene, self.cfg.camera, threads=1)
-        self.z_m = self.cfg.altitude.room_m
-        self.free = free_space(self.scene, self.geometry, 0.3, self.z_m)
-        self.smap = SemanticMap(m, self.geometry)
-        self.smap.set_goal(goal)
-        self.vmap = ValueMap(self.cfg.value_map, m.width_cells)
-        self.goal_ids = [i.id for i in self.scene.instances_of(goal)]
-        self.rng = np.random.default_rng(seed)
-        self.x_m, self.y_m = (float(v) for v in self.scene.start_xy)
-        self.yaw_rad = float(self.rng.uniform(-math.pi, math.pi))
-        self.tick = 0
-
-    @property
-    def map_data(self) -> NDArray[np.uint8]:
-        return self.smap.data
-
-    @property
-    def mean(self) -> NDArray[np.float32]:
-        return self.vmap.mean
-
-    @property
-    def var(self) -> NDArray[np.float32]:
-        return self.vmap.var
-
-    def _is_free(self, x_m: float, y_m: float) -> bool:
-        r, c = self.geometry.world_to_cell(x_m, y_m)
-        return bool(self.geometry.in_bounds(r, c) and self.free[int(r), int(c)])
-
-    def step(self) -> None:
-        """One tick: move on free space, render, project, fuse, update the value map."""
-        from companion.core.projection import project_depth, project_mask
-        from companion.core.types import Pose
-
-        self.tick += 1
-        step = self.cfg.navigation.max_step_m
-        self.yaw_rad += float(self.rng.normal(0.0, math.radians(10.0)))
-        for _ in range(12):
-            nx, ny = self.x_m + step * math.cos(self.yaw_rad), self.y_m + step * math.sin(self.yaw_rad)
-            if self._is_free(nx, ny):
-                self.x_m, self.y_m = nx, ny
-                break
-            self.yaw_rad += math.radians(float(self.rng.choice([-1.0, 1.0])) * 30.0)
-        pose = Pose(
-            self.x_m,
-            self.y_m,
-            self.z_m,
-            self.yaw_rad,
-            cam_pitch_rad=math.radians(self.cfg.altitude.room_pitch_deg),
-        )
-        frame = self.camera.render(pose)
-        c = self.cfg
-        obs = project_depth(frame.depth_m, pose, c.camera, c.map, self.geometry, c.value_map)
-        self.smap.integrate(obs)
-        if self.tick % c.perception.query_every_ticks == 0:
-            h, w = frame.depth_m.shape
-            v_t = 0.0
-            for gid in self.goal_ids:
-                mask = frame.instance_id == gid
-                area = int(mask.sum())
-                if area >= c.perception.min_mask_px:
-                    v_t = max(v_t, 0.8 * area / (h * w))
-                    rc = project_mask(mask, frame.depth_m, pose, c.camera, c.map, self.geometry)
-                    self.smap.integrate_cells(2, rc, round(255 * 0.8))
-            self.vmap.update_window(obs.window, obs.conf_win, v_t)
+AGENT_SEED = 10000
+"""House of the Agent runs (the first seed of the evaluation tables)."""
+FULL_SUBTASKS = 3
+"""Back-to-back subtasks of the 'fully explored' run (one already covers ~99 % of house 10000's
+free space; the next two add what a longer mission would: the last corners, obstacles seen from
+more sides, and value-map cells off the prior)."""
 
 
-def _measure(
-    explorer: SyntheticExplorer | HouseExplorer, cfg: CompanionConfig, ticks: int
-) -> dict[str, float]:
+ABSENT_GOAL = "piano"
+"""A goal no generated house holds (no furniture category), so a subtask explores for its whole
+budget; the SITL detector still runs on every query (its ghosts and confusions included)."""
+
+
+class _Sync:
+    """The 25-tick deltas of one Agent's own map and value layers (what it publishes), encoded and
+    decoded as the bus does (sizes, times), and a FullMap at the end of each subtask."""
+
+    def __init__(self, cfg: CompanionConfig) -> None:
+        self.cfg = cfg
+        m = cfg.map
+        self.enc = MapDeltaEncoder(m.n_channels, m.width_cells, cfg.value_map.mu0, cfg.value_map.var0)
+        self.sizes: list[list[int]] = [[]]  # per subtask
+        self.enc_ms: list[float] = []
+        self.dec_ms: list[float] = []
+        self.full_bytes: list[int] = []  # after each subtask
+        self.explored_m2: list[float] = []
+        self.steps = 0
+
+    def after_step(self, agent: object) -> None:
+        self.steps += 1
+        own, value = agent.own_map, agent.value_map  # type: ignore[attr-defined]
+        if self.steps % self.cfg.timing.sync_every_ticks == 0:
+            t0 = time.perf_counter()
+            data = encode(self.enc.encode_delta(own.data, value.mean, value.var))
+            t1 = time.perf_counter()
+            decode(data)
+            t2 = time.perf_counter()
+            self.sizes[-1].append(len(data))
+            self.enc_ms.append(1e3 * (t1 - t0))
+            self.dec_ms.append(1e3 * (t2 - t1))
+        if self.steps % self.cfg.timing.subtask_budget_ticks == 0:
+            self.full_bytes.append(len(encode(self.enc.full_map(own.data, value.mean, value.var))))
+            self.explored_m2.append(float(np.count_nonzero(own.data[1]) * self.cfg.map.cell_m**2))
+            self.sizes.append([])
+
+
+def agent_run(n_subtasks: int, seed: int = AGENT_SEED) -> tuple[_Sync, list[float]]:
+    """The real Agent alone in house ``seed`` for ``n_subtasks`` subtasks of the full budget back to
+    back (goal ``ABSENT_GOAL``, which no house holds; the Agent keeps its map from one to the next):
+    its sync figures and the team's coverage of the free space after each subtask. Raises if a
+    subtask ended early (a false STOP), since the figures are of full-budget subtasks."""
+    import dataclasses
+    from pathlib import Path
+
+    from companion.config import load_config
+    from sitl.eval.backends import default_backends
+    from sitl.eval.config import EvalConfig
+    from sitl.eval.episodes import generate_episode
+    from sitl.eval.runner import SceneCache, run_episode
+
+    root = Path(__file__).resolve().parents[1]
+    eval_cfg = load_config(root / "configs" / "eval" / "table1_2subtasks.yaml", EvalConfig)
+    alone = eval_cfg.configs["goalswarm"].model_copy(update={"n_agents": 1})
+    eval_cfg = eval_cfg.model_copy(update={"configs": {"alone": alone}})
+    cfg = eval_cfg.companion_config("alone")
+    base = default_backends()
+    syncs: list[_Sync] = []
+
+    def agent(*args: object) -> object:
+        a = base.agent(*args)
+        sync = _Sync(cfg)
+        step = a.step
+
+        def stepped(obs: object) -> object:
+            out = step(obs)
+            sync.after_step(a)
+            return out
+
+        a.step = stepped
+        syncs.append(sync)
+        return a
+
+    backends = dataclasses.replace(base, agent=agent)
+    scene, truth, _ = SceneCache(backends).get(seed, eval_cfg, cfg)
+    ep = generate_episode(
+        truth,
+        tuple(scene.start_xy),
+        seed,
+        0,
+        n_subtasks=1,
+        max_agents=1,
+        start_radius_m=eval_cfg.start_radius_m,
+        start_min_sep_m=eval_cfg.start_min_sep_m,
+        start_z_m=cfg.altitude.takeoff_m + cfg.map.floor_z_m,
+    )
+    ep = dataclasses.replace(ep, subtasks=(ABSENT_GOAL,) * n_subtasks)
+    rec = run_episode("alone", cfg, 1, ep, scene, truth, eval_cfg, backends).record
+    (sync,) = syncs
+    budget = cfg.timing.subtask_budget_ticks
+    if rec["ticks"] != budget * n_subtasks:
+        raise RuntimeError(f"the Agent stopped early ({rec['ticks']} of {budget * n_subtasks} ticks)")
+    coverage = [c for t, c in rec["coverage"] if t % budget == 0]
+    return sync, coverage
+
+
+def _agent_metrics(quick: bool) -> dict[str, float]:
+    """``sync_*`` from the first subtask of the Agent run; ``sync_explored_full_*`` after all of them."""
+    sync, coverage = agent_run(1 if quick else FULL_SUBTASKS)
+    first = sync.sizes[0]
+    out = {
+        "sync_bytes_p50": float(np.median(first)),
+        "sync_bytes_max": float(np.max(first)),
+        "sync_full_bytes": float(sync.full_bytes[0]),
+        "sync_encode_ms_p50": float(np.median(sync.enc_ms)),
+        "sync_decode_ms_p50": float(np.median(sync.dec_ms)),
+        "sync_explored_m2": sync.explored_m2[0],
+        "sync_coverage": float(coverage[0]),
+    }
+    if not quick:
+        out["sync_explored_full_bytes"] = float(sync.full_bytes[-1])
+        out["sync_explored_full_m2"] = sync.explored_m2[-1]
+        out["sync_explored_full_coverage"] = float(coverage[-1])
+        out["sync_explored_full_ticks"] = float(sync.steps)
+    return out
+
+
+def _measure(explorer: SyntheticExplorer, cfg: CompanionConfig, ticks: int) -> dict[str, float]:
     enc = MapDeltaEncoder(cfg.map.n_channels, cfg.map.width_cells, cfg.value_map.mu0, cfg.value_map.var0)
     every = cfg.timing.sync_every_ticks
     sizes: list[int] = []
@@ -285,13 +333,13 @@ def _measure(
 
 
 def run(quick: bool = False) -> dict[str, float]:
-    """25-tick deltas and a final FullMap on the rendered built-in house and on the synthetic one."""
+    """25-tick deltas and FullMaps of the real Agent's map (one subtask; with ``quick`` False also
+    after FULL_SUBTASKS, a fully explored house), and of the synthetic random-walk stand-in."""
     cfg = CompanionConfig()
+    out = _agent_metrics(quick)
     ticks = 150 if quick else cfg.timing.subtask_budget_ticks
-    house = _measure(HouseExplorer(seed=7, cfg=cfg), cfg, ticks)
     synth = _measure(SyntheticExplorer(seed=7, cfg=cfg), cfg, ticks)
-    out = {f"sync_{k}": v for k, v in house.items()}
-    out.update({f"sync_synth_{k}": v for k, v in synth.items()})
+    out.update({f"sync_randomwalk_synthetic_{k}": v for k, v in synth.items()})
     out["sync_raw_map_bytes"] = float(cfg.map.n_channels * cfg.map.width_cells**2 * 4)
     return out
 
