@@ -1,18 +1,23 @@
-"""Ground-station feed: bytes per second to one browser and the achieved update rate.
+"""Ground-station feed: bytes per second to a browser and the update rate it sees, during a mission.
 
-``gcs_bytes_per_s`` (and ``gcs_bytes_per_s_heat`` with the value-map overlay on) replays a real
-2-drone mission: two :class:`companion.agent.Agent` in the built-in house (lockstep World, SITL
-ground-truth detector, prompt "chair", map deltas every ``timing.sync_every_ticks`` = 25 ticks)
-on the in-memory bus, with the ground station's :class:`gcs.runtime.GcsRuntime` as bus node 0.
-The runtime is polled, rendered and asked for a browser's frames at ``update_hz`` in *mission*
-time, so the rate is per second of flight and does not depend on how fast this machine renders.
-Bytes are the WebSocket payloads plus frame headers (server frames are unmasked: 2, 4 or 10 bytes).
+``gcs_update_hz`` / ``gcs_bytes_per_s`` (``_heat``: with the value-map overlay on) are measured on
+real traffic while a mission runs: a real ``goalswarm gcs`` process (its own uvicorn, ZMQ swarm bus
+and pump) listens to two drones, and this process flies them: two :class:`companion.agent.Agent`
+in the built-in house (lockstep World, SITL ground-truth detector, prompt "chair"), each on its own
+real :class:`companion.link.swarm.SwarmBus` (ZMQ PUB/SUB on loopback, as ``goalswarm companion``
+uses), paced to the wall clock at ``timing.dt_s`` per tick. Two WebSocket clients (one with the heat
+overlay asked for, as the page's toggle does) read ``/ws`` as a browser would; the figures are
+their ``state`` frames and bytes (payload + frame header) per wall-clock second over the mission,
+after the first second (hello and the first tile set). ``gcs_bytes_per_s_max_1s`` is the busiest
+second; ``gcs_live_mission_speed`` the mission seconds flown per wall second (1.0: real time; less
+when this machine cannot render and plan two drones in real time, and then the map traffic is that
+much thinner than a real mission's); ``gcs_live_drones_seen`` the drones the last state listed.
 
-``gcs_update_hz`` is measured live: the runtime (holding the mission's final state) is served by
-uvicorn in a thread and a WebSocket client counts ``state`` frames per wall-clock second;
-``gcs_live_bytes_per_s`` is what that idle feed costs. ``gcs_bytes_per_s_max_1s`` is the busiest
-second of the replay; ``gcs_join_bytes`` what a browser that connects at the end of the mission
-gets first (hello + every non-empty tile), once.
+``gcs_replay_*`` replays the same kind of mission on the in-memory bus with the ground station's
+:class:`gcs.runtime.GcsRuntime` as bus node 0, polled, rendered and asked for a browser's frames at
+``update_hz`` in *mission* time (so per second of flight, whatever this machine's speed):
+``gcs_replay_bytes_per_s`` (``_heat``), ``gcs_replay_bytes_per_s_max_1s``; ``gcs_join_bytes`` is
+what a browser that connects at the end of that mission gets first (hello + every non-empty tile).
 """
 
 from __future__ import annotations
@@ -119,58 +124,218 @@ def _mission(ticks: int) -> tuple[object, dict[str, float]]:
         "gcs_join_bytes": float(join),
         "gcs_bytes_per_s": sent["plain"] / mission_s,
         "gcs_bytes_per_s_heat": sent["heat"] / mission_s,
-        "gcs_mission_s": mission_s,
-        "gcs_frames_per_mission_s": n_frames / mission_s,
+        "gcs_replay_mission_s": mission_s,
+        "gcs_replay_frames_per_mission_s": n_frames / mission_s,
     }
 
 
-def _live_rate(rt: object, seconds: float) -> dict[str, float]:
-    import uvicorn
-    from websockets.sync.client import connect
+def _free_base(n: int) -> int:
+    """A port B with B + 1 .. B + n free on loopback (drone i's swarm PUB is B + i)."""
+    import socket
 
-    from gcs.server import create_app
-    from tests.conftest import free_port
+    for base in range(int(np.random.default_rng().integers(20000, 40000)), 60000, 7):
+        try:
+            socks = []
+            for i in range(1, n + 1):
+                s = socket.socket()
+                socks.append(s)
+                s.bind(("127.0.0.1", base + i))
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+        return base
+    raise RuntimeError("no free run of ports")
 
-    class Quiet:
-        def send(self, msg: object) -> None:
-            pass
 
-        def receive(self) -> list:
-            return []
+class _Browser:
+    """A WebSocket client of the page's feed on a thread: (wall time, bytes, is state) per message."""
 
-    rt.bus = Quiet()  # type: ignore[attr-defined]
-    rt.clock = time.monotonic  # type: ignore[attr-defined]
-    port = free_port()
-    server = uvicorn.Server(uvicorn.Config(create_app(rt), host="127.0.0.1", port=port, log_level="warning"))  # type: ignore[arg-type]
-    th = threading.Thread(target=server.run, daemon=True)
-    th.start()
-    t_end = time.monotonic() + 20
-    while not server.started and time.monotonic() < t_end:
-        time.sleep(0.05)
-    states, nbytes = 0, 0
+    def __init__(self, url: str, heat: bool) -> None:
+        self.url = url
+        self.heat = heat
+        self.got: list[tuple[float, int, bool]] = []
+        self.last_state: dict | None = None
+        self.error: BaseException | None = None
+        self._ready = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        if not self._ready.wait(30) or self.error is not None:
+            raise RuntimeError(f"cannot open {url}: {self.error}")
+
+    def _run(self) -> None:
+        from websockets.sync.client import connect
+
+        try:
+            ws = None
+            for _ in range(100):  # the page may still be starting
+                try:
+                    ws = connect(self.url, open_timeout=20, max_size=None)
+                    break
+                except OSError:
+                    time.sleep(0.1)
+            if ws is None:
+                raise RuntimeError("connection refused")
+        except BaseException as err:
+            self.error = err
+            self._ready.set()
+            return
+        with ws:
+            if self.heat:
+                ws.send(json.dumps({"heat": True}))
+            self._ready.set()
+            while not self._stop.is_set():
+                try:
+                    m = ws.recv(timeout=0.5)
+                except TimeoutError:
+                    continue
+                except Exception:  # the server went away
+                    return
+                state = isinstance(m, str) and m.startswith('{"type":"state"')
+                if state:
+                    self.last_state = json.loads(m)
+                self.got.append((time.monotonic(), len(m) + _ws_overhead(len(m)), state))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+
+    def rates(self, t0: float, t1: float) -> tuple[float, float, float]:
+        """(state frames / s, bytes / s, busiest 1 s bytes) between wall times t0 and t1."""
+        inside = [(t, b, st) for t, b, st in self.got if t0 <= t <= t1]
+        span = max(t1 - t0, 1e-9)
+        states = sum(1 for _, _, st in inside if st)
+        total = sum(b for _, b, _ in inside)
+        busiest = 0
+        for t, _, _ in inside:
+            busiest = max(busiest, sum(b for u, b, _ in inside if t <= u < t + 1.0))
+        return states / span, total / span, float(busiest)
+
+
+def _live(ticks: int) -> dict[str, float]:
+    """A two-drone mission on real swarm buses, paced to the wall clock, watched through a real
+    ``goalswarm gcs`` by two WebSocket clients."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from companion.agent import Agent, Observation
+    from companion.config import CompanionConfig
+    from companion.core.grid import GridGeometry
+    from companion.link.messages import geometry_checksum
+    from companion.link.swarm import SwarmBus
+    from sitl.config import SitlConfig
+    from sitl.detector import SitlDetectorBackend
+    from sitl.scene.generate import default_house
+    from sitl.textmatch import TextMatcher
+    from sitl.world import World, start_poses
+    from tests.conftest import child_env, free_port
+
+    root = Path(__file__).resolve().parents[1]
+    cfg, scfg = CompanionConfig(), SitlConfig()
+    scene = default_house()
+    ox, oy = scene.center_xy()
+    geom = GridGeometry(cfg.map.width_cells, cfg.map.cell_m, float(ox), float(oy))
+    base, cmd_port, web_port = _free_base(2), free_port(), free_port()
+    argv = [sys.executable, "-m", "companion.cli", "gcs", "--bind", f"127.0.0.1:{web_port}", "--drones", "2",
+            "--base-port", str(base), "--command-endpoint", f"tcp://127.0.0.1:{cmd_port}",
+            "--scene", "default"]  # fmt: skip
+    gcs = subprocess.Popen(argv, cwd=root, env=child_env(), stdout=subprocess.PIPE, text=True)
+    buses: list[SwarmBus] = []
+    browsers: list[_Browser] = []
     try:
-        with connect(f"ws://127.0.0.1:{port}/ws", open_timeout=10, max_size=None) as ws:
-            ws.recv(timeout=10)  # hello + the first (full) tile set are not the steady state
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < 1.0:
-                ws.recv(timeout=10)
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < seconds:
-                m = ws.recv(timeout=10)
-                nbytes += len(m) + _ws_overhead(len(m))
-                if isinstance(m, str) and json.loads(m).get("type") == "state":
-                    states += 1
-            dt = time.monotonic() - t0
+        assert gcs.stdout is not None
+        line = gcs.stdout.readline()
+        if "http://" not in line:
+            raise RuntimeError(f"goalswarm gcs did not start: {line!r}")
+        ep = {i: f"tcp://127.0.0.1:{base + i}" for i in (1, 2)}
+        crc = geometry_checksum(geom, cfg.map.n_channels)
+        for i in (1, 2):
+            buses.append(
+                SwarmBus(
+                    i,
+                    ep[i],
+                    {j: e for j, e in ep.items() if j != i},
+                    cfg=cfg.swarm,
+                    geom_crc=crc,
+                    clock=time.monotonic,
+                    gcs_endpoint=f"tcp://127.0.0.1:{cmd_port}",
+                    map_shape=(cfg.map.n_channels, cfg.map.width_cells),
+                )  # fmt: skip
+            )
+        url = f"ws://127.0.0.1:{web_port}/ws"
+        browsers.extend(_Browser(url, heat) for heat in (False, True))
+        world = World(scene, scfg, start_poses(scene, 2), np.random.default_rng(0))
+        backend = SitlDetectorBackend(scene, scfg.detector, np.random.default_rng(1), TextMatcher())
+        frames: dict[int, object] = {}
+
+        class Det:
+            def __init__(self, i: int) -> None:
+                self.i = i
+
+            def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list:
+                f = frames[self.i]
+                return backend.detect(prompt, f.instance_id, f.depth_m)  # type: ignore[attr-defined]
+
+        agents = [
+            Agent(i, cfg, Det(i), buses[i - 1], np.random.default_rng(10 + i), 2, (ox, oy)) for i in (1, 2)
+        ]
+        for a in agents:
+            a.set_goal("chair")
+        dt = cfg.timing.dt_s
+        t_start = time.monotonic()
+        for t in range(ticks):
+            for a in agents:  # a drone that STOPped keeps its loop (and heartbeats), hovering
+                f = world.render(a.id)
+                frames[a.id] = f
+                cmd = a.step(Observation(f.rgb, f.depth_m, world.pose(a.id), t, world.time_s))
+                v = cmd.velocity
+                if cmd.stop or v.stop:
+                    world.vehicle(a.id).command(0.0, 0.0, 0.0, 0.0)
+                else:
+                    world.vehicle(a.id).command(v.vx_m_s, v.vy_m_s, v.vz_m_s, v.yaw_rate_rad_s)
+                    world.vehicle(a.id).set_gimbal_pitch(v.cam_pitch_rad)
+            world.step(dt)
+            time.sleep(max(0.0, t_start + (t + 1) * dt - time.monotonic()))  # real time, if we can
+        t_end = time.monotonic()
+        time.sleep(0.5)  # the frames of the last tick
+        plain, heat = browsers
+        hz, bps, busiest = plain.rates(t_start + 1.0, t_end)
+        _, bps_heat, _ = heat.rates(t_start + 1.0, t_end)
+        drones = (plain.last_state or {}).get("drones", [])
+        seen = sum(1 for d in drones if d.get("link_ok") and d.get("map_messages", 0) > 0)
+        return {
+            "gcs_update_hz": hz,
+            "gcs_bytes_per_s": bps,
+            "gcs_bytes_per_s_heat": bps_heat,
+            "gcs_bytes_per_s_max_1s": busiest,
+            "gcs_live_mission_s": float(world.time_s),
+            "gcs_live_mission_speed": float(world.time_s) / (t_end - t_start),
+            "gcs_live_drones_seen": float(seen),
+        }
     finally:
-        server.should_exit = True
-        th.join(10)
-    return {"gcs_update_hz": states / dt, "gcs_live_bytes_per_s": nbytes / dt}
+        for b in browsers:
+            b.close()
+        for bus in buses:
+            bus.close()
+        gcs.terminate()
+        try:
+            gcs.wait(10)
+        except subprocess.TimeoutExpired:
+            gcs.kill()
+            gcs.wait(10)
 
 
 def run(quick: bool) -> dict[str, float]:
-    """Mission replay (``quick``: 80 ticks = 20 s of flight, else 400 = 100 s) and a live rate."""
-    rt, out = _mission(80 if quick else 400)
-    out.update(_live_rate(rt, 3.0 if quick else 10.0))
+    """Live mission through a real ground station (``quick``: 80 ticks = 20 s of flight, else 240
+    = 60 s), and the mission-time replay (80 or 400 ticks)."""
+    _, replay = _mission(80 if quick else 400)
+    out = {
+        k.replace("gcs_", "gcs_replay_", 1) if k.startswith("gcs_bytes") else k: v for k, v in replay.items()
+    }
+    out.update(_live(80 if quick else 240))
     return out
 
 

@@ -9,9 +9,10 @@ category), so the subtask runs its whole budget (500 ticks) exploring: the large
 gives. Every 25 ticks (``timing.sync_every_ticks``, as the loop sends them) the Agent's own map and
 value layers (what ``SwarmView.publish_map`` encodes) go through a ``MapDeltaEncoder``;
 ``sync_full_bytes`` is the FullMap after the subtask, ``sync_coverage`` the fraction of the house's
-true free space explored by then. ``sync_explored_full_*`` is a fully explored house: the same drone
-flies ``FULL_SUBTASKS`` such subtasks back to back (its map is kept from one goal to the next) and
-the FullMap is taken at the end (not in ``--quick``).
+true free space explored by then: 0.99 in house 10000, so this is what a fully explored house costs
+(a longer flight adds nothing: its map stops changing). ``sync_full_map_only_bytes`` is the same
+FullMap with the value layers at their prior (what it costs right after a new goal, which resets
+the value map): the difference is the value layers' share.
 
 ``sync_randomwalk_synthetic_*`` (a stand-in, no sitl needed; also the map source of the bus tests):
 ``SyntheticExplorer``, a random walk in a 16 m x 12 m house of six rooms (walls 10 cm thick, 1 m
@@ -24,8 +25,8 @@ over the view with a cone confidence (eqs. 6-8) and a detection score v_t that i
 
 Metrics: ``sync_`` / ``sync_randomwalk_synthetic_`` + ``bytes_p50`` / ``bytes_max`` (bytes of one
 encoded 25-tick delta), ``full_bytes`` (a FullMap after the subtask), ``encode_ms_p50``,
-``decode_ms_p50``, ``explored_m2``; ``sync_coverage``; ``sync_explored_full_bytes`` / ``_m2`` /
-``_coverage`` / ``_ticks``; and ``sync_raw_map_bytes`` (the map as float32, for comparison).
+``decode_ms_p50``, ``explored_m2``; ``sync_coverage``, ``sync_full_map_only_bytes``; and
+``sync_raw_map_bytes`` (the map as float32, for comparison).
 """
 
 from __future__ import annotations
@@ -180,10 +181,6 @@ class SyntheticExplorer:
 
 AGENT_SEED = 10000
 """House of the Agent runs (the first seed of the evaluation tables)."""
-FULL_SUBTASKS = 3
-"""Back-to-back subtasks of the 'fully explored' run (one already covers ~99 % of house 10000's
-free space; the next two add what a longer mission would: the last corners, obstacles seen from
-more sides, and value-map cells off the prior)."""
 
 
 ABSENT_GOAL = "piano"
@@ -203,6 +200,7 @@ class _Sync:
         self.enc_ms: list[float] = []
         self.dec_ms: list[float] = []
         self.full_bytes: list[int] = []  # after each subtask
+        self.map_only_bytes: list[int] = []  # the same, value layers at the prior
         self.explored_m2: list[float] = []
         self.steps = 0
 
@@ -220,6 +218,10 @@ class _Sync:
             self.dec_ms.append(1e3 * (t2 - t1))
         if self.steps % self.cfg.timing.subtask_budget_ticks == 0:
             self.full_bytes.append(len(encode(self.enc.full_map(own.data, value.mean, value.var))))
+            vm = self.cfg.value_map
+            mean0 = np.full_like(value.mean, vm.mu0)
+            var0 = np.full_like(value.var, vm.var0)
+            self.map_only_bytes.append(len(encode(self.enc.full_map(own.data, mean0, var0))))
             self.explored_m2.append(float(np.count_nonzero(own.data[1]) * self.cfg.map.cell_m**2))
             self.sizes.append([])
 
@@ -283,25 +285,20 @@ def agent_run(n_subtasks: int, seed: int = AGENT_SEED) -> tuple[_Sync, list[floa
     return sync, coverage
 
 
-def _agent_metrics(quick: bool) -> dict[str, float]:
-    """``sync_*`` from the first subtask of the Agent run; ``sync_explored_full_*`` after all of them."""
-    sync, coverage = agent_run(1 if quick else FULL_SUBTASKS)
+def _agent_metrics() -> dict[str, float]:
+    """``sync_*`` from one full-budget subtask of the real Agent in house AGENT_SEED."""
+    sync, coverage = agent_run(1)
     first = sync.sizes[0]
-    out = {
+    return {
         "sync_bytes_p50": float(np.median(first)),
         "sync_bytes_max": float(np.max(first)),
         "sync_full_bytes": float(sync.full_bytes[0]),
+        "sync_full_map_only_bytes": float(sync.map_only_bytes[0]),
         "sync_encode_ms_p50": float(np.median(sync.enc_ms)),
         "sync_decode_ms_p50": float(np.median(sync.dec_ms)),
         "sync_explored_m2": sync.explored_m2[0],
         "sync_coverage": float(coverage[0]),
     }
-    if not quick:
-        out["sync_explored_full_bytes"] = float(sync.full_bytes[-1])
-        out["sync_explored_full_m2"] = sync.explored_m2[-1]
-        out["sync_explored_full_coverage"] = float(coverage[-1])
-        out["sync_explored_full_ticks"] = float(sync.steps)
-    return out
 
 
 def _measure(explorer: SyntheticExplorer, cfg: CompanionConfig, ticks: int) -> dict[str, float]:
@@ -333,10 +330,10 @@ def _measure(explorer: SyntheticExplorer, cfg: CompanionConfig, ticks: int) -> d
 
 
 def run(quick: bool = False) -> dict[str, float]:
-    """25-tick deltas and FullMaps of the real Agent's map (one subtask; with ``quick`` False also
-    after FULL_SUBTASKS, a fully explored house), and of the synthetic random-walk stand-in."""
+    """25-tick deltas and the FullMap of the real Agent's map over one subtask (also with ``quick``:
+    the subtask is the figure), and of the synthetic random-walk stand-in."""
     cfg = CompanionConfig()
-    out = _agent_metrics(quick)
+    out = _agent_metrics()
     ticks = 150 if quick else cfg.timing.subtask_budget_ticks
     synth = _measure(SyntheticExplorer(seed=7, cfg=cfg), cfg, ticks)
     out.update({f"sync_randomwalk_synthetic_{k}": v for k, v in synth.items()})
