@@ -69,6 +69,12 @@ class LinkConfig(StrictModel):
         description="companion's MAVLink system id; None = 200 + drone id (not the vehicle's own id)",
     )
     source_component: int = Field(191, ge=1, le=255, description="MAV_COMP_ID_ONBOARD_COMPUTER")
+    param_store_max: int = Field(
+        1024, ge=1, description="PARAM_VALUEs pymavlink keeps per sender (least recently set dropped)"
+    )
+    param_senders_max: int = Field(
+        4, ge=1, description="senders (system, component) whose PARAM_VALUEs pymavlink keeps"
+    )
     require_gps: bool = Field(
         False, description="wait for a 3D GPS fix before arming (outdoors); indoors the EKF local position"
     )

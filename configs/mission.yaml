@@ -41,6 +41,8 @@ link:
   climb_speed_m_s: 0.5
   source_system: null        # null = 200 + drone id: own system id (the SITL drops its own id's traffic)
   source_component: 191      # MAV_COMP_ID_ONBOARD_COMPUTER
+  param_store_max: 1024      # PARAM_VALUEs kept per sender (the companion reads none; bounded against floods)
+  param_senders_max: 4       # senders whose PARAM_VALUEs are kept
   require_gps: false         # indoors: no GPS; readiness from the EKF's local position
   set_origin: true           # no home without GPS: send SET_GPS_GLOBAL_ORIGIN at these coordinates
   origin_lat_deg: 47.397742

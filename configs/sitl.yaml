@@ -73,6 +73,8 @@ detector:
   depth_unknown_m: 5.0       # = depth_max_m: no valid depth means far
   stream_wait_ms: 100.0      # a request may arrive before the detector's copy of its camera frame
   stream_capacity_frames: 16 # 4 s of frames at 4 Hz per vehicle
+  prompt_cache_size: 1024    # prompts whose scores are kept; a peer's ever new prompts evict the oldest
+  text_cache_size: 4096      # embeddings kept (prompts and the scene's descriptions)
 
 detector_server:              # goalswarm detector's link
   curve_keys_dir: null       # CURVE keys dir: detector.key_secret + every client's <name>.key (admitted); null = plain TCP

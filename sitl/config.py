@@ -155,6 +155,12 @@ class DetectorNoiseConfig(StrictModel):
         100.0, ge=0, description="how long a request waits for its frame to arrive on the camera stream"
     )
     stream_capacity_frames: int = Field(16, ge=1, description="recent frames kept per vehicle for lookup")
+    prompt_cache_size: int = Field(
+        1024, ge=1, description="prompts whose per-instance scores are kept (least recently used dropped)"
+    )
+    text_cache_size: int = Field(
+        4096, ge=1, description="texts (prompts, descriptions) whose embeddings the text matcher keeps"
+    )
 
     @model_validator(mode="after")
     def _detector_ranges(self) -> DetectorNoiseConfig:

@@ -37,6 +37,7 @@ from typing import Protocol
 
 import numpy as np
 
+from companion.core.lru import LruDict
 from companion.perception.protocol import Detection, DetectRequest, box_from_mask
 from sitl.config import DetectorNoiseConfig
 
@@ -115,7 +116,7 @@ class SitlDetectorBackend:
         vocab = list(categories) if categories is not None else list(getattr(scene, "categories", []) or [])
         vocab += [i.category for i in scene.instances]
         self.categories = list(dict.fromkeys(vocab))
-        self._prompt_cache: dict[str, _PromptScores] = {}
+        self._prompt_cache: LruDict[str, _PromptScores] = LruDict(noise.prompt_cache_size)
 
     @property
     def latency_ms(self) -> float:

@@ -143,7 +143,7 @@ def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:
             cfg = cfg.model_copy(update={"enabled": False})
         scene = _scene(args)
         try:
-            matcher = TextMatcher()
+            matcher = TextMatcher(cache_size=cfg.text_cache_size)
         except TextMatchError as err:
             raise CliError(str(err)) from None
         store = GroundTruthStore(cfg.stream_capacity_frames) if args.camera else None

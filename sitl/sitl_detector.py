@@ -32,7 +32,11 @@ class DetectorService:
 
         self.store = GroundTruthStore(cfg.detector.stream_capacity_frames)
         backend = SitlDetectorBackend(
-            scene, cfg.detector, np.random.default_rng(seed), TextMatcher(), store=self.store
+            scene,
+            cfg.detector,
+            np.random.default_rng(seed),
+            TextMatcher(cache_size=cfg.detector.text_cache_size),
+            store=self.store,
         )
         self.server = DetectorServer(backend, bind)
         self.server.open()  # raises zmq.ZMQError if the address is taken

@@ -35,6 +35,7 @@ from typing import Any
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
+from companion.core.lru import LruDict
 from companion.core.types import VelocityCommand
 from companion.link.mavlink_commands import AutopilotLinkError, CommandMixin
 from companion.link.mavlink_modes import Flavor, control_mode_name, enu_to_ned_velocity, mode_name
@@ -43,7 +44,7 @@ from companion.link.mavlink_state import LinkState, TelemetryState
 from companion.link.signing import SigningKeyError, Verdict, load_key
 from companion.mission_config import LinkConfig
 
-__all__ = ["VELOCITY_TYPE_MASK", "AutopilotLink", "AutopilotLinkError", "StreamPolicy"]
+__all__ = ["VELOCITY_TYPE_MASK", "AutopilotLink", "AutopilotLinkError", "StreamPolicy", "bound_param_store"]
 
 log = logging.getLogger(__name__)
 
@@ -75,6 +76,34 @@ class StreamPolicy(enum.Enum):
     OFF = "off"  # never (before takeoff, while landing)
     ALWAYS = "always"  # regardless of mode (PX4: setpoints must flow before OFFBOARD is accepted)
     GUARDED = "guarded"  # only while the autopilot is in GUIDED / OFFBOARD
+
+
+def bound_param_store(conn: Any, max_params: int, max_senders: int) -> None:
+    """Bound what pymavlink keeps of the PARAM_VALUEs it hears on ``conn``.
+
+    A pymavlink ``mavfile`` stores every PARAM_VALUE it receives, by sender (system, component)
+    in ``conn.param_state`` and by name in each sender's ``params`` dict (read by ``param_fetch*``
+    and ``conn.params``), forever: a peer sending ever new names or sender ids grows it without
+    bound. A message hook (run after pymavlink's own store) turns each sender's ``params`` into an
+    :class:`~companion.core.lru.LruDict` of ``max_params`` names and keeps at most ``max_senders``
+    senders besides pymavlink's current target (oldest dropped). What pymavlink reads stays there.
+    """
+
+    def hook(c: Any, msg: Any) -> None:
+        if msg.get_type() != "PARAM_VALUE":
+            return
+        states = c.param_state
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        ps = states.get(src)
+        if ps is not None and not isinstance(ps.params, LruDict):
+            ps.params = LruDict(max_params, ps.params)
+        extra = len(states) - max_senders - 1
+        if extra > 0:
+            keep = {c.param_sysid, src}
+            for key in [k for k in states if k not in keep][:extra]:
+                del states[key]
+
+    conn.message_hooks.append(hook)
 
 
 def detect_flavor(autopilot: int) -> Flavor | None:
@@ -243,6 +272,7 @@ class AutopilotLink(CommandMixin):
             )
         except (OSError, ValueError) as err:
             raise AutopilotLinkError(f"cannot open MAVLink connection {self.url!r}: {err}") from None
+        bound_param_store(conn, self.cfg.param_store_max, self.cfg.param_senders_max)
         if hasattr(conn, "handle_eof"):  # TCP: pymavlink prints on every read after EOF; note it instead
             conn.handle_eof = conn.handle_disconnect = functools.partial(self._note_eof, conn)
         return conn
