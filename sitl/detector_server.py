@@ -6,7 +6,8 @@ and a ``latency_ms`` (added delay, ms). Every request gets exactly one reply: a 
 server keeps serving. :meth:`DetectorServer.handle` is the pure frames -> frames step.
 
 With ``cfg.curve_keys_dir`` set the REP socket is a CURVE server (key pair ``<curve_key_name>``)
-whose ZAP handler admits only the public keys of that directory (:mod:`companion.link.curve`).
+whose ZAP handler admits only the detector link's keys of that directory (its ``detector.allow``,
+else the drones' keys: :func:`companion.link.curve.allowed_names`).
 A refused client never gets a reply (ZMQ drops it during the handshake); each refusal is logged
 and counted in :class:`ServerStats`: an unknown key by the ZAP handler, a plaintext client or one
 holding the wrong server key by the socket's handshake monitor.
@@ -159,7 +160,7 @@ class DetectorServer:
             if self.cfg.curve_keys_dir is not None:
                 keys = Path(self.cfg.curve_keys_dir)
                 mine = load_keypair(keys, self.cfg.curve_key_name)
-                self._zap = ZapHandler.from_dir(self._ctx, keys)
+                self._zap = ZapHandler.from_dir(self._ctx, keys, "detector")
             sock = self._ctx.socket(zmq.REP)
             sock.setsockopt(zmq.LINGER, 0)
             if mine is not None:

@@ -5,8 +5,15 @@ Key directory layout (written by ``goalswarm keys generate``), ZMQ certificate f
 ``drone-<id>.key`` (public key) and ``drone-<id>.key_secret`` (public + secret), the ground
 station's ``gcs.key`` / ``gcs.key_secret`` and the detector server's ``detector.key`` /
 ``detector.key_secret``. Every drone's directory holds every public key of the swarm and its own
-secret file. A peer is admitted when its public key is one of the ``*.key`` files of the
-directory; anything else is refused, logged and counted.
+secret file.
+
+Each link admits only its own peers (:func:`allowed_names`): the file ``<link>.allow`` of the
+directory (``swarm.allow``, ``detector.allow``: one key name a line, ``#`` comments), written by
+``goalswarm keys generate``, lists them; without one, the swarm bus admits the drones
+(``drone-*``) and the ground station (``gcs``), and the detector admits the drones only. So the
+detector's own key is never a swarm peer, and the ground station's key does not buy detector
+time. A peer is admitted when its public key is that of a listed name; anything else is refused,
+logged and counted.
 
 :class:`ZapHandler` answers ZAP requests (RFC 27) without a thread: the bus (and the detector
 server) polls its socket in the same loop as its own sockets, so a handshake completes within one
@@ -29,9 +36,12 @@ __all__ = [
     "HANDSHAKE_EVENTS",
     "ZAP_ENDPOINT",
     "CurveError",
+    "LINKS",
     "HandshakeMonitor",
     "KeyPair",
     "ZapHandler",
+    "allowed_names",
+    "default_members",
     "explain_handshake_failure",
     "generate_keys",
     "key_name",
@@ -40,12 +50,15 @@ __all__ = [
     "load_public_key",
     "make_curve_client",
     "make_curve_server",
+    "write_allow_lists",
 ]
 
 log = logging.getLogger(__name__)
 
 ZAP_ENDPOINT = "inproc://zeromq.zap.01"
 ZAP_DOMAIN = "goalswarm"
+LINKS = ("swarm", "detector")
+"""The links with a CURVE server, each with its own allow-list."""
 
 
 class CurveError(ValueError):
@@ -114,6 +127,56 @@ def list_keys(keys_dir: Path) -> list[tuple[str, bytes, bool]]:
     return out
 
 
+def default_members(link: str, name: str) -> bool:
+    """Whether key ``name`` is admitted on ``link`` when the directory has no ``<link>.allow``:
+    drones on both links, the ground station on the swarm bus only."""
+    if link not in LINKS:
+        raise CurveError(f"unknown link {link!r} (one of {', '.join(LINKS)})")
+    drone = name.startswith("drone-") and name[len("drone-") :].isdigit()
+    return drone or (link == "swarm" and name == "gcs")
+
+
+def allowed_names(keys_dir: Path, link: str) -> list[str]:
+    """The key names ``link`` admits: those of ``keys_dir/<link>.allow``, else :func:`default_members`
+    among the directory's keys. A listed name without its ``.key`` file is a :class:`CurveError`."""
+    names = [name for name, _, _ in list_keys(keys_dir)]
+    allow = keys_dir / f"{link}.allow"
+    if not allow.is_file():
+        return [n for n in names if default_members(link, n)]
+    try:
+        text = allow.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CurveError(f"cannot read {allow}: {err}") from None
+    listed = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    listed = [n for n in listed if n]
+    missing = sorted(set(listed) - set(names))
+    if missing:
+        raise CurveError(f"{allow} lists {missing[0]}, which has no {missing[0]}.key in {keys_dir}")
+    return list(dict.fromkeys(listed))
+
+
+def write_allow_lists(keys_dir: Path) -> list[Path]:
+    """Create or extend ``<link>.allow`` for each link with the directory's keys that belong to it
+    by default (:func:`default_members`); names already listed (or removed by hand from an existing
+    file) are left as they are, except that newly generated keys are appended."""
+    names = [name for name, _, _ in list_keys(keys_dir)]
+    written = []
+    for link in LINKS:
+        allow = keys_dir / f"{link}.allow"
+        members = [n for n in names if default_members(link, n)]
+        if allow.is_file():
+            listed = set(allowed_names(keys_dir, link))
+            text = allow.read_text(encoding="utf-8")
+            new = [n for n in members if n not in listed and f"# removed: {n}" not in text]
+            if new:
+                allow.write_text(text.rstrip("\n") + "\n" + "".join(f"{n}\n" for n in new), encoding="utf-8")
+        else:
+            head = f"# keys admitted on the {link} link, one name a line (goalswarm keys generate)\n"
+            allow.write_text(head + "".join(f"{n}\n" for n in members), encoding="utf-8")
+        written.append(allow)
+    return written
+
+
 def make_curve_server(sock: zmq.Socket, mine: KeyPair) -> None:
     """Make ``sock`` (before bind) a CURVE server with our key pair, checked by the ZAP handler."""
     sock.curve_server = True
@@ -146,9 +209,10 @@ class ZapHandler:
         self.admitted = 0
 
     @classmethod
-    def from_dir(cls, context: zmq.Context, keys_dir: Path) -> ZapHandler:
-        """Admit every public key found in ``keys_dir``."""
-        return cls(context, {public: name for name, public, _ in list_keys(keys_dir)})
+    def from_dir(cls, context: zmq.Context, keys_dir: Path, link: str) -> ZapHandler:
+        """Admit the public keys of ``keys_dir`` that ``link`` allows (:func:`allowed_names`)."""
+        allowed = set(allowed_names(keys_dir, link))
+        return cls(context, {public: name for name, public, _ in list_keys(keys_dir) if name in allowed})
 
     def handle(self) -> int:
         """Answer every pending ZAP request (non-blocking); returns how many were answered."""

@@ -5,7 +5,10 @@
 ``goalswarm keys list --dir D`` prints each key's name, public key and whether its secret is there.
 Give every drone a directory with all public keys and its own secret, and set
 ``swarm.curve_keys_dir`` (and ``perception.curve_keys_dir`` for the detector link) to it; the
-detector server's keys are ``--name detector`` (``goalswarm detector --curve-dir``).
+detector server's keys are ``--name detector`` (``goalswarm detector --curve-dir``). ``generate``
+also writes (or extends with the new keys) one allow-list per link, ``swarm.allow`` (drones and
+gcs) and ``detector.allow`` (drones): each server admits only the names of its link's list; edit
+them to narrow a link (a line ``# removed: NAME`` keeps a later ``generate`` from adding it back).
 
 ``goalswarm keys signing --out FILE [--passphrase TEXT] [--force]`` writes a MAVLink 2 signing key
 (32 bytes as 64 hex characters, mode 0600): random, or SHA-256 of the passphrase, which is the key
@@ -19,7 +22,7 @@ import argparse
 from pathlib import Path
 
 from companion.cli import CliError
-from companion.link.curve import CurveError, generate_keys, list_keys
+from companion.link.curve import CurveError, allowed_names, generate_keys, list_keys, write_allow_lists
 from companion.link.signing import SigningKeyError, generate_key, key_from_passphrase, write_key
 
 __all__ = ["build_parser", "run"]
@@ -71,6 +74,8 @@ def run(args: argparse.Namespace) -> int:
             for node in nodes:
                 public, secret = generate_keys(args.dir, node, overwrite=args.force)
                 print(f"wrote {public} and {secret}")
+            for allow in write_allow_lists(args.dir):
+                print(f"{allow.name}: {', '.join(allowed_names(args.dir, allow.stem)) or '(none)'}")
             return 0
         rows = list_keys(args.dir)
         if not rows:

@@ -119,7 +119,7 @@ class SwarmBus(CoreQueries):
         if keys_dir is not None:
             try:
                 mine = load_keypair(keys_dir, self.my_id)
-                self._zap = ZapHandler.from_dir(self._ctx, keys_dir)
+                self._zap = ZapHandler.from_dir(self._ctx, keys_dir, "swarm")
             except CurveError as err:
                 raise BusError(str(err)) from None
             self._poller.register(self._zap.socket, zmq.POLLIN)

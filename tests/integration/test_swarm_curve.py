@@ -25,13 +25,16 @@ def _keys(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 def test_keys_cli_generates_and_lists(tmp_path: Path) -> None:
-    """`keys generate` writes public+secret files per node; `keys list` shows them; misuse is one line, exit 2."""
+    """`keys generate` writes public+secret files per node and one allow-list per link; `keys list`
+    shows the keys; misuse is one line, exit 2."""
     d = tmp_path / "keys"
     r = _keys("generate", "--dir", str(d), "--id", "1", "--id", "2", "--name", "gcs")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in d.iterdir()) == [
-        "drone-1.key", "drone-1.key_secret", "drone-2.key", "drone-2.key_secret", "gcs.key", "gcs.key_secret",
+        "detector.allow", "drone-1.key", "drone-1.key_secret", "drone-2.key", "drone-2.key_secret",
+        "gcs.key", "gcs.key_secret", "swarm.allow",
     ]  # fmt: skip
+    assert "detector.allow: drone-1, drone-2" in r.stdout and "swarm.allow: drone-1, drone-2, gcs" in r.stdout
     assert (d / "drone-1.key_secret").stat().st_mode & 0o077 == 0
     r = _keys("list", "--dir", str(d))
     lines = r.stdout.strip().splitlines()
