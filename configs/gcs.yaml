@@ -16,3 +16,4 @@ events_max: 50
 link_lost_s: 3.0             # = swarm.peer_timeout_s
 confirm_ttl_s: 30.0          # a mission command must be confirmed within 30 s
 telemetry_endpoint: null     # e.g. udpin:127.0.0.1:14550 for the autopilots' ground-station stream
+telemetry_signing_key_file: null  # MAVLink 2 signing key: only telemetry signed with it is shown

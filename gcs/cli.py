@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import logging
 import time
+from pathlib import Path
 
 from companion.cli import CliError
 from companion.config import CompanionConfig, load_config
@@ -96,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
 
     from companion.link.bus import GCS_ID
     from companion.link.messages import geometry_checksum
+    from companion.link.signing import SigningKeyError, load_key
     from companion.link.swarm import BusError, SwarmBus, peer_endpoint
     from gcs.runtime import GcsRuntime, mission_geometry
     from gcs.server import create_app
@@ -123,8 +125,9 @@ def run(args: argparse.Namespace) -> int:
     telemetry = None
     if cfg.telemetry_endpoint:
         try:
-            telemetry = MavlinkTelemetry(cfg.telemetry_endpoint)
-        except TelemetryError as err:
+            key = load_key(Path(cfg.telemetry_signing_key_file)) if cfg.telemetry_signing_key_file else None
+            telemetry = MavlinkTelemetry(cfg.telemetry_endpoint, signing_key=key)
+        except (TelemetryError, SigningKeyError) as err:
             bus.close()
             raise CliError(str(err)) from None
     t0 = time.monotonic()

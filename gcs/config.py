@@ -53,3 +53,6 @@ class GcsConfig(StrictModel):
         None,
         description="pymavlink URL of the ground-station MAVLink port, e.g. udpin:127.0.0.1:14550; None = off",
     )
+    telemetry_signing_key_file: str | None = Field(
+        None, description="MAVLink 2 signing key: use only telemetry signed with it; None = unsigned"
+    )

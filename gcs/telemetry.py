@@ -14,6 +14,8 @@ from typing import Any
 
 from pymavlink import mavutil
 
+from companion.link.mavlink_signing import LinkSigner
+
 __all__ = ["MavlinkTelemetry", "TelemetryError", "decode_telemetry"]
 
 log = logging.getLogger(__name__)
@@ -46,13 +48,23 @@ def decode_telemetry(msg: Any) -> tuple[int, str | None, bool | None, float | No
 
 
 class MavlinkTelemetry:
-    """Listen on ``url`` (pymavlink connection string, e.g. ``udpin:127.0.0.1:14550``)."""
+    """Listen on ``url`` (pymavlink connection string, e.g. ``udpin:127.0.0.1:14550``).
 
-    def __init__(self, url: str) -> None:
+    With ``signing_key`` (32 bytes, MAVLink 2 signing) only frames signed with it are used; an
+    unsigned or forged one is dropped and counted in ``rejected`` (the first one logged), as on
+    the companion's link (:class:`~companion.link.mavlink_signing.LinkSigner`). The listener sends
+    nothing, so there is nothing of its own to sign.
+    """
+
+    def __init__(self, url: str, signing_key: bytes | None = None) -> None:
         try:
             self._conn = mavutil.mavlink_connection(url, source_system=255, source_component=190)
         except Exception as err:
             raise TelemetryError(f"cannot open MAVLink telemetry {url}: {err}") from None
+        self.signer: LinkSigner | None = None
+        if signing_key is not None:
+            self.signer = LinkSigner(signing_key, 0, threading.Lock())
+            self.signer.attach(self._conn)
         self.url = url
         self._lock = threading.Lock()
         self._updates: list[tuple[int, str | None, bool | None, float | None]] = []
@@ -71,11 +83,18 @@ class MavlinkTelemetry:
                 continue
             if msg is None:
                 continue
+            if self.signer is not None and not self.signer.admit(msg, self._conn.mav):
+                continue
             upd = decode_telemetry(msg)
             if upd is not None:
                 with self._lock:
                     self._updates.append(upd)
                     self.received += 1
+
+    @property
+    def rejected(self) -> int:
+        """Frames dropped for a missing or bad signature (0 without a key)."""
+        return self.signer.rejected if self.signer is not None else 0
 
     def poll(self) -> list[tuple[int, str | None, bool | None, float | None]]:
         """Updates since the last call: (drone id, mode | None, armed | None, battery fraction | None)."""

@@ -8,6 +8,12 @@ the autopilot's LOCAL_NED origin (where its EKF started, on the floor) is the st
 ``world = start + ENU(local)``. The camera pitch follows MOUNT_STATUS (ArduPilot) or
 GIMBAL_DEVICE_ATTITUDE_STATUS (PX4) when the autopilot reports one; the camera is otherwise level
 (a stabilised gimbal). Frames go out on the normal camera streams.
+
+With a MAVLink 2 signing key (``goalswarm sitl --camera-only --signing-key FILE``, or the config's
+``signing.key_file``) each connection signs what it sends (heartbeats, stream requests) and uses
+only frames signed with that key (:class:`~companion.link.mavlink_signing.LinkSigner`, as the
+companion's link does): an autopilot that requires signing accepts it, and a forged or unsigned
+pose is dropped and counted (``rejected``).
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from typing import Any
 from pymavlink import mavutil
 
 from companion.core.types import Pose
+from companion.link.mavlink_signing import LinkSigner
 from sitl.ap_frames import ned_to_enu, yaw_ned_to_enu
 from sitl.camera_stream import CameraStreams
 
@@ -35,7 +42,9 @@ M = mavutil.mavlink
 class ExternalPose:
     """Follows one external autopilot's reported pose; thread-safe :meth:`pose`."""
 
-    def __init__(self, url: str, start: Pose, stream_hz: float = 20.0) -> None:
+    def __init__(
+        self, url: str, start: Pose, stream_hz: float = 20.0, signing_key: bytes | None = None
+    ) -> None:
         try:
             self.conn = mavutil.mavlink_connection(
                 url, source_system=245, source_component=M.MAV_COMP_ID_CAMERA, autoreconnect=True
@@ -52,8 +61,24 @@ class ExternalPose:
         self.target_system = 0
         self.received = 0
         self._next_hb = 0.0
+        self._write_lock = threading.Lock()
+        self.signer: LinkSigner | None = None
+        if signing_key is not None:
+            self.signer = LinkSigner(signing_key, 0, self._write_lock)
+            self.signer.attach(self.conn)
+
+    @property
+    def rejected(self) -> int:
+        """Frames dropped for a missing or bad signature (0 without a key)."""
+        return self.signer.rejected if self.signer is not None else 0
 
     def _request_streams(self) -> None:
+        with self._write_lock:
+            if self.signer is not None:
+                self.signer.stamp(self.conn.mav)
+            self._send_requests()
+
+    def _send_requests(self) -> None:
         ts, tc = self.target_system, 1
         for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
             self.conn.mav.command_long_send(
@@ -67,13 +92,22 @@ class ExternalPose:
         now = time.monotonic()
         if now >= self._next_hb:
             self._next_hb = now + 1.0
-            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            with self._write_lock:
+                if self.signer is not None:
+                    self.signer.stamp(self.conn.mav)
+                self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             if self.target_system:
                 self._request_streams()
         for _ in range(200):
             m = self.conn.recv_match(blocking=False)
             if m is None:
                 break
+            if (
+                self.signer is not None
+                and m.get_type() != "BAD_DATA"
+                and not self.signer.admit(m, self.conn.mav)
+            ):
+                continue
             self._take(m)
 
     def _take(self, m: Any) -> None:
@@ -120,10 +154,12 @@ def run_camera_only(
     rate_hz: float,
     duration_s: float | None,
     announce: Callable[[str], None],
+    signing_key: bytes | None = None,
 ) -> int:
     """Follow the external autopilots and publish their camera frames until interrupted.
 
-    ``announce`` receives the human-readable endpoint lines and finally ``"ready"``.
+    ``announce`` receives the human-readable endpoint lines and finally ``"ready"``;
+    ``signing_key`` (32 bytes) signs and checks every autopilot connection.
     """
     if len(urls) != world.n_vehicles:
         raise ValueError(
@@ -134,7 +170,7 @@ def run_camera_only(
     for i, p in enumerate(starts, start=1):
         s = world.vehicle(i).state
         origins.append(Pose(s.x_m, s.y_m, s.z_m, p.yaw_rad))
-    followers = [ExternalPose(u, o) for u, o in zip(urls, origins, strict=True)]
+    followers = [ExternalPose(u, o, signing_key=signing_key) for u, o in zip(urls, origins, strict=True)]
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

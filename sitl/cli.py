@@ -298,6 +298,10 @@ def run(args: argparse.Namespace) -> int:
         if cams is None:
             raise CliError("--camera-only needs a scene (--scene SEED|FILE) and a camera rate > 0")
         try:
+            key = load_key(Path(cfg.signing.key_file)) if cfg.signing.key_file else None
+        except SigningKeyError as err:
+            raise CliError(str(err)) from None
+        try:
             return run_camera_only(
                 world,
                 starts,
@@ -306,6 +310,7 @@ def run(args: argparse.Namespace) -> int:
                 cfg.camera_rate_hz,
                 args.duration,
                 lambda s: print(s, flush=True),
+                signing_key=key,
             )
         except ValueError as err:
             raise CliError(str(err)) from None
