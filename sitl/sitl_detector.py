@@ -5,6 +5,10 @@ socket (the perception branch's :class:`sitl.detector_server.DetectorServer` pro
 the camera streams publish is also put into the backend's :class:`sitl.detector.GroundTruthStore`
 under its ``(vehicle_id, frame_id)``, so a companion asks with the frame id of the frame it got
 (``DetectorClient(..., default_meta={"vehicle_id": i})``) and no ground truth travels twice.
+
+The link is the config's ``detector_server`` (sitl.yaml): with ``curve_keys_dir`` set it is a CURVE
+server with the key pair ``curve_key_name`` that admits only the keys of the directory's detector
+allow-list (:func:`companion.link.curve.allowed_names`), exactly as ``goalswarm detector``.
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ logger = logging.getLogger(__name__)
 class DetectorService:
     """Backend + ground-truth store + REP server on a thread; :meth:`on_frame` feeds it."""
 
-    def __init__(self, scene: Any, cfg: SitlConfig, bind: str, seed: int) -> None:
+    def __init__(self, scene: Any, cfg: SitlConfig, bind: str, seed: int, matcher: Any = None) -> None:
+        """``matcher``: the text matcher (default: the bundled sentence-embedding one)."""
         from sitl.detector import GroundTruthStore, SitlDetectorBackend
         from sitl.detector_server import DetectorServer
         from sitl.textmatch import TextMatcher
@@ -35,11 +40,11 @@ class DetectorService:
             scene,
             cfg.detector,
             np.random.default_rng(seed),
-            TextMatcher(cache_size=cfg.detector.text_cache_size),
+            matcher if matcher is not None else TextMatcher(cache_size=cfg.detector.text_cache_size),
             store=self.store,
         )
-        self.server = DetectorServer(backend, bind)
-        self.server.open()  # raises zmq.ZMQError if the address is taken
+        self.server = DetectorServer(backend, bind, cfg=cfg.detector_server)
+        self.server.open()  # raises zmq.ZMQError if the address is taken, CurveError without keys
         self.bind = bind
         self._halt = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="detector", daemon=True)

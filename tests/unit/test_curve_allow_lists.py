@@ -129,3 +129,29 @@ def test_swarm_bus_refuses_the_detector_key_of_the_same_directory(keys: Path) ->
             sub.close(0)
         ctx.term()
         bus.close()
+
+
+def test_sitl_built_in_detector_serves_curve_with_the_config_keys(keys: Path) -> None:
+    """The SITL's own detector (``--detector-bind``) takes the config's detector_server link: with
+    curve_keys_dir set, a drone's CURVE client is answered (an error reply: no such frame streamed)
+    and a plaintext client gets no reply, a handshake failure."""
+    from benchmarks.fuzzing.target_detector import LexicalMatcher
+    from sitl.config import SitlConfig
+    from sitl.scene.generate import default_house
+    from sitl.sitl_detector import DetectorService
+
+    cfg = SitlConfig()
+    cfg.detector_server.curve_keys_dir = str(keys)
+    cfg.detector.stream_wait_ms = 0.0
+    endpoint = f"tcp://127.0.0.1:{free_port()}"
+    service = DetectorService(default_house(), cfg, endpoint, 0, matcher=LexicalMatcher())
+    service.start()
+    try:
+        pcfg = PerceptionConfig(endpoint=endpoint, timeout_ms=20000, retries=0, curve_keys_dir=str(keys))
+        with DetectorClient.from_config(pcfg, default_meta={"vehicle_id": 1}, node_id=1) as drone:
+            assert drone.detect("chair", 99, RGB) is None
+            assert drone.stats.errors == 1 and drone.stats.handshake_failures == 0
+        with DetectorClient(endpoint, timeout_ms=20000, retries=0) as plain:
+            assert plain.detect("chair", 99, RGB) is None and plain.stats.handshake_failures == 1
+    finally:
+        service.close()
