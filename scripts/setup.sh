@@ -21,6 +21,6 @@ case "$what" in
   test)
     # headless Chromium (Debian's) for the ground-station browser test; without it that test skips
     bash scripts/install_browser.sh || echo "setup.sh: chromium not installed; the browser test will be skipped" >&2
-    exec .venv/bin/python -m pytest -q -p no:cacheprovider tests ;;
+    exec .venv/bin/python -m pytest -q -rs -p no:cacheprovider tests ;;  # -rs: every skip with its reason
   *) echo "setup.sh: unknown target '$what' (demo or test)" >&2; exit 2 ;;
 esac
