@@ -163,8 +163,9 @@ def detector_curve(mission: MissionConfig) -> tuple[str, str] | None:
 
 
 def check_curve_keys(mission: MissionConfig) -> None:
-    """Every secret key the mission's CURVE processes will load exists; CliError (one line) if not."""
-    from companion.link.curve import CurveError, load_keypair, load_public_key
+    """Every secret key the mission's CURVE processes will load exists, and every drone (and the
+    ground station) is on the allow-list of each link it uses; CliError (one line) if not."""
+    from companion.link.curve import CurveError, allowed_names, key_name, load_keypair, load_public_key
 
     drones = range(1, mission.n_drones + 1)
     bus = mission.curve_keys_dir or mission.companion().swarm.curve_keys_dir
@@ -179,6 +180,15 @@ def check_curve_keys(mission: MissionConfig) -> None:
             load_keypair(Path(keys), node)
         if det is not None and not mission.start_detector:
             load_public_key(Path(det[0]), det[1])
+        links = [(bus, "swarm", [*drones, *([0] if mission.start_gcs else [])])] if bus is not None else []
+        links += [(det[0], "detector", list(drones))] if det is not None else []
+        for keys, link, nodes in links:
+            admitted = set(allowed_names(Path(keys), link))
+            for node in nodes:
+                if key_name(node) not in admitted:
+                    raise CurveError(
+                        f"{key_name(node)} is not on the {link} allow-list of {keys} ({link}.allow)"
+                    )
     except CurveError as err:
         raise CliError(f"CURVE: {err}") from None
 

@@ -155,3 +155,17 @@ def test_sitl_built_in_detector_serves_curve_with_the_config_keys(keys: Path) ->
             assert plain.detect("chair", 99, RGB) is None and plain.stats.handshake_failures == 1
     finally:
         service.close()
+
+
+def test_launch_checks_the_allow_lists_up_front(keys: Path) -> None:
+    """`goalswarm launch` refuses, in one line and before starting anything, a mission whose drone
+    is missing from a link's allow-list."""
+    from companion.cli import CliError
+    from companion.mission_config import MissionConfig
+    from sitl.launch import check_curve_keys
+
+    mission = MissionConfig(n_drones=2, curve_keys_dir=str(keys))
+    check_curve_keys(mission)
+    (keys / "detector.allow").write_text("drone-1\n")
+    with pytest.raises(CliError, match="drone-2 is not on the detector allow-list"):
+        check_curve_keys(mission)
