@@ -189,6 +189,7 @@ def test_zero_faults_reproduce_the_baseline(rig: dict[str, Any], monkeypatch: py
     base = rig["base"]
     assert "faults" not in base and base["detector_queries"] > 0
     assert rig["base_gated"] > 0  # the detections do steer the agents
+
     def zero_latency(backend: Any, latency_s: float, cfg: CompanionConfig) -> DelayedFrameDetector:
         return DelayedFrameDetector(backend, latency_s, cfg.timing.dt_s, cfg.perception.timeout_ms)
 
