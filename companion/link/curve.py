@@ -5,8 +5,15 @@ Key directory layout (written by ``goalswarm keys generate``), ZMQ certificate f
 ``drone-<id>.key`` (public key) and ``drone-<id>.key_secret`` (public + secret), the ground
 station's ``gcs.key`` / ``gcs.key_secret`` and the detector server's ``detector.key`` /
 ``detector.key_secret``. Every drone's directory holds every public key of the swarm and its own
-secret file. A peer is admitted when its public key is one of the ``*.key`` files of the
-directory; anything else is refused, logged and counted.
+secret file.
+
+Each link admits only its own peers (:func:`allowed_names`): the file ``<link>.allow`` of the
+directory (``swarm.allow``, ``detector.allow``: one key name a line, ``#`` comments), written by
+``goalswarm keys generate``, lists them; without one, the swarm bus admits the drones
+(``drone-*``) and the ground station (``gcs``), and the detector admits the drones only. So the
+detector's own key is never a swarm peer, and the ground station's key does not buy detector
+time. A peer is admitted when its public key is that of a listed name; anything else is refused,
+logged and counted.
 
 :class:`ZapHandler` answers ZAP requests (RFC 27) without a thread: the bus (and the detector
 server) polls its socket in the same loop as its own sockets, so a handshake completes within one
@@ -30,9 +37,12 @@ __all__ = [
     "HANDSHAKE_EVENTS",
     "ZAP_ENDPOINT",
     "CurveError",
+    "LINKS",
     "HandshakeMonitor",
     "KeyPair",
     "ZapHandler",
+    "allowed_names",
+    "default_members",
     "explain_handshake_failure",
     "generate_keys",
     "key_name",
@@ -41,12 +51,15 @@ __all__ = [
     "load_public_key",
     "make_curve_client",
     "make_curve_server",
+    "write_allow_lists",
 ]
 
 log = logging.getLogger(__name__)
 
 ZAP_ENDPOINT = "inproc://zeromq.zap.01"
 ZAP_DOMAIN = "goalswarm"
+LINKS = ("swarm", "detector")
+"""The links with a CURVE server, each with its own allow-list."""
 
 
 class CurveError(ValueError):
@@ -131,6 +144,56 @@ def list_keys(keys_dir: Path) -> list[tuple[str, bytes, bool]]:
     return out
 
 
+def default_members(link: str, name: str) -> bool:
+    """Whether key ``name`` is admitted on ``link`` when the directory has no ``<link>.allow``:
+    drones on both links, the ground station on the swarm bus only."""
+    if link not in LINKS:
+        raise CurveError(f"unknown link {link!r} (one of {', '.join(LINKS)})")
+    drone = name.startswith("drone-") and name[len("drone-") :].isdigit()
+    return drone or (link == "swarm" and name == "gcs")
+
+
+def allowed_names(keys_dir: Path, link: str) -> list[str]:
+    """The key names ``link`` admits: those of ``keys_dir/<link>.allow``, else :func:`default_members`
+    among the directory's keys. A listed name without its ``.key`` file is a :class:`CurveError`."""
+    names = [name for name, _, _ in list_keys(keys_dir)]
+    allow = keys_dir / f"{link}.allow"
+    if not allow.is_file():
+        return [n for n in names if default_members(link, n)]
+    try:
+        text = allow.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise CurveError(f"cannot read {allow}: {err}") from None
+    listed = [ln.split("#", 1)[0].strip() for ln in text.splitlines()]
+    listed = [n for n in listed if n]
+    missing = sorted(set(listed) - set(names))
+    if missing:
+        raise CurveError(f"{allow} lists {missing[0]}, which has no {missing[0]}.key in {keys_dir}")
+    return list(dict.fromkeys(listed))
+
+
+def write_allow_lists(keys_dir: Path) -> list[Path]:
+    """Create or extend ``<link>.allow`` for each link with the directory's keys that belong to it
+    by default (:func:`default_members`); names already listed (or removed by hand from an existing
+    file) are left as they are, except that newly generated keys are appended."""
+    names = [name for name, _, _ in list_keys(keys_dir)]
+    written = []
+    for link in LINKS:
+        allow = keys_dir / f"{link}.allow"
+        members = [n for n in names if default_members(link, n)]
+        if allow.is_file():
+            listed = set(allowed_names(keys_dir, link))
+            text = allow.read_text(encoding="utf-8")
+            new = [n for n in members if n not in listed and f"# removed: {n}" not in text]
+            if new:
+                allow.write_text(text.rstrip("\n") + "\n" + "".join(f"{n}\n" for n in new), encoding="utf-8")
+        else:
+            head = f"# keys admitted on the {link} link, one name a line (goalswarm keys generate)\n"
+            allow.write_text(head + "".join(f"{n}\n" for n in members), encoding="utf-8")
+        written.append(allow)
+    return written
+
+
 def make_curve_server(sock: zmq.Socket, mine: KeyPair) -> None:
     """Make ``sock`` (before bind) a CURVE server with our key pair, checked by the ZAP handler."""
     sock.curve_server = True
@@ -163,9 +226,10 @@ class ZapHandler:
         self.admitted = 0
 
     @classmethod
-    def from_dir(cls, context: zmq.Context, keys_dir: Path) -> ZapHandler:
-        """Admit every public key found in ``keys_dir``."""
-        return cls(context, {public: name for name, public, _ in list_keys(keys_dir)})
+    def from_dir(cls, context: zmq.Context, keys_dir: Path, link: str) -> ZapHandler:
+        """Admit the public keys of ``keys_dir`` that ``link`` allows (:func:`allowed_names`)."""
+        allowed = set(allowed_names(keys_dir, link))
+        return cls(context, {public: name for name, public, _ in list_keys(keys_dir) if name in allowed})
 
     def handle(self) -> int:
         """Answer every pending ZAP request (non-blocking); returns how many were answered."""
@@ -260,17 +324,23 @@ class HandshakeMonitor:
     """Handshake outcomes of one socket, read without blocking from its ZMQ monitor socket.
 
     ``succeeded`` counts completed handshakes, ``failed`` failed ones (ZAP refusals included);
-    :meth:`poll` returns the one-line reasons of the failures since the last call.
+    :meth:`poll` returns the one-line reasons of the failures since the last call. With
+    ``watch_disconnects`` it also counts, in ``disconnected``, the connections that dropped after
+    their handshake (a client learns so that its server died or restarted).
     """
 
-    def __init__(self, sock: zmq.Socket, *, server: bool, curve: bool) -> None:
+    def __init__(
+        self, sock: zmq.Socket, *, server: bool, curve: bool, watch_disconnects: bool = False
+    ) -> None:
         self._watched = sock
         self.server = server
         self.curve = curve
-        self.socket = sock.get_monitor_socket(HANDSHAKE_EVENTS)
+        events = HANDSHAKE_EVENTS | (zmq.EVENT_DISCONNECTED if watch_disconnects else 0)
+        self.socket = sock.get_monitor_socket(events)
         self.socket.linger = 0
         self.succeeded = 0
         self.failed = 0
+        self.disconnected = 0
 
     def poll(self) -> list[tuple[int, str]]:
         """(event, reason) of every handshake failure since the last call (non-blocking)."""
@@ -289,6 +359,9 @@ class HandshakeMonitor:
             event, value = int(msg["event"]), int(msg["value"])
             if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
                 self.succeeded += 1
+                continue
+            if event == zmq.EVENT_DISCONNECTED:
+                self.disconnected += 1
                 continue
             reason = explain_handshake_failure(event, value, server=self.server, curve=self.curve)
             if reason is not None:
