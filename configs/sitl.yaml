@@ -1,8 +1,9 @@
 # The simulated world. Unknown keys are errors.
 camera_rate_hz: 4.0
-render_threads: 0            # raycast threads per camera (0 = cores, at most 4)
+render_threads: 0            # render threads per camera: raycast threads / llvmpipe LP_NUM_THREADS (0 = cores; raycast at most 4)
 
 camera:                      # same intrinsics as the companion's camera
+  backend: raster            # raster (OpenGL, headless EGL; raycast + one warning if no GL context) | raycast (Embree)
   height_px: 360
   width_px: 640
   hfov_deg: 42.0

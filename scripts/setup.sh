@@ -7,6 +7,8 @@ cd "$(dirname "$0")/.."
 what="${1:-demo}"
 export OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 HF_HUB_OFFLINE=1 TRANSFORMERS_OFFLINE=1
 PY="${PYTHON:-python3}"
+# headless EGL + Mesa (Debian packages) for the raster camera; without them it falls back to the raycast
+bash scripts/install_gl.sh || echo "setup.sh: EGL/Mesa not installed; the camera will use the raycast" >&2
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 # torch first and pinned: 2.13.0 is the local CPU build; an unpinned torch is a multi-GB CUDA download.

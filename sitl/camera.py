@@ -1,4 +1,10 @@
-"""Pinhole RGB-D-instance camera that renders a scene mesh by raycasting it with Embree (embreex).
+"""Pinhole RGB-D-instance camera: the frame contract, the Embree (embreex) raycast backend, the factory.
+
+Two backends render the same :class:`Frame` s: :class:`RaycastCamera` here (Embree) and
+:class:`sitl.raster.RasterCamera` (OpenGL through a headless EGL context, moderngl), which agrees
+with it pixel for pixel up to triangle edges. :func:`make_camera` picks one from the config's
+``camera.backend`` (``raster`` by default; raycast, with one warning line per process saying why,
+where no GL context can be made). The rest of this docstring describes the raycast.
 
 Camera frame: x right, y down, z forward (optical axis). Pixel (v, u) looks along
 ((u - cx) / f, (v - cy) / f, 1) with the principal point at the image centre ((W-1)/2, (H-1)/2) and
@@ -19,6 +25,7 @@ import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
@@ -29,7 +36,16 @@ from companion.core.types import Pose
 from sitl.config import CameraNoiseConfig
 from sitl.scene.model import Scene
 
-__all__ = ["Frame", "RaycastCamera", "camera_rotation", "ray_directions_cam"]
+__all__ = [
+    "Camera",
+    "Frame",
+    "RaycastCamera",
+    "add_depth_noise",
+    "camera_rotation",
+    "face_shading",
+    "make_camera",
+    "ray_directions_cam",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +64,47 @@ class Frame:
     depth_m: NDArray[np.float32]
     instance_id: NDArray[np.int32]
     pose: Pose
+
+
+class Camera(Protocol):
+    """What a world needs of a camera backend."""
+
+    @property
+    def threads(self) -> int: ...
+
+    def render(self, pose: Pose) -> Frame: ...
+
+    def close(self) -> None: ...
+
+
+_FALLBACK_WARNED: dict[str, bool] = {"done": False}
+
+
+def make_camera(
+    scene: Scene,
+    camera: CameraConfig,
+    noise: CameraNoiseConfig | None = None,
+    rng: np.random.Generator | None = None,
+    backend: str = "raster",
+    threads: int | None = None,
+) -> Camera:
+    """A camera of ``backend`` (``raster`` or ``raycast``) for ``scene``.
+
+    ``raster`` falls back to the raycast where this process cannot make a headless GL context,
+    logging one warning line (the first time in the process) that says why. ``threads``: render
+    threads (None = the backend's default; see the two classes)."""
+    if backend not in ("raster", "raycast"):
+        raise ValueError(f"unknown camera backend {backend!r} (raster or raycast)")
+    if backend == "raster":
+        from sitl.raster import GlUnavailableError, RasterCamera
+
+        try:
+            return RasterCamera(scene, camera, noise, rng, threads=threads)
+        except GlUnavailableError as err:
+            if not _FALLBACK_WARNED["done"]:
+                _FALLBACK_WARNED["done"] = True
+                logger.warning("camera: raster backend unavailable, using raycast: %s", err)
+    return RaycastCamera(scene, camera, noise, rng, threads=threads)
 
 
 def ray_directions_cam(camera: CameraConfig) -> NDArray[np.float32]:
@@ -74,8 +131,10 @@ def camera_rotation(yaw_rad: float, pitch_rad: float, roll_rad: float = 0.0) -> 
     return np.stack([right, down, fwd], axis=1)
 
 
-def _face_shading(scene: Scene) -> NDArray[np.uint8]:
-    """(F+1, 3) shaded face colours; the extra last row is the background (indexed by primID -1)."""
+def face_shading(scene: Scene) -> NDArray[np.uint8]:
+    """(F+1, 3) shaded face colours; the extra last row is the background (indexed by primID -1).
+
+    Both camera backends draw these colours, so their images agree byte for byte."""
     v = scene.vertices.astype(np.float64)
     f = scene.faces
     out = np.zeros((f.shape[0] + 1, 3), dtype=np.uint8)
@@ -114,7 +173,7 @@ class RaycastCamera:
         n = self._dirs_cam.shape[0]
         self._dirs = np.empty((n, 3), dtype=np.float32)
         self._origins = np.empty((n, 3), dtype=np.float32)
-        self._shade = _face_shading(scene)
+        self._shade = face_shading(scene)
         self._ids = np.append(scene.face_instance, np.int32(0)).astype(np.int32)
         self._embree = rtcore_scene.EmbreeScene()
         self._mesh = None
@@ -196,10 +255,19 @@ class RaycastCamera:
 
     def _add_noise(self, depth: NDArray[np.float32]) -> None:
         assert self.noise is not None
-        valid = depth > 0
-        d = depth[valid].astype(np.float64)
-        noisy = d + self.rng.standard_normal(d.shape[0]) * (self.noise.sigma_m_per_m2 * d * d)
-        ok = (noisy >= self.camera.depth_min_m) & (noisy <= self.camera.depth_max_m)
-        if self.noise.dropout > 0:
-            ok &= self.rng.random(d.shape[0]) >= self.noise.dropout
-        depth[valid] = np.where(ok, noisy, 0.0).astype(np.float32)
+        add_depth_noise(depth, self.noise, self.camera, self.rng)
+
+
+def add_depth_noise(
+    depth: NDArray[np.float32], noise: CameraNoiseConfig, camera: CameraConfig, rng: np.random.Generator
+) -> None:
+    """In place on a flat z-depth image: seeded Gaussian noise of std ``sigma_m_per_m2 * d^2`` on every
+    valid pixel, pushed out of ``depth_min_m``..``depth_max_m`` -> 0, and ``dropout`` of them set to 0.
+    Applied after either camera backend, so a seed gives the same noise on both."""
+    valid = depth > 0
+    d = depth[valid].astype(np.float64)
+    noisy = d + rng.standard_normal(d.shape[0]) * (noise.sigma_m_per_m2 * d * d)
+    ok = (noisy >= camera.depth_min_m) & (noisy <= camera.depth_max_m)
+    if noise.dropout > 0:
+        ok &= rng.random(d.shape[0]) >= noise.dropout
+    depth[valid] = np.where(ok, noisy, 0.0).astype(np.float32)

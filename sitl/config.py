@@ -6,6 +6,8 @@ intrinsics are the companion's :class:`~companion.config.CameraConfig` so both s
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from companion.config import CameraConfig, StrictModel
@@ -16,6 +18,7 @@ __all__ = [
     "CameraNoiseConfig",
     "DetectorNoiseConfig",
     "SceneConfig",
+    "SimCameraConfig",
     "SigningConfig",
     "SitlConfig",
     "VehicleConfig",
@@ -97,6 +100,16 @@ class VehicleConfig(StrictModel):
     gimbal_rate_rad_s: float = Field(3.0, gt=0, description="camera pitch slew rate")
     collision_voxel_m: float = Field(
         0.05, gt=0, le=0.2, description="voxel of the collision grid (stops ~1.6, at most ~3.2 voxels early)"
+    )
+
+
+class SimCameraConfig(CameraConfig):
+    """The companion's camera intrinsics plus how the simulated world renders them."""
+
+    backend: Literal["raster", "raycast"] = Field(
+        "raster",
+        description="raster: OpenGL on a headless EGL context (raycast, with one warning, where none can"
+        " be made); raycast: Embree",
     )
 
 
@@ -239,7 +252,7 @@ class SigningConfig(StrictModel):
 class SitlConfig(StrictModel):
     """Everything the simulated world needs (configs/sitl.yaml)."""
 
-    camera: CameraConfig = Field(default_factory=CameraConfig)
+    camera: SimCameraConfig = Field(default_factory=SimCameraConfig)
     camera_noise: CameraNoiseConfig = Field(default_factory=CameraNoiseConfig)
     scene: SceneConfig = Field(default_factory=SceneConfig)
     vehicle: VehicleConfig = Field(default_factory=VehicleConfig)
@@ -248,4 +261,10 @@ class SitlConfig(StrictModel):
     autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
     signing: SigningConfig = Field(default_factory=SigningConfig)
     camera_rate_hz: float = Field(4.0, gt=0, description="camera stream rate per vehicle")
-    render_threads: int = Field(0, ge=0, le=64, description="raycast threads per camera (0 = cores, max 4)")
+    render_threads: int = Field(
+        0,
+        ge=0,
+        le=64,
+        description="render threads per camera: raycast threads, or llvmpipe's LP_NUM_THREADS of the process"
+        " (0 = the cores, raycast at most 4)",
+    )

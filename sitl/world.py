@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from companion.core.types import Pose
-from sitl.camera import Frame, RaycastCamera
+from sitl.camera import Camera, Frame, make_camera
 from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig
 from sitl.scene.model import Scene
@@ -50,7 +50,9 @@ class World:
     """The simulated world: ``scene``, vehicles starting at ``starts`` (z = 0 means on the floor).
 
     ``collider`` and ``camera`` may be passed in to share them between worlds of the same scene
-    (both take a moment to build); by default they are built here from ``cfg``.
+    (both take a moment to build); by default they are built here from ``cfg`` (the camera of
+    ``cfg.camera.backend``, see :func:`sitl.camera.make_camera`). Every vehicle renders through the
+    one camera, so the scene's geometry (Embree BVH or GL vertex buffers) is held once.
     """
 
     def __init__(
@@ -60,7 +62,7 @@ class World:
         starts: list[Pose],
         rng: np.random.Generator,
         collider: Collider | None = None,
-        camera: RaycastCamera | None = None,
+        camera: Camera | None = None,
     ) -> None:
         if not starts:
             raise ValueError("a world needs at least one start pose")
@@ -70,10 +72,17 @@ class World:
         self.collider: Collider = (
             collider if collider is not None else VoxelCollider(scene, cfg.vehicle.collision_voxel_m)
         )
-        self.camera = (
+        self.camera: Camera = (
             camera
             if camera is not None
-            else RaycastCamera(scene, cfg.camera, cfg.camera_noise, rng, threads=cfg.render_threads or None)
+            else make_camera(
+                scene,
+                cfg.camera,
+                cfg.camera_noise,
+                rng,
+                backend=cfg.camera.backend,
+                threads=cfg.render_threads or None,
+            )
         )
         self._vehicles = [
             Multirotor(
@@ -126,5 +135,5 @@ class World:
         return [v.state.collisions for v in self._vehicles]
 
     def close(self) -> None:
-        """Release the camera's worker threads."""
+        """Release the camera's worker threads (a raster camera's GL context stays with the process)."""
         self.camera.close()
