@@ -17,8 +17,8 @@ are rendered under one process-wide lock, with the context made current on the c
 any thread may render (the real-time SITL renders on its camera thread). Surfaces nearer than 2 cm
 to the camera are clipped (the raycast sees them; never valid depth, depth_min_m is 0.5 m).
 
-llvmpipe (Mesa's CPU driver) uses ``LP_NUM_THREADS`` threads (default: all cores); a camera made
-with ``threads`` > 0 sets it for the process when it is not set yet. On a machine with a GPU the
+llvmpipe (Mesa's CPU driver) uses ``LP_NUM_THREADS`` threads (default: all cores); the camera that
+makes the process's context with ``threads`` > 0 uses that many (unless the variable is set). On a machine with a GPU the
 same code runs on the GPU's GL driver.
 """
 
@@ -144,6 +144,7 @@ class _Gl:
         self.targets: dict[tuple[int, int], _Target] = {}
         self.scenes: OrderedDict[int, tuple[Scene, _SceneBuffers]] = OrderedDict()
         self.pid = os.getpid()
+        self.threads = 1  # llvmpipe's threads, set by _gl()
 
     def scene_buffers(self, scene: Scene) -> _SceneBuffers:
         hit = self.scenes.get(id(scene))
@@ -192,10 +193,14 @@ def _gl(threads: int | None = None) -> _Gl:
         return _STATE["gl"]
     if _STATE["failed"] is not None:
         raise GlUnavailableError(_STATE["failed"])
-    if threads and "LP_NUM_THREADS" not in os.environ:
+    # llvmpipe reads LP_NUM_THREADS when the context is made: set it for that moment only, so the
+    # process's environment (and the subprocesses it starts) keep what they had
+    saved = os.environ.get("LP_NUM_THREADS")
+    if threads and saved is None:
         os.environ["LP_NUM_THREADS"] = str(int(threads))
     try:
         gl = _Gl()
+        gl.threads = _threads_from_env(os.environ.get("LP_NUM_THREADS"))
     except ImportError as err:
         _STATE["failed"] = f"moderngl is not installed ({err})"
         raise GlUnavailableError(_STATE["failed"]) from None
@@ -203,9 +208,19 @@ def _gl(threads: int | None = None) -> _Gl:
         msg = " ".join(str(err).split()) or type(err).__name__
         _STATE["failed"] = f"no headless OpenGL 3.3 context (EGL): {msg}"
         raise GlUnavailableError(_STATE["failed"]) from None
+    finally:
+        if saved is None:
+            os.environ.pop("LP_NUM_THREADS", None)
     logger.debug("raster camera: GL renderer %s", gl.renderer)
     _STATE["gl"] = gl
     return gl
+
+
+def _threads_from_env(value: str | None) -> int:
+    try:
+        return max(1, int(value or ""))
+    except ValueError:
+        return os.cpu_count() or 1
 
 
 def gl_unavailable_reason(threads: int | None = None) -> str | None:
@@ -227,8 +242,8 @@ class RasterCamera:
     """Renders :class:`~sitl.camera.Frame` s of ``scene`` for ``camera`` by rasterizing it (see module doc).
 
     ``noise`` (if enabled) adds the same seeded depth noise and dropout as the raycast camera, after
-    rendering. ``threads`` sets ``LP_NUM_THREADS`` of the process's llvmpipe if the context is made
-    here and the variable is unset (None or 0: llvmpipe's default, every core). Raises
+    rendering. ``threads``: llvmpipe threads if the process's context is made here and
+    ``LP_NUM_THREADS`` is unset (None or 0: llvmpipe's default, every core). Raises
     :class:`GlUnavailableError` if no GL context can be made.
     """
 
@@ -256,11 +271,9 @@ class RasterCamera:
 
     @property
     def threads(self) -> int:
-        """Rasterizer threads (llvmpipe's ``LP_NUM_THREADS``, else the cores)."""
-        try:
-            return max(1, int(os.environ.get("LP_NUM_THREADS", "")))
-        except ValueError:
-            return os.cpu_count() or 1
+        """Rasterizer threads of the process's context (llvmpipe's ``LP_NUM_THREADS`` when it was
+        made, else the cores; on a GPU driver this number means nothing)."""
+        return self._gl.threads
 
     @property
     def renderer(self) -> str:
