@@ -1,8 +1,15 @@
-"""Simulated-world speed: raycast rendering (360x640 rgb + depth + ids), house generation, collider.
+"""Simulated-world speed: rendering (360x640 rgb + depth + ids), backend agreement, house generation, collider.
 
-``render_fps``: frames per second (wall clock) of one RaycastCamera (threads: the camera's default,
-the machine's cores up to 4) rendering the default house from poses spread over its rooms, rgb +
-depth + instance ids; ``render_cpu_ms_per_frame`` is the CPU time of all its threads per frame.
+``render_fps``: frames per second (wall clock) of the default camera backend (``camera.backend`` of
+the default SITL config: the raster camera where a headless GL context can be made, else the raycast;
+threads: the default, every core for llvmpipe) rendering the default house from poses spread over its
+rooms, rgb + depth + instance ids, one process; ``render_cpu_ms_per_frame`` is the CPU time of all
+its threads per frame. ``render_fps_raycast`` / ``render_cpu_ms_per_frame_raycast``: the same for
+the Embree raycast camera (threads: the machine's cores up to 4), ``render_fps_raycast_1thread`` with
+one thread. ``render_backend_agreement``: over poses in houses 7, 101 and 202 (through doors, near
+walls, pitch and roll; ``sitl.camera_check``), the lower of two fractions: pixels valid in both
+whose depths agree within 1 cm, and pixels with identical instance ids (``_depth``, ``_ids`` and
+``_rgb`` give each); 1.0 = every pixel; NaN if no GL context can be made.
 """
 
 from __future__ import annotations
@@ -15,14 +22,19 @@ import numpy as np
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from sitl.camera import RaycastCamera
+from sitl.camera import RaycastCamera, make_camera
+from sitl.camera_check import Agreement, agreement_poses, compare_frames
 from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig
 from sitl.scene.generate import default_house, generate_house
 from sitl.scene.model import Scene
 from sitl.world import World, start_poses
 
-THREADS_USED: dict[str, int] = {"render": min(4, os.cpu_count() or 1)}
+THREADS_USED: dict[str, int] = {
+    "render_fps": os.cpu_count() or 1,
+    "render_fps_raycast": min(4, os.cpu_count() or 1),
+    "render_fps_raycast_1thread": 1,
+}
 
 
 def _poses(scene: Scene, n: int) -> list[Pose]:
@@ -34,26 +46,58 @@ def _poses(scene: Scene, n: int) -> list[Pose]:
     return out
 
 
-def run(quick: bool) -> dict[str, float]:
-    """Measure; ``quick`` does fewer repetitions."""
-    scene = default_house()
-    cam = RaycastCamera(scene, CameraConfig())
-    THREADS_USED["render"] = cam.threads
-    poses = _poses(scene, 20 if quick else 120)
-    cam.render(poses[0])
+def _fps(cam: object, poses: list[Pose]) -> tuple[float, float]:
+    """(frames/s wall clock, CPU ms of all threads per frame) over ``poses`` after one warm-up frame."""
+    cam.render(poses[0])  # type: ignore[attr-defined]
     t0 = time.perf_counter()
     c0 = time.process_time()
     for p in poses:
-        cam.render(p)
-    fps = len(poses) / (time.perf_counter() - t0)
-    cpu_ms = 1000.0 * (time.process_time() - c0) / len(poses)
+        cam.render(p)  # type: ignore[attr-defined]
+    wall = time.perf_counter() - t0
+    return len(poses) / wall, 1000.0 * (time.process_time() - c0) / len(poses)
+
+
+def agreement(poses_per_house: int) -> Agreement:
+    """Raster vs raycast pixel agreement over ``poses_per_house`` poses in each of houses 7, 101, 202."""
+    from sitl.raster import RasterCamera
+
+    total = Agreement()
+    for seed in (7, 101, 202):
+        scene = generate_house(seed)
+        ray = RaycastCamera(scene, CameraConfig())
+        ras = RasterCamera(scene, CameraConfig())
+        for pose in agreement_poses(scene, poses_per_house, np.random.default_rng(seed)):
+            total = total + compare_frames(ray.render(pose), ras.render(pose))
+        ray.close()
+    return total
+
+
+def run(quick: bool) -> dict[str, float]:
+    """Measure; ``quick`` does fewer repetitions."""
+    from sitl.raster import gl_unavailable_reason
+
+    scene = default_house()
+    cfg = SitlConfig()
+    poses = _poses(scene, 20 if quick else 120)
+    cam = make_camera(scene, cfg.camera, backend=cfg.camera.backend, threads=cfg.render_threads or None)
+    THREADS_USED["render_fps"] = cam.threads
+    fps, cpu_ms = _fps(cam, poses)
     cam.close()
-    cam1 = RaycastCamera(scene, CameraConfig(), threads=1)
-    cam1.render(poses[0])
-    t0 = time.perf_counter()
-    for p in poses[:20]:
-        cam1.render(p)
-    fps1 = 20 / (time.perf_counter() - t0)
+    ray = RaycastCamera(scene, CameraConfig())
+    THREADS_USED["render_fps_raycast"] = ray.threads
+    fps_ray, cpu_ms_ray = _fps(ray, poses[: 20 if quick else 60])
+    ray.close()
+    fps1, _ = _fps(RaycastCamera(scene, CameraConfig(), threads=1), poses[:20])
+    if gl_unavailable_reason() is None:
+        ag = agreement(4 if quick else 24)
+        agree = {
+            "render_backend_agreement": min(ag.depth_frac, ag.ids_frac),
+            "render_backend_agreement_depth": ag.depth_frac,
+            "render_backend_agreement_ids": ag.ids_frac,
+            "render_backend_agreement_rgb": ag.rgb_frac,
+        }
+    else:
+        agree = {k: math.nan for k in ("render_backend_agreement", "render_backend_agreement_depth")}
     seeds = range(3 if quick else 10)
     t0 = time.perf_counter()
     for s in seeds:
@@ -62,7 +106,6 @@ def run(quick: bool) -> dict[str, float]:
     t0 = time.perf_counter()
     collider = VoxelCollider(scene)
     build_s = time.perf_counter() - t0
-    cfg = SitlConfig()
     world = World(scene, cfg, start_poses(scene, 8, z_m=1.2), np.random.default_rng(0), collider=collider)
     rng = np.random.default_rng(0)
     ticks = 20 if quick else 80
@@ -76,10 +119,13 @@ def run(quick: bool) -> dict[str, float]:
     world.close()
     return {
         "render_fps": fps,
-        "render_fps_1thread": fps1,
+        "render_fps_raycast": fps_ray,
+        "render_fps_raycast_1thread": fps1,
         # CPU time of all threads per frame: on a shared machine this shows what the frame costs
         # when the cores are free (wall-clock fps there ~ cores * 1000 / render_cpu_ms_per_frame)
         "render_cpu_ms_per_frame": cpu_ms,
+        "render_cpu_ms_per_frame_raycast": cpu_ms_ray,
+        **agree,
         "scene_generate_s": gen_s,
         "collider_build_s": build_s,
         "vehicle_steps_per_s": steps,

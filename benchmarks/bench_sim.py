@@ -1,6 +1,7 @@
 """Lockstep simulation throughput: ``sim_agent_steps_per_s`` and ``companion_tick_ms_p50``.
 
-One agent-step = one drone's tick: render (raycast rgb + depth + ids), SITL detector backend
+One agent-step = one drone's tick: render (rgb + depth + ids with the default camera backend,
+``camera.backend`` of the default SITL config: raster where a GL context can be made), SITL detector backend
 (when the Agent asks), ``Agent.step`` and the vehicle dynamics. Measured with 2 drones on the
 built-in default house, one process, BLAS single-threaded. ``companion_tick_ms_p50`` is the median
 of ``Agent.step`` alone. ``sim_scripted_agent_steps_per_s`` is the same loop with the scripted
@@ -22,10 +23,10 @@ from sitl.eval.episodes import generate_episode
 from sitl.eval.runner import SceneCache, run_episode
 from sitl.eval.scripted import ScriptedAgent, ScriptedObservation
 
-# the raycast camera uses render_threads = 0 (= the cores, at most 4); the companion and BLAS one thread
+# the camera uses render_threads = 0 (= the cores; raycast at most 4); the companion and BLAS one thread
 THREADS_USED = {
-    "sim_agent_steps_per_s": min(4, os.cpu_count() or 1),
-    "sim_scripted_agent_steps_per_s": min(4, os.cpu_count() or 1),
+    "sim_agent_steps_per_s": os.cpu_count() or 1,
+    "sim_scripted_agent_steps_per_s": os.cpu_count() or 1,
     "companion_tick_ms_p50": 1,
 }
 

@@ -24,6 +24,8 @@ same code runs on the GPU's GL driver.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import logging
 import math
 import os
@@ -88,6 +90,28 @@ _VERTEX_DTYPE = np.dtype([("pos", "<f4", 3), ("color", "u1", 3), ("pad", "u1"), 
 _VERTEX_FORMAT = "3f4 3f1 1x 1i4"
 
 
+_GL_COLOR = 0x1800
+_ZERO_IVEC4 = (ctypes.c_int * 4)(0, 0, 0, 0)
+
+
+def _clear_buffer_iv() -> Any:
+    """glClearBufferiv through EGL's eglGetProcAddress (moderngl has no integer clear), or None."""
+    try:
+        name = ctypes.util.find_library("EGL")
+        if name is None:
+            return None
+        egl = ctypes.CDLL(name)
+        egl.eglGetProcAddress.restype = ctypes.c_void_p
+        egl.eglGetProcAddress.argtypes = [ctypes.c_char_p]
+        addr = egl.eglGetProcAddress(b"glClearBufferiv")
+    except (OSError, AttributeError):
+        return None
+    if not addr:
+        return None
+    proto = ctypes.CFUNCTYPE(None, ctypes.c_uint, ctypes.c_int, ctypes.POINTER(ctypes.c_int))
+    return proto(addr)
+
+
 class GlUnavailableError(RuntimeError):
     """No headless OpenGL 3.3 context can be made in this process (message says why, one line)."""
 
@@ -122,8 +146,19 @@ class _Target:
         self.ids = gl.ctx.texture(size, 1, dtype="i4")
         self.depth = gl.ctx.depth_renderbuffer(size)
         self.fbo = gl.ctx.framebuffer([self.color, self.z, self.ids], self.depth)
-        # glClear of an integer attachment is undefined: the id image is reset from a zero buffer
-        self.zero_ids = gl.ctx.buffer(bytes(4 * width_px * height_px))
+        # glClear leaves an integer attachment undefined: the id image is reset by glClearBufferiv,
+        # or (where that entry point cannot be had) from a zero buffer
+        self.zero_ids = (
+            None if gl.clear_buffer_iv is not None else gl.ctx.buffer(bytes(4 * width_px * height_px))
+        )
+
+    def clear(self, gl: _Gl) -> None:
+        """Background everywhere: colour 0, camera z 0 (invalid), id 0, depth buffer at the far plane."""
+        self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        if gl.clear_buffer_iv is not None:
+            gl.clear_buffer_iv(_GL_COLOR, 2, _ZERO_IVEC4)  # draw buffer 2 = the id attachment
+        else:
+            self.ids.write(self.zero_ids)
 
 
 class _Gl:
@@ -138,6 +173,7 @@ class _Gl:
             self.renderer = str(self.ctx.info.get("GL_RENDERER", "?"))
             self.program = self.ctx.program(vertex_shader=_VERTEX_SHADER, fragment_shader=_FRAGMENT_SHADER)
             self.ctx.enable_only(self.ctx.DEPTH_TEST)  # no culling (both sides seen), no blending
+            self.clear_buffer_iv = _clear_buffer_iv()
         finally:
             # made current on this thread at creation: let go, every use makes it current (``with ctx``)
             self.ctx.__exit__(None, None, None)
@@ -332,8 +368,7 @@ class RasterCamera:
             prog["u_proj"].value = proj
             prog["u_depth_range"].value = (self.camera.depth_min_m, self.camera.depth_max_m)
             t.fbo.use()
-            t.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            t.ids.write(t.zero_ids)
+            t.clear(self._gl)
             self._bufs.vao.render(mode=ctx.TRIANGLES, vertices=self._bufs.n_vertices)
             t.fbo.read_into(rgb, components=3, attachment=0, alignment=1, dtype="f1")
             t.fbo.read_into(depth, components=1, attachment=1, alignment=4, dtype="f4")

@@ -16,7 +16,9 @@ bus:                           # simulated swarm bus (InMemoryHub)
   latency_ticks: null          # null = companion swarm.sim_latency_ticks (1 tick = 0.25 s)
   loss_prob: null              # null = companion swarm.sim_loss_prob (0)
 companion: {}                  # overrides of configs/companion.yaml for every run
-sitl: {}                       # overrides of configs/sitl.yaml
+sitl:                          # overrides of configs/sitl.yaml
+  render_threads: 1            # --workers 2 on two cores: one render thread per worker (llvmpipe or raycast)
+  # camera: {backend: raycast} # the Embree camera instead of the raster one (default; raycast where no GL)
 dev_seeds: {first: 0, last: 999}             # tune here
 val_unseen_seeds: {first: 10000, last: 10024}  # report here; nobody tunes on these
 

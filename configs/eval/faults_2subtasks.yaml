@@ -10,7 +10,7 @@
 baseline: goalswarm
 subtasks_per_episode: 2
 sitl:
-  render_threads: 1          # two worker processes on two cores: one render thread each
+  render_threads: 1          # two worker processes on two cores: one render thread each (raycast or llvmpipe)
 configs:
   goalswarm:         {strategy: goalswarm, n_agents: 2}
   goalswarm_loss30:  {strategy: goalswarm, n_agents: 2, faults: {bus_loss_prob: 0.3}}

@@ -4,7 +4,7 @@
 baseline: goalswarm
 subtasks_per_episode: 2
 sitl:
-  render_threads: 1          # two worker processes on two cores: one render thread each
+  render_threads: 1          # two worker processes on two cores: one render thread each (raycast or llvmpipe)
 configs:
   goalswarm:      {strategy: goalswarm, n_agents: 2}
   single:         {strategy: single, n_agents: 1}

@@ -160,3 +160,23 @@ def test_world_uses_the_raster_by_default() -> None:
         make_camera(scene, CAM, backend="opengl")
     with pytest.raises(ValueError):
         SitlConfig.model_validate({"camera": {"backend": "opengl"}})
+
+
+def test_background_is_cleared_between_frames() -> None:
+    """Pixels that hit nothing read id 0, depth 0 and black, also right after a frame full of an object
+    (the framebuffer is shared by every camera of the size, so a stale id would show here)."""
+    from sitl.scene.mesh import MeshBuilder
+    from sitl.scene.model import Instance, Scene
+
+    mb = MeshBuilder()
+    mb.add_box((2.0, -1.0, -1.0), (2.5, 1.0, 1.0), (200, 40, 40), 5)
+    v, f, fi, fc = mb.arrays()
+    inst = Instance(5, "chair", "red chair", (200, 40, 40), "wood", (2, -1, -1), (2.5, 1, 1), 0, len(f), "r")
+    scene = Scene(v, f, fi, fc, [inst], [], (0.0, 0.0), None, ["chair"])
+    cam = raster.RasterCamera(scene, CAM)
+    full = cam.render(Pose(0.0, 0.0, 0.0))
+    assert (full.instance_id[150:210, 280:360] == 5).all() and full.depth_m[180, 320] == pytest.approx(
+        2.0, abs=0.01
+    )
+    away = cam.render(Pose(0.0, 0.0, 0.0, yaw_rad=np.pi))
+    assert not away.instance_id.any() and not away.depth_m.any() and not away.rgb.any()
