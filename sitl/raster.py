@@ -12,8 +12,9 @@ R32I attachments; the three are read back with ``read_into`` into the frame's ow
 
 One GL context per process, made lazily on the first camera (so it is made after fork/spawn in a
 worker, never inherited; a forked child makes its own). The scene's vertex buffers are cached per
-process and shared by every camera of that scene; framebuffers are shared per image size. Frames
-are rendered under one process-wide lock, with the context made current on the calling thread, so
+process and shared by every camera of that scene; framebuffers are pooled per image size (one per
+frame in flight: :meth:`RasterCamera.render_begin` starts a frame and returns while the rasterizer
+works, :meth:`RasterCamera.render_end` collects it). Frames are drawn and read under one process-wide lock, with the context made current on the calling thread, so
 any thread may render (the real-time SITL renders on its camera thread). Surfaces nearer than 2 cm
 to the camera are clipped (the raycast sees them; never valid depth, depth_min_m is 0.5 m).
 
@@ -31,6 +32,7 @@ import math
 import os
 import threading
 from collections import OrderedDict
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -41,7 +43,7 @@ from sitl.camera import Frame, add_depth_noise, camera_rotation, face_shading
 from sitl.config import CameraNoiseConfig
 from sitl.scene.model import Scene
 
-__all__ = ["GlUnavailableError", "RasterCamera", "gl_unavailable_reason"]
+__all__ = ["GlUnavailableError", "PendingFrame", "RasterCamera", "gl_unavailable_reason"]
 
 logger = logging.getLogger(__name__)
 
@@ -177,7 +179,7 @@ class _Gl:
         finally:
             # made current on this thread at creation: let go, every use makes it current (``with ctx``)
             self.ctx.__exit__(None, None, None)
-        self.targets: dict[tuple[int, int], _Target] = {}
+        self.free_targets: dict[tuple[int, int], list[_Target]] = {}
         self.scenes: OrderedDict[int, tuple[Scene, _SceneBuffers]] = OrderedDict()
         self.pid = os.getpid()
         self.threads = 1  # llvmpipe's threads, set by _gl()
@@ -194,11 +196,13 @@ class _Gl:
         self.ctx.gc()
         return bufs
 
-    def target(self, width_px: int, height_px: int) -> _Target:
-        key = (width_px, height_px)
-        if key not in self.targets:
-            self.targets[key] = _Target(self, width_px, height_px)
-        return self.targets[key]
+    def acquire_target(self, width_px: int, height_px: int) -> _Target:
+        """A framebuffer of this size that no frame in flight uses (made if none is free)."""
+        free = self.free_targets.setdefault((width_px, height_px), [])
+        return free.pop() if free else _Target(self, width_px, height_px)
+
+    def release_target(self, target: _Target) -> None:
+        self.free_targets.setdefault((target.fbo.width, target.fbo.height), []).append(target)
 
 
 _LOCK = threading.RLock()
@@ -302,7 +306,7 @@ class RasterCamera:
             gl = _gl(threads)
             with gl.ctx:
                 self._bufs = gl.scene_buffers(scene)
-                self._target = gl.target(self._w, self._h)
+                gl.release_target(gl.acquire_target(self._w, self._h))  # one framebuffer of this size ready
             self._gl = gl
 
     @property
@@ -322,54 +326,78 @@ class RasterCamera:
     def render(self, pose: Pose) -> Frame:
         """Render from ``pose``: the camera sits ``mount_offset_m`` above the pose position, heading
         ``yaw_rad``, pitched by ``cam_pitch_rad + pitch_rad`` and rolled by ``roll_rad``."""
+        return self.render_end(self.render_begin(pose))
+
+    def render_begin(self, pose: Pose) -> PendingFrame:
+        """Start rendering from ``pose`` and return at once: the rasterizer (llvmpipe's threads, or the
+        GPU) draws while the caller goes on; :meth:`render_end` collects the frame, :meth:`discard`
+        drops it. ValueError for a non-finite pose."""
         vals = (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.roll_rad, pose.pitch_rad, pose.cam_pitch_rad)
         if not all(math.isfinite(v) for v in vals):
             raise ValueError(f"cannot render from a non-finite pose {pose}")
-        rot = camera_rotation(pose.yaw_rad, pose.cam_pitch_rad + pose.pitch_rad, pose.roll_rad)
         pos = (pose.x_m, pose.y_m, pose.z_m + self.camera.mount_offset_m)
-        h, w = self._h, self._w
-        rgb = np.empty((h, w, 3), dtype=np.uint8)
-        depth = np.empty((h, w), dtype=np.float32)
-        ids = np.empty((h, w), dtype=np.int32)
-        if self._bufs.vao is None:
-            rgb[:] = 0
-            depth[:] = 0.0
-            ids[:] = 0
-        else:
-            far = float(np.linalg.norm(self._bufs.corners - np.asarray(pos), axis=1).max()) + _FAR_MARGIN_M
-            far = max(far, 2.0 * NEAR_M)
-            a = (far + NEAR_M) / (far - NEAR_M)
-            b = -2.0 * far * NEAR_M / (far - NEAR_M)
-            self._draw(rot, pos, (self._sx, self._sy, a, b), rgb, depth, ids)
-        if self.noise is not None:
-            add_depth_noise(depth.reshape(-1), self.noise, self.camera, self.rng)
-        return Frame(
-            rgb,
-            depth,
-            ids,
-            Pose(pos[0], pos[1], pos[2], pose.yaw_rad, pose.roll_rad, pose.pitch_rad, pose.cam_pitch_rad),
+        cam_pose = Pose(
+            pos[0], pos[1], pos[2], pose.yaw_rad, pose.roll_rad, pose.pitch_rad, pose.cam_pitch_rad
         )
-
-    def _draw(
-        self,
-        rot: np.ndarray,
-        pos: tuple[float, float, float],
-        proj: tuple[float, float, float, float],
-        rgb: np.ndarray,
-        depth: np.ndarray,
-        ids: np.ndarray,
-    ) -> None:
+        if self._bufs.vao is None:
+            return PendingFrame(self, cam_pose, None)
+        rot = camera_rotation(pose.yaw_rad, pose.cam_pitch_rad + pose.pitch_rad, pose.roll_rad)
+        far = float(np.linalg.norm(self._bufs.corners - np.asarray(pos), axis=1).max()) + _FAR_MARGIN_M
+        far = max(far, 2.0 * NEAR_M)
+        proj = (self._sx, self._sy, (far + NEAR_M) / (far - NEAR_M), -2.0 * far * NEAR_M / (far - NEAR_M))
         prog = self._gl.program
-        t = self._target
         with _LOCK, self._gl.ctx as ctx:
+            target = self._gl.acquire_target(self._w, self._h)
             # GLSL mat3 is column-major: the bytes of rot (row-major, columns = camera axes) are R^T
             prog["u_world_to_cam"].write(np.ascontiguousarray(rot, dtype=np.float32).tobytes())
             prog["u_cam_pos"].value = pos
             prog["u_proj"].value = proj
             prog["u_depth_range"].value = (self.camera.depth_min_m, self.camera.depth_max_m)
-            t.fbo.use()
-            t.clear(self._gl)
+            target.fbo.use()
+            target.clear(self._gl)
             self._bufs.vao.render(mode=ctx.TRIANGLES, vertices=self._bufs.n_vertices)
-            t.fbo.read_into(rgb, components=3, attachment=0, alignment=1, dtype="f1")
-            t.fbo.read_into(depth, components=1, attachment=1, alignment=4, dtype="f4")
-            t.fbo.read_into(ids, components=1, attachment=2, alignment=4, dtype="i4")
+        # leaving the context (eglMakeCurrent(NO_CONTEXT)) flushed it: the rasterizer is at work
+        return PendingFrame(self, cam_pose, target)
+
+    def render_end(self, pending: PendingFrame) -> Frame:
+        """The frame of a :meth:`render_begin` (waits for the rasterizer); noise is drawn here, so
+        frames collected in the same order get the same noise as with :meth:`render`."""
+        if pending.camera is not self or pending.done:
+            raise ValueError("this pending frame is not this camera's, or was already collected")
+        h, w = self._h, self._w
+        rgb = np.empty((h, w, 3), dtype=np.uint8)
+        depth = np.empty((h, w), dtype=np.float32)
+        ids = np.empty((h, w), dtype=np.int32)
+        t = pending.target
+        if t is None:
+            rgb[:] = 0
+            depth[:] = 0.0
+            ids[:] = 0
+        else:
+            with _LOCK, self._gl.ctx:
+                t.fbo.read_into(rgb, components=3, attachment=0, alignment=1, dtype="f1")
+                t.fbo.read_into(depth, components=1, attachment=1, alignment=4, dtype="f4")
+                t.fbo.read_into(ids, components=1, attachment=2, alignment=4, dtype="i4")
+                self._gl.release_target(t)
+        pending.done = True
+        if self.noise is not None:
+            add_depth_noise(depth.reshape(-1), self.noise, self.camera, self.rng)
+        return Frame(rgb, depth, ids, pending.pose)
+
+    def discard(self, pending: PendingFrame) -> None:
+        """Drop a pending frame without reading it (its framebuffer goes back to the pool)."""
+        if pending.camera is self and not pending.done:
+            pending.done = True
+            if pending.target is not None:
+                with _LOCK:
+                    self._gl.release_target(pending.target)
+
+
+@dataclass(eq=False, slots=True)
+class PendingFrame:
+    """A frame in flight: :meth:`RasterCamera.render_end` collects it, :meth:`RasterCamera.discard` drops it."""
+
+    camera: RasterCamera
+    pose: Pose  # the camera pose (mount offset applied), as in Frame.pose
+    target: _Target | None  # None: nothing to draw (empty scene)
+    done: bool = False

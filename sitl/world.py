@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
@@ -93,6 +95,7 @@ class World:
             for p in starts
         ]
         self._time_s = 0.0
+        self._pending: dict[int, tuple[Pose, Any]] = {}
 
     @property
     def n_vehicles(self) -> int:
@@ -118,14 +121,40 @@ class World:
         return Pose(s.x_m, s.y_m, s.z_m, s.yaw_rad, 0.0, 0.0, s.cam_pitch_rad)
 
     def render(self, i: int) -> Frame:
-        """Camera frame of vehicle i at its current pose."""
-        return self.camera.render(self.pose(i))
+        """Camera frame of vehicle i at its current pose (the prefetched one if it is of this pose)."""
+        pose = self.pose(i)
+        hit = self._pending.pop(self._index(i) + 1, None)
+        if hit is not None:
+            if hit[0] == pose:
+                return self.camera.render_end(hit[1])  # type: ignore[attr-defined]
+            self.camera.discard(hit[1])  # type: ignore[attr-defined]
+        return self.camera.render(pose)
+
+    def prefetch(self, ids: Iterable[int]) -> None:
+        """Start rendering vehicles ``ids``' frames at their current poses, where the camera can work
+        in the background (the raster camera: llvmpipe's threads or the GPU draw while the caller
+        goes on); :meth:`render` then collects them. Frames are the same as without it (noise is
+        drawn when a frame is collected, in collection order); a prefetched frame whose vehicle
+        moved first (a step) is dropped. No-op for the raycast camera."""
+        begin = getattr(self.camera, "render_begin", None)
+        if begin is None:
+            return
+        self._drop_pending()
+        for i in ids:
+            pose = self.pose(i)
+            self._pending[self._index(i) + 1] = (pose, begin(pose))
+
+    def _drop_pending(self) -> None:
+        for _, pending in self._pending.values():
+            self.camera.discard(pending)  # type: ignore[attr-defined]
+        self._pending.clear()
 
     def step(self, dt_s: float) -> None:
         """Advance every vehicle by ``dt_s`` seconds (lockstep) and the clock with them;
         ValueError for a non-positive or non-finite step."""
         if not (dt_s > 0 and math.isfinite(dt_s)):
             raise ValueError(f"world step must be a positive number of seconds, got {dt_s!r}")
+        self._drop_pending()
         for v in self._vehicles:
             v.step(dt_s)
         self._time_s += dt_s
@@ -136,4 +165,5 @@ class World:
 
     def close(self) -> None:
         """Release the camera's worker threads (a raster camera's GL context stays with the process)."""
+        self._drop_pending()
         self.camera.close()

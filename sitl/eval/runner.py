@@ -1,6 +1,8 @@
 """Lockstep, in-process episode runner: the companion Agent flies the simulated world, no sockets.
 
-Per tick, for each drone in id order: render its camera (``World.render``), register the frame's
+Per tick, for each drone in id order: render its camera (``World.render``; every drone's frame is
+started at the top of the tick with ``World.prefetch``, so the raster camera draws the later drones'
+frames while the first Agent thinks: same frames, less wall time), register the frame's
 ground truth with the drone's detector adapter, ``Agent.step`` on the observation, and apply the
 command to the vehicle (velocity setpoint + gimbal pitch); then ``World.step(dt)`` and advance the
 simulated swarm bus clock. A STOP ends the subtask at once (right or wrong); the next subtask
@@ -191,8 +193,11 @@ def _fly(
         shortest = truth.shortest_m(category, start_xy.values())
         stopper: int | None = None
         steps = 0
+        prefetch = getattr(world, "prefetch", None)
         while steps < budget and stopper is None:
             time_s = float(world.time_s)
+            if prefetch is not None:
+                prefetch(ids)  # the camera draws the next drones' frames while the first Agent thinks
             for i in ids:
                 frame = world.render(i)
                 detectors[i].put(tick, frame.instance_id, frame.depth_m)

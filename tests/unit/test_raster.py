@@ -180,3 +180,34 @@ def test_background_is_cleared_between_frames() -> None:
     )
     away = cam.render(Pose(0.0, 0.0, 0.0, yaw_rad=np.pi))
     assert not away.instance_id.any() and not away.depth_m.any() and not away.rgb.any()
+
+
+def test_prefetched_frames_equal_rendered_ones() -> None:
+    """World.prefetch starts every vehicle's frame; render(i) then returns the same bytes as a plain
+    render, seeded noise included (drawn in collection order); after a step a prefetched frame is
+    dropped and the frame is of the new pose; the pool of framebuffers does not grow per frame."""
+    scene = default_house()
+    collider = VoxelCollider(scene, 0.1)
+    cfg = SitlConfig.model_validate({"camera_noise": {"enabled": True, "dropout": 0.05}})
+    starts = start_poses(scene, 3, z_m=1.2)
+    plain = World(scene, cfg, starts, np.random.default_rng(5), collider)
+    pre = World(scene, cfg, starts, np.random.default_rng(5), collider)
+    for w in (plain, pre):
+        for i in (1, 2, 3):
+            w.vehicle(i).command(0.5, 0.2 * i, 0.0, 0.3)
+    for _ in range(3):
+        pre.prefetch([1, 2, 3])
+        for i in (1, 2, 3):
+            a, b = plain.render(i), pre.render(i)
+            assert a.pose == b.pose and a.depth_m.tobytes() == b.depth_m.tobytes()
+            assert a.rgb.tobytes() == b.rgb.tobytes() and a.instance_id.tobytes() == b.instance_id.tobytes()
+        plain.step(0.25)
+        pre.step(0.25)
+    pre.prefetch([1, 2])
+    pre.step(0.25)  # the vehicles move: the prefetched frames are stale
+    plain.step(0.25)
+    assert pre.render(1).depth_m.tobytes() == plain.render(1).depth_m.tobytes()
+    gl = raster._gl()
+    assert len(gl.free_targets[(CAM.width_px, CAM.height_px)]) <= 4
+    plain.close()
+    pre.close()
