@@ -141,16 +141,26 @@ class ValueMap:
         shape = (r1 - r0, c1 - c0)
         info = np.zeros(shape, dtype=np.float64)
         evid = np.zeros(shape, dtype=np.float64)
+        mu_p0 = cfg.mu0 * p0
         layers = [(self.mean, self.var), *peers]
+        # the same float64 operations in the same order as info += prec - p0, evid += m * prec - mu0 * p0,
+        # written into two per-layer buffers instead of five temporaries
         for i, (m, v) in enumerate(layers):
             m_a = np.asarray(m)
             v_a = np.asarray(v)
             if m_a.shape != self.mean.shape or v_a.shape != self.mean.shape:
                 raise ValueError(f"value layer {i} is {m_a.shape}/{v_a.shape}, map is {self.mean.shape}")
             m_w = m_a[r0:r1, c0:c1].astype(np.float64)
-            prec = 1.0 / np.clip(v_a[r0:r1, c0:c1].astype(np.float64), cfg.eps, cfg.var0)
-            info += prec - p0
-            evid += m_w * prec - cfg.mu0 * p0
-        var = 1.0 / (p0 + info)
-        mean = (cfg.mu0 * p0 + evid) * var
+            prec = v_a[r0:r1, c0:c1].astype(np.float64)
+            np.clip(prec, cfg.eps, cfg.var0, out=prec)
+            np.divide(1.0, prec, out=prec)
+            np.multiply(m_w, prec, out=m_w)
+            np.subtract(m_w, mu_p0, out=m_w)
+            evid += m_w
+            np.subtract(prec, p0, out=prec)
+            info += prec
+        var = np.add(p0, info, out=info)
+        np.divide(1.0, var, out=var)
+        mean = np.add(mu_p0, evid, out=evid)
+        np.multiply(mean, var, out=mean)
         return mean.astype(np.float32), var.astype(np.float32)
