@@ -10,17 +10,19 @@ varying (float32; not reconstructed from the 24-bit depth buffer, which only res
 set to 0 outside ``depth_min_m``..``depth_max_m``, and the face's instance id, into RGBA8, R32F and
 R32I attachments; the three are read back with ``read_into`` into the frame's own arrays.
 
-One GL context per process, made lazily on the first camera (so it is made after fork/spawn in a
-worker, never inherited; a forked child makes its own). The scene's vertex buffers are cached per
-process and shared by every camera of that scene; framebuffers are pooled per image size (one per
-frame in flight: :meth:`RasterCamera.render_begin` starts a frame and returns while the rasterizer
-works, :meth:`RasterCamera.render_end` collects it). Frames are drawn and read under one process-wide lock, with the context made current on the calling thread, so
-any thread may render (the real-time SITL renders on its camera thread). Surfaces nearer than 2 cm
-to the camera are clipped (the raycast sees them; never valid depth, depth_min_m is 0.5 m).
+One GL context per process, made lazily by the first camera, so a spawned eval or Ray worker makes
+its own after it starts (a child *forked* from a process that already has one cannot use GL and
+falls back to the raycast; a child forked before makes its own). The scene's vertex buffers are
+cached per process and shared by every camera of that scene; framebuffers are pooled per image size,
+one per frame in flight: :meth:`RasterCamera.render_begin` draws and returns while the rasterizer
+works, :meth:`RasterCamera.render_end` collects the frame. Frames are drawn and read under one
+process-wide lock with the context made current on the calling thread, so any thread may render
+(the real-time SITL renders on its camera thread). Surfaces nearer than 2 cm to the camera are
+clipped (the raycast sees them; never valid depth, depth_min_m is 0.5 m).
 
 llvmpipe (Mesa's CPU driver) uses ``LP_NUM_THREADS`` threads (default: all cores); the camera that
-makes the process's context with ``threads`` > 0 uses that many (unless the variable is set). On a machine with a GPU the
-same code runs on the GPU's GL driver.
+makes the process's context with ``threads`` > 0 uses that many (unless the variable is set). On a
+machine with a GPU the same code runs on the GPU's GL driver (EGL's first device).
 """
 
 from __future__ import annotations
