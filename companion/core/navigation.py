@@ -109,7 +109,7 @@ class DepthSectorController:
         occupancy: OccupancyView | None = None,
     ) -> SectorReading:
         """Sector distances of one depth image (float (H, W) z-depth in m, 0 = no return)."""
-        depth = np.asarray(depth_m)
+        depth = np.asarray(depth_m, dtype=np.float64)
         if depth.ndim != 2 or depth.shape[1] < self.cfg.n_sectors:
             raise ValueError(
                 f"depth_m must be a 2-D image at least {self.cfg.n_sectors} wide, got {depth.shape}"
@@ -117,7 +117,7 @@ class DepthSectorController:
         h, w = depth.shape
         band = max(1, int(round(h * self.cfg.band_fraction)))
         r0 = (h - band) // 2
-        sub = depth[r0 : r0 + band].astype(np.float64)  # only the band is read: convert just that
+        sub = depth[r0 : r0 + band]
         f = (
             self.camera.width_px
             / (2.0 * math.tan(math.radians(self.camera.hfov_deg) / 2.0))
