@@ -185,10 +185,13 @@ class Agent:
         self._pending.clear()
         self.swarm.goals.clear()
 
-    def return_to(self, xy_m: tuple[float, float]) -> None:
-        """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b)."""
+    def return_to(self, xy_m: tuple[float, float]) -> bool:
+        """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b).
+
+        Always True: the Agent plans the way back itself (and STOPs at ``xy_m``, or where it cannot go on)."""
         self._returning = (float(xy_m[0]), float(xy_m[1]))
         self._assignment = None
+        return True
 
     # ------------------------------------------------------------------ the tick
     def step(self, obs: Observation) -> AgentCommand:
@@ -501,6 +504,16 @@ class Agent:
     def frontiers(self) -> list[Frontier]:
         """Frontiers of the last allocation (for display)."""
         return list(self._frontiers)
+
+    def map_layers(self) -> dict[str, np.ndarray]:
+        """The maps by name: ``semantic_map`` (own + peers, uint8 (C, W, W)), ``own_map``, and the own
+        value map's ``value_mean`` / ``value_var`` (float32 (W, W))."""
+        return {
+            "semantic_map": self.semantic_map.data,
+            "own_map": self.own_map.data,
+            "value_mean": self.value_map.mean,
+            "value_var": self.value_map.var,
+        }
 
     def snapshot(self) -> dict[str, object]:
         """A JSON-able summary of the agent's state (mission log, ground station)."""

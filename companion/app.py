@@ -25,44 +25,34 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from companion.app_bus import BusLike, GcsTap
+from companion.app_plant import MavlinkPlant
 from companion.app_return import Breadcrumbs, follow_velocity
 from companion.config import CompanionConfig
-from companion.core.types import Pose, VelocityCommand
-from companion.link.camera import CameraFrame, CameraSource, FrameMetaDetector
+from companion.core.types import Pose
+from companion.link.camera import CameraSource, FrameMetaDetector
 from companion.link.mavlink import AutopilotLink, AutopilotLinkError, StreamPolicy
 from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_state import LinkState
 from companion.link.messages import GoalFound
+from companion.mission import (
+    AgentCommandLike,
+    AgentLike,
+    FrameLike,
+    ObservationFactory,
+    StepStatus,
+    mission_step,
+)
 from companion.missionlog import MissionLog
 from companion.perception.background import BackgroundDetector
 
 __all__ = ["AgentCommandLike", "AgentLike", "AppSettings", "BusLike", "CompanionApp", "GcsTap", "Outcome"]
 
 log = logging.getLogger(__name__)
-
-
-class AgentCommandLike(Protocol):
-    """What ``Agent.step`` returns (companion.agent.AgentCommand)."""
-
-    velocity: VelocityCommand
-    stop: bool
-    phase: str
-    goal_xy: tuple[float, float] | None
-
-
-class AgentLike(Protocol):
-    """The Agent contract (docs/contracts.md): goal, one tick, state for logs."""
-
-    def set_goal(self, prompt: str) -> None: ...
-
-    def step(self, obs: Any) -> AgentCommandLike: ...
-
-    def snapshot(self) -> dict[str, Any]: ...
 
 
 @dataclass(frozen=True)
@@ -98,9 +88,6 @@ class Outcome:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-ObservationFactory = Callable[..., Any]
-
-
 class CompanionApp:
     """One drone's mission; see the module docstring. :meth:`run` returns the :class:`Outcome`."""
 
@@ -122,6 +109,7 @@ class CompanionApp:
         self.settings = settings
         self.link = link
         self.flight = FlightController(link)
+        self.plant = MavlinkPlant(link, camera, self.flight, detector)
         self.camera = camera
         self.agent = agent
         self.make_observation = make_observation
@@ -185,40 +173,36 @@ class CompanionApp:
                     return
                 self._pace(next_t)
                 continue
-            frame = self.camera.latest(timeout_s=max(0.0, next_t - self._clock()))
-            if frame is None:
+            res = mission_step(
+                self.agent,
+                self.plant,
+                self.make_observation,
+                out.steps,
+                out.steps * self.cfg.timing.dt_s,
+                timeout_s=max(0.0, next_t - self._clock()),
+            )
+            if res.status is StepStatus.NO_FRAME:
                 # no new image: keep the last setpoint one tick, then hold still rather than fly blind
                 out.no_frame_ticks += 1
                 missed += 1
                 if missed >= 2:
-                    self.link.hover()
+                    self.plant.hover()
                     self._log_tick(st.pose, None, None, phase="no_frame")
                     if missed % 20 == 2:
                         log.warning("drone %d: no camera frame", self.settings.drone_id)
                 self._pace(next_t)
                 continue
             missed = 0
-            pose = frame.pose if frame.pose is not None else st.pose
-            if pose is None:
+            if not res.stepped:  # a frame but no pose yet
                 self._pace(next_t)
                 continue
-            if self.detector is not None:
-                self.detector.attach(frame)
-            obs = self.make_observation(
-                rgb=frame.rgb,
-                depth_m=frame.depth_m,
-                pose=pose,
-                tick=out.steps,
-                time_s=out.steps * self.cfg.timing.dt_s,
-                frame_id=frame.frame_id,
-            )
-            cmd = self.agent.step(obs)
+            frame, pose, cmd = res.frame, res.pose, res.command
+            assert frame is not None and pose is not None and cmd is not None
             flown = st.pose or pose  # the autopilot's frame, the one the way home is flown in
             self.crumbs.add(flown.x_m, flown.y_m)
             if self._start_xy is None:
                 self._start_xy = (pose.x_m, pose.y_m)
-            if cmd.stop:
-                self.link.hover()
+            if res.status is StepStatus.STOPPED:
                 self._log_tick(pose, cmd, frame, phase=cmd.phase)
                 out.steps += 1
                 if self._aborting:  # the agent brought it home (or cannot): land here
@@ -226,8 +210,6 @@ class CompanionApp:
                 self._announce_goal(cmd.goal_xy or (pose.x_m, pose.y_m))
                 out.goal_found, out.reason = True, "goal_found"
                 return
-            self.link.set_velocity(cmd.velocity)
-            self.link.set_camera_pitch(cmd.velocity.cam_pitch_rad)
             self._log_tick(pose, cmd, frame, phase=cmd.phase)
             out.steps += 1
             if out.steps >= self.settings.max_ticks * (2 if self._aborting else 1):
@@ -255,10 +237,8 @@ class CompanionApp:
             if cmd.command == "abort":
                 log.warning("drone %d: abort from the ground station", self.settings.drone_id)
                 self.outcome.reason = "aborted"
-                return_to = getattr(self.agent, "return_to", None)
-                if callable(return_to) and self._start_xy is not None:
+                if self._start_xy is not None and self.agent.return_to(self._start_xy):
                     # the agent plans the way back through its map (DESIGN §6b) and STOPs at home
-                    return_to(self._start_xy)
                     self._aborting = True
                     return False
                 self._fly_home()
@@ -383,15 +363,7 @@ class CompanionApp:
             if stats is not None:
                 out.extra["bus_stats"] = dict(stats)
         arrays = {k: v for k, v in self._snapshot().items() if isinstance(v, np.ndarray)}
-        for name in ("semantic_map", "own_map"):
-            data = getattr(getattr(self.agent, name, None), "data", None)
-            if isinstance(data, np.ndarray):
-                arrays[name] = data
-        value_map = getattr(self.agent, "value_map", None)
-        for name in ("mean", "var"):
-            layer = getattr(value_map, name, None)
-            if isinstance(layer, np.ndarray):
-                arrays[f"value_{name}"] = layer
+        arrays.update(self.agent.map_layers())
         arrays["trajectory_xy_m"] = np.asarray(self.crumbs.points, dtype=np.float64).reshape(-1, 2)
         try:
             self.mission_log.save_map(arrays)
@@ -432,7 +404,7 @@ class CompanionApp:
         return out
 
     def _log_tick(
-        self, pose: Pose | None, cmd: AgentCommandLike | None, frame: CameraFrame | None, phase: str
+        self, pose: Pose | None, cmd: AgentCommandLike | None, frame: FrameLike | None, phase: str
     ) -> None:
         st = self.link.state()
         now = self._clock()
@@ -459,7 +431,7 @@ class CompanionApp:
                 velocity=cmd.velocity,
                 stop=cmd.stop,
                 goal_xy=cmd.goal_xy,
-                agent_mode=getattr(cmd, "mode", None),
+                agent_mode=cmd.mode,
             )
             rec["agent"] = {k: v for k, v in self._snapshot().items() if not isinstance(v, np.ndarray)}
         try:

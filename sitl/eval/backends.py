@@ -75,7 +75,7 @@ class SimBackends:
     - ``detector(scene, sitl_cfg, rng) -> backend`` with ``detect(prompt, instance_id, depth_m)``
     - ``hub(n_agents, cfg, geometry, bus_cfg, rng) -> hub`` with ``bus(agent_id)`` and ``advance()`` (one tick)
     - ``agent(agent_id, cfg, detector, bus, rng, n_agents) -> Agent``
-    - ``observation(rgb, depth_m, pose, tick, time_s) -> Observation``
+    - ``observation(rgb=, depth_m=, pose=, tick=, time_s=, frame_id=) -> Observation``
     """
 
     scene: Callable[[int, SitlConfig], Any]
@@ -181,10 +181,10 @@ def _agent(agent_id: int, cfg: CompanionConfig, detector: Any, bus: Any, rng: An
     return Agent(agent_id, cfg, detector, bus, rng, n_agents)
 
 
-def _observation(rgb: Any, depth_m: Any, pose: Pose, tick: int, time_s: float) -> Any:
+def _observation(rgb: Any, depth_m: Any, pose: Pose, tick: int, time_s: float, frame_id: int = -1) -> Any:
     from companion.agent import Observation
 
-    return Observation(rgb=rgb, depth_m=depth_m, pose=pose, tick=tick, time_s=time_s)
+    return Observation(rgb=rgb, depth_m=depth_m, pose=pose, tick=tick, time_s=time_s, frame_id=frame_id)
 
 
 def default_backends() -> SimBackends:

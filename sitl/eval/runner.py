@@ -1,10 +1,13 @@
 """Lockstep, in-process episode runner: the companion Agent flies the simulated world, no sockets.
 
-Per tick, for each drone in id order: render its camera (``World.render``), register the frame's
-ground truth with the drone's detector adapter, ``Agent.step`` on the observation, and apply the
-command to the vehicle (velocity setpoint + gimbal pitch); then ``World.step(dt)`` and advance the
-simulated swarm bus clock. A STOP ends the subtask at once (right or wrong); the next subtask
-starts where the drones are. Everything random comes from the episode's :class:`RngTree`, so the
+Per tick, for each drone in id order, the mission step the drone process also runs
+(:func:`companion.mission.mission_step`) on that drone's :class:`~sitl.eval.plant.LockstepPlant`:
+render its camera, register the frame's ground truth with the drone's detector adapter,
+``Agent.step`` on the observation, and apply the command to the vehicle (velocity setpoint +
+gimbal pitch); then ``World.step(dt)`` and advance the simulated swarm bus clock. Scoring,
+coverage and termination are the :class:`~sitl.eval.task.SearchTask`'s hooks, called in the order
+its docstring gives. A STOP ends the subtask at once (right or wrong); the next subtask starts
+where the drones are. Everything random comes from the episode's :class:`RngTree`, so the
 same (configuration, seed, episode) gives identical records.
 
 A configuration's ``faults`` (:class:`~sitl.eval.config.FaultConfig`, :mod:`sitl.eval.faults`) change
@@ -16,7 +19,6 @@ faults the loop is exactly the one above. A faulted episode's record has a ``fau
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -26,12 +28,14 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.core.grid import GridGeometry, geometry_from_map_config
+from companion.mission import mission_step
 from sitl.eval.backends import FrameDetector, SimBackends
 from sitl.eval.config import EvalConfig, FaultConfig
 from sitl.eval.episodes import Episode, RngTree, generate_episode
 from sitl.eval.faults import DelayedFrameDetector, OdometryError, latency_ticks
 from sitl.eval.groundtruth import GroundTruth
-from sitl.eval.metrics import path_length_m, spl_term
+from sitl.eval.plant import LockstepClock, LockstepPlant
+from sitl.eval.task import SearchTask, fused_map
 
 __all__ = ["EpisodeOutcome", "SceneCache", "run_episode", "run_unit"]
 
@@ -71,32 +75,6 @@ class SceneCache:
         while len(self._items) > self._size:
             self._items.popitem(last=False)
         return self._items[seed]
-
-
-def _fused(agents: list[Any]) -> np.ndarray | None:
-    """Element-wise max of the agents' semantic maps (uint8 (C, W, W)); None if they have none."""
-    maps = [getattr(getattr(a, "semantic_map", None), "data", None) for a in agents]
-    maps = [m for m in maps if isinstance(m, np.ndarray)]
-    if not maps:
-        return None
-    out = maps[0].copy()
-    for m in maps[1:]:
-        if m.shape == out.shape:
-            np.maximum(out, m, out=out)
-    return out
-
-
-def _coverage(agents: list[Any], truth: GroundTruth) -> float | None:
-    """Fraction of the true free space explored by the team (channel 1 of any agent's map)."""
-    w = truth.geometry.width_cells
-    explored = np.zeros((w, w), dtype=bool)
-    seen = False
-    for a in agents:
-        data = getattr(getattr(a, "semantic_map", None), "data", None)
-        if isinstance(data, np.ndarray) and data.ndim == 3 and data.shape[1:] == (w, w):
-            explored |= data[1] > 0
-            seen = True
-    return truth.coverage(explored) if seen else None
 
 
 def run_episode(
@@ -158,7 +136,7 @@ def _fly(
     tree: RngTree,
     t_wall: float,
 ) -> EpisodeOutcome:
-    """The tick loop of :func:`run_episode` on a built world."""
+    """The tick loop of :func:`run_episode` on a built world: wiring of plants, agents and the task."""
     sitl_cfg = eval_cfg.sitl_config()
     faults = _faults(eval_cfg, name)
     bus_cfg = eval_cfg.bus_for(name) if name in eval_cfg.configs else eval_cfg.bus
@@ -172,63 +150,40 @@ def _fly(
         if faults.odom_noise is not None
         else {}
     )
+    clock = LockstepClock()
+    plants = {i: LockstepPlant(world, i, detectors[i], clock, odom.get(i)) for i in ids}
+    task = SearchTask(
+        world,
+        truth,
+        ids,
+        lambda: [agents[i].map_layers() for i in ids],
+        cfg.timing.subtask_budget_ticks,
+        eval_cfg.coverage_every_ticks,
+    )
     dt_s = cfg.timing.dt_s
-    budget = cfg.timing.subtask_budget_ticks
     tick = 0
-    coverage: list[list[float]] = []
-    trajectories: dict[int, list[tuple[float, float]]] = {i: [] for i in ids}
-    for i in ids:
-        p = world.pose(i)
-        trajectories[i].append((p.x_m, p.y_m))
     subtasks: list[dict[str, Any]] = []
-    agent_list = [agents[i] for i in ids]
     for k, category in enumerate(episode.subtasks):
         for i in ids:
             agents[i].set_goal(category)
-        start_xy = {i: (world.pose(i).x_m, world.pose(i).y_m) for i in ids}
-        paths: dict[int, list[tuple[float, float]]] = {i: [start_xy[i]] for i in ids}
-        coll0 = {i: int(world.vehicle(i).state.collisions) for i in ids}
-        shortest = truth.shortest_m(category, start_xy.values())
-        stopper: int | None = None
-        steps = 0
-        while steps < budget and stopper is None:
+        task.before_subtask(k, category)
+        while not task.get_termination():
+            clock.tick = tick
             time_s = float(world.time_s)
+            stopped = False
             for i in ids:
-                frame = world.render(i)
-                detectors[i].put(tick, frame.instance_id, frame.depth_m)
-                pose = world.pose(i)
-                if odom:  # the Agent flies on its odometry; the world (and the score) on the true pose
-                    pose = odom[i].observe(pose, time_s)
-                obs = backends.observation(frame.rgb, frame.depth_m, pose, tick, time_s)
-                cmd = agents[i].step(obs)
-                vel = cmd.velocity
-                veh = world.vehicle(i)
-                if cmd.stop or vel.stop:
-                    veh.command(0.0, 0.0, 0.0, 0.0)
-                    stopper = i
+                result = mission_step(agents[i], plants[i], backends.observation, tick, time_s)
+                if task.after_agent_step(i, result):
+                    stopped = True
                     break
-                vx, vy = (
-                    odom[i].to_true_velocity(vel.vx_m_s, vel.vy_m_s) if odom else (vel.vx_m_s, vel.vy_m_s)
-                )
-                veh.command(vx, vy, vel.vz_m_s, vel.yaw_rate_rad_s)
-                veh.set_gimbal_pitch(vel.cam_pitch_rad)
-            steps += 1
-            if stopper is None:
+            if not stopped:
                 world.step(dt_s)
                 hub.advance()
-                for i in ids:
-                    p = world.pose(i)
-                    paths[i].append((p.x_m, p.y_m))
-                    trajectories[i].append((p.x_m, p.y_m))
+                task.after_world_step()
             tick += 1
-            if tick % eval_cfg.coverage_every_ticks == 0:
-                cov = _coverage(agent_list, truth)
-                if cov is not None:
-                    coverage.append([tick, cov])
-        subtasks.append(_score(k, category, stopper, steps, paths, shortest, truth, world, ids, coll0))
-    cov = _coverage(agent_list, truth)
-    if cov is not None and (not coverage or coverage[-1][0] != tick):
-        coverage.append([tick, cov])
+            task.after_tick(tick)
+        subtasks.append(task.subtask_record())
+    coverage = task.finish(tick)
     record = {
         "config": name,
         "seed": episode.scene_seed,
@@ -246,8 +201,8 @@ def _fly(
         record["faults"] = _fault_summary(hub, detectors, odom, delay)
     out = EpisodeOutcome(record)
     if keep_artifacts:
-        out.fused_map = _fused(agent_list)
-        out.trajectories = [np.asarray(trajectories[i], dtype=np.float64) for i in ids]
+        out.fused_map = fused_map([agents[i].map_layers() for i in ids])
+        out.trajectories = task.trajectories()
         out.geometry = truth.geometry
     return out
 
@@ -276,43 +231,6 @@ def _fault_summary(
         out["odom_error_m"] = [round(o.horizontal_error_m(), 4) for o in odom.values()]
         out["odom_distance_m"] = [round(o.distance_m, 3) for o in odom.values()]
     return out
-
-
-def _score(
-    k: int,
-    category: str,
-    stopper: int | None,
-    steps: int,
-    paths: dict[int, list[tuple[float, float]]],
-    shortest: float,
-    truth: GroundTruth,
-    world: Any,
-    ids: list[int],
-    coll0: dict[int, int],
-) -> dict[str, Any]:
-    """The record of one subtask (see docs/evaluation.md for each field)."""
-    success = False
-    path_m: float | None = None
-    if stopper is not None:
-        p = world.pose(stopper)
-        success = truth.is_success(category, p.x_m, p.y_m)
-        path_m = path_length_m(np.asarray(paths[stopper]))
-    scorable = math.isfinite(shortest)
-    spl = spl_term(success, shortest, path_m or 0.0) if scorable else 0.0
-    return {
-        "index": k,
-        "category": category,
-        "success": bool(success),
-        "stopped": stopper is not None,
-        "false_stop": stopper is not None and not success,
-        "stop_agent": stopper,
-        "steps": int(steps),
-        "shortest_m": float(shortest) if scorable else None,
-        "path_m": path_m,
-        "spl": float(spl),
-        "collisions": int(sum(int(world.vehicle(i).state.collisions) - coll0[i] for i in ids)),
-        "team_path_m": float(sum(path_length_m(np.asarray(paths[i])) for i in ids)),
-    }
 
 
 def run_unit(

@@ -35,6 +35,7 @@ class ScriptedObservation:
     pose: Any
     tick: int
     time_s: float
+    frame_id: int = -1
 
 
 @dataclass(frozen=True)
@@ -45,6 +46,7 @@ class ScriptedCommand:
     stop: bool
     phase: str
     goal_xy: tuple[float, float] | None = None
+    mode: str = "scripted"
 
 
 class ScriptedMap:
@@ -103,6 +105,14 @@ class ScriptedAgent:
         self._ticks = 0
         self._target_bearing = None
         self._close_hits = 0
+
+    def return_to(self, xy_m: tuple[float, float]) -> bool:
+        """No way home is planned: False (the caller flies the breadcrumbs back)."""
+        return False
+
+    def map_layers(self) -> dict[str, np.ndarray]:
+        """The explored map only (``semantic_map``)."""
+        return {"semantic_map": self.semantic_map.data}
 
     def snapshot(self) -> dict[str, Any]:
         """State for logs."""

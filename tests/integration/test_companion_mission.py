@@ -29,12 +29,12 @@ from companion.link.mavlink import AutopilotLink
 from companion.missionlog import MissionLog
 from tests.conftest import child_env, free_port, goalswarm_argv
 from tests.integration.test_companion_link import LINK, _wait_ready
-from tests.unit.test_app import Cmd, Obs
+from tests.unit.app_doubles import AgentDouble, Cmd, Obs
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-class TurningAgent:
+class TurningAgent(AgentDouble):
     """Turns in place for ``n`` ticks, querying the detector each tick, then STOPs."""
 
     def __init__(self, detector: FrameMetaDetector, n: int) -> None:

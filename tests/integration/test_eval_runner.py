@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from typing import Any
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -215,6 +216,7 @@ class FakeObservation:
     pose: Pose
     tick: int
     time_s: float
+    frame_id: int = -1
 
 
 def fake_backends(agent: Any = ScriptedAgent) -> SimBackends:
@@ -277,6 +279,32 @@ def test_same_seed_same_record() -> None:
     assert recs[0]["subtasks"] != other["subtasks"] or recs[0]["coverage"] != other["coverage"]
     assert len(recs[0]["subtasks"]) == 2
     assert recs[0]["coverage"] and 0.0 < recs[0]["coverage"][-1][1] <= 1.0
+
+
+def _determinism_configs() -> EvalConfig:
+    """Every configuration of small_eval_config plus faulted ones (bus loss, odometry drift)."""
+    cfg = small_eval_config(subtasks_per_episode=1)
+    faulted = {
+        "goalswarm_loss": RunSpec(strategy="goalswarm", n_agents=2, faults={"bus_loss_prob": 0.3}),
+        "goalswarm_odom": RunSpec(strategy="goalswarm", n_agents=2, faults={"odom_noise": {}}),
+    }
+    return cfg.model_copy(update={"configs": {**cfg.configs, **faulted}})
+
+
+@pytest.mark.parametrize("name", list(_determinism_configs().configs))
+def test_every_configuration_is_deterministic(name: str) -> None:
+    """For every configuration (as dm_control's suite test over every domain), two runs of the same
+    (seed, episode) through the shared mission step give identical records."""
+    cfg = _determinism_configs()
+    b = fake_backends()
+    recs = [run_unit(cfg, name, 3, 0, b, SceneCache(b), keep_artifacts=True) for _ in range(2)]
+    for r in recs:
+        r.record.pop("wall_s")
+    assert recs[0].record == recs[1].record
+    assert recs[0].record["ticks"] > 0
+    for a, b_ in zip(recs[0].trajectories, recs[1].trajectories, strict=True):
+        assert np.array_equal(a, b_)
+    assert recs[0].fused_map is not None and np.array_equal(recs[0].fused_map, recs[1].fused_map)
 
 
 def test_false_stop_ends_the_subtask() -> None:
@@ -348,3 +376,28 @@ def scripted_backends() -> SimBackends:
     from sitl.eval.backends import default_backends
 
     return dataclasses.replace(default_backends(), agent=ScriptedAgent, observation=ScriptedObservation)
+
+
+def test_runner_calls_task_hooks_in_fixed_order(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The runner drives sitl.eval.task.SearchTask in the documented order: per subtask
+    before_subtask, then per tick one after_agent_step per drone, after_world_step, after_tick and
+    get_termination; subtask_record; finish once at the end."""
+    from sitl.eval import runner
+    from sitl.eval.task import SearchTask
+
+    made: list[mock.Mock] = []
+
+    def spy(*args: object, **kw: object) -> mock.Mock:
+        m = mock.Mock(spec=SearchTask, wraps=SearchTask(*args, **kw))  # type: ignore[arg-type]
+        made.append(m)
+        return m
+
+    monkeypatch.setattr(runner, "SearchTask", spy)
+    cfg = small_eval_config(companion={"timing": {"subtask_budget_ticks": 2}, "map": {"cell_m": 0.1}})
+    b = fake_backends()
+    runner.run_unit(cfg, "goalswarm", 2, 0, b, runner.SceneCache(b))
+    (task,) = made
+    names = [c[0] for c in task.mock_calls]
+    tick = ["after_agent_step", "after_agent_step", "after_world_step", "after_tick", "get_termination"]
+    sub = ["before_subtask", "get_termination", *tick, *tick, "subtask_record"]
+    assert names == [*sub, *sub, "finish"]

@@ -48,7 +48,7 @@ from tests.integration.fault_helpers import (
     speed_m_s,
     wait_for,
 )
-from tests.unit.test_app import Cmd, Obs
+from tests.unit.app_doubles import AgentDouble, Cmd, Obs
 
 SPEEDUP = 2.0
 CUT_S = 5.0  # wall seconds: past link_lost_s (3 s), so the companion loses and reopens the link
@@ -60,7 +60,7 @@ VEH = SitlConfig().vehicle
 LINK = LinkConfig()
 
 
-class PatrolAgent:
+class PatrolAgent(AgentDouble):
     """Flies north and south at PATROL_M_S between y0 -/+ PATROL_HALF_M (y0: where it started);
     STOPs once ``stop`` is set."""
 

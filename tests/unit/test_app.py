@@ -9,7 +9,6 @@ import math
 import socket
 import threading
 import time
-from dataclasses import dataclass
 
 import numpy as np
 import pytest
@@ -24,28 +23,11 @@ from companion.link.mavlink_modes import Flavor
 from companion.link.messages import GcsCommand, GoalFound
 from companion.missionlog import MissionLog, read_jsonl
 from tests.conftest import free_port
+from tests.unit.app_doubles import AgentDouble, Cmd, Obs
 from tests.unit.test_mavlink_link import FAST, FakeAutopilot
 
 
-@dataclass
-class Obs:
-    rgb: np.ndarray
-    depth_m: np.ndarray
-    pose: Pose
-    tick: int
-    time_s: float
-    frame_id: int = -1
-
-
-@dataclass
-class Cmd:
-    velocity: VelocityCommand
-    stop: bool = False
-    phase: str = "explore"
-    goal_xy: tuple[float, float] | None = None
-
-
-class ScriptedAgent:
+class ScriptedAgent(AgentDouble):
     """Flies east at 0.5 m/s; STOPs at tick ``stop_at`` (None = never)."""
 
     def __init__(self, stop_at: int | None, bus: GcsTap | None = None) -> None:
@@ -295,8 +277,9 @@ class ReturningAgent(ScriptedAgent):
         super().__init__(stop_at=None, bus=bus)
         self.home: tuple[float, float] | None = None
 
-    def return_to(self, xy_m: tuple[float, float]) -> None:
+    def return_to(self, xy_m: tuple[float, float]) -> bool:
         self.home = xy_m
+        return True
 
     def step(self, obs: Obs) -> Cmd:
         if self.home is None:

@@ -1,0 +1,170 @@
+"""What only the evaluation does around the shared mission step: scoring, coverage, termination.
+
+:class:`SearchTask` follows one episode's subtasks on the lockstep world. The runner
+(:mod:`sitl.eval.runner`) calls its hooks in one fixed order, as dm_control's ``Environment.step``
+calls its task's:
+
+1. ``before_subtask(k, category)``: start positions, collision counts, the shortest path l*;
+2. per tick, per drone in id order: :func:`companion.mission.mission_step`, then
+   ``after_agent_step(i, result)`` (a STOP ends the tick: later drones do not step);
+3. if nobody stopped: the world steps, the bus advances, ``after_world_step()`` (paths grow);
+4. ``after_tick(tick)`` (coverage every ``coverage_every_ticks``), then ``get_termination()``;
+5. ``subtask_record()`` after the subtask, ``finish(tick)`` after the episode.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from companion.mission import StepResult, StepStatus
+from sitl.eval.groundtruth import GroundTruth
+from sitl.eval.metrics import path_length_m, spl_term
+
+__all__ = ["SearchTask", "coverage", "fused_map"]
+
+XY = tuple[float, float]
+MapsOf = Callable[[], Sequence[dict[str, np.ndarray]]]
+
+
+def fused_map(layers: Sequence[dict[str, np.ndarray]]) -> np.ndarray | None:
+    """Element-wise max of the agents' semantic maps (uint8 (C, W, W)); None if they have none."""
+    maps = [m for m in (lay.get("semantic_map") for lay in layers) if isinstance(m, np.ndarray)]
+    if not maps:
+        return None
+    out = maps[0].copy()
+    for m in maps[1:]:
+        if m.shape == out.shape:
+            np.maximum(out, m, out=out)
+    return out
+
+
+def coverage(layers: Sequence[dict[str, np.ndarray]], truth: GroundTruth) -> float | None:
+    """Fraction of the true free space explored by the team (channel 1 of any agent's map)."""
+    w = truth.geometry.width_cells
+    explored = np.zeros((w, w), dtype=bool)
+    seen = False
+    for lay in layers:
+        data = lay.get("semantic_map")
+        if isinstance(data, np.ndarray) and data.ndim == 3 and data.shape[1:] == (w, w):
+            explored |= data[1] > 0
+            seen = True
+    return truth.coverage(explored) if seen else None
+
+
+class SearchTask:
+    """Scoring of one episode on ``world`` (``pose``/``vehicle``) for drones ``ids``.
+
+    ``maps()`` gives the agents' map layers (``AgentLike.map_layers``) for the coverage; ``budget_ticks``
+    is the step budget of each subtask.
+    """
+
+    def __init__(
+        self,
+        world: Any,
+        truth: GroundTruth,
+        ids: list[int],
+        maps: MapsOf,
+        budget_ticks: int,
+        coverage_every_ticks: int,
+    ) -> None:
+        self.world = world
+        self.truth = truth
+        self.ids = list(ids)
+        self.maps = maps
+        self.budget_ticks = int(budget_ticks)
+        self.coverage_every_ticks = int(coverage_every_ticks)
+        self._coverage: list[list[float]] = []
+        self._trajectories: dict[int, list[XY]] = {i: [self._xy(i)] for i in self.ids}
+        self._k = -1
+        self._category = ""
+        self._paths: dict[int, list[XY]] = {}
+        self._coll0: dict[int, int] = {}
+        self._shortest = math.inf
+        self._stopper: int | None = None
+        self._steps = 0
+
+    def _xy(self, i: int) -> XY:
+        p = self.world.pose(i)
+        return (p.x_m, p.y_m)
+
+    # ------------------------------------------------------------------ hooks, in call order
+    def before_subtask(self, k: int, category: str) -> None:
+        """Subtask ``k`` (search for ``category``) starts where the drones are."""
+        self._k, self._category = k, category
+        start_xy = {i: self._xy(i) for i in self.ids}
+        self._paths = {i: [start_xy[i]] for i in self.ids}
+        self._coll0 = {i: int(self.world.vehicle(i).state.collisions) for i in self.ids}
+        self._shortest = self.truth.shortest_m(category, start_xy.values())
+        self._stopper = None
+        self._steps = 0
+
+    def after_agent_step(self, i: int, result: StepResult) -> bool:
+        """Drone ``i`` stepped; True when its STOP ends the tick (and the subtask)."""
+        if result.status is StepStatus.STOPPED:
+            self._stopper = i
+            return True
+        return False
+
+    def after_world_step(self) -> None:
+        """The world moved one tick: the drones' paths grow."""
+        for i in self.ids:
+            xy = self._xy(i)
+            self._paths[i].append(xy)
+            self._trajectories[i].append(xy)
+
+    def after_tick(self, tick: int) -> None:
+        """Tick ``tick`` (episode count, after the increment) is over: coverage sample every N ticks."""
+        self._steps += 1
+        if tick % self.coverage_every_ticks == 0:
+            cov = coverage(self.maps(), self.truth)
+            if cov is not None:
+                self._coverage.append([tick, cov])
+
+    def get_termination(self) -> bool:
+        """The subtask is over: a drone STOPped or the budget is spent."""
+        return self._stopper is not None or self._steps >= self.budget_ticks
+
+    def subtask_record(self) -> dict[str, Any]:
+        """The record of the subtask that just ended (see docs/evaluation.md for each field)."""
+        success = False
+        path_m: float | None = None
+        stopper, shortest = self._stopper, self._shortest
+        if stopper is not None:
+            x_m, y_m = self._xy(stopper)
+            success = self.truth.is_success(self._category, x_m, y_m)
+            path_m = path_length_m(np.asarray(self._paths[stopper]))
+        scorable = math.isfinite(shortest)
+        spl = spl_term(success, shortest, path_m or 0.0) if scorable else 0.0
+        rec = {
+            "index": self._k,
+            "category": self._category,
+            "success": bool(success),
+            "stopped": stopper is not None,
+            "false_stop": stopper is not None and not success,
+            "stop_agent": stopper,
+            "steps": int(self._steps),
+            "shortest_m": float(shortest) if scorable else None,
+            "path_m": path_m,
+            "spl": float(spl),
+            "collisions": int(
+                sum(int(self.world.vehicle(i).state.collisions) - self._coll0[i] for i in self.ids)
+            ),
+            "team_path_m": float(sum(path_length_m(np.asarray(self._paths[i])) for i in self.ids)),
+        }
+        return rec
+
+    def finish(self, tick: int) -> list[list[float]]:
+        """The episode is over after ``tick`` ticks: the team's coverage over the episode, [[tick, fraction]],
+        with a last sample unless one was taken then."""
+        cov = coverage(self.maps(), self.truth)
+        if cov is not None and (not self._coverage or self._coverage[-1][0] != tick):
+            self._coverage.append([tick, cov])
+        return list(self._coverage)
+
+    def trajectories(self) -> list[np.ndarray]:
+        """Every drone's flown xy (m), float64 (T + 1, 2), in id order."""
+        return [np.asarray(self._trajectories[i], dtype=np.float64) for i in self.ids]
