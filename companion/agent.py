@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,9 +50,10 @@ from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.perception.client import Detector
 from companion.perception.deferred import DeferredDetector, PendingQueries, PendingQuery, max_wait_ticks
 from companion.perception.gate import ConfirmationGate, filter_small
+from companion.perception.immediate import ImmediateDetector
 from companion.perception.protocol import Detection
 
-__all__ = ["Agent", "AgentCommand", "Observation"]
+__all__ = ["Agent", "AgentCommand", "Observation", "SubtaskState"]
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +75,34 @@ class Observation:
     frame_id: int = -1
 
 
+@dataclass(slots=True)
+class SubtaskState:
+    """Everything that belongs to one goal prompt; :meth:`Agent.set_goal` replaces it whole.
+
+    ``tick`` counts this subtask's ticks; ``gate`` is the confirmation window of this prompt's
+    answers and ``pending`` its queries in flight (answers about an earlier prompt find no query and
+    are dropped). The rest is the last allocation (assignment, cost field, path, frontiers, bids),
+    the goal found (``goal_xy``, ``confirmed``, ``announced``), the abort target ``returning``, the
+    unconfirmed ``candidate`` detection (world xy, expiry tick) and whether this tick's answer gated.
+    """
+
+    prompt: str | None
+    gate: ConfirmationGate
+    pending: PendingQueries[FrameContext]
+    tick: int = 0
+    assignment: Assignment | None = None
+    cost_field: NDArray[np.float64] | None = None
+    path: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))  # world xy (N, 2)
+    frontiers: list[Frontier] = field(default_factory=list)
+    bids: list[list[float]] = field(default_factory=list)
+    goal_xy: tuple[float, float] | None = None
+    confirmed: bool = False
+    announced: bool = False
+    returning: tuple[float, float] | None = None
+    gated_now: bool = False
+    candidate: tuple[tuple[float, float], int] | None = None
+
+
 @dataclass(frozen=True, slots=True)
 class AgentCommand:
     """One tick's output: world-frame velocity + yaw rate + gimbal pitch, STOP, and what led to it."""
@@ -92,7 +121,10 @@ class Agent:
     ``origin_xy_m`` is the mission's map centre (identical for every drone), used when
     ``cfg.map.origin_enu_m`` is not set. ``detector`` may be None (no perception: pure exploration)
     and ``bus`` None (alone). A :class:`~companion.perception.deferred.DeferredDetector` answers on
-    later ticks; each answer is fused with the projection, depth and pose of the frame it is about.
+    later ticks; a synchronous detector is wrapped as one (:class:`~companion.perception.immediate.
+    ImmediateDetector`, answers on the same tick), so every answer takes one path: it is fused with
+    the projection, depth and pose of the frame it is about. Per-prompt state is one
+    :class:`SubtaskState` (``self.subtask``).
     """
 
     def __init__(
@@ -126,27 +158,18 @@ class Agent:
             PeerValueLayers(self.geometry.width_cells, cfg.value_map.mu0, cfg.value_map.var0),
             shared_map=shared,
         )
-        p = cfg.perception
-        self.gate = ConfirmationGate(p.tau_gate, p.confirm_count, p.confirm_window, p.gate_area_ref_frac)
-        self._deferred = isinstance(detector, DeferredDetector)
-        self._pending: PendingQueries[FrameContext] = PendingQueries(max_wait_ticks(p, cfg.timing.dt_s))
+        self._queries: DeferredDetector | None = (
+            None
+            if detector is None
+            else detector
+            if isinstance(detector, DeferredDetector)
+            else ImmediateDetector(detector)
+        )
+        self.subtask = self._new_subtask(None)
         self.planner = Planner(cfg.planner, self.geometry)
         self.nav = DepthSectorController(cfg.navigation, cfg.timing.dt_s, rng, cfg.camera)
         self.altitude = AltitudeManager(cfg.altitude, cfg.timing.dt_s, cfg.camera)
-        self.prompt: str | None = None
         self.stats: Counter[str] = Counter()
-        self._subtask_tick = 0
-        self._assignment: Assignment | None = None
-        self._field: NDArray[np.float64] | None = None
-        self._path: NDArray[np.float64] = np.zeros((0, 2))  # world xy (N, 2) of the last replan
-        self._frontiers: list[Frontier] = []
-        self._bids: list[list[float]] = []
-        self._goal_xy: tuple[float, float] | None = None
-        self._confirmed = False
-        self._announced = False
-        self._returning: tuple[float, float] | None = None
-        self._gated_now = False
-        self._candidate: tuple[tuple[float, float], int] | None = None  # unconfirmed detection, expiry tick
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
         g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation
         self._fence = Fence(
@@ -162,35 +185,45 @@ class Agent:
         )
 
     # ------------------------------------------------------------------ mission control
+    def _new_subtask(self, prompt: str | None) -> SubtaskState:
+        p = self.cfg.perception
+        return SubtaskState(
+            prompt,
+            ConfirmationGate(p.tau_gate, p.confirm_count, p.confirm_window, p.gate_area_ref_frac),
+            PendingQueries(max_wait_ticks(p, self.cfg.timing.dt_s)),
+        )
+
+    @property
+    def prompt(self) -> str | None:
+        """The current goal prompt (None before the first :meth:`set_goal`)."""
+        return self.subtask.prompt
+
+    @property
+    def gate(self) -> ConfirmationGate:
+        """This prompt's confirmation gate."""
+        return self.subtask.gate
+
     def set_goal(self, prompt: str) -> None:
-        """Start a subtask: search for ``prompt`` (free text). Maps are kept; goal state is reset."""
+        """Start a subtask: search for ``prompt`` (free text). Maps are kept; the per-prompt state
+        (:class:`SubtaskState`) is replaced whole, the components' goal state is reset."""
         prompt = prompt.strip()
         if not prompt:
             raise ValueError("goal prompt must not be empty")
-        self.prompt = prompt
+        self.subtask = self._new_subtask(prompt)
         self.own_map.set_goal(prompt)
         self.semantic_map.set_goal(prompt)
         self.value_map.reset()
-        self.gate.reset()
         self.strategy.reset()
         self.nav.reset()
         self.altitude.start_subtask()
-        self._subtask_tick = 0
-        self._assignment = None
-        self._goal_xy = None
-        self._confirmed = False
-        self._announced = False
-        self._returning = None
-        self._candidate = None
-        self._pending.clear()
         self.swarm.goals.clear()
 
     def return_to(self, xy_m: tuple[float, float]) -> bool:
         """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b).
 
         Always True: the Agent plans the way back itself (and STOPs at ``xy_m``, or where it cannot go on)."""
-        self._returning = (float(xy_m[0]), float(xy_m[1]))
-        self._assignment = None
+        self.subtask.returning = (float(xy_m[0]), float(xy_m[1]))
+        self.subtask.assignment = None
         return True
 
     # ------------------------------------------------------------------ the tick
@@ -225,18 +258,22 @@ class Agent:
         self.swarm.receive(self.semantic_map)
         self._perceive_and_map(obs)
         self._exchange(obs)
-        if self._returning is not None:
+        if self.subtask.returning is not None:
             return self._fly_home(obs)
         if self.prompt is None:
             return self._hover(pose, "idle")
-        replan = self._assignment is None or (self._subtask_tick % self.cfg.agent.replan_every_ticks == 0)
+        replan = self.subtask.assignment is None or (
+            self.subtask.tick % self.cfg.agent.replan_every_ticks == 0
+        )
         if replan:
             self._allocate(obs)
-            a = self._assignment
+            a = self.subtask.assignment
             target = a.target_xy if a is not None else None
-            self._path = self.planner.path(self._field, target) if target is not None else np.zeros((0, 2))
+            self.subtask.path = (
+                self.planner.path(self.subtask.cost_field, target) if target is not None else np.zeros((0, 2))
+            )
         cmd = self._navigate(obs)
-        self._subtask_tick += 1
+        self.subtask.tick += 1
         return cmd
 
     # ------------------------------------------------------------------ perceive + map
@@ -251,41 +288,33 @@ class Agent:
             return
         self.own_map.integrate(local)
         self.semantic_map.integrate(local)
-        query = (
-            self.detector is not None
-            and self.prompt is not None
-            and self._subtask_tick % cfg.perception.query_every_ticks == 0
-        )
-        self._gated_now = False
-        if query:
-            assert self.detector is not None and self.prompt is not None
+        st = self.subtask
+        st.gated_now = False
+        queries = self._queries
+        if queries is None:
+            return
+        if st.prompt is not None and st.tick % cfg.perception.query_every_ticks == 0:
             frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
-            dets = None
             try:
-                if self._deferred:
-                    self.detector.submit(self.prompt, frame_id, obs.rgb)  # type: ignore[attr-defined]
-                    self._pending.add(PendingQuery(frame_id, obs.tick, (local, obs.depth_m, pose)))
-                else:
-                    dets = self.detector.detect(self.prompt, frame_id, obs.rgb)
+                queries.submit(st.prompt, frame_id, obs.rgb)
             except Exception as err:  # a detector adapter that raises is treated as no answer
                 self.stats["detector_error"] += 1
                 log.warning("detector failed: %s", err)
                 self._fuse(None, local, obs.depth_m, pose)
             else:
-                if not self._deferred:
-                    self._fuse(dets, local, obs.depth_m, pose)
-        if self._deferred:
-            self._collect(obs.tick)
+                st.pending.add(PendingQuery(frame_id, obs.tick, (local, obs.depth_m, pose)))
+        self._collect(queries, obs.tick)
 
-    def _collect(self, tick: int) -> None:
-        """Fuse the deferred detector's answers that arrived, each with the frame it is about."""
+    def _collect(self, queries: DeferredDetector, tick: int) -> None:
+        """Fuse the answers that arrived (a synchronous detector's on its own tick), each with the
+        frame it is about."""
         try:
-            answers = self.detector.collect()  # type: ignore[union-attr]
+            answers = queries.collect()
         except Exception as err:  # a broken adapter: nothing arrived this tick
             self.stats["detector_error"] += 1
             log.warning("detector collect failed: %s", err)
             answers = []
-        for context, dets in self._pending.resolve(answers, tick, self.stats):
+        for context, dets in self.subtask.pending.resolve(answers, tick, self.stats):
             self._fuse(dets, *context)
 
     def _fuse(
@@ -307,7 +336,7 @@ class Agent:
         self.value_map.update_window(
             local.window, local.conf_win, min(1.0, max(0.0, res.v_gate)), local.explored_win
         )
-        self._gated_now = res.gated
+        self.subtask.gated_now = res.gated
         if res.gated and res.best is not None:
             self.stats["gated"] += 1
             try:
@@ -318,19 +347,19 @@ class Agent:
                 return
             if rc.shape[0] > 0 and not res.confirmed:
                 cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
-                self._candidate = (
+                self.subtask.candidate = (
                     (float(cx), float(cy)),
-                    self._subtask_tick + cfg.altitude.inspect_hold_ticks,
+                    self.subtask.tick + cfg.altitude.inspect_hold_ticks,
                 )
             if res.confirmed and rc.shape[0] > 0:
-                self._candidate = None
+                self.subtask.candidate = None
                 value = int(round(255 * min(1.0, res.v_gate)))
                 self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
                 self.semantic_map.integrate_cells(GOAL_CHANNEL, rc, value)
-                self._confirmed = True
+                self.subtask.confirmed = True
 
     def _exchange(self, obs: Observation) -> None:
-        a = self._assignment
+        a = self.subtask.assignment
         self.swarm.heartbeat(obs.pose, self.altitude.phase.value, a)
         sync = obs.tick > 0 and obs.tick % self.cfg.timing.sync_every_ticks == 0
         self.stats["sync_cells"] += self.swarm.sync(self.own_map, self.value_map, sync)
@@ -357,7 +386,7 @@ class Agent:
         my_xy: XY,
     ) -> GoalTarget | None:
         """The goal to exploit once one is confirmed (by us or a peer): see :func:`localize_goal`."""
-        if not (self._confirmed or self.swarm.goals):
+        if not (self.subtask.confirmed or self.swarm.goals):
             return None
         goal = localize_goal(
             self.semantic_map.data[GOAL_CHANNEL],
@@ -390,17 +419,17 @@ class Agent:
             self.strategy, self.planner, trav, window, frontiers, self.id, my_xy, obs.time_s, peers, goal
         )
         a = plan.assignment
-        self._field = plan.field
-        self._frontiers = frontiers
-        self._assignment = a
-        self._bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
+        self.subtask.cost_field = plan.field
+        self.subtask.frontiers = frontiers
+        self.subtask.assignment = a
+        self.subtask.bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
         if a.mode == "exploit" and a.target_xy is not None:
-            self._goal_xy = a.target_xy
-            if not self._announced and self.prompt is not None:
+            self.subtask.goal_xy = a.target_xy
+            if not self.subtask.announced and self.prompt is not None:
                 self.swarm.send(
                     GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
                 )
-                self._announced = True
+                self.subtask.announced = True
         elif a.mode == "explore" and a.target_xy is not None and a.frontier_id is not None:
             self.swarm.claim(a.frontier_id, a.target_xy, a.score, self.cfg.bidding.claim_timeout_s)
 
@@ -434,15 +463,15 @@ class Agent:
     # ------------------------------------------------------------------ navigate
     def _navigate(self, obs: Observation) -> AgentCommand:
         pose = obs.pose
-        a = self._assignment
+        a = self.subtask.assignment
         xy = (pose.x_m, pose.y_m)
         exploit = a is not None and a.mode == "exploit"
         target = a.target_xy if a is not None else None
         if exploit and target is not None and self.planner.at_goal(xy, target):
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target)
-        cand = self._candidate
-        if not exploit and cand is not None and self._subtask_tick <= cand[1]:
+        cand = self.subtask.candidate
+        if not exploit and cand is not None and self.subtask.tick <= cand[1]:
             return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0])
         waypoint = self._path_waypoint(xy)
         occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
@@ -452,7 +481,7 @@ class Agent:
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
 
     def _path_waypoint(self, xy: XY) -> XY | None:
-        return path_waypoint(self._path, xy, self.cfg.planner.waypoint_lookahead_m)
+        return path_waypoint(self.subtask.path, xy, self.cfg.planner.waypoint_lookahead_m)
 
     def _face(self, pose: Pose, xy: XY) -> VelocityCommand:
         """Hover and turn toward ``xy`` (keep a candidate detection in view until it is confirmed)."""
@@ -463,13 +492,13 @@ class Agent:
         return approach(pose, target, self.cfg.navigation.max_step_m, self.cfg.timing.dt_s)
 
     def _fly_home(self, obs: Observation) -> AgentCommand:
-        assert self._returning is not None
+        assert self.subtask.returning is not None
         pose = obs.pose
-        home = self._returning
-        self._field = self._cost_field(pose)
+        home = self.subtask.returning
+        self.subtask.cost_field = self._cost_field(pose)
         if math.dist((pose.x_m, pose.y_m), home) <= self.cfg.planner.stop_cells * self.cfg.map.cell_m * 2:
             return self._hover(pose, "home", stop=True, goal=home)
-        waypoint = self.planner.waypoint(self._field, (pose.x_m, pose.y_m), home)
+        waypoint = self.planner.waypoint(self.subtask.cost_field, (pose.x_m, pose.y_m), home)
         if waypoint is None:
             return self._hover(pose, "home_unreachable", stop=True, goal=None)
         occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
@@ -488,10 +517,10 @@ class Agent:
     ) -> AgentCommand:
         alt_m = obs.pose.z_m + self.cfg.camera.mount_offset_m - self.cfg.map.floor_z_m
         alt = self.altitude.step(
-            alt_m, self._ceiling_m(), gated=self._gated_now, exploit=mode in ("exploit", "inspect")
+            alt_m, self._ceiling_m(), gated=self.subtask.gated_now, exploit=mode in ("exploit", "inspect")
         )
         vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, alt.vz_m_s, horiz.yaw_rate_rad_s, alt.cam_pitch_rad)
-        goal = self._goal_xy if mode == "exploit" else None
+        goal = self.subtask.goal_xy if mode == "exploit" else None
         return AgentCommand(vel, False, alt.phase.value, mode, goal, target)
 
     def _hover(
@@ -503,7 +532,7 @@ class Agent:
     # ------------------------------------------------------------------ introspection
     def frontiers(self) -> list[Frontier]:
         """Frontiers of the last allocation (for display)."""
-        return list(self._frontiers)
+        return list(self.subtask.frontiers)
 
     def map_layers(self) -> dict[str, np.ndarray]:
         """The maps by name: ``semantic_map`` (own + peers, uint8 (C, W, W)), ``own_map``, and the own
@@ -517,7 +546,7 @@ class Agent:
 
     def snapshot(self) -> dict[str, object]:
         """A JSON-able summary of the agent's state (mission log, ground station)."""
-        a = self._assignment
+        a = self.subtask.assignment
         return {
             "id": self.id,
             "prompt": self.prompt,
@@ -526,11 +555,11 @@ class Agent:
             "frontier_id": a.frontier_id if a is not None else None,
             "yielded_to": a.yielded_to if a is not None else None,
             "yielded_xy": list(a.yielded_xy) if a is not None and a.yielded_xy is not None else None,
-            "goal_xy": list(self._goal_xy) if self._goal_xy is not None else None,
-            "confirmed": self._confirmed,
+            "goal_xy": list(self.subtask.goal_xy) if self.subtask.goal_xy is not None else None,
+            "confirmed": self.subtask.confirmed,
             "phase": self.altitude.phase.value,
-            "n_frontiers": len(self._frontiers),
-            "bids": self._bids,
+            "n_frontiers": len(self.subtask.frontiers),
+            "bids": self.subtask.bids,
             "explored_cells": int(np.count_nonzero(self.semantic_map.data[1])),
             "stats": dict(self.stats) | {f"swarm_{k}": v for k, v in self.swarm.stats.items()},
         }

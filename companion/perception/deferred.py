@@ -98,7 +98,7 @@ class PendingQueries(Generic[C]):
 
         Returns (context, detections) in the order to fuse them, detections None = no answer (an
         answer past the client's wait, or a query whose wait ran out). Counted in ``stats``:
-        ``late_answers`` used, ``late_answer_timeout`` past the wait, ``late_answer_dropped`` about no
+        ``late_answers`` used after their query's tick, ``late_answer_timeout`` past the wait, ``late_answer_dropped`` about no
         query in flight (an earlier goal's frame), ``late_answer_bad`` not a (frame id, detections) pair.
         """
         out: list[tuple[C, list[Detection] | None]] = []
@@ -113,7 +113,10 @@ class PendingQueries(Generic[C]):
                 stats["late_answer_dropped"] += 1
                 continue
             late = self.too_late(q, now_tick)
-            stats["late_answer_timeout" if late else "late_answers"] += 1
+            if late:
+                stats["late_answer_timeout"] += 1
+            elif int(now_tick) > q.tick:  # an answer on its own tick (a synchronous detector) is not late
+                stats["late_answers"] += 1
             out.append((q.context, None if late else dets))
         for q in self.expire(now_tick):
             stats["late_answer_timeout"] += 1

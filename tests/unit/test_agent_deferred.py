@@ -87,11 +87,13 @@ def test_late_detection_is_fused_k_ticks_later_at_the_frame_pose() -> None:
         sync.step(_obs(cfg, pose, t))
         late.step(_obs(cfg, pose, t))
         if t < k:
-            assert late._candidate is None and late.stats["late_answers"] == 0, f"fused early, tick {t}"
+            assert late.subtask.candidate is None and late.stats["late_answers"] == 0, (
+                f"fused early, tick {t}"
+            )
             assert np.array_equal(late.value_map.mean, np.full_like(late.value_map.mean, cfg.value_map.mu0))
     assert late.stats["late_answers"] == 1 and late.stats["gated"] == 1 == sync.stats["gated"]
-    assert sync._candidate is not None and late._candidate is not None
-    assert late._candidate[0] == sync._candidate[0]
+    assert sync.subtask.candidate is not None and late.subtask.candidate is not None
+    assert late.subtask.candidate[0] == sync.subtask.candidate[0]
     np.testing.assert_array_equal(late.value_map.mean, sync.value_map.mean)
     np.testing.assert_array_equal(late.value_map.var, sync.value_map.var)
     # fusing the same mask with the current frame (depth and pose at P1) would put it elsewhere
@@ -99,7 +101,7 @@ def test_late_detection_is_fused_k_ticks_later_at_the_frame_pose() -> None:
     rc = project_mask(first[0].mask, d1, P1, cfg.camera, cfg.map, late.geometry)
     if rc.shape[0]:
         wrong = late.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
-        assert math.dist(wrong, late._candidate[0]) > 0.3
+        assert math.dist(wrong, late.subtask.candidate[0]) > 0.3
 
 
 def test_answer_past_the_client_wait_is_no_answer() -> None:
@@ -112,7 +114,7 @@ def test_answer_past_the_client_wait_is_no_answer() -> None:
         inner.pose = pose
         late.step(_obs(cfg, pose, t))
     assert late.stats["late_answer_timeout"] >= 1 and late.stats["late_answers"] == 0
-    assert late.stats["gated"] == 0 and late._candidate is None
+    assert late.stats["gated"] == 0 and late.subtask.candidate is None
     assert late.stats["no_answer"] == late.stats["queries"] >= 1
 
 
@@ -130,3 +132,45 @@ def test_pending_queries_bookkeeping() -> None:
     assert got == [("a", [])] and len(pq) == 1
     assert stats == Counter(late_answers=1, late_answer_dropped=1, late_answer_bad=1)
     assert pq.resolve([], 16, stats) == [("b", None)] and stats["late_answer_timeout"] == 1 and len(pq) == 0
+
+
+def test_synchronous_detector_takes_the_same_path_and_is_not_late() -> None:
+    """A synchronous detector is wrapped as submit/collect (ImmediateDetector): its answer is fused on
+    the tick it was asked, counted as a query, never as a late answer, and nothing stays in flight."""
+    from companion.perception.immediate import ImmediateDetector
+
+    cfg = small_config()
+    det = BoxDetector(cfg)
+    det.pose = P0
+    a = _agent(cfg, det)
+    assert isinstance(a._queries, ImmediateDetector) and isinstance(a._queries, DeferredDetector)
+    a.step(_obs(cfg, P0, 0))
+    assert a.stats["queries"] == 1 and a.stats["late_answers"] == 0 and a.stats["gated"] == 1
+    assert len(a.subtask.pending) == 0 and a.subtask.candidate is not None
+
+
+def test_set_goal_replaces_the_whole_subtask_state() -> None:
+    """Everything of one prompt lives in Agent.subtask; set_goal makes a new one, so no per-prompt
+    field (candidate, confirmation window, queries in flight, tick, ...) survives into the next subtask."""
+    from dataclasses import fields
+
+    from companion.agent import SubtaskState
+
+    cfg = small_config()
+    inner = BoxDetector(cfg)
+    inner.pose = P0
+    a = _agent(cfg, LateBoxDetector(inner, 5))
+    for t in range(cfg.perception.query_every_ticks + 1):
+        a.step(_obs(cfg, P0, t))
+    old = a.subtask
+    assert old.tick > 0 and len(old.pending) > 0 and old.assignment is not None
+    a.set_goal("table")
+    new = a.subtask
+    assert new is not old and new.prompt == "table" and a.prompt == "table"
+    fresh = a._new_subtask("table")
+    for f in fields(SubtaskState):
+        if f.name in ("gate", "pending", "path"):
+            continue
+        assert getattr(new, f.name) == getattr(fresh, f.name), f.name
+    assert new.gate is not old.gate and new.gate.history == ()
+    assert new.pending is not old.pending and len(new.pending) == 0 and new.path.shape == (0, 2)

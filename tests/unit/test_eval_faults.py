@@ -191,7 +191,9 @@ def test_zero_faults_reproduce_the_baseline(rig: dict[str, Any], monkeypatch: py
     assert rig["base_gated"] > 0  # the detections do steer the agents
     monkeypatch.setattr(runner, "_frame_detector", lambda backend, k: DelayedFrameDetector(backend, k))
     zero = _run(rig, cfg, "zero")
-    assert all(a.stats["late_answers"] > 0 for a in rig["made"]["agents"])
+    # answered through submit/collect on their own tick: fused, and not counted as late
+    assert all(a.stats["queries"] > 0 and a.stats["late_answers"] == 0 for a in rig["made"]["agents"])
+    assert all(isinstance(a.detector, DelayedFrameDetector) for a in rig["made"]["agents"])
     assert zero["faults"]["odom_error_m"] == [0.0, 0.0]
     assert _same_outcome(base, zero)
 
