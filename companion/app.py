@@ -35,7 +35,13 @@ from companion.app_return import Breadcrumbs, follow_velocity
 from companion.config import CompanionConfig
 from companion.core.types import Pose
 from companion.link.camera import CameraSource, FrameMetaDetector
-from companion.link.mavlink import AutopilotLink, AutopilotLinkError, StreamPolicy
+from companion.link.mavlink import (
+    AutopilotCommandError,
+    AutopilotLink,
+    AutopilotLinkError,
+    MavResult,
+    StreamPolicy,
+)
 from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_state import LinkState
 from companion.link.messages import GoalFound
@@ -88,6 +94,12 @@ class Outcome:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+def _result_name(err: AutopilotCommandError) -> str | None:
+    """The refused command's MAV_RESULT by name (``DENIED``...), its number if unknown, None if unanswered."""
+    r = err.result
+    return r.name if isinstance(r, MavResult) else (None if r is None else str(r))
+
+
 class CompanionApp:
     """One drone's mission; see the module docstring. :meth:`run` returns the :class:`Outcome`."""
 
@@ -137,6 +149,12 @@ class CompanionApp:
             self._loop()
         except AutopilotLinkError as err:
             out.reason, out.error = "autopilot_error", str(err)
+            if isinstance(err, AutopilotCommandError):  # the summary says which command and why
+                out.extra["refused_command"] = {
+                    "command": err.command,
+                    "what": err.what,
+                    "result": _result_name(err),
+                }
             log.error("drone %d: %s", self.settings.drone_id, err)
         except KeyboardInterrupt:
             out.reason = "interrupted"

@@ -64,7 +64,7 @@ class ZmqCameraSource:
     """SUB to a camera stream endpoint; ``decode`` turns one multipart message into a frame.
 
     Keeps only the newest frame: every call drains what is queued. ``dropped`` counts messages
-    the decoder rejected, ``received`` the good ones.
+    the decoder rejected, ``received`` the good ones. ``clock`` (monotonic s) times the waits.
     """
 
     def __init__(
@@ -73,8 +73,10 @@ class ZmqCameraSource:
         decode: FrameDecoder,
         context: zmq.Context | None = None,
         high_water_mark: int = 4,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.endpoint = endpoint
+        self._clock = clock
         self._decode = decode
         self._own_context = context is None
         self._ctx = context or zmq.Context()
@@ -107,13 +109,13 @@ class ZmqCameraSource:
 
     def latest(self, timeout_s: float) -> CameraFrame | None:
         """The newest frame not handed out before, waiting up to ``timeout_s`` seconds."""
-        deadline = time.monotonic() + timeout_s
+        deadline = self._clock() + timeout_s
         while True:
             frame = self._drain()
             if frame is not None and frame.frame_id != self._last_id:
                 self._last_id = frame.frame_id
                 return frame
-            left = deadline - time.monotonic()
+            left = deadline - self._clock()
             if left <= 0:
                 return None
             self._sock.poll(timeout=max(1, int(left * 1000)))

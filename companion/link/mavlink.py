@@ -16,8 +16,13 @@ With ``cfg.signing.key_file`` set the link is MAVLink 2 signed both ways
 (:mod:`companion.link.mavlink_signing`); with ``cfg.signing.install`` it first installs the key on
 the autopilot (SETUP_SIGNING) and connects only once the autopilot signs with it.
 
-Flight sequences (takeoff, land, readiness) are in :mod:`companion.link.mavlink_flight`.
-Every failure is an :class:`AutopilotLinkError` with a one-line message.
+Commands (COMMAND_LONG and its ack, telemetry requests, the gimbal) go through the link's command
+channel, a member (``link.commands``, :class:`~companion.link.mavlink_commands.CommandChannel`); the
+link keeps thin methods of the same names. Flight sequences (takeoff, land, readiness) are in
+:mod:`companion.link.mavlink_flight`. Time comes only from the ``clock`` and ``sleep`` given to the
+constructor (the threads' waits are ``Event.wait``). Every failure is an :class:`AutopilotLinkError`
+with a one-line message; a refused or unanswered command is its subclass
+:class:`~companion.link.mavlink_commands.AutopilotCommandError` with the MAV_RESULT as ``result``.
 """
 
 from __future__ import annotations
@@ -36,14 +41,26 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.core.types import VelocityCommand
-from companion.link.mavlink_commands import AutopilotLinkError, CommandMixin
+from companion.link.mavlink_commands import (
+    AutopilotCommandError,
+    AutopilotLinkError,
+    CommandChannel,
+    MavResult,
+)
 from companion.link.mavlink_modes import Flavor, control_mode_name, enu_to_ned_velocity, mode_name
 from companion.link.mavlink_signing import LinkSigner
 from companion.link.mavlink_state import LinkState, TelemetryState
 from companion.link.signing import SigningKeyError, Verdict, load_key
 from companion.mission_config import LinkConfig
 
-__all__ = ["VELOCITY_TYPE_MASK", "AutopilotLink", "AutopilotLinkError", "StreamPolicy"]
+__all__ = [
+    "VELOCITY_TYPE_MASK",
+    "AutopilotCommandError",
+    "AutopilotLink",
+    "AutopilotLinkError",
+    "MavResult",
+    "StreamPolicy",
+]
 
 log = logging.getLogger(__name__)
 
@@ -86,13 +103,14 @@ def detect_flavor(autopilot: int) -> Flavor | None:
     return None
 
 
-class AutopilotLink(CommandMixin):
+class AutopilotLink:
     """Thread-backed MAVLink link to one autopilot; see the module docstring.
 
     ``url`` is a pymavlink connection string; ``source_system`` the companion's MAVLink system id
     (by convention the drone id, i.e. the vehicle's own system id, with component 191);
     ``setpoint_rate_hz`` the stream rate of setpoints (>= 10 Hz keeps both autopilots happy);
-    ``target_system`` restricts which autopilot is accepted (None = the first one heard).
+    ``target_system`` restricts which autopilot is accepted (None = the first one heard);
+    ``clock`` monotonic seconds and ``sleep(s)`` are the only time sources.
     """
 
     def __init__(
@@ -103,6 +121,7 @@ class AutopilotLink(CommandMixin):
         source_system: int,
         target_system: int | None = None,
         clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         if not url:
             raise AutopilotLinkError("empty MAVLink connection string")
@@ -111,13 +130,13 @@ class AutopilotLink(CommandMixin):
         self.setpoint_period_s = 1.0 / setpoint_rate_hz
         self.source_system = int(source_system)
         self._wanted_system = target_system
+        self.clock = clock
+        self.sleep = sleep
         self._clock = clock
         self._t0 = clock()
         self._conn: Any = None
         self._lock = threading.RLock()  # telemetry + setpoint state
         self._write_lock = threading.Lock()  # one writer on the connection at a time
-        self._acks: dict[int, int] = {}
-        self._ack_cond = threading.Condition(self._lock)
         self._telemetry = TelemetryState(offset_enu_m=cfg.offset_enu_m)
         self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
         self._policy = StreamPolicy.OFF
@@ -125,10 +144,9 @@ class AutopilotLink(CommandMixin):
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._last_setpoint_s = -math.inf
-        self._cam_pitch_cmd_rad: float | None = None
-        self._gimbal_configured = False
         self._eof_conn: Any = None  # the connection whose TCP peer closed it (reader reopens)
         self.setpoints_sent = 0
+        self.commands = CommandChannel(cfg, self._send, self._target, lambda: self.flavor, self._lock, clock)
         self.signer: LinkSigner | None = None
         sc = cfg.signing
         if sc.key_file:
@@ -155,7 +173,7 @@ class AutopilotLink(CommandMixin):
                 except AutopilotLinkError:
                     if self._clock() >= deadline:
                         raise
-                    time.sleep(0.2)
+                    self.sleep(0.2)
                     continue
             if self._clock() >= next_hb:
                 self._send_heartbeat()  # udpout peers learn our address from it
@@ -165,7 +183,7 @@ class AutopilotLink(CommandMixin):
             except (OSError, ValueError) as err:
                 log.warning("MAVLink %s: %s while connecting", self.url, err)
                 self._eof_conn = self._conn
-                time.sleep(0.2)
+                self.sleep(0.2)
                 continue
             # every frame goes through the signature check (and its count), a heartbeat decides
             if msg is not None and self._admit(msg) and msg.get_type() == "HEARTBEAT":
@@ -298,6 +316,48 @@ class AutopilotLink(CommandMixin):
         with self._lock:
             return self._telemetry.snapshot(self._clock(), self.cfg.link_lost_s)
 
+    def _target(self) -> tuple[int, int]:
+        """(system, component) of the connected autopilot."""
+        tel = self._telemetry
+        return (tel.system_id, tel.component_id)
+
+    # ----------------------------------------------------------------- commands (the channel's)
+
+    def command_long(
+        self, command: int, params: tuple[float, ...] = (), wait_ack: bool = True
+    ) -> MavResult | int | None:
+        """:meth:`CommandChannel.command_long`: the MAV_RESULT (None when not waited / no ack)."""
+        return self.commands.command_long(command, params, wait_ack)
+
+    def require_accepted(self, command: int, params: tuple[float, ...], what: str) -> None:
+        """:meth:`CommandChannel.require_accepted`: :class:`AutopilotCommandError` unless accepted."""
+        self.commands.require_accepted(command, params, what)
+
+    def request_telemetry(self) -> None:
+        """:meth:`CommandChannel.request_telemetry`."""
+        self.commands.request_telemetry()
+
+    def set_camera_pitch(self, pitch_rad: float) -> None:
+        """:meth:`CommandChannel.set_camera_pitch` (rad, positive = up; sent when it changes)."""
+        self.commands.set_camera_pitch(pitch_rad)
+
+    def send_message(self, build: Callable[[Any], None]) -> bool:
+        """Send any message: ``build(mav)`` calls one ``mav.<name>_send(...)``; False on failure."""
+        return self._send(build)
+
+    def wait_until(self, predicate: Callable[[LinkState], bool], timeout_s: float, what: str) -> LinkState:
+        """Poll the state until ``predicate`` holds; raise :class:`AutopilotLinkError` after timeout."""
+        deadline = self._clock() + timeout_s
+        while True:
+            st = self.state()
+            if predicate(st):
+                return st
+            if self._clock() >= deadline:
+                raise AutopilotLinkError(
+                    f"timed out after {timeout_s:.0f} s waiting for {what} (mode {st.mode})"
+                )
+            self.sleep(0.02)
+
     def time_boot_ms(self) -> int:
         """Milliseconds since this link was created (the time_boot_ms field of what it sends)."""
         return int((self._clock() - self._t0) * 1000.0) & 0xFFFFFFFF
@@ -371,7 +431,8 @@ class AutopilotLink(CommandMixin):
             return
         if kind == "TIMESYNC":
             if msg.tc1 == 0:
-                self._send(lambda m: m.timesync_send(time.monotonic_ns(), msg.ts1))
+                now_ns = int(self._clock() * 1e9)
+                self._send(lambda m: m.timesync_send(now_ns, msg.ts1))
             return
         if kind == "HEARTBEAT" and (
             msg.autopilot == mavlink2.MAV_AUTOPILOT_INVALID or msg.type in _NOT_AUTOPILOT_TYPES
@@ -381,8 +442,7 @@ class AutopilotLink(CommandMixin):
             was_connected = now - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
             self._telemetry.apply(msg, now)
             if kind == "COMMAND_ACK":
-                self._acks[int(msg.command)] = int(msg.result)
-                self._ack_cond.notify_all()
+                self.commands.on_ack(int(msg.command), int(msg.result))
             if kind == "HEARTBEAT":
                 self._check_mode()
                 if not was_connected:

@@ -1,24 +1,28 @@
-"""COMMAND_LONG helpers of :class:`~companion.link.mavlink.AutopilotLink`: send with retries and wait
-for the COMMAND_ACK, telemetry requests (MAV_CMD_SET_MESSAGE_INTERVAL), the camera gimbal
-(MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW on PX4, MAV_CMD_DO_MOUNT_CONTROL on ArduPilot) and waiting on
-the telemetry state. A mixin: it uses the link's lock, acks, telemetry, config and clock.
+"""The command channel of :class:`~companion.link.mavlink.AutopilotLink` (a member, ``link.commands``):
+COMMAND_LONG with retries and the wait for its COMMAND_ACK, telemetry requests
+(MAV_CMD_SET_MESSAGE_INTERVAL) and the camera gimbal (MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW on PX4,
+MAV_CMD_DO_MOUNT_CONTROL on ArduPilot).
+
+The channel owns the acks it waits for (the link's reader hands each COMMAND_ACK to
+:meth:`CommandChannel.on_ack`) and the gimbal state; it sends through the link's writer function and
+reads time from the clock it is given. A refused or unanswered command raises
+:class:`AutopilotCommandError`, whose ``result`` is the :class:`MavResult` (None: no ack).
 """
 
 from __future__ import annotations
 
+import enum
 import math
 import threading
-import time
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link.mavlink_modes import Flavor
-from companion.link.mavlink_state import LinkState, TelemetryState
 from companion.mission_config import LinkConfig
 
-__all__ = ["AutopilotLinkError", "CommandMixin"]
+__all__ = ["AutopilotCommandError", "AutopilotLinkError", "CommandChannel", "MavResult"]
 
 _STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT", "EKF_STATUS_REPORT", "HOME_POSITION")
 _FAST_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE")
@@ -28,34 +32,98 @@ class AutopilotLinkError(RuntimeError):
     """The autopilot link failed (no heartbeat, command refused, timeout); ``str()`` is one line."""
 
 
-class CommandMixin:
-    """Commands over the link; the host class provides the attributes declared here."""
+class MavResult(enum.IntEnum):
+    """MAV_RESULT of a COMMAND_ACK (common.xml)."""
 
-    cfg: LinkConfig
-    _lock: threading.RLock
-    _ack_cond: threading.Condition
-    _acks: dict[int, int]
-    _telemetry: TelemetryState
-    _clock: Callable[[], float]
-    _cam_pitch_cmd_rad: float | None
-    _gimbal_configured: bool
+    ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+    TEMPORARILY_REJECTED = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    DENIED = mavlink2.MAV_RESULT_DENIED
+    UNSUPPORTED = mavlink2.MAV_RESULT_UNSUPPORTED
+    FAILED = mavlink2.MAV_RESULT_FAILED
+    IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
+    CANCELLED = 6  # not in this pymavlink's dialect
+    COMMAND_LONG_ONLY = mavlink2.MAV_RESULT_COMMAND_LONG_ONLY
+    COMMAND_INT_ONLY = mavlink2.MAV_RESULT_COMMAND_INT_ONLY
 
-    # provided by AutopilotLink (annotations only; no behaviour here)
-    _send: Callable[[Callable[[Any], None]], bool]
-    state: Callable[[], LinkState]
-    flavor: Flavor
+    @classmethod
+    def of(cls, value: int | None) -> MavResult | int | None:
+        """``value`` as a MavResult; an unknown number stays an int, None stays None."""
+        if value is None:
+            return None
+        try:
+            return cls(int(value))
+        except ValueError:
+            return int(value)
 
-    def command_long(self, command: int, params: tuple[float, ...] = (), wait_ack: bool = True) -> int | None:
+
+class AutopilotCommandError(AutopilotLinkError):
+    """A command the autopilot refused (``result`` its MAV_RESULT) or did not answer (``result`` None).
+
+    ``command`` is the MAV_CMD number, ``what`` the caller's name for it; ``str()`` is one line."""
+
+    def __init__(
+        self, result: MavResult | int | None, command: int, what: str, text: str | None = None
+    ) -> None:
+        self.result = result
+        self.command = int(command)
+        self.what = what
+        if text is None:
+            text = (
+                f"{what}: no COMMAND_ACK from the autopilot"
+                if result is None
+                else f"{what}: refused by the autopilot (MAV_RESULT {int(result)})"
+            )
+        super().__init__(text)
+
+
+Send = Callable[[Callable[[Any], None]], bool]
+
+
+class CommandChannel:
+    """COMMAND_LONG to the autopilot ``target()`` (system, component) of a link.
+
+    ``send(build)`` writes one message (False on failure); ``lock`` is the link's state lock (the
+    reader holds it when it calls :meth:`on_ack`); ``flavor()`` the connected autopilot's flavour;
+    ``clock()`` monotonic seconds.
+    """
+
+    def __init__(
+        self,
+        cfg: LinkConfig,
+        send: Send,
+        target: Callable[[], tuple[int, int]],
+        flavor: Callable[[], Flavor],
+        lock: threading.RLock,
+        clock: Callable[[], float],
+    ) -> None:
+        self.cfg = cfg
+        self._send = send
+        self._target = target
+        self._flavor = flavor
+        self._lock = lock
+        self._clock = clock
+        self._acks: dict[int, int] = {}
+        self._ack_cond = threading.Condition(lock)
+        self._cam_pitch_cmd_rad: float | None = None
+        self._gimbal_configured = False
+
+    def on_ack(self, command: int, result: int) -> None:
+        """A COMMAND_ACK arrived (called by the link's reader with ``lock`` held)."""
+        with self._ack_cond:
+            self._acks[int(command)] = int(result)
+            self._ack_cond.notify_all()
+
+    def command_long(
+        self, command: int, params: tuple[float, ...] = (), wait_ack: bool = True
+    ) -> MavResult | int | None:
         """Send COMMAND_LONG with up to 7 params; the MAV_RESULT (None when not waited / no ack)."""
         p = list(params) + [0.0] * (7 - len(params))
-        tel = self._telemetry
         attempts = 1 + (self.cfg.command_retries if wait_ack else 0)
+        system, component = self._target()
         for confirmation in range(attempts):
             with self._lock:
                 self._acks.pop(int(command), None)
-            self._send(
-                lambda m, c=confirmation: m.command_long_send(tel.system_id, tel.component_id, command, c, *p)
-            )
+            self._send(lambda m, c=confirmation: m.command_long_send(system, component, command, c, *p))
             if not wait_ack:
                 return None
             deadline = self._clock() + self.cfg.command_timeout_s
@@ -66,19 +134,15 @@ class CommandMixin:
                         break
                     self._ack_cond.wait(timeout=min(left, 0.1))
                 result = self._acks.get(int(command))
-            if result is not None and result != mavlink2.MAV_RESULT_IN_PROGRESS:
-                return result
-            if result == mavlink2.MAV_RESULT_IN_PROGRESS:
-                return result
+            if result is not None:
+                return MavResult.of(result)
         return None
 
     def require_accepted(self, command: int, params: tuple[float, ...], what: str) -> None:
-        """Send a command and raise :class:`AutopilotLinkError` unless it is accepted."""
+        """Send a command; :class:`AutopilotCommandError` unless it is accepted (or in progress)."""
         result = self.command_long(command, params)
-        if result is None:
-            raise AutopilotLinkError(f"{what}: no COMMAND_ACK from the autopilot")
-        if result not in (mavlink2.MAV_RESULT_ACCEPTED, mavlink2.MAV_RESULT_IN_PROGRESS):
-            raise AutopilotLinkError(f"{what}: refused by the autopilot (MAV_RESULT {result})")
+        if result not in (MavResult.ACCEPTED, MavResult.IN_PROGRESS):
+            raise AutopilotCommandError(result, command, what)
 
     def request_telemetry(self) -> None:
         """Ask for the messages the companion reads (MAV_CMD_SET_MESSAGE_INTERVAL, no ack wait)."""
@@ -98,7 +162,7 @@ class CommandMixin:
             return
         self._cam_pitch_cmd_rad = float(pitch_rad)
         deg = math.degrees(pitch_rad)
-        if self.flavor is Flavor.PX4:
+        if self._flavor() is Flavor.PX4:
             if not self._gimbal_configured:
                 # gimbal protocol v2: take primary control (-2 = "set itself in control") first
                 self.command_long(
@@ -116,20 +180,3 @@ class CommandMixin:
                 (deg, 0.0, 0.0, 0, 0, 0, mavlink2.MAV_MOUNT_MODE_MAVLINK_TARGETING),
                 wait_ack=False,
             )
-
-    def send_message(self, build: Callable[[Any], None]) -> bool:
-        """Send any message: ``build(mav)`` calls one ``mav.<name>_send(...)``; False on failure."""
-        return self._send(build)
-
-    def wait_until(self, predicate: Callable[[LinkState], bool], timeout_s: float, what: str) -> LinkState:
-        """Poll the state until ``predicate`` holds; raise :class:`AutopilotLinkError` after timeout."""
-        deadline = self._clock() + timeout_s
-        while True:
-            st = self.state()
-            if predicate(st):
-                return st
-            if self._clock() >= deadline:
-                raise AutopilotLinkError(
-                    f"timed out after {timeout_s:.0f} s waiting for {what} (mode {st.mode})"
-                )
-            time.sleep(0.02)

@@ -19,12 +19,11 @@ autopilots accept, and confirmed from the HEARTBEAT.
 from __future__ import annotations
 
 import logging
-import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.core.types import VelocityCommand
-from companion.link.mavlink import AutopilotLink, AutopilotLinkError, StreamPolicy
+from companion.link.mavlink import AutopilotCommandError, AutopilotLink, AutopilotLinkError, StreamPolicy
 from companion.link.mavlink_modes import (
     ARDUCOPTER_MODES,
     PX4_AUTO_SUB_MODES,
@@ -42,11 +41,13 @@ _POSITION_FRESH_S = 1.0
 
 
 class FlightController:
-    """Takeoff, landing and mode handling for one connected :class:`AutopilotLink`."""
+    """Takeoff, landing and mode handling for one connected :class:`AutopilotLink` (its clock and sleep)."""
 
     def __init__(self, link: AutopilotLink) -> None:
         self.link = link
         self.cfg = link.cfg
+        self._clock = link.clock
+        self._sleep = link.sleep
 
     # ----------------------------------------------------------------- modes
 
@@ -79,9 +80,9 @@ class FlightController:
 
     def wait_ready(self) -> LinkState:
         """Wait until the vehicle can fly GUIDED/OFFBOARD: local position (EKF), home, GPS if needed."""
-        deadline = time.monotonic() + self.cfg.ready_timeout_s
+        deadline = self._clock() + self.cfg.ready_timeout_s
         origin_sent = False
-        start = time.monotonic()
+        start = self._clock()
         while True:
             st = self.link.state()
             problems = self._not_ready(st)
@@ -92,15 +93,15 @@ class FlightController:
                 and not origin_sent
                 and self.cfg.set_origin
                 and not self.cfg.require_gps
-                and time.monotonic() - start > 2.0
+                and self._clock() - start > 2.0
             ):
                 self._send_origin()
                 origin_sent = True
-            if time.monotonic() > deadline:
+            if self._clock() > deadline:
                 raise AutopilotLinkError(
                     f"vehicle not ready after {self.cfg.ready_timeout_s:.0f} s: {problems}"
                 )
-            time.sleep(0.05)
+            self._sleep(0.05)
 
     def _not_ready(self, st: LinkState) -> str:
         problems = []
@@ -129,16 +130,20 @@ class FlightController:
 
     def arm(self) -> None:
         """Arm (MAV_CMD_COMPONENT_ARM_DISARM), retrying while pre-arm checks refuse, until armed."""
-        deadline = time.monotonic() + self.cfg.ready_timeout_s
+        deadline = self._clock() + self.cfg.ready_timeout_s
         while not self.link.state().armed:
             result = self.link.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,))
             try:
                 self.link.wait_until(lambda s: s.armed, self.cfg.command_timeout_s, "armed")
                 return
             except AutopilotLinkError:
-                if time.monotonic() > deadline:
-                    raise AutopilotLinkError(
-                        f"arming refused (last MAV_RESULT {result}, {self.link.state().status_text!r})"
+                if self._clock() > deadline:
+                    shown = "None" if result is None else str(int(result))
+                    raise AutopilotCommandError(
+                        result,
+                        mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                        "arming",
+                        f"arming refused (last MAV_RESULT {shown}, {self.link.state().status_text!r})",
                     ) from None
 
     # ----------------------------------------------------------------- takeoff
@@ -172,7 +177,7 @@ class FlightController:
     def _takeoff_px4(self) -> None:
         self.link.set_stream(StreamPolicy.ALWAYS)
         self.link.hover()
-        time.sleep(self.cfg.px4_prestream_s)
+        self._sleep(self.cfg.px4_prestream_s)
         self.set_mode("OFFBOARD")
         self.arm()
         self.link.set_velocity(VelocityCommand(vz_m_s=self.cfg.climb_speed_m_s))

@@ -17,7 +17,13 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from companion.core.types import VelocityCommand
-from companion.link.mavlink import AutopilotLink, AutopilotLinkError, StreamPolicy
+from companion.link.mavlink import (
+    AutopilotCommandError,
+    AutopilotLink,
+    AutopilotLinkError,
+    MavResult,
+    StreamPolicy,
+)
 from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_modes import (
     ARDUCOPTER_MODES,
@@ -273,12 +279,16 @@ def test_takeoff_velocity_takeover_land(flying) -> None:
 
 
 def test_ardupilot_takeoff_refused_outside_guided() -> None:
-    """A command the autopilot refuses becomes an AutopilotLinkError naming it."""
+    """A command the autopilot refuses becomes an AutopilotCommandError naming it, its MAV_RESULT a field."""
     ap, link = _connect(Flavor.ARDUPILOT)
     try:
         link.connect()
-        with pytest.raises(AutopilotLinkError, match="NAV_TAKEOFF"):
+        with pytest.raises(AutopilotCommandError, match="NAV_TAKEOFF") as info:
             link.require_accepted(m2.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 1.0), "NAV_TAKEOFF")
+        err = info.value
+        assert isinstance(err, AutopilotLinkError) and err.command == m2.MAV_CMD_NAV_TAKEOFF
+        assert err.result is MavResult.DENIED
+        assert f"(MAV_RESULT {int(err.result)})" in str(err)
     finally:
         link.close()
         ap.close()
