@@ -18,9 +18,9 @@ import numpy as np
 from pymavlink import mavutil
 
 from companion.core.types import Pose
-from sitl.ap_flavor import ARDUPILOT
-from sitl.ap_link import VehicleLink
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import ARDUPILOT
+from sitl.autopilot.link import VehicleLink
 from sitl.config import SitlConfig
 from sitl.open_world import OpenWorld
 from sitl.sitl_runner import ClockConfig, SitlRunner

@@ -23,7 +23,7 @@ from typing import Any
 from pymavlink import mavutil
 
 from companion.core.types import Pose
-from sitl.ap_frames import ned_to_enu, yaw_ned_to_enu
+from sitl.autopilot.frames import ned_to_enu, yaw_ned_to_enu
 from sitl.camera_stream import CameraStreams
 
 __all__ = ["ExternalPose", "run_camera_only"]

@@ -26,10 +26,10 @@ from companion.cli import CliError
 from companion.config import load_config
 from companion.core.types import Pose
 from companion.link.signing import SigningKeyError, load_key
-from sitl.ap_flavor import FLAVORS
-from sitl.ap_link import TlogWriter, VehicleLink
-from sitl.ap_signing import SigningStoreError
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import FLAVORS
+from sitl.autopilot.link import TlogWriter, VehicleLink
+from sitl.autopilot.signing import SigningStoreError
 from sitl.config import SitlConfig
 from sitl.sitl_runner import ClockConfig, SitlRunner
 

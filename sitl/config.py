@@ -178,7 +178,7 @@ class DetectorServerConfig(StrictModel):
 
 
 class AutopilotConfig(StrictModel):
-    """MAVLink autopilot emulation (sitl/autopilot.py; docs/notes/mavsitl.md)."""
+    """MAVLink autopilot emulation (sitl/autopilot/; docs/notes/mavsitl.md)."""
 
     flavor: str = Field("ardupilot", pattern="^(ardupilot|px4)$")
     origin_lat_deg: float = Field(
@@ -222,7 +222,7 @@ class AutopilotConfig(StrictModel):
 
 
 class SigningConfig(StrictModel):
-    """MAVLink 2 message signing of the emulated autopilots (sitl/ap_signing.py; docs/protocol.md)."""
+    """MAVLink 2 message signing of the emulated autopilots (sitl/autopilot/signing.py; docs/protocol.md)."""
 
     key_file: str | None = Field(
         None, description="key installed on every vehicle at start (32 raw bytes or 64 hex); None = none"

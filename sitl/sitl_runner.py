@@ -27,9 +27,9 @@ from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_flavor import Behavior
-from sitl.ap_link import VehicleLink
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import Behavior
+from sitl.autopilot.link import VehicleLink
 from sitl.camera_stream import CameraStreams, CameraWorker
 
 __all__ = ["ClockConfig", "SitlRunner", "WorldLike"]

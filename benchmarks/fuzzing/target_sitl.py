@@ -3,7 +3,7 @@
 Each input is the byte stream one client sends a vehicle. It runs against a fresh autopilot (EKF
 ready, on the floor, no scene) of the ArduPilot or the PX4 flavour (by the input's CRC32, so half
 the inputs each), split in two reads at a point derived from the input, parsed by
-:meth:`sitl.ap_link.VehicleLink.ingest` (the path of ``on_readable``: robust pymavlink parsing,
+:meth:`sitl.autopilot.link.VehicleLink.ingest` (the path of ``on_readable``: robust pymavlink parsing,
 bad frames dropped and counted, own echoes filtered), the stale partial frame flushed
 (:meth:`VehicleLink.ingest_stale`), and every message handed to
 :meth:`sitl.autopilot.Autopilot.handle`, each followed by one autopilot + vehicle step;
@@ -35,10 +35,10 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from benchmarks.fuzzing.engine import InvariantError, Target
 from benchmarks.fuzzing.mavframes import crc_ok, mutate_frames, random_message
-from sitl.ap_flavor import ARDUPILOT, PX4, Flavor
-from sitl.ap_link import Peer, VehicleLink
-from sitl.ap_telemetry import BUILDERS
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
+from sitl.autopilot.link import Peer, VehicleLink
+from sitl.autopilot.telemetry import BUILDERS
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
 
@@ -58,7 +58,7 @@ HANDLED = [
     "MISSION_CLEAR_ALL", "MISSION_REQUEST_INT", "MISSION_REQUEST", "TIMESYNC", "PING", "SET_MODE",
     "REQUEST_DATA_STREAM", "GIMBAL_MANAGER_SET_PITCHYAW", "SET_GPS_GLOBAL_ORIGIN",
 ]  # fmt: skip
-"""Message types :func:`sitl.ap_messages.dispatch` handles."""
+"""Message types :func:`sitl.autopilot.messages.dispatch` handles."""
 _HANDLED_IDS = [getattr(M, f"MAVLINK_MSG_ID_{n}") for n in HANDLED] + [M.MAVLINK_MSG_ID_HEARTBEAT]
 _COMMANDS = [
     M.MAV_CMD_COMPONENT_ARM_DISARM, M.MAV_CMD_DO_SET_MODE, M.MAV_CMD_NAV_TAKEOFF, M.MAV_CMD_NAV_LAND,

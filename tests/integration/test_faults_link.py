@@ -36,7 +36,7 @@ from companion.link.mavlink import AutopilotLink
 from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES
 from companion.mission_config import LinkConfig
 from companion.missionlog import MissionLog
-from sitl.ap_flavor import px4_custom_mode
+from sitl.autopilot.flavor import px4_custom_mode
 from sitl.config import SitlConfig
 from tests.conftest import child_env, goalswarm_argv
 from tests.integration.fault_helpers import (

@@ -8,9 +8,9 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_flavor import ARDUPILOT, PX4, Flavor, px4_custom_mode
-from sitl.ap_frames import body_to_enu, enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor, px4_custom_mode
+from sitl.autopilot.frames import body_to_enu, enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
 

@@ -6,7 +6,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from test_autopilot import GCS, make, run
 
-from sitl.ap_flavor import ARDUPILOT, PX4
+from sitl.autopilot.flavor import ARDUPILOT, PX4
 
 M = mavlink
 HANDLED = [

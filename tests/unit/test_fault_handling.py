@@ -22,9 +22,9 @@ from companion.config import BiddingConfig
 from companion.core.allocation import AllocationContext, PeerClaim, PeerState, make_strategy
 from companion.core.frontiers import Frontier
 from companion.link.mavlink_state import TelemetryState
-from sitl.ap_flavor import ARDUPILOT, PX4, Flavor
-from sitl.ap_link import VehicleLink
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
+from sitl.autopilot.link import VehicleLink
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
 from tests.unit.test_autopilot import DT, Outbox, cmd, set_mode

@@ -38,7 +38,7 @@ from companion.perception.protocol import (
     encode_request,
     rle_decode,
 )
-from sitl.ap_flavor import ARDUPILOT, PX4
+from sitl.autopilot.flavor import ARDUPILOT, PX4
 from sitl.detector_server import DetectorServer
 
 M = mavlink

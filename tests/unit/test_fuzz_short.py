@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sitl.ap_messages
+import sitl.autopilot.messages
 from benchmarks.fuzzing import TARGETS, Target, make, replay, run_target, target_rng
 from benchmarks.fuzzing.engine import Hang, generate
 
@@ -73,7 +73,7 @@ def test_a_handler_bug_is_reported_as_a_crash_and_its_input_replays(
     def broken_ping(ap: object, msg: object) -> None:
         raise RuntimeError("planted bug")
 
-    monkeypatch.setattr(sitl.ap_messages, "_ping", broken_ping)
+    monkeypatch.setattr(sitl.autopilot.messages, "_ping", broken_ping)
     target = targets["sitl_mavlink"]
     r = run_target(target, 150, target_rng(SEED, target.name), SEED, tmp_path)
     assert r.crashes > 0 and list(r.crash_kinds) == [

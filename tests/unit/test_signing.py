@@ -1,6 +1,6 @@
 """MAVLink 2 signing: the frame check, key files, and the SITL vehicle link that admits or drops frames.
 
-The vehicle-link tests run a real :class:`sitl.ap_link.VehicleLink` with a UDP endpoint on loopback
+The vehicle-link tests run a real :class:`sitl.autopilot.link.VehicleLink` with a UDP endpoint on loopback
 and an :class:`~sitl.autopilot.Autopilot` behind it: frames are packed by pymavlink encoders (signed
 with the right key, a wrong key, or not at all), sent over the socket, parsed and checked by the link
 exactly as in ``goalswarm sitl``; what passes is handled by the autopilot, whose answers come back
@@ -34,10 +34,10 @@ from companion.link.signing import (
     signing_timestamp,
 )
 from companion.mission_config import LinkConfig, LinkSigningConfig, load_mission
-from sitl.ap_flavor import ARDUPILOT
-from sitl.ap_link import VehicleLink
-from sitl.ap_signing import SigningStoreError, VehicleSigning
 from sitl.autopilot import Autopilot
+from sitl.autopilot.flavor import ARDUPILOT
+from sitl.autopilot.link import VehicleLink
+from sitl.autopilot.signing import SigningStoreError, VehicleSigning
 from sitl.config import AutopilotConfig, CameraConfig, SigningConfig, SitlConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
 

@@ -1,9 +1,8 @@
-"""Telemetry of the emulated autopilot: message builders and the per-message stream scheduler.
+"""Telemetry of the emulated autopilot: the message builders.
 
-Builders read an :class:`~sitl.autopilot.Autopilot` and return pymavlink messages in MAVLink's
-NED/FRD conventions (the ENU -> NED conversion is done here and in :mod:`sitl.ap_frames` only).
-The scheduler keeps one interval per message id: the defaults below, changed by
-SET_MESSAGE_INTERVAL (MAVSDK, PX4 style) or REQUEST_DATA_STREAM (MAVProxy, ArduPilot style).
+Builders read an autopilot (:class:`~sitl.autopilot.view.AutopilotView`) and return pymavlink messages
+in MAVLink's NED/FRD conventions (the ENU -> NED conversion is done here and in
+:mod:`sitl.autopilot.frames` only). When each stream is sent is :mod:`sitl.autopilot.streams`.
 """
 
 from __future__ import annotations
@@ -11,16 +10,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_frames import enu_to_ned, yaw_enu_to_ned
+from sitl.autopilot.frames import enu_to_ned, yaw_enu_to_ned
+from sitl.autopilot.view import AutopilotView
 
-if TYPE_CHECKING:
-    from sitl.autopilot import Autopilot
-
-__all__ = ["BUILDERS", "DATA_STREAMS", "StreamScheduler", "build"]
+__all__ = ["BUILDERS", "build"]
 
 M = mavlink
 
@@ -56,11 +52,11 @@ CAPABILITIES = (
 )
 
 
-def _ms(ap: Autopilot) -> int:
+def _ms(ap: AutopilotView) -> int:
     return int(ap.time_boot_s * 1000.0) & 0xFFFFFFFF
 
 
-def heartbeat(ap: Autopilot) -> mavlink.MAVLink_message:
+def heartbeat(ap: AutopilotView) -> mavlink.MAVLink_message:
     """HEARTBEAT: quadrotor, flavour autopilot, custom mode, armed flag, STANDBY/ACTIVE."""
     base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | M.MAV_MODE_FLAG_STABILIZE_ENABLED
     if ap.mode.behavior.value != "hold" or ap.mode.name in ("AUTO_LOITER", "BRAKE", "LOITER"):
@@ -75,7 +71,7 @@ def heartbeat(ap: Autopilot) -> mavlink.MAVLink_message:
     )
 
 
-def sys_status(ap: Autopilot) -> mavlink.MAVLink_message:
+def sys_status(ap: AutopilotView) -> mavlink.MAVLink_message:
     """SYS_STATUS: sensor bits (position and pre-arm healthy once the estimate is ready), battery."""
     present = _SENSORS | _POSITION | _PREARM
     health = _SENSORS | (_POSITION if ap.position_ok else 0) | (_PREARM if ap.armable else 0)
@@ -83,7 +79,7 @@ def sys_status(ap: Autopilot) -> mavlink.MAVLink_message:
     return ap.mav.sys_status_encode(present, present, health, 150, volt_mv, 800, remaining, 0, 0, 0, 0, 0, 0)
 
 
-def autopilot_version(ap: Autopilot) -> mavlink.MAVLink_message:
+def autopilot_version(ap: AutopilotView) -> mavlink.MAVLink_message:
     """AUTOPILOT_VERSION with the capability bits MAVSDK and QGroundControl check."""
     custom = [0] * 8
     uid = 0x47534D000000 + ap.sysid  # "GSM" + system id
@@ -92,7 +88,7 @@ def autopilot_version(ap: Autopilot) -> mavlink.MAVLink_message:
     )
 
 
-def local_position_ned(ap: Autopilot) -> mavlink.MAVLink_message:
+def local_position_ned(ap: AutopilotView) -> mavlink.MAVLink_message:
     """LOCAL_POSITION_NED: world ENU (the shared EKF origin is world (0, 0, 0)) as NED."""
     s = ap.state
     n, e, d = enu_to_ned(s.x_m, s.y_m, s.z_m)
@@ -100,7 +96,7 @@ def local_position_ned(ap: Autopilot) -> mavlink.MAVLink_message:
     return ap.mav.local_position_ned_encode(_ms(ap), n, e, d, vn, ve, vd)
 
 
-def attitude(ap: Autopilot) -> mavlink.MAVLink_message:
+def attitude(ap: AutopilotView) -> mavlink.MAVLink_message:
     """ATTITUDE: roll/pitch from the vehicle model (0 if it has none), NED yaw, yaw rate."""
     s = ap.state
     roll, pitch = ap.roll_pitch_rad
@@ -109,7 +105,7 @@ def attitude(ap: Autopilot) -> mavlink.MAVLink_message:
     )
 
 
-def attitude_quaternion(ap: Autopilot) -> mavlink.MAVLink_message:
+def attitude_quaternion(ap: AutopilotView) -> mavlink.MAVLink_message:
     """ATTITUDE_QUATERNION (w, x, y, z) of the NED attitude (yaw only plus small roll/pitch)."""
     s = ap.state
     roll, pitch = ap.roll_pitch_rad
@@ -126,7 +122,7 @@ def attitude_quaternion(ap: Autopilot) -> mavlink.MAVLink_message:
     return ap.mav.attitude_quaternion_encode(_ms(ap), *q, 0.0, 0.0, -s.yaw_rate_rad_s, [0.0] * 4)
 
 
-def global_position_int(ap: Autopilot) -> mavlink.MAVLink_message:
+def global_position_int(ap: AutopilotView) -> mavlink.MAVLink_message:
     """GLOBAL_POSITION_INT from the geodetic origin; relative_alt above home."""
     s = ap.state
     lat, lon, alt = ap.geo.to_geodetic(s.x_m, s.y_m, s.z_m)
@@ -139,7 +135,7 @@ def global_position_int(ap: Autopilot) -> mavlink.MAVLink_message:
     )  # fmt: skip
 
 
-def gps_raw_int(ap: Autopilot) -> mavlink.MAVLink_message:
+def gps_raw_int(ap: AutopilotView) -> mavlink.MAVLink_message:
     """GPS_RAW_INT: a 3D fix with 12 satellites when GPS is emulated, NO_GPS otherwise."""
     s = ap.state
     lat, lon, alt = ap.geo.to_geodetic(s.x_m, s.y_m, s.z_m)
@@ -152,7 +148,7 @@ def gps_raw_int(ap: Autopilot) -> mavlink.MAVLink_message:
     )
 
 
-def home_position(ap: Autopilot) -> mavlink.MAVLink_message:
+def home_position(ap: AutopilotView) -> mavlink.MAVLink_message:
     """HOME_POSITION: geodetic and local (NED) home."""
     h = ap.home_m
     lat, lon, alt = ap.geo.to_geodetic(float(h[0]), float(h[1]), float(h[2]))
@@ -163,7 +159,7 @@ def home_position(ap: Autopilot) -> mavlink.MAVLink_message:
     )
 
 
-def gps_global_origin(ap: Autopilot) -> mavlink.MAVLink_message:
+def gps_global_origin(ap: AutopilotView) -> mavlink.MAVLink_message:
     """GPS_GLOBAL_ORIGIN: the geodetic position of LOCAL_NED (0, 0, 0)."""
     g = ap.geo
     return ap.mav.gps_global_origin_encode(
@@ -171,12 +167,12 @@ def gps_global_origin(ap: Autopilot) -> mavlink.MAVLink_message:
     )
 
 
-def extended_sys_state(ap: Autopilot) -> mavlink.MAVLink_message:
+def extended_sys_state(ap: AutopilotView) -> mavlink.MAVLink_message:
     """EXTENDED_SYS_STATE: multicopter, landed state."""
     return ap.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
 
 
-def battery_status(ap: Autopilot) -> mavlink.MAVLink_message:
+def battery_status(ap: AutopilotView) -> mavlink.MAVLink_message:
     """BATTERY_STATUS: a 4S pack discharged by flight time."""
     cell = ap.battery_voltage_mv // 4
     volts = [cell] * 4 + [65535] * 6
@@ -186,7 +182,7 @@ def battery_status(ap: Autopilot) -> mavlink.MAVLink_message:
     )  # fmt: skip
 
 
-def vfr_hud(ap: Autopilot) -> mavlink.MAVLink_message:
+def vfr_hud(ap: AutopilotView) -> mavlink.MAVLink_message:
     """VFR_HUD: speeds, heading (deg), relative altitude, climb rate."""
     s = ap.state
     gs = math.hypot(s.vx_m_s, s.vy_m_s)
@@ -195,24 +191,24 @@ def vfr_hud(ap: Autopilot) -> mavlink.MAVLink_message:
     return ap.mav.vfr_hud_encode(gs, gs, hdg, 40 if ap.armed else 0, alt, s.vz_m_s)
 
 
-def system_time(ap: Autopilot) -> mavlink.MAVLink_message:
+def system_time(ap: AutopilotView) -> mavlink.MAVLink_message:
     """SYSTEM_TIME: wall-clock Unix time and simulated boot time."""
     return ap.mav.system_time_encode(int(time.time() * 1e6), _ms(ap))
 
 
-def ekf_status_report(ap: Autopilot) -> mavlink.MAVLink_message:
+def ekf_status_report(ap: AutopilotView) -> mavlink.MAVLink_message:
     """EKF_STATUS_REPORT (ArduPilot): all solution flags once the estimate is ready."""
     flags = 0x3FF if ap.position_ok else M.EKF_ATTITUDE
     return ap.mav.ekf_status_report_encode(flags, 0.01, 0.01, 0.01, 0.01, 0.0)
 
 
-def mount_status(ap: Autopilot) -> mavlink.MAVLink_message:
+def mount_status(ap: AutopilotView) -> mavlink.MAVLink_message:
     """MOUNT_STATUS: the emulated gimbal's pitch in centidegrees (ArduPilot's mount report)."""
     pitch_cdeg = int(round(math.degrees(ap.state.cam_pitch_rad) * 100))
     return ap.mav.mount_status_encode(0, 0, pitch_cdeg, 0, 0, M.MAV_MOUNT_MODE_MAVLINK_TARGETING)
 
 
-BUILDERS: dict[int, Callable[[Autopilot], mavlink.MAVLink_message]] = {
+BUILDERS: dict[int, Callable[[AutopilotView], mavlink.MAVLink_message]] = {
     M.MAVLINK_MSG_ID_HEARTBEAT: heartbeat,
     M.MAVLINK_MSG_ID_SYS_STATUS: sys_status,
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: autopilot_version,
@@ -231,58 +227,8 @@ BUILDERS: dict[int, Callable[[Autopilot], mavlink.MAVLink_message]] = {
     M.MAVLINK_MSG_ID_MOUNT_STATUS: mount_status,
 }
 
-# ArduPilot REQUEST_DATA_STREAM groups (as in GCS_MAVLink: SRx_* parameters)
-DATA_STREAMS: dict[int, tuple[int, ...]] = {
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS, M.MAVLINK_MSG_ID_GPS_RAW_INT),
-    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
-    M.MAV_DATA_STREAM_EXTRA2: (M.MAVLINK_MSG_ID_VFR_HUD,),
-    M.MAV_DATA_STREAM_EXTRA3: (
-        M.MAVLINK_MSG_ID_BATTERY_STATUS,
-        M.MAVLINK_MSG_ID_SYSTEM_TIME,
-        M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
-    ),  # fmt: skip
-}
 
-
-def build(ap: Autopilot, msg_id: int) -> mavlink.MAVLink_message | None:
+def build(ap: AutopilotView, msg_id: int) -> mavlink.MAVLink_message | None:
     """One message of id ``msg_id`` now, or None if the emulation has no builder for it."""
     fn = BUILDERS.get(msg_id)
     return fn(ap) if fn is not None else None
-
-
-class StreamScheduler:
-    """Intervals per message id and when each is next due (wall-clock seconds)."""
-
-    def __init__(self, defaults_s: dict[int, float]) -> None:
-        self._defaults = dict(defaults_s)
-        self._interval: dict[int, float] = dict(defaults_s)
-        self._next: dict[int, float] = {}
-
-    def set_interval(self, msg_id: int, interval_s: float | None) -> None:
-        """Set a stream's interval; None = back to the default, <= 0 = off (HEARTBEAT cannot be turned off)."""
-        if interval_s is None:
-            if msg_id in self._defaults:
-                self._interval[msg_id] = self._defaults[msg_id]
-            else:
-                self._interval.pop(msg_id, None)
-        elif interval_s <= 0 and msg_id != M.MAVLINK_MSG_ID_HEARTBEAT:
-            self._interval.pop(msg_id, None)
-        elif interval_s > 0:
-            self._interval[msg_id] = interval_s
-        self._next.pop(msg_id, None)
-
-    def interval(self, msg_id: int) -> float:
-        """Current interval in seconds, 0 if the stream is off."""
-        return self._interval.get(msg_id, 0.0)
-
-    def due(self, now_s: float) -> list[int]:
-        """Message ids whose time has come; schedules their next emission."""
-        out = []
-        for mid, iv in self._interval.items():
-            t = self._next.get(mid, now_s)
-            if now_s >= t:
-                out.append(mid)
-                # no burst catch-up after a stall
-                self._next[mid] = max(t + iv, now_s + 0.5 * iv)
-        return out

@@ -1,8 +1,8 @@
 """MAVLink autopilot emulation of one vehicle: ArduPilot-Copter or PX4 flavour.
 
 An :class:`Autopilot` sits between MAVLink and a :class:`~sitl.vehicle.Multirotor`: incoming
-messages go to :meth:`Autopilot.handle` (dispatched in :mod:`sitl.ap_messages` and
-:mod:`sitl.ap_commands`), :meth:`Autopilot.update` runs the flight modes once per physics step and
+messages go to :meth:`Autopilot.handle` (dispatched in :mod:`sitl.autopilot.messages` and
+:mod:`sitl.autopilot.commands`, which see it as :class:`~sitl.autopilot.view.AutopilotView`), :meth:`Autopilot.update` runs the flight modes once per physics step and
 commands the vehicle's world-ENU velocity, and :meth:`Autopilot.telemetry` emits the scheduled
 streams. The outgoing side is an injected :class:`Outbox` (encoder + send), so tests can drive an
 autopilot without sockets. Times: ``now_s`` is simulated seconds since boot.
@@ -12,17 +12,20 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl import ap_telemetry
-from sitl.ap_control import Fence, Target, track, track_point
-from sitl.ap_flavor import Behavior, Flavor, ModeSpec
-from sitl.ap_frames import GeoOrigin
-from sitl.ap_params import ParamStore, default_params
-from sitl.ap_signing import VehicleSigning
+from sitl.autopilot import telemetry as ap_telemetry
+from sitl.autopilot.control import Fence, Target, track, track_point
+from sitl.autopilot.flavor import Behavior, Flavor, ModeSpec
+from sitl.autopilot.frames import GeoOrigin
+from sitl.autopilot.messages import dispatch
+from sitl.autopilot.modes import step_modes
+from sitl.autopilot.params import ParamStore, default_params
+from sitl.autopilot.signing import VehicleSigning
+from sitl.autopilot.streams import StreamScheduler
+from sitl.autopilot.view import Outbox, VehicleLike
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import VehicleState
 
@@ -32,29 +35,6 @@ logger = logging.getLogger(__name__)
 M = mavlink
 
 FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force
-
-
-class VehicleLike(Protocol):
-    """What the autopilot needs of :class:`sitl.vehicle.Multirotor`."""
-
-    @property
-    def state(self) -> VehicleState:
-        """Current :class:`sitl.vehicle.VehicleState` (world ENU)."""
-
-    def command(self, vx_m_s: float, vy_m_s: float, vz_m_s: float, yaw_rate_rad_s: float) -> None:
-        """World-ENU velocity and yaw-rate setpoint."""
-
-    def set_gimbal_pitch(self, rad: float) -> None:
-        """Camera gimbal pitch target, radians, positive up."""
-
-
-class Outbox(Protocol):
-    """Where the autopilot's messages go: a pymavlink encoder and a send function."""
-
-    mav: mavlink.MAVLink
-
-    def send(self, msg: mavlink.MAVLink_message) -> None:
-        """Pack and send to every connected client (and the tlog)."""
 
 
 _DEFAULT_STREAMS = {
@@ -102,7 +82,7 @@ class Autopilot:
         self.ccfg = camera_cfg
         self.params = ParamStore(default_params(flavor, sysid, cfg, vehicle_cfg), flavor.int_params_bytewise)
         self.geo = GeoOrigin(cfg.origin_lat_deg, cfg.origin_lon_deg, cfg.origin_alt_m)
-        self.streams = ap_telemetry.StreamScheduler(
+        self.streams = StreamScheduler(
             {**_DEFAULT_STREAMS, **{mid: 1.0 / cfg.telemetry_rate_hz for mid in self._fast_streams()}}
         )
         m = cfg.geofence_margin_m
@@ -246,8 +226,6 @@ class Autopilot:
 
     def handle(self, msg: mavlink.MAVLink_message) -> None:
         """Process one incoming message (anything malformed is dropped inside)."""
-        from sitl.ap_messages import dispatch
-
         dispatch(self, msg)
 
     # ----------------------------------------------------------------- modes and arming
@@ -382,8 +360,6 @@ class Autopilot:
     # ----------------------------------------------------------------- control loop
     def update(self, dt_s: float) -> None:
         """Advance the autopilot by ``dt_s`` simulated seconds and command the vehicle."""
-        from sitl.ap_modes import step_modes
-
         self.time_boot_s += dt_s
         if self.armed:
             self.flight_s += dt_s

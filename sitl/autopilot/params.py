@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_flavor import Flavor
+from sitl.autopilot.flavor import Flavor
 from sitl.config import AutopilotConfig, VehicleConfig
 
 __all__ = ["Param", "ParamStore", "default_params"]

@@ -1,4 +1,4 @@
-"""Incoming MAVLink messages of the emulated autopilot, except commands (see :mod:`sitl.ap_commands`).
+"""Incoming MAVLink messages of the emulated autopilot, except commands (see :mod:`sitl.autopilot.commands`).
 
 Parameter protocol, mission protocol (no missions: count 0), TIMESYNC, PING, SET_MODE,
 REQUEST_DATA_STREAM, gimbal pitch, SETUP_SIGNING, and the position-target setpoints with their
@@ -11,16 +11,21 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_control import Target
-from sitl.ap_frames import body_to_enu, ned_to_enu, yaw_ned_to_enu
-from sitl.ap_telemetry import DATA_STREAMS
-
-if TYPE_CHECKING:
-    from sitl.autopilot import Autopilot
+from sitl.autopilot.commands import (
+    ack,
+    handle_command_int,
+    handle_command_long,
+    set_gimbal_pitch_deg,
+    set_mode_from,
+)
+from sitl.autopilot.control import Target
+from sitl.autopilot.frames import body_to_enu, ned_to_enu, yaw_ned_to_enu
+from sitl.autopilot.signing import SigningStoreError
+from sitl.autopilot.streams import DATA_STREAMS
+from sitl.autopilot.view import AutopilotView
 
 __all__ = ["dispatch", "parse_local_target"]
 
@@ -51,7 +56,7 @@ _MAX_ABS_POS_M = 10_000.0
 _MAX_ABS_VEL_M_S = 100.0
 
 
-def _for_me(ap: Autopilot, msg: mavlink.MAVLink_message, any_component: bool = False) -> bool:
+def _for_me(ap: AutopilotView, msg: mavlink.MAVLink_message, any_component: bool = False) -> bool:
     ts = getattr(msg, "target_system", 0)
     tc = getattr(msg, "target_component", 0)
     return ts in (0, ap.sysid) and (any_component or tc in (0, 1))
@@ -62,7 +67,7 @@ def _finite(*xs: float) -> bool:
 
 
 def parse_local_target(
-    ap: Autopilot, frame: int, mask: int, pos_ned: tuple[float, float, float], vel_ned: tuple[float, float, float],
+    ap: AutopilotView, frame: int, mask: int, pos_ned: tuple[float, float, float], vel_ned: tuple[float, float, float],
     yaw_ned: float, yaw_rate_ned: float,
 ) -> Target | None:  # fmt: skip
     """A SET_POSITION_TARGET_LOCAL_NED as a world-ENU :class:`Target`, or None if unusable."""
@@ -114,7 +119,7 @@ def parse_local_target(
     return Target(pos, vel, yaw, rate, ap.time_boot_s)  # type: ignore[arg-type]
 
 
-def _setpoint_local(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _setpoint_local(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     t = parse_local_target(
         ap,
         msg.coordinate_frame,
@@ -130,7 +135,7 @@ def _setpoint_local(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     ap.accept_setpoint(t)
 
 
-def _setpoint_global(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _setpoint_global(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     if msg.coordinate_frame not in _GLOBAL_FRAMES:
         ap.counters["bad_setpoint"] += 1
         return
@@ -157,7 +162,7 @@ def _setpoint_global(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     ap.accept_setpoint(t)
 
 
-def _param_value(ap: Autopilot, index: int) -> None:
+def _param_value(ap: AutopilotView, index: int) -> None:
     p = ap.params.by_index(index)
     if p is None:
         return
@@ -166,7 +171,7 @@ def _param_value(ap: Autopilot, index: int) -> None:
     )
 
 
-def _param_request_read(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _param_request_read(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     if msg.param_index >= 0:
         _param_value(ap, msg.param_index)
         return
@@ -181,7 +186,7 @@ def _param_name(raw: str | bytes) -> str:
     return raw.split("\x00", 1)[0].strip()
 
 
-def _param_set(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _param_set(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     name = _param_name(msg.param_id)
     p = ap.params.set_from_wire(name, msg.param_value, msg.param_type)
     if p is None:
@@ -190,7 +195,7 @@ def _param_set(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     _param_value(ap, ap.params.index_of(name))
 
 
-def _mission(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _mission(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     mtype = getattr(msg, "mission_type", 0)
     name = msg.get_type()
     if name == "MISSION_REQUEST_LIST":
@@ -205,24 +210,22 @@ def _mission(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     ap.out.send(ap.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mtype))
 
 
-def _timesync(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _timesync(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     if msg.tc1 == 0:
         ap.out.send(ap.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
 
 
-def _ping(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _ping(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     if msg.target_system == 0:
         ap.out.send(ap.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
 
 
-def _set_mode(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
-    from sitl.ap_commands import ack, set_mode_from
-
+def _set_mode(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     result = set_mode_from(ap, msg.base_mode, msg.custom_mode, None)
     ack(ap, msg, M.MAV_CMD_DO_SET_MODE, result)
 
 
-def _request_data_stream(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _request_data_stream(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     streams = list(DATA_STREAMS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
     rate = msg.req_message_rate
     for sid in streams:
@@ -235,23 +238,19 @@ def _request_data_stream(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
             ap.streams.set_interval(mid, min(current, 1.0 / rate) if current > 0 else 1.0 / rate)
 
 
-def _set_origin(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _set_origin(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     # the EKF origin is already set (world (0, 0, 0)); like ArduPilot, report the one in use
     ap.send_built(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
 
 
-def _gimbal_pitchyaw(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
-    from sitl.ap_commands import set_gimbal_pitch_deg
-
+def _gimbal_pitchyaw(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     if _finite(msg.pitch):
         set_gimbal_pitch_deg(ap, math.degrees(msg.pitch))
 
 
-def _setup_signing(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def _setup_signing(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     """Install (or, all zero, clear) the signing key. It only gets here past the link's signature
     check, so with a key installed it must be signed with that key (docs/protocol.md)."""
-    from sitl.ap_signing import SigningStoreError
-
     if ap.signing is None:
         return
     if ap.armed and ap.flavor.setup_signing_disarmed_only:
@@ -270,10 +269,8 @@ def _setup_signing(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     )  # fmt: skip
 
 
-def dispatch(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def dispatch(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     """Route one incoming message; exceptions from bad field values are caught and counted."""
-    from sitl.ap_commands import handle_command_int, handle_command_long
-
     name = msg.get_type()
     handlers = {
         "COMMAND_LONG": (handle_command_long, True),

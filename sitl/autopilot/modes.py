@@ -12,16 +12,13 @@ land detectors do, not by height: a descent whose climb rate stays within
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_control import track_point
-from sitl.ap_flavor import Behavior
-
-if TYPE_CHECKING:
-    from sitl.autopilot import Autopilot
+from sitl.autopilot.control import track_point
+from sitl.autopilot.flavor import Behavior
+from sitl.autopilot.view import AutopilotView
 
 __all__ = ["step_modes"]
 
@@ -31,12 +28,12 @@ _ZERO = (0.0, 0.0, 0.0, 0.0)
 _PX4_OBL_ACTION = {0: "POSCTL", 1: "POSCTL", 2: "POSCTL", 3: "AUTO_RTL", 4: "AUTO_LAND", 5: "AUTO_LOITER"}
 
 
-def _pos(ap: Autopilot) -> np.ndarray:
+def _pos(ap: AutopilotView) -> np.ndarray:
     s = ap.state
     return np.array([s.x_m, s.y_m, s.z_m], dtype=float)
 
 
-def _takeoff(ap: Autopilot) -> tuple[float, float, float, float] | None:
+def _takeoff(ap: AutopilotView) -> tuple[float, float, float, float] | None:
     goal_z = ap.takeoff_goal_z_m
     if goal_z is None:
         return None
@@ -54,7 +51,7 @@ def _takeoff(ap: Autopilot) -> tuple[float, float, float, float] | None:
     return vx, vy, vz, 0.0
 
 
-def _land(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
+def _land(ap: AutopilotView, dt_s: float) -> tuple[float, float, float, float]:
     p = _pos(ap)
     goal = np.array([ap.hold_m[0], ap.hold_m[1], p[2]])
     vx, vy, _ = track_point(goal, p, ap.speed_limit_m_s, ap.vcfg.max_vz_m_s, ap.cfg.pos_gain_1_s)
@@ -71,7 +68,7 @@ def _land(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
     return vx, vy, -ap.cfg.land_speed_m_s, 0.0
 
 
-def _touchdown(ap: Autopilot) -> None:
+def _touchdown(ap: AutopilotView) -> None:
     if ap.landed_at_s is None:
         ap.landed_at_s = ap.time_boot_s
         ap.statustext(M.MAV_SEVERITY_INFO, "Landed")
@@ -79,7 +76,7 @@ def _touchdown(ap: Autopilot) -> None:
         ap.disarm("Disarming motors" if ap.flavor.name == "ardupilot" else "Disarmed by landing")
 
 
-def _rtl(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
+def _rtl(ap: AutopilotView, dt_s: float) -> tuple[float, float, float, float]:
     p = _pos(ap)
     rtl_alt = ap.param("RTL_ALT") / 100.0 if ap.flavor.name == "ardupilot" else ap.param("RTL_RETURN_ALT")
     cruise_z = min(max(float(ap.home_m[2]) + rtl_alt, p[2]), float(ap.fence.max_m[2]))
@@ -101,7 +98,7 @@ def _rtl(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
     return _land(ap, dt_s)
 
 
-def _offboard(ap: Autopilot) -> tuple[float, float, float, float]:
+def _offboard(ap: AutopilotView) -> tuple[float, float, float, float]:
     now = ap.time_boot_s
     if ap.flavor.offboard_needs_stream:
         if now - ap.last_setpoint_s > ap.param("COM_OF_LOSS_T"):
@@ -122,7 +119,7 @@ def _offboard(ap: Autopilot) -> tuple[float, float, float, float]:
     return ap.target_command()
 
 
-def step_modes(ap: Autopilot, dt_s: float) -> tuple[float, float, float, float]:
+def step_modes(ap: AutopilotView, dt_s: float) -> tuple[float, float, float, float]:
     """Velocity command for this step (world ENU) and the mode's own transitions."""
     if ap.rest_z_m is not None and not ap.on_ground:
         ap.rest_z_m = None  # it left the surface it had landed on

@@ -4,7 +4,7 @@ A :class:`VehicleLink` is one vehicle's MAVLink 2 endpoint set and its encoder (
 id, component 1). Everything it sends goes to every connected client and into the vehicle's
 ``.tlog``; incoming bytes are parsed per peer with ``robust_parsing`` so garbage, truncated frames
 and bad CRCs are dropped (and counted) without losing the stream. With a MAVLink 2 signing key
-installed (:mod:`sitl.ap_signing`) everything sent is signed and every received message, wherever
+installed (:mod:`sitl.autopilot.signing`) everything sent is signed and every received message, wherever
 it was recovered from, must pass :meth:`VehicleSigning.check`; the others are dropped, counted
 per reason (``signing_unsigned``, ``signing_bad_signature``, ``signing_replay``,
 ``signing_old_timestamp``) and logged once per peer. Sockets are non-blocking and
@@ -27,7 +27,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.link.signing import Verdict
-from sitl.ap_signing import VehicleSigning
+from sitl.autopilot.signing import VehicleSigning
 
 __all__ = ["Peer", "TcpServer", "TlogWriter", "UdpEndpoint", "VehicleLink", "new_parser"]
 

@@ -10,15 +10,12 @@ MAV_RESULT_UNSUPPORTED. A refusal comes with a STATUSTEXT saying why, as the rea
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sitl.ap_telemetry import BUILDERS
-
-if TYPE_CHECKING:
-    from sitl.autopilot import Autopilot
+from sitl.autopilot.telemetry import BUILDERS
+from sitl.autopilot.view import AutopilotView
 
 __all__ = ["ack", "handle_command_int", "handle_command_long", "set_gimbal_pitch_deg", "set_mode_from"]
 
@@ -27,19 +24,19 @@ _GIMBAL_COMPONENTS = (0, 1, M.MAV_COMP_ID_GIMBAL)
 _MAX_INTERVAL_US = 2**31 - 1  # MESSAGE_INTERVAL.interval_us is an int32
 
 
-def ack(ap: Autopilot, msg: mavlink.MAVLink_message, command: int, result: int) -> None:
+def ack(ap: AutopilotView, msg: mavlink.MAVLink_message, command: int, result: int) -> None:
     """COMMAND_ACK for ``command`` back to the sender of ``msg``."""
     ap.out.send(ap.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
 
 
-def set_gimbal_pitch_deg(ap: Autopilot, pitch_deg: float) -> None:
+def set_gimbal_pitch_deg(ap: AutopilotView, pitch_deg: float) -> None:
     """Point the emulated gimbal: pitch in degrees (positive up), clipped to the camera's range."""
     c = ap.ccfg
     pitch = float(np.clip(pitch_deg, c.pitch_min_deg, c.pitch_max_deg))
     ap.vehicle.set_gimbal_pitch(math.radians(pitch))
 
 
-def set_mode_from(ap: Autopilot, base_mode: float, custom_mode: float, sub_mode: float | None) -> int:
+def set_mode_from(ap: AutopilotView, base_mode: float, custom_mode: float, sub_mode: float | None) -> int:
     """Apply DO_SET_MODE / SET_MODE values; returns the MAV_RESULT."""
     if not (math.isfinite(base_mode) and math.isfinite(custom_mode)):
         return M.MAV_RESULT_DENIED
@@ -61,13 +58,13 @@ def set_mode_from(ap: Autopilot, base_mode: float, custom_mode: float, sub_mode:
     return M.MAV_RESULT_ACCEPTED
 
 
-def _refused(ap: Autopilot, result: int, why: str) -> int:
+def _refused(ap: AutopilotView, result: int, why: str) -> int:
     if why:
         ap.statustext(M.MAV_SEVERITY_CRITICAL, why)
     return result
 
 
-def _takeoff_alt_m(ap: Autopilot, p7: float) -> float:
+def _takeoff_alt_m(ap: AutopilotView, p7: float) -> float:
     """NAV_TAKEOFF param7 as height above home: ArduPilot relative, PX4 AMSL (NaN = MIS_TAKEOFF_ALT)."""
     if ap.flavor.name == "ardupilot":
         if not math.isfinite(p7) or p7 <= 0:
@@ -80,13 +77,13 @@ def _takeoff_alt_m(ap: Autopilot, p7: float) -> float:
     return rel if rel > 0.1 else default
 
 
-def _request_message(ap: Autopilot, msg_id: float) -> int:
+def _request_message(ap: AutopilotView, msg_id: float) -> int:
     if not math.isfinite(msg_id) or int(msg_id) not in BUILDERS:
         return M.MAV_RESULT_DENIED
     return -int(msg_id) - 1  # sent after the ACK (encoded as a negative "send this" marker)
 
 
-def _message_interval(ap: Autopilot, msg_id: float, interval_us: float) -> int:
+def _message_interval(ap: AutopilotView, msg_id: float, interval_us: float) -> int:
     if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
         return M.MAV_RESULT_DENIED
     mid = int(msg_id)
@@ -99,7 +96,7 @@ def _message_interval(ap: Autopilot, msg_id: float, interval_us: float) -> int:
     return M.MAV_RESULT_ACCEPTED
 
 
-def _set_home(ap: Autopilot, p1: float, lat: float, lon: float, alt: float) -> int:
+def _set_home(ap: AutopilotView, p1: float, lat: float, lon: float, alt: float) -> int:
     if p1 == 1:
         s = ap.state
         ap.home_m = np.array([s.x_m, s.y_m, s.z_m])
@@ -117,7 +114,7 @@ def _set_home(ap: Autopilot, p1: float, lat: float, lon: float, alt: float) -> i
     return M.MAV_RESULT_ACCEPTED
 
 
-def _run(ap: Autopilot, cmd: int, p: tuple[float, ...], lat: float, lon: float, alt: float) -> int:
+def _run(ap: AutopilotView, cmd: int, p: tuple[float, ...], lat: float, lon: float, alt: float) -> int:
     """Execute one command; returns MAV_RESULT (or a negative marker: ACK then send message -r-1)."""
     if cmd == M.MAV_CMD_COMPONENT_ARM_DISARM:
         if not math.isfinite(p[0]):
@@ -164,7 +161,7 @@ def _run(ap: Autopilot, cmd: int, p: tuple[float, ...], lat: float, lon: float, 
     return M.MAV_RESULT_UNSUPPORTED
 
 
-def _finish(ap: Autopilot, msg: mavlink.MAVLink_message, cmd: int, result: int) -> None:
+def _finish(ap: AutopilotView, msg: mavlink.MAVLink_message, cmd: int, result: int) -> None:
     if result < 0:
         ack(ap, msg, cmd, M.MAV_RESULT_ACCEPTED)
         ap.send_built(-result - 1)
@@ -172,14 +169,14 @@ def _finish(ap: Autopilot, msg: mavlink.MAVLink_message, cmd: int, result: int) 
     ack(ap, msg, cmd, result)
 
 
-def _targets_me(ap: Autopilot, msg: mavlink.MAVLink_message) -> bool:
+def _targets_me(ap: AutopilotView, msg: mavlink.MAVLink_message) -> bool:
     if msg.target_system not in (0, ap.sysid):
         return False
     gimbal = msg.command in (M.MAV_CMD_DO_MOUNT_CONTROL, M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
     return msg.target_component in (_GIMBAL_COMPONENTS if gimbal else (0, 1))
 
 
-def handle_command_long(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def handle_command_long(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     """COMMAND_LONG: params 1-7 as floats (param5-7 = lat, lon, alt where a command has them)."""
     if not _targets_me(ap, msg):
         return
@@ -187,7 +184,7 @@ def handle_command_long(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
     _finish(ap, msg, msg.command, _run(ap, msg.command, p, p[4], p[5], p[6]))
 
 
-def handle_command_int(ap: Autopilot, msg: mavlink.MAVLink_message) -> None:
+def handle_command_int(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     """COMMAND_INT: x / y are degE7 (or local units for local frames), z is the altitude."""
     if not _targets_me(ap, msg):
         return
