@@ -12,16 +12,18 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl.autopilot import modes
 from sitl.autopilot import telemetry as ap_telemetry
-from sitl.autopilot.control import Fence, Target, track, track_point
+from sitl.autopilot.control import Fence, Target
 from sitl.autopilot.flavor import Behavior, Flavor, ModeSpec
 from sitl.autopilot.frames import GeoOrigin
 from sitl.autopilot.messages import dispatch
-from sitl.autopilot.modes import step_modes
+from sitl.autopilot.modes import FlightState, ModeChanged, ModeContext, StatusText
 from sitl.autopilot.params import ParamStore, default_params
 from sitl.autopilot.signing import VehicleSigning
 from sitl.autopilot.streams import StreamScheduler
@@ -49,6 +51,19 @@ _DEFAULT_STREAMS = {
 }
 
 
+class _InFlightState:
+    """An :class:`Autopilot` attribute kept in its :class:`~sitl.autopilot.modes.FlightState` (``ap.flight``)."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, objtype: type | None = None) -> Any:
+        return self if obj is None else getattr(obj.flight, self.name)
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        setattr(obj.flight, self.name, value)
+
+
 class Autopilot:
     """One emulated autopilot (system id ``sysid``, component 1) flying ``vehicle``.
 
@@ -56,7 +71,26 @@ class Autopilot:
     grows it by the configured margin and caps the height at ``max_alt_m`` above the floor.
     ``signing``: the link's MAVLink signing state that SETUP_SIGNING changes (None: SETUP_SIGNING
     is ignored, as by an autopilot built without signing).
+
+    The flight state the mode machine changes is one :class:`~sitl.autopilot.modes.FlightState`
+    (``flight``); its fields read and write as attributes of the autopilot (``ap.armed``, ``ap.mode``...).
     """
+
+    time_boot_s = _InFlightState()
+    armed = _InFlightState()
+    mode = _InFlightState()
+    home_m = _InFlightState()
+    hold_m = _InFlightState()
+    target = _InFlightState()
+    last_setpoint_s = _InFlightState()
+    takeoff_goal_z_m = _InFlightState()
+    rtl_phase = _InFlightState()
+    flown = _InFlightState()
+    armed_at_s = _InFlightState()
+    landed_at_s = _InFlightState()
+    rest_z_m = _InFlightState()
+    land_still_s = _InFlightState()
+    speed_limit_m_s = _InFlightState()
 
     def __init__(
         self,
@@ -91,22 +125,14 @@ class Autopilot:
             np.array([fence_max_xy_m[0] + m, fence_max_xy_m[1] + m, floor_z_m + cfg.max_alt_m]),
             cfg.pos_gain_1_s,
         )
-        self.time_boot_s = 0.0
-        self.armed = False
-        self.mode: ModeSpec = flavor.mode(flavor.boot_mode)
-        self.home_m = self._pos().copy()
-        self.hold_m = self._pos().copy()
-        self.target: Target | None = None
-        self.last_setpoint_s = -math.inf
-        self.takeoff_goal_z_m: float | None = None
-        self.rtl_phase = "climb"
-        self.flown = False  # left the ground since arming
-        self.armed_at_s = 0.0
-        self.landed_at_s: float | None = None
-        self.rest_z_m: float | None = None  # height the land detector found the vehicle resting at
-        self.land_still_s = 0.0  # how long a descent has not descended (land detector)
+        self.flight = FlightState(
+            mode=flavor.mode(flavor.boot_mode),
+            home_m=self._pos().copy(),
+            hold_m=self._pos().copy(),
+            speed_limit_m_s=vehicle_cfg.max_speed_m_s,
+        )
+        self.ctx = ModeContext(flavor, cfg, vehicle_cfg, float(self.fence.max_m[2]), self.param)
         self.flight_s = 0.0
-        self.speed_limit_m_s = vehicle_cfg.max_speed_m_s
         self.counters: dict[str, int] = {"bad_setpoint": 0, "ignored_setpoint": 0, "fence": 0}
         self.setpoint_count = 0  # setpoints taken (lockstep gating)
         self.setpoints_since_arm = 0
@@ -179,12 +205,8 @@ class Autopilot:
 
     @property
     def on_ground(self) -> bool:
-        """Touching the floor (the vehicle model's flag or within 3 cm of home height), or resting
-        where the land detector found it (a descent that stopped on furniture)."""
-        s = self.vehicle.state
-        if bool(getattr(s, "landed", False)) or s.z_m <= float(self.home_m[2]) + 0.03:
-            return True
-        return self.rest_z_m is not None and abs(s.z_m - self.rest_z_m) <= 0.03
+        """Touching the floor or resting where the land detector found it (:func:`~sitl.autopilot.modes.on_ground`)."""
+        return modes.on_ground(self.flight, self.vehicle.state)
 
     @property
     def landed_state(self) -> int:
@@ -231,27 +253,18 @@ class Autopilot:
     # ----------------------------------------------------------------- modes and arming
     def set_mode(self, spec: ModeSpec, reason: str = "") -> tuple[bool, str]:
         """Switch flight mode; returns (accepted, refusal text)."""
-        if spec.name == self.flavor.offboard_mode and self.flavor.offboard_needs_stream:
-            fresh = self.time_boot_s - self.last_setpoint_s <= self.param("COM_OF_LOSS_T")
-            if not fresh:
-                return False, "Switching to Offboard is currently not available"
-        if spec.behavior is Behavior.TAKEOFF and not self.armed:
-            return False, "Takeoff denied: disarmed"
-        prev = self.mode
-        self.mode = spec
-        self.hold_m = self._pos().copy()
-        self.land_still_s = 0.0
-        if spec.behavior is Behavior.RTL:
-            self.rtl_phase = "climb"
-        if spec.behavior is Behavior.TAKEOFF:
-            self._start_takeoff(self.param("MIS_TAKEOFF_ALT"))
-        elif prev.name != spec.name:
-            self.takeoff_goal_z_m = None  # leaving the mode ends a takeoff in progress
-        if spec.behavior is Behavior.OFFBOARD and self.flavor.name == "ardupilot":
-            self.target = None  # GUIDED starts by holding where it is
-        if prev.name != spec.name:
-            logger.info("vehicle %d: mode %s -> %s %s", self.sysid, prev.name, spec.name, reason)
-        return True, ""
+        events: list[modes.Event] = []
+        result = modes.enter_mode(self.flight, self.ctx, self.vehicle.state, spec, reason, events)
+        self._emit(events)
+        return result
+
+    def _emit(self, events: list[modes.Event]) -> None:
+        """Turn the mode machine's events into output, in order."""
+        for ev in events:
+            if isinstance(ev, StatusText):
+                self.statustext(ev.severity, ev.text)
+            elif isinstance(ev, ModeChanged):
+                logger.info("vehicle %d: mode %s -> %s %s", self.sysid, ev.prev, ev.new, ev.reason)
 
     def arm(self, arm: bool, force: bool) -> tuple[int, str]:
         """Arm or disarm; returns (MAV_RESULT, STATUSTEXT reason when refused)."""
@@ -292,18 +305,14 @@ class Autopilot:
 
     def disarm(self, text: str) -> None:
         """Disarm now (no checks) and say why."""
-        self.armed = False
-        self.takeoff_goal_z_m = None
-        self.statustext(M.MAV_SEVERITY_INFO, text)
+        events: list[modes.Event] = []
+        modes.disarm(self.flight, text, events)
+        self._emit(events)
 
     def _start_takeoff(self, alt_m: float) -> None:
-        goal = float(self.home_m[2]) + alt_m
-        ceiling = float(self.fence.max_m[2])
-        if goal > ceiling:
-            self.statustext(M.MAV_SEVERITY_WARNING, f"Takeoff altitude limited to fence {ceiling:.1f} m")
-            goal = ceiling
-        self.takeoff_goal_z_m = goal
-        self.hold_m = self._pos().copy()
+        events: list[modes.Event] = []
+        modes.start_takeoff(self.flight, self.ctx, self.vehicle.state, alt_m, events)
+        self._emit(events)
 
     def takeoff(self, alt_m: float) -> tuple[int, str]:
         """NAV_TAKEOFF to ``alt_m`` above home; the flavour's preconditions apply."""
@@ -364,7 +373,10 @@ class Autopilot:
         if self.armed:
             self.flight_s += dt_s
         self._update_tilt(dt_s)
-        v = step_modes(self, dt_s)
+        step = modes.step_modes(self.flight, self.ctx, self.vehicle.state, dt_s)
+        self.flight = step.state
+        self._emit(step.events)
+        v = step.velocity
         cmd = np.array(v[:3], dtype=float)
         if self.armed:
             cmd, hit = self.fence.limit(self._pos(), cmd)
@@ -385,20 +397,8 @@ class Autopilot:
 
     def hold_command(self) -> tuple[float, float, float, float]:
         """Velocity that holds :attr:`hold_m` (position hold)."""
-        vx, vy, vz = track_point(
-            self.hold_m, self._pos(), self.speed_limit_m_s, self.vcfg.max_vz_m_s, self.cfg.pos_gain_1_s
-        )
-        return vx, vy, vz, 0.0
+        return modes.hold_velocity(self.flight, self.ctx, self.vehicle.state)
 
     def target_command(self) -> tuple[float, float, float, float]:
         """Velocity that follows :attr:`target` (or holds when there is none)."""
-        if self.target is None:
-            return self.hold_command()
-        return track(
-            self.target,
-            self._pos(),
-            self.state.yaw_rad,
-            self.hold_m,
-            self.cfg.pos_gain_1_s,
-            self.cfg.yaw_gain_1_s,
-        )
+        return modes.target_velocity(self.flight, self.ctx, self.vehicle.state)
