@@ -20,6 +20,17 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.autopilot import modes
 from sitl.autopilot import telemetry as ap_telemetry
 from sitl.autopilot.control import Fence, Target
+from sitl.autopilot.effects import (
+    Count,
+    Effect,
+    Send,
+    SendBuilt,
+    SetGimbalPitch,
+    SetHome,
+    SetSpeedLimit,
+    SetStreamInterval,
+    Status,
+)
 from sitl.autopilot.flavor import Behavior, Flavor, ModeSpec
 from sitl.autopilot.frames import GeoOrigin
 from sitl.autopilot.messages import dispatch
@@ -245,6 +256,26 @@ class Autopilot:
             if mid == M.MAVLINK_MSG_ID_EKF_STATUS_REPORT and self.flavor.name != "ardupilot":
                 continue
             self.send_built(mid)
+
+    def apply(self, effects: list[Effect]) -> None:
+        """Carry out a handler's effects (:mod:`sitl.autopilot.effects`), in order."""
+        for fx in effects:
+            if isinstance(fx, Send):
+                self.out.send(fx.msg)
+            elif isinstance(fx, SendBuilt):
+                self.send_built(fx.msg_id)
+            elif isinstance(fx, Status):
+                self.statustext(fx.severity, fx.text)
+            elif isinstance(fx, Count):
+                self.counters[fx.name] = self.counters.get(fx.name, 0) + 1
+            elif isinstance(fx, SetHome):
+                self.home_m = fx.home_m
+            elif isinstance(fx, SetSpeedLimit):
+                self.speed_limit_m_s = fx.speed_m_s
+            elif isinstance(fx, SetStreamInterval):
+                self.streams.set_interval(fx.msg_id, fx.interval_s)
+            elif isinstance(fx, SetGimbalPitch):
+                self.vehicle.set_gimbal_pitch(fx.pitch_rad)
 
     def handle(self, msg: mavlink.MAVLink_message) -> None:
         """Process one incoming message (anything malformed is dropped inside)."""

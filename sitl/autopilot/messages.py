@@ -3,7 +3,8 @@
 Parameter protocol, mission protocol (no missions: count 0), TIMESYNC, PING, SET_MODE,
 REQUEST_DATA_STREAM, gimbal pitch, SETUP_SIGNING, and the position-target setpoints with their
 type_mask and frame semantics. A message addressed to another system is ignored; a malformed one (non-finite or
-absurd values, unknown frame) is dropped and counted in ``Autopilot.counters``.
+absurd values, unknown frame) is dropped and counted in ``Autopilot.counters``. Every handler returns
+its effects (:mod:`sitl.autopilot.effects`); :func:`dispatch` has the autopilot apply them.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from sitl.autopilot.commands import (
     set_mode_from,
 )
 from sitl.autopilot.control import Target
+from sitl.autopilot.effects import Count, Effect, Send, SendBuilt, SetStreamInterval, Status
 from sitl.autopilot.frames import body_to_enu, ned_to_enu, yaw_ned_to_enu
 from sitl.autopilot.signing import SigningStoreError
 from sitl.autopilot.streams import DATA_STREAMS
@@ -119,7 +121,7 @@ def parse_local_target(
     return Target(pos, vel, yaw, rate, ap.time_boot_s)  # type: ignore[arg-type]
 
 
-def _setpoint_local(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _setpoint_local(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     t = parse_local_target(
         ap,
         msg.coordinate_frame,
@@ -130,15 +132,14 @@ def _setpoint_local(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
         msg.yaw_rate,
     )
     if t is None:
-        ap.counters["bad_setpoint"] += 1
-        return
+        return [Count("bad_setpoint")]
     ap.accept_setpoint(t)
+    return []
 
 
-def _setpoint_global(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _setpoint_global(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     if msg.coordinate_frame not in _GLOBAL_FRAMES:
-        ap.counters["bad_setpoint"] += 1
-        return
+        return [Count("bad_setpoint")]
     mask = msg.type_mask
     pos_ned = (0.0, 0.0, 0.0)
     if (mask & (_IGN_X | _IGN_Y | _IGN_Z)) != (_IGN_X | _IGN_Y | _IGN_Z):
@@ -149,35 +150,40 @@ def _setpoint_global(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
         elif msg.coordinate_frame == M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT:
             alt += ap.geo.alt_m
         if not (_finite(lat, lon, alt) and abs(lat) <= 90 and abs(lon) <= 180):
-            ap.counters["bad_setpoint"] += 1
-            return
+            return [Count("bad_setpoint")]
         x, y, z = ap.geo.to_enu(lat, lon, alt)
         pos_ned = (y, x, -z)
     t = parse_local_target(
         ap, M.MAV_FRAME_LOCAL_NED, mask, pos_ned, (msg.vx, msg.vy, msg.vz), msg.yaw, msg.yaw_rate
     )
     if t is None:
-        ap.counters["bad_setpoint"] += 1
-        return
+        return [Count("bad_setpoint")]
     ap.accept_setpoint(t)
+    return []
 
 
-def _param_value(ap: AutopilotView, index: int) -> None:
+def _param_value(ap: AutopilotView, index: int) -> list[Effect]:
     p = ap.params.by_index(index)
     if p is None:
-        return
-    ap.out.send(
-        ap.mav.param_value_encode(p.name.encode(), ap.params.wire_value(p), p.mav_type, len(ap.params), index)
-    )
+        return []
+    return [
+        Send(
+            ap.mav.param_value_encode(
+                p.name.encode(), ap.params.wire_value(p), p.mav_type, len(ap.params), index
+            )
+        )
+    ]
 
 
-def _param_request_read(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _param_request_list(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
+    return [fx for i in range(len(ap.params)) for fx in _param_value(ap, i)]
+
+
+def _param_request_read(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     if msg.param_index >= 0:
-        _param_value(ap, msg.param_index)
-        return
+        return _param_value(ap, msg.param_index)
     i = ap.params.index_of(_param_name(msg.param_id))
-    if i >= 0:
-        _param_value(ap, i)
+    return _param_value(ap, i) if i >= 0 else []
 
 
 def _param_name(raw: str | bytes) -> str:
@@ -186,98 +192,104 @@ def _param_name(raw: str | bytes) -> str:
     return raw.split("\x00", 1)[0].strip()
 
 
-def _param_set(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _param_set(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     name = _param_name(msg.param_id)
-    p = ap.params.set_from_wire(name, msg.param_value, msg.param_type)
+    p = ap.params.set_from_wire(name, msg.param_value, msg.param_type)  # the store's own update
     if p is None:
         logger.debug("vehicle %d: PARAM_SET of unknown %r ignored", ap.sysid, name)
-        return
-    _param_value(ap, ap.params.index_of(name))
+        return []
+    return _param_value(ap, ap.params.index_of(name))
 
 
-def _mission(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _mission(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     mtype = getattr(msg, "mission_type", 0)
     name = msg.get_type()
     if name == "MISSION_REQUEST_LIST":
-        ap.out.send(ap.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0, mtype))
-        return
+        return [Send(ap.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0, mtype))]
     if name == "MISSION_CLEAR_ALL" or (name == "MISSION_COUNT" and msg.count == 0):
         result = M.MAV_MISSION_ACCEPTED
     elif name == "MISSION_COUNT":
         result = M.MAV_MISSION_UNSUPPORTED
     else:  # MISSION_REQUEST(_INT) for an item that does not exist
         result = M.MAV_MISSION_INVALID_SEQUENCE
-    ap.out.send(ap.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mtype))
+    return [Send(ap.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(), result, mtype))]
 
 
-def _timesync(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _timesync(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     if msg.tc1 == 0:
-        ap.out.send(ap.mav.timesync_encode(time.monotonic_ns(), msg.ts1))
+        return [Send(ap.mav.timesync_encode(time.monotonic_ns(), msg.ts1))]
+    return []
 
 
-def _ping(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _ping(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     if msg.target_system == 0:
-        ap.out.send(ap.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))
+        return [Send(ap.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()))]
+    return []
 
 
-def _set_mode(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
-    result = set_mode_from(ap, msg.base_mode, msg.custom_mode, None)
-    ack(ap, msg, M.MAV_CMD_DO_SET_MODE, result)
+def _set_mode(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
+    fx: list[Effect] = []
+    result = set_mode_from(ap, msg.base_mode, msg.custom_mode, None, fx)
+    return [*fx, ack(ap, msg, M.MAV_CMD_DO_SET_MODE, result)]
 
 
-def _request_data_stream(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _request_data_stream(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     streams = list(DATA_STREAMS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL else [msg.req_stream_id]
     rate = msg.req_message_rate
+    fx: list[Effect] = []
     for sid in streams:
         for mid in DATA_STREAMS.get(sid, ()):
             if not (msg.start_stop and rate > 0):
-                ap.streams.set_interval(mid, 0.0)
+                fx.append(SetStreamInterval(mid, 0.0))
                 continue
             # one scheduler serves every client: a GCS asking 4 Hz must not slow a companion's 20 Hz
+            # (the groups do not share a message, so each mid's current interval is still the one in force)
             current = ap.streams.interval(mid)
-            ap.streams.set_interval(mid, min(current, 1.0 / rate) if current > 0 else 1.0 / rate)
+            fx.append(SetStreamInterval(mid, min(current, 1.0 / rate) if current > 0 else 1.0 / rate))
+    return fx
 
 
-def _set_origin(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _set_origin(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     # the EKF origin is already set (world (0, 0, 0)); like ArduPilot, report the one in use
-    ap.send_built(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)
+    return [SendBuilt(M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN)]
 
 
-def _gimbal_pitchyaw(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _gimbal_pitchyaw(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     if _finite(msg.pitch):
-        set_gimbal_pitch_deg(ap, math.degrees(msg.pitch))
+        return [set_gimbal_pitch_deg(ap, math.degrees(msg.pitch))]
+    return []
 
 
-def _setup_signing(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
+def _setup_signing(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
     """Install (or, all zero, clear) the signing key. It only gets here past the link's signature
     check, so with a key installed it must be signed with that key (docs/protocol.md)."""
     if ap.signing is None:
-        return
+        return []
     if ap.armed and ap.flavor.setup_signing_disarmed_only:
-        ap.statustext(M.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")
-        return
+        return [Status(M.MAV_SEVERITY_WARNING, "ERROR: Won't setup signing when armed")]
     key = bytes(msg.secret_key)  # ValueError on out-of-range values: dropped and counted
     try:
-        ap.signing.install(key, int(msg.initial_timestamp))
+        ap.signing.install(key, int(msg.initial_timestamp))  # the link's signing store
     except SigningStoreError as err:
         logger.warning("vehicle %d: %s", ap.sysid, err)
-        ap.statustext(M.MAV_SEVERITY_WARNING, "ERROR: Failed to save signing key")
-        return
+        return [Status(M.MAV_SEVERITY_WARNING, "ERROR: Failed to save signing key")]
     logger.info(
         "vehicle %d: signing %s by SETUP_SIGNING from %d/%d",
         ap.sysid, "on" if ap.signing.enabled else "off", msg.get_srcSystem(), msg.get_srcComponent(),
     )  # fmt: skip
+    return []
 
 
 def dispatch(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
-    """Route one incoming message; exceptions from bad field values are caught and counted."""
+    """Route one incoming message and have the autopilot apply the handler's effects; exceptions
+    from bad field values are caught and counted."""
     name = msg.get_type()
     handlers = {
         "COMMAND_LONG": (handle_command_long, True),
         "COMMAND_INT": (handle_command_int, True),
         "SET_POSITION_TARGET_LOCAL_NED": (_setpoint_local, False),
         "SET_POSITION_TARGET_GLOBAL_INT": (_setpoint_global, False),
-        "PARAM_REQUEST_LIST": (lambda a, m: [_param_value(a, i) for i in range(len(a.params))], False),
+        "PARAM_REQUEST_LIST": (_param_request_list, False),
         "PARAM_REQUEST_READ": (_param_request_read, False),
         "PARAM_SET": (_param_set, False),
         "MISSION_REQUEST_LIST": (_mission, False),
@@ -300,7 +312,7 @@ def dispatch(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     if not _for_me(ap, msg, any_component):
         return
     try:
-        fn(ap, msg)
+        ap.apply(fn(ap, msg))
     except (ValueError, TypeError, OverflowError, AttributeError, KeyError) as err:
-        ap.counters["bad_message"] = ap.counters.get("bad_message", 0) + 1
+        ap.apply([Count("bad_message")])
         logger.debug("vehicle %d: dropped %s: %s", ap.sysid, name, err)

@@ -14,6 +14,7 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot.control import Target
+from sitl.autopilot.effects import Effect
 from sitl.autopilot.flavor import Flavor, ModeSpec
 from sitl.autopilot.frames import GeoOrigin
 from sitl.autopilot.params import ParamStore
@@ -113,3 +114,5 @@ class AutopilotView(Protocol):
     def takeoff(self, alt_m: float) -> tuple[int, str]: ...
 
     def accept_setpoint(self, target: Target) -> None: ...
+
+    def apply(self, effects: list[Effect]) -> None: ...
