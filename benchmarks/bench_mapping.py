@@ -1,6 +1,6 @@
 """Map update speed: one 360x640 depth frame into the 480x480x18 map plus the value-map update.
 
-Frames are rendered analytically (tests/unit/test_projection_scenes.py: a furnished 6 x 5 m room)
+Frames are rendered analytically (tests/unit/projection_scenes.py: a furnished 6 x 5 m room)
 from poses that cover the altitude phases and camera pitches, before timing starts. One update =
 ``project_depth`` + ``SemanticMap.integrate`` + ``ValueMap.update_window``, single thread.
 ``map_update_ms_*`` are wall-clock; ``map_update_cpu_ms_*`` count this thread's CPU time only, so
@@ -20,7 +20,7 @@ from companion.core.projection import project_depth
 from companion.core.semantic_map import SemanticMap
 from companion.core.types import Pose
 from companion.core.value_map import ValueMap
-from tests.unit.test_projection_scenes import render_depth, room_boxes
+from tests.unit.projection_scenes import render_depth, room_boxes
 
 THREADS_USED = {"map_update": 1}
 

@@ -1,6 +1,6 @@
 """The Agent's tick on analytic rooms: determinism, bad input, finding an object, no false STOP.
 
-The world here is the analytic box renderer of ``test_projection_scenes`` and a kinematic vehicle
+The world here is the analytic box renderer of ``tests.unit.projection_scenes`` and a kinematic vehicle
 (pose += velocity * dt): no simulator, so these exercise the Agent's own logic.
 """
 
@@ -15,7 +15,7 @@ from companion.agent import Agent, AgentCommand, Observation
 from companion.config import CompanionConfig
 from companion.core.types import Pose
 from companion.perception.protocol import Detection
-from tests.unit.test_projection_scenes import Box, render_depth, room_boxes
+from tests.unit.projection_scenes import Box, render_depth, room_boxes
 
 OBJECT = Box((1.8, 0.8, 0.0), (2.3, 1.3, 0.9))  # a chair-sized box in the room's far corner
 

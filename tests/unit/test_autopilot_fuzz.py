@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_autopilot import GCS, make, run
 
 from sitl.autopilot.flavor import ARDUPILOT, PX4
+from tests.unit.autopilot_helpers import GCS, make, run
 
 M = mavlink
 HANDLED = [

@@ -27,7 +27,7 @@ from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
 from sitl.autopilot.link import VehicleLink
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
 from sitl.vehicle import Multirotor, VehicleState
-from tests.unit.test_autopilot import DT, Outbox, cmd, set_mode
+from tests.unit.autopilot_helpers import DT, Outbox, cmd, set_mode
 
 M = mavlink
 

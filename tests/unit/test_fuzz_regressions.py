@@ -14,7 +14,6 @@ import cv2
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_autopilot import GCS, _in, cmd, make
 
 from companion.config import SwarmConfig
 from companion.link.bus import InMemoryHub
@@ -40,6 +39,7 @@ from companion.perception.protocol import (
 )
 from sitl.autopilot.flavor import ARDUPILOT, PX4
 from sitl.detector_server import DetectorServer
+from tests.unit.autopilot_helpers import GCS, _in, cmd, make
 
 M = mavlink
 

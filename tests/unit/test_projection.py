@@ -11,7 +11,7 @@ from companion.config import CameraConfig, MapConfig, ValueMapConfig
 from companion.core.grid import GridGeometry
 from companion.core.projection import band_limits_m, camera_rotation, project_depth, project_mask
 from companion.core.types import Pose
-from tests.unit.test_projection_scenes import Box, render_depth
+from tests.unit.projection_scenes import Box, render_depth
 
 CAM = CameraConfig()
 MAP = MapConfig()
@@ -241,7 +241,7 @@ def test_project_mask_lands_on_the_object() -> None:
 @pytest.mark.parametrize("pitch_deg", [0.0, -30.0, -60.0, -90.0])
 def test_wall_at_every_height_and_pitch(height_m: float, pitch_deg: float) -> None:
     """Wall 2 m ahead over a floor, every phase height x pitch: obstacles exactly when the renderer shows wall inside the band, always at 2.0 m +- 1 cell; nothing explored beyond the wall or where the view cannot reach below the band top."""
-    from tests.unit.test_projection_scenes import camera_axes
+    from tests.unit.projection_scenes import camera_axes
 
     pose = Pose(X0, Y0, height_m, cam_pitch_rad=math.radians(pitch_deg))
     depth = render_depth([WALL], pose, CAM)

@@ -16,7 +16,7 @@ from companion.core.render import OBSTACLE, SLOT_COLOURS, to_image
 from companion.core.semantic_map import SemanticMap
 from companion.core.types import Pose
 from companion.core.value_map import ValueMap
-from tests.unit.test_projection_scenes import Box, render_depth
+from tests.unit.projection_scenes import Box, render_depth
 
 SMALL = MapConfig(size_m=0.4, cell_m=0.05, n_semantic=3)
 SMALL_GEOM = GridGeometry(SMALL.width_cells, SMALL.cell_m)

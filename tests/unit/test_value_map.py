@@ -14,7 +14,7 @@ from companion.core.grid import GridGeometry
 from companion.core.projection import project_depth
 from companion.core.types import Pose
 from companion.core.value_map import ValueMap
-from tests.unit.test_projection_scenes import Box, render_depth
+from tests.unit.projection_scenes import Box, render_depth
 
 CFG = ValueMapConfig()
 W = 6
