@@ -98,8 +98,9 @@ class PendingQueries(Generic[C]):
 
         Returns (context, detections) in the order to fuse them, detections None = no answer (an
         answer past the client's wait, or a query whose wait ran out). Counted in ``stats``:
-        ``late_answers`` used after their query's tick, ``late_answer_timeout`` past the wait, ``late_answer_dropped`` about no
-        query in flight (an earlier goal's frame), ``late_answer_bad`` not a (frame id, detections) pair.
+        ``late_answers`` used after their query's tick (an answer on its own tick is not late),
+        ``late_answer_timeout`` past the wait, ``late_answer_dropped`` about no query in flight (an
+        earlier goal's frame), ``late_answer_bad`` not a (frame id, detections) pair.
         """
         out: list[tuple[C, list[Detection] | None]] = []
         for item in answers:
