@@ -21,24 +21,10 @@ from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES, Flavor
 from companion.mission_config import LinkConfig
 from tests.conftest import child_env, free_port, goalswarm_argv, stop_process
-
-LINK = LinkConfig(connect_timeout_s=20, ready_timeout_s=20, takeoff_timeout_s=30, land_timeout_s=30)
-
-
-def _wait_ready(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> str:
-    """Read the SITL's stdout until its 'ready' line; the text so far."""
-    assert proc.stdout is not None
-    out: list[str] = []
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        out.append(line)
-        if line.strip() == "ready":
-            return "".join(out)
-    proc.kill()
-    raise AssertionError("goalswarm sitl did not get ready:\n" + "".join(out))
+from tests.integration.companion_helpers import (
+    LINK,
+    _wait_ready,
+)
 
 
 @pytest.fixture(params=[Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])

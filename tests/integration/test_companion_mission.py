@@ -28,7 +28,7 @@ from companion.link.camera import FrameMetaDetector, ZmqCameraSource
 from companion.link.mavlink import AutopilotLink
 from companion.missionlog import MissionLog
 from tests.conftest import child_env, free_port, goalswarm_argv
-from tests.integration.test_companion_link import LINK, _wait_ready
+from tests.integration.companion_helpers import LINK, _wait_ready
 from tests.unit.app_doubles import AgentDouble, Cmd, Obs
 
 ROOT = Path(__file__).resolve().parents[2]

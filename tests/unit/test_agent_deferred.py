@@ -19,8 +19,8 @@ from companion.core.projection import project_mask
 from companion.core.types import Pose
 from companion.perception.deferred import DeferredDetector, PendingQueries, PendingQuery, max_wait_ticks
 from companion.perception.protocol import Detection
+from tests.unit.agent_helpers import OBJECT, BoxDetector, small_config
 from tests.unit.projection_scenes import render_depth, room_boxes
-from tests.unit.test_agent import OBJECT, BoxDetector, small_config
 
 P0 = Pose(-1.0, -0.2, 1.31, 0.35)  # the chair-sized OBJECT is in view
 P1 = Pose(-0.2, 0.6, 1.31, -1.2)  # where the drone is when late answers arrive

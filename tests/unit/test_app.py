@@ -24,7 +24,7 @@ from companion.link.messages import GcsCommand, GoalFound
 from companion.missionlog import MissionLog, read_jsonl
 from tests.conftest import free_port
 from tests.unit.app_doubles import AgentDouble, Cmd, Obs
-from tests.unit.test_mavlink_link import FAST, FakeAutopilot
+from tests.unit.mavlink_helpers import FAST, FakeAutopilot
 
 
 class ScriptedAgent(AgentDouble):

@@ -53,13 +53,9 @@ GCS_FROM_SITL = {
 # tests importing a test module (test_*.py) instead of a helper module: known, to be moved to helpers
 TEST_TO_TEST = {
     ("tests/integration/test_detector_curve.py", "tests.integration.test_detector_server"),
-    ("tests/integration/test_companion_mission.py", "tests.integration.test_companion_link"),
     ("tests/integration/test_swarm_curve.py", "tests.integration.test_swarm"),
     ("tests/integration/test_eval_small.py", "test_eval_runner"),
-    ("tests/unit/test_app.py", "tests.unit.test_mavlink_link"),
     ("tests/unit/test_detector_link_curve.py", "tests.unit.test_perception_client"),
-    ("tests/unit/test_agent_deferred.py", "tests.unit.test_agent"),
-    ("tests/unit/test_navigation_loop.py", "tests.unit.test_navigation"),
 }
 
 # benchmarks <-> tests (file, imported module)

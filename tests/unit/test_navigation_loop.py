@@ -10,7 +10,7 @@ from companion.config import NavigationConfig, PlannerConfig
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner
 from companion.core.types import Pose
-from tests.unit.test_navigation import CAM, DT, GEOM, _collides, _render, _wall
+from tests.unit.navigation_helpers import CAM, DT, GEOM, _collides, _render, _wall
 
 
 def test_drone_follows_fmm_path_through_a_door() -> None:

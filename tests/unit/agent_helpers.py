@@ -1,0 +1,81 @@
+"""The Agent tests' world: a chair-sized box in the analytic room, a detector that sees it, a
+small config, an agent factory and a flight loop. A helper module."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.agent import Agent, AgentCommand, Observation
+from companion.config import CompanionConfig
+from companion.core.types import Pose
+from companion.perception.protocol import Detection
+from tests.unit.projection_scenes import Box, render_depth, room_boxes
+
+OBJECT = Box((1.8, 0.8, 0.0), (2.3, 1.3, 0.9))  # a chair-sized box in the room's far corner
+
+
+class BoxDetector:
+    """Detects OBJECT wherever it is the first surface hit; ``down`` = never answers."""
+
+    def __init__(self, cfg: CompanionConfig, down: bool = False) -> None:
+        self.cfg = cfg
+        self.down = down
+        self.pose: Pose | None = None
+        self.calls = 0
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray) -> list[Detection] | None:
+        self.calls += 1
+        if self.down:
+            return None
+        assert self.pose is not None
+        d_all = render_depth(room_boxes() + [OBJECT], self.pose, self.cfg.camera)
+        d_obj = render_depth([OBJECT], self.pose, self.cfg.camera, floor=False)
+        mask = (d_obj > 0) & (np.abs(d_all - d_obj) < 1e-4)
+        if mask.sum() < 25:
+            return []
+        v, u = np.nonzero(mask)
+        return [Detection(0.9, (int(u.min()), int(v.min()), int(u.max()), int(v.max())), mask, prompt)]
+
+
+def fly(agent: Agent, det: BoxDetector | None, ticks: int, start: Pose) -> tuple[list[AgentCommand], Pose]:
+    """Run ``ticks`` ticks of the agent against the analytic room with a kinematic vehicle."""
+    cfg = agent.cfg
+    dt = cfg.timing.dt_s
+    pose = start
+    out: list[AgentCommand] = []
+    rgb = np.zeros((cfg.camera.height_px, cfg.camera.width_px, 3), np.uint8)
+    for t in range(ticks):
+        if det is not None:
+            det.pose = pose
+        depth = render_depth(room_boxes() + [OBJECT], pose, cfg.camera)
+        cmd = agent.step(Observation(rgb, depth, pose, t, t * dt))
+        out.append(cmd)
+        if cmd.stop:
+            break
+        v = cmd.velocity
+        pose = Pose(
+            pose.x_m + v.vx_m_s * dt,
+            pose.y_m + v.vy_m_s * dt,
+            max(0.3, pose.z_m + v.vz_m_s * dt),
+            pose.yaw_rad + v.yaw_rate_rad_s * dt,
+            cam_pitch_rad=v.cam_pitch_rad,
+        )
+    return out, pose
+
+
+def small_config() -> CompanionConfig:
+    """Paper parameters with a 90 x 160 camera (same HFOV and aspect): the analytic renderer is slow."""
+    cfg = CompanionConfig()
+    cfg.camera = cfg.camera.model_copy(update={"height_px": 90, "width_px": 160})
+    cfg.agent = cfg.agent.model_copy(update={"ceiling_m": 2.8})
+    return cfg
+
+
+def make_agent(seed: int, det: BoxDetector | None, cfg: CompanionConfig | None = None) -> Agent:
+    cfg = cfg or small_config()
+    a = Agent(1, cfg, det, None, np.random.default_rng(seed), 1, (0.0, 0.0))
+    a.set_goal("chair")
+    return a
+
+
+START = Pose(-2.0, -1.2, 1.31, 0.3)

@@ -1,0 +1,171 @@
+"""The in-test MAVLink autopilot of the link and app tests: a fast LinkConfig and FakeAutopilot
+(ArduPilot or PX4 flavour on TCP/UDP loopback). A helper module."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as m2
+
+from companion.link.mavlink_modes import (
+    ARDUCOPTER_MODES,
+    Flavor,
+    mode_name,
+    px4_custom_mode,
+)
+from companion.mission_config import LinkConfig
+
+FAST = LinkConfig(
+    connect_timeout_s=5,
+    ready_timeout_s=5,
+    takeoff_timeout_s=10,
+    land_timeout_s=10,
+    command_timeout_s=0.3,
+    px4_prestream_s=0.3,
+    climb_speed_m_s=2.0,
+)
+
+
+class FakeAutopilot:
+    """Minimal autopilot: heartbeat, local position, modes, arming, takeoff, velocity, land."""
+
+    def __init__(self, flavor: Flavor, port: int) -> None:
+        self.flavor = flavor
+        url = f"tcpin:127.0.0.1:{port}" if flavor is Flavor.ARDUPILOT else f"udpout:127.0.0.1:{port}"
+        self.conn = mavutil.mavlink_connection(
+            url, source_system=1, source_component=1, dialect="ardupilotmega"
+        )
+        self.mode = "STABILIZE" if flavor is Flavor.ARDUPILOT else "POSCTL"
+        self.armed = False
+        self.pos = [0.0, 0.0, 0.0]  # NED
+        self.vel = [0.0, 0.0, 0.0]
+        self.yaw = 0.0
+        self.takeoff_alt: float | None = None
+        self.last_sp = -math.inf
+        self.setpoints: list[tuple[float, ...]] = []
+        self.mount_pitch_deg: float | None = None
+        self.gimbal_controller: tuple[int, int] | None = None
+        self.timesync_replies = 0
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def custom_mode(self) -> int:
+        if self.flavor is Flavor.ARDUPILOT:
+            return ARDUCOPTER_MODES[self.mode]
+        main, _, sub = self.mode.partition(".")
+        return px4_custom_mode(main, sub or None)
+
+    def _run(self) -> None:
+        next_hb = 0.0
+        last = time.monotonic()
+        while not self.stop.is_set():
+            now = time.monotonic()
+            if now >= next_hb:
+                self._telemetry()
+                next_hb = now + 0.1
+            msg = self.conn.recv_match(blocking=True, timeout=0.02)
+            while msg is not None:
+                self._handle(msg, now)
+                msg = self.conn.recv_match(blocking=False)
+            dt = time.monotonic() - last
+            last = time.monotonic()
+            self._step(dt, now)
+
+    def _telemetry(self) -> None:
+        mav = self.conn.mav
+        ap = m2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavor is Flavor.ARDUPILOT else m2.MAV_AUTOPILOT_PX4
+        base = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        try:
+            mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), m2.MAV_STATE_ACTIVE)
+            mav.local_position_ned_send(0, *self.pos, *self.vel)
+            mav.attitude_send(0, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0)
+            landed = m2.MAV_LANDED_STATE_IN_AIR if self.pos[2] < -0.05 else m2.MAV_LANDED_STATE_ON_GROUND
+            mav.extended_sys_state_send(0, landed)
+            mav.home_position_send(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            if self.flavor is Flavor.ARDUPILOT:
+                mav.ekf_status_report_send(
+                    m2.EKF_ATTITUDE | m2.EKF_VELOCITY_HORIZ | m2.EKF_POS_HORIZ_REL, 0, 0, 0, 0, 0
+                )
+            mav.timesync_send(0, 123)
+        except OSError:
+            pass
+
+    def _ack(self, cmd: int, result: int) -> None:
+        self.conn.mav.command_ack_send(cmd, result)
+
+    def _handle(self, msg, now: float) -> None:  # noqa: C901 - a small dispatcher
+        kind = msg.get_type()
+        if kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 == 123:
+            self.timesync_replies += 1
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self.last_sp = now
+            self.setpoints.append((msg.vx, msg.vy, msg.vz, msg.yaw_rate, msg.type_mask))
+            if self.mode in ("GUIDED", "OFFBOARD") and self.takeoff_alt is None:
+                self.vel = [msg.vx, msg.vy, msg.vz]
+        elif kind == "COMMAND_LONG":
+            c = msg.command
+            ok, no = m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_DENIED
+            if c == m2.MAV_CMD_DO_SET_MODE:
+                if self.flavor is Flavor.ARDUPILOT:
+                    name = mode_name(Flavor.ARDUPILOT, int(msg.param2))
+                else:
+                    name = mode_name(Flavor.PX4, (int(msg.param2) << 16) | (int(msg.param3) << 24))
+                if name == "OFFBOARD" and now - self.last_sp > 0.5:
+                    self._ack(c, no)
+                    return
+                self.mode = name
+                self._ack(c, ok)
+            elif c == m2.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.armed = msg.param1 == 1
+                self._ack(c, ok)
+            elif c == m2.MAV_CMD_NAV_TAKEOFF:
+                good = self.armed and self.mode == "GUIDED"
+                if good:
+                    self.takeoff_alt = msg.param7
+                self._ack(c, ok if good else no)
+            elif c == m2.MAV_CMD_NAV_LAND:
+                self.mode = "LAND"
+                self._ack(c, ok)
+            elif c == m2.MAV_CMD_DO_MOUNT_CONTROL:
+                self.mount_pitch_deg = msg.param1
+                self._ack(c, ok)
+            elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
+                self.gimbal_controller = (
+                    (msg.get_srcSystem(), msg.get_srcComponent()) if msg.param1 == -2 else None
+                )
+                self._ack(c, ok)
+            elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
+                # gimbal v2: only the component in primary control moves the gimbal
+                if self.gimbal_controller == (msg.get_srcSystem(), msg.get_srcComponent()):
+                    self.mount_pitch_deg = msg.param1
+                self._ack(c, ok)
+            else:
+                self._ack(c, ok)
+
+    def _step(self, dt: float, now: float) -> None:
+        if not self.armed:
+            self.vel = [0.0, 0.0, 0.0]
+        elif self.takeoff_alt is not None:
+            self.vel = [0.0, 0.0, -2.0]
+            if -self.pos[2] >= self.takeoff_alt:
+                self.takeoff_alt = None
+                self.vel = [0.0, 0.0, 0.0]
+        elif self.mode in ("LAND", "AUTO.LAND"):
+            self.vel = [0.0, 0.0, 2.0]
+        elif self.mode not in ("GUIDED", "OFFBOARD") or now - self.last_sp > 0.5:
+            self.vel = [0.0, 0.0, 0.0]
+        for i in range(3):
+            self.pos[i] += self.vel[i] * dt
+        if self.pos[2] > 0.0:
+            self.pos[2] = 0.0
+            if self.mode in ("LAND", "AUTO.LAND"):
+                self.armed = False
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(timeout=2)
+        self.conn.close()
