@@ -195,7 +195,9 @@ def test_zero_faults_reproduce_the_baseline(rig: dict[str, Any], monkeypatch: py
 
     monkeypatch.setattr(runner, "_frame_detector", zero_latency)
     zero = _run(rig, cfg, "zero")
-    assert all(a.stats["late_answers"] > 0 for a in rig["made"]["agents"])
+    # answered through submit/collect on their own tick: fused, and not counted as late
+    assert all(a.stats["queries"] > 0 and a.stats["late_answers"] == 0 for a in rig["made"]["agents"])
+    assert all(isinstance(a.detector, DelayedFrameDetector) for a in rig["made"]["agents"])
     assert zero["faults"]["odom_error_m"] == [0.0, 0.0]
     assert _same_outcome(base, zero)
 

@@ -14,7 +14,6 @@ import cv2
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
-from test_autopilot import GCS, _in, cmd, make
 
 from companion.config import SwarmConfig
 from companion.link.bus import InMemoryHub
@@ -38,8 +37,9 @@ from companion.perception.protocol import (
     encode_request,
     rle_decode,
 )
-from sitl.ap_flavor import ARDUPILOT, PX4
+from sitl.autopilot.flavor import ARDUPILOT, PX4
 from sitl.detector_server import DetectorServer
+from tests.unit.autopilot_helpers import GCS, _in, cmd, make
 
 M = mavlink
 
