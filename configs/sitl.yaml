@@ -15,6 +15,8 @@ camera_noise:
   dropout: 0.0
 
 scene:
+  building: house            # house | office | school | warehouse | large (configs/eval/large.yaml)
+  map_size_m: 24.0           # the mission map (companion map.size_m) the building must fit
   rooms_min: 4
   rooms_max: 12
   extent_min_m: 10.0
@@ -31,6 +33,8 @@ scene:
   truth_cell_m: 0.1          # reachability check grid
   truth_z_min_m: 0.05        # reachability check band: everything from ankle height ...
   truth_z_max_m: 2.2         # ... to just below the lowest ceiling
+  corridor_width_m: 2.2      # large buildings: corridor width (public-building corridors are 1.8-2.4 m)
+  bay_depth_max_m: 8.5       # large buildings: deeper rows of rooms are split in two
 
 vehicle:
   tau_s: 0.15

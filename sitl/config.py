@@ -6,6 +6,8 @@ intrinsics are the companion's :class:`~companion.config.CameraConfig` so both s
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import Field, model_validator
 
 from companion.config import CameraConfig, StrictModel
@@ -13,6 +15,7 @@ from companion.config import CameraConfig, StrictModel
 __all__ = [
     "DEFAULT_CATEGORIES",
     "AutopilotConfig",
+    "BuildingKind",
     "CameraNoiseConfig",
     "DetectorNoiseConfig",
     "SceneConfig",
@@ -41,8 +44,20 @@ DEFAULT_CATEGORIES: tuple[str, ...] = (
 )
 
 
+BuildingKind = Literal["house", "office", "school", "warehouse", "large"]
+"""What :func:`sitl.scene.generate.generate_house` builds: a house (the default split), one of the
+large split's buildings, or ``large`` = office, school, warehouse for seed mod 3 = 0, 1, 2."""
+
+
 class SceneConfig(StrictModel):
-    """Procedural house generator."""
+    """Procedural building generator: houses (default) and the large split's buildings."""
+
+    building: BuildingKind = Field(
+        "house", description="house | office | school | warehouse | large (the three by seed mod 3)"
+    )
+    map_size_m: float = Field(
+        24.0, gt=0, description="side of the square mission map the building must fit (map.size_m), m"
+    )
 
     categories: list[str] = Field(
         default_factory=lambda: list(DEFAULT_CATEGORIES), min_length=1, max_length=64
@@ -50,7 +65,7 @@ class SceneConfig(StrictModel):
     rooms_min: int = Field(4, ge=1)
     rooms_max: int = Field(12, ge=1)
     extent_min_m: float = Field(10.0, gt=0, description="house footprint, longer side, m")
-    extent_max_m: float = Field(22.0, gt=0, le=24.0, description="must fit the 24 m map")
+    extent_max_m: float = Field(22.0, gt=0, description="longer side at most; must fit map_size_m, m")
     wall_height_min_m: float = Field(2.5, gt=0)
     wall_height_max_m: float = Field(3.0, gt=0)
     wall_thickness_m: float = Field(0.12, gt=0)
@@ -65,6 +80,12 @@ class SceneConfig(StrictModel):
     truth_cell_m: float = Field(0.1, gt=0, description="cell of the reachability check grid, m")
     truth_z_min_m: float = Field(0.05, ge=0, description="reachability check: obstacles from this height")
     truth_z_max_m: float = Field(2.2, gt=0, description="... up to this height (below every ceiling), m")
+    corridor_width_m: float = Field(
+        2.2, ge=1.2, description="large buildings: width of the corridor the rooms open onto, m"
+    )
+    bay_depth_max_m: float = Field(
+        8.5, gt=0, description="large buildings: a row of rooms deeper than this is split in two, m"
+    )
 
     @model_validator(mode="after")
     def _ranges(self) -> SceneConfig:
@@ -72,6 +93,8 @@ class SceneConfig(StrictModel):
             raise ValueError("rooms_max must be >= rooms_min")
         if self.extent_max_m < self.extent_min_m:
             raise ValueError("extent_max_m must be >= extent_min_m")
+        if self.extent_max_m > self.map_size_m:
+            raise ValueError(f"extent_max_m {self.extent_max_m} does not fit the {self.map_size_m} m map")
         if self.wall_height_max_m < self.wall_height_min_m:
             raise ValueError("wall_height_max_m must be >= wall_height_min_m")
         if self.truth_z_max_m >= self.wall_height_min_m:

@@ -12,8 +12,8 @@ from typing import Any
 
 from pydantic import Field, model_validator
 
-from companion.config import CompanionConfig, ConfigError, StrictModel, parse_config
-from sitl.config import SitlConfig
+from companion.config import CompanionConfig, ConfigError, MapConfig, StrictModel, parse_config
+from sitl.config import SceneConfig, SitlConfig
 
 __all__ = [
     "BusSimConfig",
@@ -149,6 +149,9 @@ class EvalConfig(StrictModel):
         1.5, gt=0, description="starts are drawn within this of the scene's start point"
     )
     start_min_sep_m: float = Field(0.6, gt=0, description="least distance between two drones' starts")
+    first_goal_min_geodesic_m: float = Field(
+        1.5, ge=0, description="the first goal's viewpoints are at least this far (geodesic) from every start"
+    )
     viewpoint_radius_m: float = Field(
         1.0, gt=0, description="viewpoints lie within this of an instance footprint"
     )
@@ -174,6 +177,29 @@ class EvalConfig(StrictModel):
         for name, spec in self.configs.items():
             if spec.n_agents > self.max_agents:
                 raise ValueError(f"config {name!r}: n_agents {spec.n_agents} > max_agents {self.max_agents}")
+        return self
+
+    @model_validator(mode="after")
+    def _map_fits(self) -> EvalConfig:
+        """The buildings must be generated for the map the drones fly (sitl scene.map_size_m = map.size_m)."""
+
+        def _get(d: Any, section: str, key: str) -> Any:
+            sub = d.get(section) if isinstance(d, dict) else None
+            return sub.get(key) if isinstance(sub, dict) else None
+
+        scene_m = _get(self.sitl, "scene", "map_size_m")
+        scene_m = SceneConfig().map_size_m if scene_m is None else scene_m
+        for name, spec in self.configs.items():
+            size_m = _get(spec.overrides, "map", "size_m")
+            size_m = _get(self.companion, "map", "size_m") if size_m is None else size_m
+            size_m = MapConfig().size_m if size_m is None else size_m
+            if not isinstance(size_m, int | float) or not isinstance(scene_m, int | float):
+                continue  # a wrong type is reported by the full config parse
+            if abs(float(size_m) - float(scene_m)) > 1e-9:
+                raise ValueError(
+                    f"config {name!r}: companion map.size_m {size_m:g} m but sitl scene.map_size_m "
+                    f"{scene_m:g} m (buildings are made for the map they are flown on)"
+                )
         return self
 
     def select(self, names: list[str]) -> EvalConfig:

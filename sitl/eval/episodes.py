@@ -123,6 +123,35 @@ def _draw_subtasks(categories: list[str], n: int, rng: np.random.Generator) -> t
     return tuple(out)
 
 
+def _far_first(
+    truth: GroundTruth,
+    starts: tuple[Pose, ...],
+    subtasks: tuple[str, ...],
+    min_geodesic_m: float,
+    rng: np.random.Generator,
+) -> tuple[str, ...]:
+    """``subtasks`` with a first goal at least ``min_geodesic_m`` (geodesic) from every start.
+
+    A first goal that is nearer is replaced by one drawn from the categories that are far enough
+    (other than the second goal, so no goal follows itself); when only the second goal is far enough
+    the first two trade places (if that makes no repeat). The sequence is unchanged, and ``rng``
+    untouched, when the first goal already qualifies."""
+    xy = [(p.x_m, p.y_m) for p in starts]
+
+    def far(category: str) -> bool:
+        return truth.shortest_m(category, xy) >= min_geodesic_m
+
+    if min_geodesic_m <= 0 or far(subtasks[0]):
+        return subtasks
+    banned = subtasks[1] if len(subtasks) > 1 else None
+    pool = [c for c in truth.categories() if c != banned and far(c)]
+    if pool:
+        return (pool[int(rng.integers(len(pool)))], *subtasks[1:])
+    if banned is not None and far(banned) and (len(subtasks) < 3 or subtasks[2] != subtasks[0]):
+        return (banned, subtasks[0], *subtasks[2:])
+    raise EpisodeError(f"no category is {min_geodesic_m} m (geodesic) or more from every start")
+
+
 def generate_episode(
     truth: GroundTruth,
     start_xy: tuple[float, float],
@@ -133,14 +162,18 @@ def generate_episode(
     start_radius_m: float,
     start_min_sep_m: float,
     start_z_m: float,
+    first_goal_min_geodesic_m: float = 0.0,
 ) -> Episode:
     """The episode ``index`` of scene ``scene_seed``: starts in free space near ``start_xy``, subtasks
     drawn from the categories with a reachable viewpoint. Starts are at height ``start_z_m`` (m),
     at least ``start_min_sep_m`` apart, within ``start_radius_m`` of the start point (widened if needed).
+    As in Habitat/GOAT episodes, the first goal's nearest viewpoint is at least
+    ``first_goal_min_geodesic_m`` (geodesic) from every start, so a subtask never begins solved.
     """
     rng = RngTree(scene_seed, index).episode()
     starts = _draw_starts(truth, start_xy, max_agents, start_radius_m, start_min_sep_m, start_z_m, rng)
     subtasks = _draw_subtasks(truth.categories(), n_subtasks, rng)
+    subtasks = _far_first(truth, starts, subtasks, first_goal_min_geodesic_m, rng)
     return Episode(int(scene_seed), int(index), starts, subtasks)
 
 

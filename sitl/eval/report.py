@@ -67,6 +67,25 @@ def coverage_curve(records: list[dict[str, Any]], ticks: np.ndarray) -> np.ndarr
     return np.mean(curves, axis=0)
 
 
+def _by_subtask(sts: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """SR, SPL, steps and false STOPs per subtask index (0 = an episode's first goal)."""
+    out = []
+    for k in sorted({int(st["index"]) for st in sts}):
+        group = [st for st in sts if int(st["index"]) == k]
+        n = len(group)
+        out.append(
+            {
+                "index": k,
+                "n": n,
+                "sr": sum(bool(st["success"]) for st in group) / n,
+                "spl": float(np.mean([st["spl"] for st in group])),
+                "avg_steps": float(np.mean([st["steps"] for st in group])),
+                "false_stops": int(sum(st["false_stop"] for st in group)),
+            }
+        )
+    return out
+
+
 def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: int) -> dict[str, Any]:
     sts = [st for r in recs for st in r["subtasks"]]
     n = len(sts)
@@ -80,6 +99,8 @@ def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: 
     else:
         spl_ci = [0.0, 0.0]
     final_cov = [r["coverage"][-1][1] for r in recs if r.get("coverage")]
+    by_subtask = _by_subtask(sts)
+    first = by_subtask[0] if by_subtask and by_subtask[0]["index"] == 0 else None
     false_stops = int(sum(st["false_stop"] for st in sts))
     collisions = int(sum(st["collisions"] for st in sts))
     return {
@@ -87,6 +108,9 @@ def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: 
         "sr_ci95": [lo, hi],
         "spl": float(spl.mean()) if n else 0.0,
         "spl_ci95": spl_ci,
+        "sr_first": first["sr"] if first else None,
+        "spl_first": first["spl"] if first else None,
+        "by_subtask": by_subtask,
         "avg_steps": float(np.mean([st["steps"] for st in sts])) if n else 0.0,
         "n_subtasks": n,
         "n_episodes": len(recs),
@@ -185,6 +209,20 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
             f"{_pct(c['sr_ci95'][1])}] | {c['spl']:.3f} [{c['spl_ci95'][0]:.3f}, {c['spl_ci95'][1]:.3f}] | "
             f"{c['avg_steps']:.1f} | {c['false_stops']} | {c['collisions']} | {diff} | {mp} | {c['n_subtasks']} |"
         )
+    n_idx = max((len(c.get("by_subtask") or []) for c in results["configs"].values()), default=0)
+    if n_idx > 1:
+        head = " | ".join(f"subtask {k + 1}" for k in range(n_idx))
+        lines += [
+            "",
+            "SR % / SPL by subtask index (subtask 1 = each episode's first goal):",
+            "",
+            f"| config | {head} |",
+            "|---|" + "---:|" * n_idx,
+        ]
+        for name, c in results["configs"].items():
+            cells = [f"{_pct(b['sr'])} / {b['spl']:.3f}" for b in c.get("by_subtask") or []]
+            cells += ["—"] * (n_idx - len(cells))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     path = Path(out_dir) / "table.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

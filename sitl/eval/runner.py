@@ -339,5 +339,6 @@ def run_unit(
         start_radius_m=eval_cfg.start_radius_m,
         start_min_sep_m=eval_cfg.start_min_sep_m,
         start_z_m=start_z_m,
+        first_goal_min_geodesic_m=eval_cfg.first_goal_min_geodesic_m,
     )
     return run_episode(name, cfg, spec.n_agents, episode, scene, truth, eval_cfg, backends, keep_artifacts)

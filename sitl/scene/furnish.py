@@ -24,7 +24,8 @@ logger = logging.getLogger(__name__)
 # (category[:variant], rule, probability); rules: wall, corner, center, front (of the sofa),
 # at_desk (a chair at the desk), around (chairs around the table), over_sink (mirror above the sink),
 # next (beside the previous item on the same wall: a kitchen counter run), facing (against the wall
-# opposite the sofa, looking at it: the tv)
+# opposite the sofa, looking at it: the tv), free (anywhere on the floor with an aisle of _AISLE_M to
+# other items, long side along the room's long axis: racks and pallets in a hall)
 PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
     "living room": [
         ("sofa", "wall", 1.0),
@@ -85,10 +86,137 @@ PROGRAMS: dict[str, list[tuple[str, str, float]]] = {
         ("lamp", "corner", 0.4),
         ("chair", "wall", 0.25),
     ],
+    # the large split's rooms (sitl.scene.buildings)
+    "restroom": [
+        ("toilet", "wall", 1.0),
+        ("toilet", "wall", 0.6),
+        ("sink", "wall", 1.0),
+        ("mirror:high", "over_sink", 0.9),
+        ("cabinet", "wall", 0.2),
+        ("plant", "corner", 0.2),
+    ],
+    "corridor": [
+        ("plant", "corner", 0.8),
+        ("chair", "wall", 0.5),
+        ("cabinet", "wall", 0.4),
+        ("statue", "wall", 0.35),
+        ("plant", "wall", 0.5),
+        ("sofa", "wall", 0.2),
+        ("chair", "wall", 0.3),
+        ("bookshelf", "wall", 0.25),
+        ("lamp", "corner", 0.3),
+        ("mirror", "wall", 0.2),
+        ("plant", "corner", 0.4),
+        ("statue", "corner", 0.2),
+    ],
+    "open office": [
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:dining", "center", 0.6),
+        ("chair", "around", 1.0),
+        ("plant", "corner", 0.8),
+        ("cabinet", "wall", 0.6),
+        ("bookshelf", "wall", 0.5),
+        ("plant", "corner", 0.5),
+        ("tv", "wall", 0.3),
+        ("lamp", "corner", 0.3),
+    ],
+    "meeting room": [
+        ("table:dining", "center", 1.0),
+        ("chair", "around", 1.0),
+        ("tv", "wall", 0.8),
+        ("plant", "corner", 0.5),
+        ("cabinet", "wall", 0.3),
+        ("lamp", "corner", 0.2),
+    ],
+    "classroom": [
+        ("tv", "wall", 0.9),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:desk", "wall", 1.0),
+        ("chair", "at_desk", 1.0),
+        ("table:dining", "center", 0.7),
+        ("chair", "around", 1.0),
+        ("bookshelf", "wall", 0.6),
+        ("cabinet", "wall", 0.5),
+        ("plant", "corner", 0.5),
+        ("lamp", "corner", 0.2),
+        ("statue", "corner", 0.15),
+    ],
+    "library": [
+        ("bookshelf", "wall", 0.9),
+        ("bookshelf", "wall", 0.9),
+        ("bookshelf", "wall", 0.9),
+        ("bookshelf", "wall", 0.9),
+        ("bookshelf", "wall", 0.9),
+        ("bookshelf", "wall", 0.9),
+        ("table:dining", "center", 1.0),
+        ("chair", "around", 1.0),
+        ("chair", "wall", 0.4),
+        ("sofa", "wall", 0.3),
+        ("plant", "corner", 0.5),
+        ("lamp", "corner", 0.4),
+        ("statue", "corner", 0.2),
+    ],
+    "storage hall": [
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("bookshelf", "free", 1.0),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("cabinet", "free", 0.9),
+        ("table", "free", 0.5),
+        ("table", "free", 0.5),
+        ("table", "free", 0.5),
+        ("refrigerator", "wall", 0.3),
+        ("chair", "wall", 0.4),
+        ("sofa", "wall", 0.15),
+        ("tv", "wall", 0.2),
+        ("statue", "free", 0.2),
+        ("plant", "corner", 0.3),
+        ("lamp", "corner", 0.2),
+    ],
 }
 
 _GAP_M = 0.05  # clearance kept between items
 _TRIES = 14
+_AISLE_M = 1.2  # "free" items keep this much floor to every other item (a drone's aisle)
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,12 +262,12 @@ class _RoomState:
         self.blocked = blocked
         self.placed = placed
 
-    def free(self, r: Rect, ignore: Placed | None = None) -> bool:
+    def free(self, r: Rect, ignore: Placed | None = None, gap_m: float = _GAP_M) -> bool:
         if not _inside(r, self.interior):
             return False
         if any(_overlap(r, b, 0.0) for b in self.blocked):
             return False
-        return not any(p is not ignore and _overlap(r, p.rect, _GAP_M) for p in self.placed)
+        return not any(p is not ignore and _overlap(r, p.rect, gap_m) for p in self.placed)
 
 
 def _wall_spot(st: _RoomState, item: Item, rng: np.random.Generator, corner: bool) -> Placed | None:
@@ -164,6 +292,25 @@ def _wall_spot(st: _RoomState, item: Item, rng: np.random.Generator, corner: boo
         x, y = round(x, 3), round(y, 3)
         r = _rect(x, y, item.w_m, item.d_m, turns)
         if st.free(r):
+            return Placed(item, x, y, turns, r)
+    return None
+
+
+def _floor_spot(st: _RoomState, item: Item, rng: np.random.Generator) -> Placed | None:
+    """Anywhere on the floor, ``_AISLE_M`` clear of walls and other items, long side along the
+    room's long axis (racks in rows, pallets)."""
+    ir = st.interior
+    turns = (0 if ir.w >= ir.h else 1) + 2 * int(rng.integers(2))
+    ex, ey = rotated_footprint(item.w_m, item.d_m, turns)
+    lo_x, hi_x = ir.x0 + _AISLE_M + ex / 2, ir.x1 - _AISLE_M - ex / 2
+    lo_y, hi_y = ir.y0 + _AISLE_M + ey / 2, ir.y1 - _AISLE_M - ey / 2
+    if hi_x < lo_x or hi_y < lo_y:
+        return None
+    for _ in range(_TRIES):
+        x = round(float(rng.uniform(lo_x, hi_x)), 3)
+        y = round(float(rng.uniform(lo_y, hi_y)), 3)
+        r = _rect(x, y, item.w_m, item.d_m, turns)
+        if st.free(r, gap_m=_AISLE_M):
             return Placed(item, x, y, turns, r)
     return None
 
@@ -313,6 +460,8 @@ def furnish_room(
             spot = _in_front(st, item, anchor, -0.15, face_back=True) if anchor else None
         elif rule == "center":
             spot = _center_spot(st, item, rng)
+        elif rule == "free":
+            spot = _floor_spot(st, item, rng)
         else:
             spot = _wall_spot(st, item, rng, corner=rule == "corner")
         if spot is not None:

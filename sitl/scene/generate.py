@@ -1,4 +1,5 @@
-"""Procedural furnished houses, deterministic by seed.
+"""Procedural furnished buildings, deterministic by seed: houses, and the large split's offices,
+schools and warehouses (:mod:`sitl.scene.buildings`, chosen by ``SceneConfig.building``).
 
 A footprint of ``extent_min_m``..``extent_max_m`` centred on (0, 0) is split into rooms
 (:mod:`sitl.scene.layout`), each room gets a kind and furniture (:mod:`sitl.scene.furnish`), and
@@ -18,6 +19,7 @@ from numpy.typing import NDArray
 
 from companion.core.grid import GridGeometry
 from sitl.config import SceneConfig
+from sitl.scene.buildings import LARGE_KINDS, large_layout
 from sitl.scene.furnish import Placed, door_zones, furnish_room
 from sitl.scene.furniture import BUILDERS
 from sitl.scene.layout import Layout, Rect, make_layout, wall_segments
@@ -33,7 +35,7 @@ DEFAULT_HOUSE_SEED = 7
 """Seed of :func:`default_house`, the demo house: 11 rooms, 55 instances (11 chairs), 17.7 x 16.5 m."""
 
 MAP_SIZE_M = 24.0
-"""Side of the square map the houses must fit (DESIGN §3)."""
+"""Side of the square map the houses must fit (DESIGN §3); ``SceneConfig.map_size_m`` is the one used."""
 
 _Arrays = tuple[NDArray[np.float32], NDArray[np.int32], NDArray[np.int32], NDArray[np.uint8]]
 _Kept = tuple[Placed, str, _Arrays, NDArray[np.bool_]]
@@ -42,12 +44,14 @@ _Kept = tuple[Placed, str, _Arrays, NDArray[np.bool_]]
 _PAINT = ((236, 232, 222), (225, 228, 232), (238, 230, 214), (222, 232, 224), (240, 236, 236))
 _CEILING = (246, 246, 244)
 _TILE = (198, 200, 198)
+_CONCRETE = (170, 170, 166)
+_TILED_KINDS = ("kitchen", "bathroom", "restroom", "corridor")
 _WOOD_FLOOR = ((150, 108, 70), (165, 125, 85), (128, 92, 60))
 
 
 def check_geometry(cfg: SceneConfig, center_xy: tuple[float, float] = (0.0, 0.0)) -> GridGeometry:
-    """The reachability-check grid: the 24 m map at ``truth_cell_m``, centred on the house."""
-    return GridGeometry(int(round(MAP_SIZE_M / cfg.truth_cell_m)), cfg.truth_cell_m, *center_xy)
+    """The reachability-check grid: the ``map_size_m`` map at ``truth_cell_m``, centred on the building."""
+    return GridGeometry(int(round(cfg.map_size_m / cfg.truth_cell_m)), cfg.truth_cell_m, *center_xy)
 
 
 def _assign_kinds(rooms: list[Rect]) -> list[str]:
@@ -89,8 +93,10 @@ def _structure(
     mb = MeshBuilder()
     fp, t = lay.footprint, cfg.wall_thickness_m
     for r, kind in zip(lay.rooms, kinds, strict=True):
-        if kind in ("kitchen", "bathroom"):
+        if kind in _TILED_KINDS:
             color = _TILE
+        elif kind == "storage hall":
+            color = _CONCRETE
         else:
             color = _WOOD_FLOOR[int(rng.integers(len(_WOOD_FLOOR)))]
         mb.add_box((r.x0, r.y0, -0.05), (r.x1, r.y1, 0.0), color, STRUCTURE_ID)
@@ -124,17 +130,28 @@ def _tris(v: NDArray[np.float32], f: NDArray[np.int32]) -> NDArray[np.float64]:
 
 
 def generate_house(seed: int, cfg: SceneConfig | None = None) -> Scene:
-    """A furnished house for ``seed``: the same seed and config give a byte-identical scene."""
+    """A furnished building for ``seed``: the same seed and config give a byte-identical scene.
+
+    ``cfg.building`` says what: a house (default), an office, school or warehouse of the large
+    split, or ``large`` = those three in turn (office, school, warehouse for seed mod 3 = 0, 1, 2)."""
     cfg = cfg or SceneConfig()
     rng = np.random.default_rng(int(seed))
-    lay = make_layout(cfg, rng, cfg.min_room_side_m)
-    ceiling_m = round(float(rng.uniform(cfg.wall_height_min_m, cfg.wall_height_max_m)), 2)
-    kinds = _assign_kinds(lay.rooms)
+    if cfg.building == "house":
+        lay = make_layout(cfg, rng, cfg.min_room_side_m)
+        ceiling_m = round(float(rng.uniform(cfg.wall_height_min_m, cfg.wall_height_max_m)), 2)
+        kinds = _assign_kinds(lay.rooms)
+        start_i = next(
+            (kinds.index(k) for k in ("hallway", "living room") if k in kinds),
+            max(range(len(kinds)), key=lambda i: (lay.rooms[i].area, -i)),
+        )
+    else:
+        kind = cfg.building
+        if kind == "large":  # seed mod 3, so any run of consecutive seeds is balanced between the three
+            kind = LARGE_KINDS[int(seed) % len(LARGE_KINDS)]
+        plan = large_layout(kind, cfg, rng)
+        lay, kinds, start_i = plan.layout, plan.kinds, plan.start_index
+        ceiling_m = round(float(rng.uniform(cfg.wall_height_min_m, cfg.wall_height_max_m)), 2)
     names = _room_names(kinds)
-    start_i = next(
-        (kinds.index(k) for k in ("hallway", "living room") if k in kinds),
-        max(range(len(kinds)), key=lambda i: (lay.rooms[i].area, -i)),
-    )
     sr = lay.rooms[start_i]
     start_xy = (round(0.5 * (sr.x0 + sr.x1), 2), round(0.5 * (sr.y0 + sr.y1), 2))
     half = cfg.start_clear_m / 2

@@ -84,3 +84,28 @@ def test_parse_seed_range() -> None:
     for bad in ("5-3", "x", "1-y", "-2"):
         with pytest.raises(ValueError, match="seed range"):
             parse_seed_range(bad)
+
+
+def test_first_goal_is_far_enough_from_every_start() -> None:
+    """With a minimum (1.0 m in this 6 m room) the first goal is never nearer (geodesic) to any start; a
+    near first goal is replaced, the rest of the sequence kept, and an episode that already qualifies is unchanged."""
+    base = _truth()
+    sofa = footprint_mask(base.geometry, (-2.6, 2.2, 0.0), (-2.0, 2.6, 0.8))  # the far corner
+    t = GroundTruth(base.geometry, base.free & ~sofa, {**base.footprints, "sofa": sofa})
+    kw = dict(n_subtasks=4, max_agents=4, start_radius_m=1.0, start_min_sep_m=0.5, start_z_m=1.31)
+    replaced = 0
+    for index in range(12):
+        plain = generate_episode(t, (0.6, 0.6), 7, index, **kw)  # starts next to the chair
+        far = generate_episode(t, (0.6, 0.6), 7, index, first_goal_min_geodesic_m=1.0, **kw)
+        xy = [(p.x_m, p.y_m) for p in far.starts]
+        assert far.starts == plain.starts
+        assert t.shortest_m(far.subtasks[0], xy) >= 1.0
+        swapped = far.subtasks[:2] == plain.subtasks[1::-1]
+        assert far.subtasks[1:] == plain.subtasks[1:] or (swapped and far.subtasks[2:] == plain.subtasks[2:])
+        assert all(a != b for a, b in zip(far.subtasks, far.subtasks[1:], strict=False))
+        if far.subtasks != plain.subtasks:
+            replaced += 1
+            assert t.shortest_m(plain.subtasks[0], xy) < 1.0
+    assert replaced > 0  # the starts are next to the chair: some episodes began with it
+    with pytest.raises(EpisodeError, match="50.0 m"):
+        generate_episode(t, (0.6, 0.6), 7, 0, first_goal_min_geodesic_m=50.0, **kw)

@@ -63,6 +63,14 @@ def test_aggregate_paired(tmp_path: Path) -> None:
     assert res["seeds"] == [0, 1]
     text = write_table(res, tmp_path).read_text()
     assert "| single | single | 1 | 30.0 [" in text
+    # per subtask index: goalswarm won subtask 1 in both episodes, subtasks 2-5 in one of two
+    by = g["by_subtask"]
+    assert [b["index"] for b in by] == [0, 1, 2, 3, 4] and all(b["n"] == 2 for b in by)
+    assert [b["sr"] for b in by] == [1.0, 0.5, 0.5, 0.5, 0.5]
+    assert g["sr_first"] == 1.0 and g["spl_first"] == pytest.approx(0.5)
+    assert by[1]["spl"] == pytest.approx(0.25) and by[1]["false_stops"] == 1
+    assert s["sr_first"] == 0.5 and [b["sr"] for b in s["by_subtask"]] == [0.5, 0.5, 0.5, 0.0, 0.0]
+    assert "| goalswarm | 100.0 / 0.500 | 50.0 / 0.250 |" in text
 
 
 def test_coverage_curve_holds_last_value() -> None:
