@@ -27,6 +27,7 @@ logger = logging.getLogger(__name__)
 
 _FLOOR_EPS_M = 1e-3
 _BISECT = 8
+_NEAR_M = 0.5  # gap_m is computed exactly (to the voxel squares) within this of geometry
 
 
 class VoxelCollider:
@@ -84,6 +85,44 @@ class VoxelCollider:
             if layer is not None:
                 best = min(best, float(layer[iy, ix]) / 100.0)
         return best - self.margin_m
+
+    def gap_m(self, p: NDArray[np.float64], radius_m: float, half_height_m: float) -> float:
+        """A lower bound (m) on the horizontal gap between a cylinder at p and the scene.
+
+        Geometry counts in the layers the cylinder spans (its height band rounded out to whole
+        voxels). Near geometry (within ``near_m`` of the surface) the gap is the distance from p to
+        the nearest occupied voxel's square, less the radius: the surface lies inside that square,
+        so the true gap is at most about sqrt(2) voxels larger. Farther away the column's distance
+        field gives a coarser lower bound. inf when nothing is within 2.55 m or p is off the grid."""
+        ix = int(math.floor((p[0] - self._x0) / self.voxel_m))
+        iy = int(math.floor((p[1] - self._y0) / self.voxel_m))
+        if not (0 <= ix < self._nx and 0 <= iy < self._ny):
+            return math.inf
+        k0 = max(0, int(math.floor((p[2] - half_height_m) / self.voxel_m)))
+        k1 = min(self._nz - 1, int(math.floor((p[2] + half_height_m) / self.voxel_m)))
+        best = 255
+        for k in range(k0, k1 + 1):
+            layer = self._layer(k)
+            if layer is not None:
+                best = min(best, int(layer[iy, ix]))
+        if best >= 255:
+            return math.inf
+        v = self.voxel_m
+        coarse_m = best / 100.0 - math.sqrt(2.0) * v  # centre-to-centre, less both half diagonals
+        if coarse_m - radius_m > _NEAR_M:
+            return coarse_m - radius_m
+        reach = int(math.ceil((best / 100.0 + 0.01) / v)) + 2
+        y0, y1 = max(0, iy - reach), min(self._ny, iy + reach + 1)
+        x0, x1 = max(0, ix - reach), min(self._nx, ix + reach + 1)
+        occ = self._occ[k0 : k1 + 1, y0:y1, x0:x1].any(axis=0)
+        rows, cols = np.nonzero(occ)
+        if rows.size == 0:
+            return coarse_m - radius_m
+        bx0 = self._x0 + (cols + x0) * v
+        by0 = self._y0 + (rows + y0) * v
+        dx = np.maximum(np.maximum(bx0 - p[0], p[0] - (bx0 + v)), 0.0)
+        dy = np.maximum(np.maximum(by0 - p[1], p[1] - (by0 + v)), 0.0)
+        return float(np.sqrt(dx * dx + dy * dy).min()) - radius_m
 
     def collides(self, p: NDArray[np.float64], radius_m: float, half_height_m: float) -> bool:
         """Whether a cylinder at p touches geometry."""

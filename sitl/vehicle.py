@@ -60,6 +60,10 @@ class Collider(Protocol):
         given radius and half height centred on the position, and whether contact happened."""
         ...
 
+    def gap_m(self, p: NDArray[np.float64], radius_m: float, half_height_m: float) -> float:
+        """Estimated gap (m) between that cylinder at p and the nearest geometry; inf if none near."""
+        ...
+
 
 def _clip_norm(x: float, y: float, limit: float) -> tuple[float, float]:
     n = math.hypot(x, y)
@@ -87,6 +91,7 @@ class Multirotor:
         self._gimbal_target = float(initial.cam_pitch_rad)
         self._in_contact = False
         self._path_m = 0.0
+        self._gap_step_m = math.inf
         self.bad_commands = 0
         self._state = self._grounded(initial)
 
@@ -121,6 +126,12 @@ class Multirotor:
         return self._path_m
 
     @property
+    def clearance_m(self) -> float:
+        """Least estimated gap (m) between the airframe and the scene over the last ``step``'s
+        substeps (:meth:`Collider.gap_m`); inf without a collider or with nothing near."""
+        return self._gap_step_m
+
+    @property
     def in_contact(self) -> bool:
         """Whether the last substep ended touching geometry."""
         return self._in_contact
@@ -144,8 +155,12 @@ class Multirotor:
             return self._state
         n = max(1, math.ceil(dt_s / self.cfg.physics_dt_s - 1e-9))
         h = dt_s / n
+        gap = math.inf
         for _ in range(n):
             self._substep(h)
+            if self.collider is not None:
+                gap = min(gap, self.collider.gap_m(self._state.position, self.cfg.radius_m, self._half_h))
+        self._gap_step_m = gap
         return self._state
 
     def _substep(self, h: float) -> None:

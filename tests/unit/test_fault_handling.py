@@ -96,6 +96,10 @@ class TableCollider:
             return p, True
         return p, False
 
+    def gap_m(self, p, radius_m: float, half_height_m: float) -> float:  # noqa: ANN001
+        over = abs(p[0]) <= 1.0 + radius_m and abs(p[1]) <= 1.0 + radius_m
+        return float(p[2]) - half_height_m - self.top_m if over else float("inf")
+
 
 def _over_table(flavor: Flavor, top_m: float = 0.75) -> tuple[Autopilot, Multirotor, Outbox]:
     """Airborne at 1.6 m over a table (the vehicle took off beside it and moved over it)."""

@@ -28,6 +28,9 @@ class WallX:
         t = (lim - p0[0]) / (p1[0] - p0[0])
         return p0 + t * (p1 - p0), True
 
+    def gap_m(self, p, radius_m, half_height_m):
+        return self.wall_x_m - radius_m - float(p[0])
+
 
 def _flying(**kw) -> VehicleState:
     return VehicleState(x_m=0.0, y_m=0.0, z_m=1.3, **kw)
