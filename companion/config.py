@@ -27,6 +27,7 @@ __all__ = [
     "ConfigError",
     "FrontierConfig",
     "MapConfig",
+    "MemoryConfig",
     "NavigationConfig",
     "PerceptionConfig",
     "PlannerConfig",
@@ -334,6 +335,23 @@ class AgentConfig(StrictModel):
     goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
 
 
+class MemoryConfig(StrictModel):
+    """Keyframe memory across subtasks (companion/core/keyframes.py; issue 16)."""
+
+    enabled: bool = Field(True, description="remember frames for the next prompts")
+    max_frames: int = Field(256, ge=1, description="keyframes kept at most")
+    max_bytes: int = Field(20_000_000, ge=100_000, description="bytes of compressed keyframes kept at most")
+    coverage_cell_m: float = Field(0.2, gt=0, description="coverage is counted on cells of this side, m")
+    min_new_frac: float = Field(
+        0.2, ge=0, le=1, description="a frame is kept if this fraction of what it sees no keyframe sees"
+    )
+    same_view_overlap: float = Field(
+        0.8, gt=0, le=1, description="a frame seeing this much of a keyframe's space, and more, replaces it"
+    )
+    min_view_cells: int = Field(10, ge=1, description="frames that see fewer coverage cells are ignored")
+    jpeg_quality: int = Field(90, ge=10, le=100, description="JPEG quality of the stored rgb")
+
+
 class CompanionConfig(StrictModel):
     """Everything one drone's companion needs (configs/companion.yaml)."""
 
@@ -350,6 +368,7 @@ class CompanionConfig(StrictModel):
     timing: TimingConfig = Field(default_factory=TimingConfig)
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)
+    memory: MemoryConfig = Field(default_factory=MemoryConfig)
 
 
 M = TypeVar("M", bound=BaseModel)

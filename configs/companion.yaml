@@ -143,3 +143,13 @@ agent:
   fence_margin_m: 0.5        # geofence: the map square less 0.5 m (houses are <= 22 m in the 24 m map)
   max_alt_m: 3.2             # geofence: survey height 3.0 m plus the PID's overshoot margin
   goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
+
+memory:                      # keyframes kept across subtasks (issue 16): what the cameras saw, for the next prompt
+  enabled: true
+  max_frames: 256            # a rendered 360 x 640 frame is ~7 KB of JPEG + 10-32 KB of 16-bit depth PNG: ~8 MB
+  max_bytes: 20000000        # and never more than 20 MB (real camera frames are larger; target <= 25 MB per drone)
+  coverage_cell_m: 0.2       # coverage counted on 20 cm cells (4 x 4 map cells)
+  min_new_frac: 0.2          # kept if a fifth of what it sees is seen by no other keyframe
+  same_view_overlap: 0.8     # replaces a keyframe whose space it covers 80 % of, when it sees more
+  min_view_cells: 10         # ignores frames that see under 0.4 m^2 (a wall close up)
+  jpeg_quality: 90
