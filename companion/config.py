@@ -31,6 +31,7 @@ __all__ = [
     "NavigationConfig",
     "PerceptionConfig",
     "PlannerConfig",
+    "SafetyConfig",
     "StrictModel",
     "SwarmConfig",
     "TimingConfig",
@@ -335,6 +336,29 @@ class AgentConfig(StrictModel):
     goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
 
 
+class SafetyConfig(StrictModel):
+    """Contact-free flight: the setpoint filter of companion/core/safety.py (issue 17)."""
+
+    enabled: bool = Field(True, description="limit every setpoint to what the drone can stop within")
+    clearance_m: float = Field(0.10, ge=0, description="kept from geometry beyond the airframe radius, m")
+    lookahead_m: float = Field(2.0, gt=0, description="obstacles are looked for this far along the motion, m")
+    reaction_s: float = Field(
+        0.4, ge=0, description="a held setpoint (one 0.25 s tick) plus the vehicle's velocity lag, s"
+    )
+    brake_accel_m_s2: float = Field(3.0, gt=0, description="deceleration counted on when braking, m/s^2")
+    fov_margin_deg: float = Field(
+        3.0, ge=0, description="motion counts as in view within the half field of view less this, deg"
+    )
+    airframe_half_height_m: float = Field(0.1, gt=0, description="half the airframe's height, m")
+    band_margin_m: float = Field(
+        0.1, ge=0, description="depth points this far above/below the airframe count, m"
+    )
+    pixel_stride: int = Field(4, ge=1, le=32, description="every n-th depth pixel in u and v is checked")
+    descent_guard_m: float = Field(
+        0.1, ge=0, description="no descent over a map obstacle below this above the obstacle band's top, m"
+    )
+
+
 class MemoryConfig(StrictModel):
     """Keyframe memory across subtasks (companion/core/keyframes.py; issue 16)."""
 
@@ -369,6 +393,7 @@ class CompanionConfig(StrictModel):
     swarm: SwarmConfig = Field(default_factory=SwarmConfig)
     agent: AgentConfig = Field(default_factory=AgentConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
+    safety: SafetyConfig = Field(default_factory=SafetyConfig)
 
 
 M = TypeVar("M", bound=BaseModel)

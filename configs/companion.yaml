@@ -153,3 +153,15 @@ memory:                      # keyframes kept across subtasks (issue 16): what t
   same_view_overlap: 0.8     # replaces a keyframe whose space it covers 80 % of, when it sees more
   min_view_cells: 10         # ignores frames that see under 0.4 m^2 (a wall close up)
   jpeg_quality: 90
+
+safety:                      # contact-free flight (issue 17): every setpoint limited to what the drone can stop within
+  enabled: true
+  clearance_m: 0.10          # kept beyond the 0.17 m airframe radius (a 0.54 m wide swept corridor)
+  lookahead_m: 2.0           # obstacles looked for along the motion; 1 m/s needs 0.57 m to stop
+  reaction_s: 0.4            # the setpoint is held one 0.25 s tick, the velocity lags 0.15 s
+  brake_accel_m_s2: 3.0      # below the vehicle model's 4 m/s^2 acceleration limit
+  fov_margin_deg: 3.0        # motion within +-18 deg of the camera axis counts as seen
+  airframe_half_height_m: 0.1
+  band_margin_m: 0.1         # depth points 0.1 m above and below the airframe count
+  pixel_stride: 4            # 90 x 160 of the 360 x 640 depth pixels
+  descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band

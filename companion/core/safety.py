@@ -1,0 +1,246 @@
+"""Contact-free flight: the last check on a velocity setpoint before the geofence (issue 17).
+
+The planner inflates obstacles and the depth-sector controller turns away from what is ahead, but
+neither looks at the airframe's whole swept corridor: a door frame or a table corner beside the
+centre sector, a back-off into space the camera never looked at, a descent onto a bookshelf. This
+filter does, every tick, from the current depth frame and the map:
+
+* **Corridor**: the airframe disc inflated by ``clearance_m`` (radius ``R``) moving along the
+  commanded horizontal direction u. An obstacle point at (along, lateral) relative to the drone
+  is touched after ``along - sqrt(R^2 - lateral^2)`` metres of travel; the free distance ``d`` is
+  the least of that over the obstacle points within ``lookahead_m``.
+* **What counts as an obstacle**: depth points in the airframe's height band (its half height
+  plus ``band_margin_m`` above and below the vehicle position) when u is inside the camera's
+  horizontal field of view (less ``fov_margin_deg``), and always the map's obstacle cells. Depth
+  0 (no return) is not an obstacle here: the map carries what was seen closer earlier.
+* **Unseen space**: when u is outside the view, the corridor must also be known free on the map
+  (explored and not obstacle) for ``d``; the distance to the first unexplored cell on the corridor's
+  centre line or edges bounds ``d``. Backing out of a stuck state into space the camera never saw
+  is thus not possible; turning in place always is.
+* **Speed**: the largest speed that stops within ``d`` after a reaction time ``reaction_s`` (one
+  tick of a held setpoint plus the vehicle's lag) at ``brake_accel_m_s2``:
+  ``v = a (sqrt(t^2 + 2 d / a) - t)``. The direction and the yaw rate are kept.
+* **Descent**: no downward speed while a map obstacle lies under the inflated disc and the vehicle
+  is within ``descent_guard_m`` of the obstacle band's top (furniture stands in the band).
+
+Pure: arrays in, a velocity out; the Agent calls it between its controller and the geofence.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.config import CameraConfig, MapConfig, SafetyConfig
+from companion.core.grid import GridGeometry
+from companion.core.projection import band_limits_m, camera_rotation
+from companion.core.types import Pose, VelocityCommand, wrap_angle
+
+__all__ = ["SafetyFilter", "SafetyResult", "stopping_speed_m_s"]
+
+logger = logging.getLogger(__name__)
+
+_MIN_SPEED_M_S = 1e-3
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyResult:
+    """The filtered setpoint, what was done (``clear``, ``slowed``, ``stopped``, ``no_descent``) and
+    the free distance (m) found along the commanded direction (inf when not moving horizontally)."""
+
+    velocity: VelocityCommand
+    action: str
+    free_m: float
+
+
+def stopping_speed_m_s(free_m: float, reaction_s: float, brake_accel_m_s2: float) -> float:
+    """Largest speed (m/s) that comes to rest within ``free_m`` metres after ``reaction_s`` seconds
+    at constant speed and then a constant deceleration of ``brake_accel_m_s2``."""
+    if not free_m > 0:
+        return 0.0
+    if math.isinf(free_m):
+        return math.inf
+    a, t = brake_accel_m_s2, reaction_s
+    return a * (math.sqrt(t * t + 2.0 * free_m / a) - t)
+
+
+@lru_cache(maxsize=8)
+def _rays(height_px: int, width_px: int, focal_px: float, stride: int) -> NDArray[np.float32]:
+    """(3, n) optical-frame rays (x/f, y/f, 1) of every ``stride``-th pixel (z-depth scales them)."""
+    u = np.arange(stride // 2, width_px, stride, dtype=np.float64)
+    v = np.arange(stride // 2, height_px, stride, dtype=np.float64)
+    xx, yy = np.meshgrid((u - (width_px - 1) / 2.0) / focal_px, (v - (height_px - 1) / 2.0) / focal_px)
+    rays = np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)]).astype(np.float32)
+    rays.flags.writeable = False
+    return rays
+
+
+def _corridor_distance(
+    rel_x: NDArray[np.floating], rel_y: NDArray[np.floating], ux: float, uy: float, radius_m: float
+) -> float:
+    """Travel along (ux, uy) before a disc of ``radius_m`` at the origin touches one of the points
+    (rel_x, rel_y) (m); points behind or beside the disc's path are ignored. 0 if one is already
+    inside the disc ahead; inf if none is in the way."""
+    if rel_x.size == 0:
+        return math.inf
+    along = rel_x * ux + rel_y * uy
+    lat = np.abs(rel_x * uy - rel_y * ux)
+    ahead = (along > 0.0) & (lat < radius_m)
+    if not ahead.any():
+        return math.inf
+    s = along[ahead] - np.sqrt(radius_m * radius_m - lat[ahead] ** 2)
+    return max(0.0, float(s.min()))
+
+
+class SafetyFilter:
+    """Limits one drone's setpoints to what it can stop within (module docstring)."""
+
+    def __init__(
+        self,
+        cfg: SafetyConfig,
+        camera: CameraConfig,
+        map_cfg: MapConfig,
+        geometry: GridGeometry,
+        airframe_radius_m: float,
+    ) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.map_cfg = map_cfg
+        self.geometry = geometry
+        self.radius_m = float(airframe_radius_m) + cfg.clearance_m
+        self._band_top_m = band_limits_m(map_cfg)[1]
+        self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0}
+
+    def filter(
+        self,
+        cmd: VelocityCommand,
+        pose: Pose,
+        depth_m: NDArray[np.floating],
+        obstacle: NDArray[np.bool_],
+        explored: NDArray[np.bool_],
+    ) -> SafetyResult:
+        """The setpoint ``cmd`` limited for the drone at ``pose`` with z-depth ``depth_m`` (H, W) m and
+        the map's bool (W, W) ``obstacle`` and ``explored`` cells."""
+        if not self.cfg.enabled:
+            return SafetyResult(cmd, "clear", math.inf)
+        vx, vy, vz = cmd.vx_m_s, cmd.vy_m_s, cmd.vz_m_s
+        action = "clear"
+        if vz < 0.0 and self._over_obstacle(pose, obstacle):
+            vz = 0.0
+            action = "no_descent"
+            self.stats["no_descent"] += 1
+        speed = math.hypot(vx, vy)
+        if speed < _MIN_SPEED_M_S:
+            return SafetyResult(self._with(cmd, vx, vy, vz), action, math.inf)
+        ux, uy = vx / speed, vy / speed
+        lookahead = self.cfg.lookahead_m
+        box = self._map_box(pose, lookahead + self.radius_m)
+        in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= math.radians(
+            self.camera.hfov_deg / 2.0 - self.cfg.fov_margin_deg
+        )
+        free = self._map_obstacle_distance(pose, ux, uy, obstacle, box)
+        if in_view:
+            free = min(free, self._depth_distance(pose, ux, uy, depth_m))
+        else:
+            free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
+        free = min(free, lookahead) if math.isfinite(free) else free
+        allowed = stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2)
+        if allowed < speed:
+            scale = allowed / speed
+            vx, vy = vx * scale, vy * scale
+            if allowed < _MIN_SPEED_M_S:
+                vx = vy = 0.0
+                action = "stopped"
+                self.stats["stopped"] += 1
+            else:
+                action = "slowed" if action == "clear" else action
+                self.stats["slowed"] += 1
+        return SafetyResult(self._with(cmd, vx, vy, vz), action, free)
+
+    @staticmethod
+    def _with(cmd: VelocityCommand, vx: float, vy: float, vz: float) -> VelocityCommand:
+        return VelocityCommand(vx, vy, vz, cmd.yaw_rate_rad_s, cmd.cam_pitch_rad, cmd.stop)
+
+    # -- evidence --------------------------------------------------------------------------
+    def _map_box(self, pose: Pose, reach_m: float) -> tuple[int, int, int, int]:
+        g = self.geometry
+        r0, c0 = g.world_to_cell(pose.x_m - reach_m, pose.y_m - reach_m)
+        r1, c1 = g.world_to_cell(pose.x_m + reach_m, pose.y_m + reach_m)
+        w = g.width_cells
+        return (
+            max(0, int(min(r0, r1))),
+            min(w, int(max(r0, r1)) + 1),
+            max(0, int(min(c0, c1))),
+            min(w, int(max(c0, c1)) + 1),
+        )
+
+    def _cells_rel(
+        self, mask: NDArray[np.bool_], box: tuple[int, int, int, int], pose: Pose
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        r0, r1, c0, c1 = box
+        rows, cols = np.nonzero(mask[r0:r1, c0:c1])
+        xs, ys = self.geometry.cell_to_world(rows + r0, cols + c0)
+        return np.asarray(xs, dtype=np.float64) - pose.x_m, np.asarray(ys, dtype=np.float64) - pose.y_m
+
+    def _map_obstacle_distance(
+        self, pose: Pose, ux: float, uy: float, obstacle: NDArray[np.bool_], box: tuple[int, int, int, int]
+    ) -> float:
+        """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a cell)."""
+        rx, ry = self._cells_rel(obstacle, box, pose)
+        d = _corridor_distance(rx, ry, ux, uy, self.radius_m + 0.5 * self.geometry.cell_m)
+        return d
+
+    def _depth_distance(self, pose: Pose, ux: float, uy: float, depth_m: NDArray[np.floating]) -> float:
+        """Free travel before the inflated disc touches a depth point in the airframe's height band."""
+        cam = self.camera
+        depth = np.asarray(depth_m)
+        if depth.shape != (cam.height_px, cam.width_px):
+            return 0.0  # no usable frame: nothing is known to be free ahead
+        s = self.cfg.pixel_stride
+        ds = depth[s // 2 :: s, s // 2 :: s].ravel().astype(np.float32)
+        valid = (ds >= cam.depth_min_m) & (ds <= cam.depth_max_m)
+        if not valid.any():
+            return math.inf
+        rot = camera_rotation(pose).astype(np.float32)
+        off = (rot @ _rays(cam.height_px, cam.width_px, cam.focal_px, s)) * ds
+        dz = off[2] + np.float32(cam.mount_offset_m)  # relative to the vehicle position
+        half = self.cfg.airframe_half_height_m + self.cfg.band_margin_m
+        keep = valid & (np.abs(dz) <= half)
+        return _corridor_distance(off[0][keep], off[1][keep], ux, uy, self.radius_m)
+
+    def _known_free_distance(
+        self, pose: Pose, ux: float, uy: float, obstacle: NDArray[np.bool_], explored: NDArray[np.bool_]
+    ) -> float:
+        """Distance along the corridor's centre line and edges to the first cell that is not known
+        free (unexplored or obstacle) or off the map."""
+        g = self.geometry
+        step = 0.5 * g.cell_m
+        steps = np.arange(1, int(math.ceil(self.cfg.lookahead_m / step)) + 1) * step
+        px, py = -uy, ux
+        best = math.inf
+        for off in (-self.radius_m, 0.0, self.radius_m):
+            xs = pose.x_m + off * px + ux * steps
+            ys = pose.y_m + off * py + uy * steps
+            r, c = g.world_to_cell(xs, ys)
+            r, c = np.asarray(r), np.asarray(c)
+            inb = np.asarray(g.in_bounds(r, c), dtype=bool)
+            bad = ~inb
+            rr, cc = r[inb], c[inb]
+            bad[inb] = obstacle[rr, cc] | ~explored[rr, cc]
+            if bad.any():
+                best = min(best, float(steps[int(np.argmax(bad))]) - step)
+        return max(0.0, best)
+
+    def _over_obstacle(self, pose: Pose, obstacle: NDArray[np.bool_]) -> bool:
+        """Whether a map obstacle lies under the inflated disc while the airframe is near the band top."""
+        bottom_m = pose.z_m - self.cfg.airframe_half_height_m - self.map_cfg.floor_z_m
+        if bottom_m > self._band_top_m + self.cfg.descent_guard_m:
+            return False
+        box = self._map_box(pose, self.radius_m)
+        rx, ry = self._cells_rel(obstacle, box, pose)
+        return bool(rx.size and (np.hypot(rx, ry) <= self.radius_m).any())

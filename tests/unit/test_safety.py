@@ -1,0 +1,164 @@
+"""The setpoint safety filter (companion/core/safety.py) on analytic scenes: it slows for what is in the
+swept corridor (also beside the centre line), refuses motion into unseen space, keeps motion away
+from a wall and turning, and blocks descent onto furniture."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import CameraConfig, MapConfig, SafetyConfig
+from companion.core.grid import GridGeometry
+from companion.core.projection import camera_rotation
+from companion.core.safety import SafetyFilter, stopping_speed_m_s
+from companion.core.types import Pose, VelocityCommand
+
+CAM = CameraConfig()
+MAP = MapConfig()
+GEO = GridGeometry(MAP.width_cells, MAP.cell_m, 0.0, 0.0)
+R_AIR = 0.17
+CFG = SafetyConfig()
+R = R_AIR + CFG.clearance_m
+
+
+def _render(
+    boxes: list[tuple[tuple[float, float, float], tuple[float, float, float]]], pose: Pose
+) -> np.ndarray:
+    """z-depth (H, W) of axis-aligned boxes (min corner, max corner) seen from ``pose`` (slab method);
+    0 where nothing is within the camera's range."""
+    h, w = CAM.height_px, CAM.width_px
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    rays = np.stack(
+        [(u - (w - 1) / 2) / CAM.focal_px, (v - (h - 1) / 2) / CAM.focal_px, np.ones_like(u, float)]
+    )
+    d = (camera_rotation(pose) @ rays.reshape(3, -1)).T  # world direction per unit z-depth
+    o = np.array([pose.x_m, pose.y_m, pose.z_m + CAM.mount_offset_m])
+    best = np.full(d.shape[0], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for lo, hi in boxes:
+            t1 = (np.array(lo) - o) / d
+            t2 = (np.array(hi) - o) / d
+            tmin = np.nanmax(np.minimum(t1, t2), axis=1)
+            tmax = np.nanmin(np.maximum(t1, t2), axis=1)
+            hit = (tmax >= np.maximum(tmin, 0)) & (tmin > 0)
+            best = np.where(hit & (tmin < best), tmin, best)
+    z = best.reshape(h, w)  # rays have unit optical z, so t is the z-depth
+    return np.where((z >= CAM.depth_min_m) & (z <= CAM.depth_max_m), z, 0.0).astype(np.float32)
+
+
+def _maps(boxes=(), explored_box=None) -> tuple[np.ndarray, np.ndarray]:
+    """Map obstacle cells under the boxes; explored = ``explored_box`` ((x0, y0), (x1, y1)) or everything."""
+    w = GEO.width_cells
+    obst = np.zeros((w, w), dtype=bool)
+    rows, cols = np.mgrid[:w, :w]
+    xs, ys = GEO.cell_to_world(rows, cols)
+    for lo, hi in boxes:
+        obst |= (xs >= lo[0]) & (xs <= hi[0]) & (ys >= lo[1]) & (ys <= hi[1])
+    if explored_box is None:
+        expl = np.ones((w, w), dtype=bool)
+    else:
+        (x0, y0), (x1, y1) = explored_box
+        expl = (xs >= x0) & (xs <= x1) & (ys >= y0) & (ys <= y1)
+    return obst, expl | obst
+
+
+def _filter(cfg: SafetyConfig = CFG) -> SafetyFilter:
+    return SafetyFilter(cfg, CAM, MAP, GEO, R_AIR)
+
+
+POSE = Pose(0.0, 0.0, 1.3, 0.0)  # facing +x, camera level
+FWD = VelocityCommand(1.0, 0.0, 0.0, 0.3, 0.0)
+
+
+def test_stopping_speed_stops_within_the_distance() -> None:
+    """v t + v^2 / 2a equals the free distance; 0 for none, monotone in distance."""
+    t, a = CFG.reaction_s, CFG.brake_accel_m_s2
+    for d in (0.05, 0.3, 1.0, 3.0):
+        v = stopping_speed_m_s(d, t, a)
+        assert v * t + v * v / (2 * a) == pytest.approx(d)
+    assert stopping_speed_m_s(0.0, t, a) == 0.0 and stopping_speed_m_s(-1.0, t, a) == 0.0
+    assert stopping_speed_m_s(0.3, t, a) < stopping_speed_m_s(0.6, t, a)
+
+
+def test_wall_ahead_in_view_limits_speed_to_the_stopping_distance() -> None:
+    """A wall 0.8 m ahead (camera sees it; the map does not know it yet): the free distance is 0.8 - R
+    and the speed is what stops within it; the yaw rate is kept."""
+    wall = ((0.8, -3.0, 0.0), (1.0, 3.0, 3.0))
+    depth = _render([wall], POSE)
+    obst, expl = _maps()
+    res = _filter().filter(FWD, POSE, depth, obst, expl)
+    assert res.free_m == pytest.approx(0.8 - R, abs=0.02)
+    assert res.velocity.vx_m_s == pytest.approx(
+        stopping_speed_m_s(res.free_m, CFG.reaction_s, CFG.brake_accel_m_s2), abs=0.02
+    )
+    assert res.velocity.vy_m_s == 0.0 and res.velocity.yaw_rate_rad_s == FWD.yaw_rate_rad_s
+    assert res.action == "slowed"
+
+
+def test_post_beside_the_centre_line_is_in_the_corridor() -> None:
+    """A door post 0.2 m to the left of the flight line, 0.7 m ahead: outside a narrow centre sector
+    but inside the 2 x 0.27 m swept corridor, so the drone slows; one 0.4 m to the side is ignored."""
+    near_post = ((0.7, 0.2, 0.0), (0.8, 0.3, 2.2))
+    far_post = ((0.7, 0.4, 0.0), (0.8, 0.5, 2.2))
+    obst, expl = _maps()
+    near = _filter().filter(FWD, POSE, _render([near_post], POSE), obst, expl)
+    far = _filter().filter(FWD, POSE, _render([far_post], POSE), obst, expl)
+    expect = 0.7 - math.sqrt(R * R - 0.2 * 0.2)
+    assert near.free_m == pytest.approx(expect, abs=0.03)
+    v = stopping_speed_m_s(near.free_m, CFG.reaction_s, CFG.brake_accel_m_s2)
+    assert v < 1.0 and near.velocity.vx_m_s == pytest.approx(v)
+    assert far.velocity.vx_m_s == pytest.approx(1.0) and far.action == "clear"
+
+
+def test_backing_into_unseen_space_is_refused_and_into_mapped_space_allowed() -> None:
+    """Velocity opposite to the camera: with the space behind unexplored the drone holds (turning still
+    allowed); with it explored and free it backs at full speed; with a mapped wall behind it slows for it."""
+    back = VelocityCommand(-0.5, 0.0, 0.0, 0.8, 0.0)
+    depth = _render([], POSE)
+    obst, expl = _maps(explored_box=((0.0, -2.0), (3.0, 2.0)))  # nothing behind the drone
+    held = _filter().filter(back, POSE, depth, obst, expl)
+    assert held.velocity.vx_m_s == 0.0 and held.action == "stopped"
+    assert held.velocity.yaw_rate_rad_s == 0.8
+    obst, expl = _maps(explored_box=((-5.0, -5.0), (5.0, 5.0)))
+    free = _filter().filter(back, POSE, depth, obst, expl)
+    assert free.velocity.vx_m_s == pytest.approx(-0.5)
+    wall = ((-0.7, -3.0, 0.0), (-0.6, 3.0, 3.0))
+    obst, expl = _maps([wall])
+    fast_back = VelocityCommand(-1.0, 0.0, 0.0, 0.0, 0.0)
+    slowed = _filter().filter(fast_back, POSE, depth, obst, expl)
+    assert -1.0 < slowed.velocity.vx_m_s < 0.0
+    assert slowed.free_m == pytest.approx(0.6 - R - 0.5 * GEO.cell_m, abs=0.03)
+
+
+def test_moving_away_from_a_close_wall_is_allowed() -> None:
+    """0.09 m from a wall ahead (inside the clearance), backing away into mapped free space is not
+    limited by that wall, and moving on towards it is refused."""
+    wall = ((0.26, -3.0, 0.0), (0.4, 3.0, 3.0))
+    obst, expl = _maps([wall])
+    res = _filter().filter(VelocityCommand(-0.4, 0.0, 0.0, 0.0, 0.0), POSE, _render([wall], POSE), obst, expl)
+    assert res.velocity.vx_m_s == pytest.approx(-0.4)
+    ahead = _filter().filter(FWD, POSE, _render([wall], POSE), obst, expl)
+    assert ahead.velocity.vx_m_s == 0.0
+
+
+def test_no_descent_onto_furniture_near_the_band() -> None:
+    """Over a mapped obstacle, descending is refused when the airframe is near the obstacle band's top,
+    and allowed high above it or over free floor."""
+    table = ((-0.5, -0.5, 0.0), (0.5, 0.5, 0.8))
+    obst, expl = _maps([table])
+    down = VelocityCommand(0.0, 0.0, -0.4, 0.0, 0.0)
+    low = _filter().filter(down, Pose(0.0, 0.0, 2.0, 0.0), _render([], POSE), obst, expl)
+    assert low.velocity.vz_m_s == 0.0 and low.action == "no_descent"
+    high = _filter().filter(down, Pose(0.0, 0.0, 2.6, 0.0), _render([], POSE), obst, expl)
+    assert high.velocity.vz_m_s == -0.4
+    beside = _filter().filter(down, Pose(2.0, 0.0, 2.0, 0.0), _render([], POSE), obst, expl)
+    assert beside.velocity.vz_m_s == -0.4
+
+
+def test_disabled_filter_passes_the_setpoint() -> None:
+    wall = ((0.3, -3.0, 0.0), (0.4, 3.0, 3.0))
+    obst, expl = _maps([wall])
+    res = _filter(SafetyConfig(enabled=False)).filter(FWD, POSE, _render([wall], POSE), obst, expl)
+    assert res.velocity == FWD
