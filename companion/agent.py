@@ -41,6 +41,7 @@ from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
 from companion.core.projection import LocalObservation, project_depth, project_mask
 from companion.core.replan import Replan, replan
+from companion.core.safety import SafetyFilter
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
@@ -133,6 +134,7 @@ class Agent:
         self.planner = Planner(cfg.planner, self.geometry)
         self.nav = DepthSectorController(cfg.navigation, cfg.timing.dt_s, rng, cfg.camera)
         self.altitude = AltitudeManager(cfg.altitude, cfg.timing.dt_s, cfg.camera)
+        self.safety = SafetyFilter(cfg.safety, cfg.camera, cfg.map, self.geometry, cfg.planner.airframe_radius_m)
         self.prompt: str | None = None
         self.stats: Counter[str] = Counter()
         self._subtask_tick = 0
@@ -194,10 +196,18 @@ class Agent:
     def step(self, obs: Observation) -> AgentCommand:
         """One tick of DESIGN §4; never raises for bad sensor data (it hovers and counts instead).
 
-        Every command passes the geofence (:mod:`companion.core.geofence`) on its way out.
+        Every command passes the safety filter (:mod:`companion.core.safety`: no faster than the drone
+        can stop within the free distance along its motion) and then the geofence
+        (:mod:`companion.core.geofence`) on its way out.
         """
         cmd = self._tick(obs)
         pose = obs.pose
+        if not cmd.stop and np.shape(obs.depth_m) == (self.cfg.camera.height_px, self.cfg.camera.width_px):
+            m = self.semantic_map
+            res = self.safety.filter(cmd.velocity, pose, obs.depth_m, m.obstacle(), m.explored())
+            if res.action != "clear":
+                self.stats[f"safety_{res.action}"] += 1
+                cmd = replace(cmd, velocity=res.velocity)
         alt_m = pose.z_m + self.cfg.camera.mount_offset_m - self.cfg.map.floor_z_m
         safe = fence_velocity(cmd.velocity, pose, alt_m, self._fence, self.cfg.timing.dt_s)
         if safe != cmd.velocity:

@@ -20,6 +20,9 @@ filter does, every tick, from the current depth frame and the map:
 * **Speed**: the largest speed that stops within ``d`` after a reaction time ``reaction_s`` (one
   tick of a held setpoint plus the vehicle's lag) at ``brake_accel_m_s2``:
   ``v = a (sqrt(t^2 + 2 d / a) - t)``. The direction and the yaw rate are kept.
+* **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
+  command, most visibly in turns). If the free distance along that motion is less than its
+  stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
 * **Descent**: no downward speed while a map obstacle lies under the inflated disc and the vehicle
   is within ``descent_guard_m`` of the obstacle band's top (furniture stands in the band).
 
@@ -114,7 +117,12 @@ class SafetyFilter:
         self.geometry = geometry
         self.radius_m = float(airframe_radius_m) + cfg.clearance_m
         self._band_top_m = band_limits_m(map_cfg)[1]
-        self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0}
+        self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0}
+        self._last_xy_m_s = (0.0, 0.0)
+
+    def reset(self) -> None:
+        """Forget the last setpoint (a new flight, or after the vehicle was stopped by other means)."""
+        self._last_xy_m_s = (0.0, 0.0)
 
     def filter(
         self,
@@ -128,16 +136,20 @@ class SafetyFilter:
         the map's bool (W, W) ``obstacle`` and ``explored`` cells."""
         if not self.cfg.enabled:
             return SafetyResult(cmd, "clear", math.inf)
-        vx, vy, vz = cmd.vx_m_s, cmd.vy_m_s, cmd.vz_m_s
-        action = "clear"
-        if vz < 0.0 and self._over_obstacle(pose, obstacle):
-            vz = 0.0
-            action = "no_descent"
-            self.stats["no_descent"] += 1
-        speed = math.hypot(vx, vy)
-        if speed < _MIN_SPEED_M_S:
-            return SafetyResult(self._with(cmd, vx, vy, vz), action, math.inf)
-        ux, uy = vx / speed, vy / speed
+        res = self._limit(cmd, pose, depth_m, obstacle, explored)
+        self._last_xy_m_s = (res.velocity.vx_m_s, res.velocity.vy_m_s)
+        return res
+
+    def _free_along(
+        self,
+        pose: Pose,
+        ux: float,
+        uy: float,
+        depth_m: NDArray[np.floating],
+        obstacle: NDArray[np.bool_],
+        explored: NDArray[np.bool_],
+    ) -> float:
+        """Free distance (m, at most ``lookahead_m``) along the unit direction (ux, uy)."""
         lookahead = self.cfg.lookahead_m
         box = self._map_box(pose, lookahead + self.radius_m)
         in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= math.radians(
@@ -148,7 +160,34 @@ class SafetyFilter:
             free = min(free, self._depth_distance(pose, ux, uy, depth_m))
         else:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
-        free = min(free, lookahead) if math.isfinite(free) else free
+        return min(free, lookahead) if math.isfinite(free) else free
+
+    def _limit(
+        self,
+        cmd: VelocityCommand,
+        pose: Pose,
+        depth_m: NDArray[np.floating],
+        obstacle: NDArray[np.bool_],
+        explored: NDArray[np.bool_],
+    ) -> SafetyResult:
+        vx, vy, vz = cmd.vx_m_s, cmd.vy_m_s, cmd.vz_m_s
+        action = "clear"
+        if vz < 0.0 and self._over_obstacle(pose, obstacle):
+            vz = 0.0
+            action = "no_descent"
+            self.stats["no_descent"] += 1
+        lx, ly = self._last_xy_m_s
+        last = math.hypot(lx, ly)
+        if last >= _MIN_SPEED_M_S:
+            free_last = self._free_along(pose, lx / last, ly / last, depth_m, obstacle, explored)
+            if last > stopping_speed_m_s(free_last, self.cfg.reaction_s, self.cfg.brake_accel_m_s2) + 1e-6:
+                self.stats["braked"] += 1
+                return SafetyResult(self._with(cmd, 0.0, 0.0, vz), "braked", free_last)
+        speed = math.hypot(vx, vy)
+        if speed < _MIN_SPEED_M_S:
+            return SafetyResult(self._with(cmd, vx, vy, vz), action, math.inf)
+        ux, uy = vx / speed, vy / speed
+        free = self._free_along(pose, ux, uy, depth_m, obstacle, explored)
         allowed = stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2)
         if allowed < speed:
             scale = allowed / speed

@@ -162,3 +162,20 @@ def test_disabled_filter_passes_the_setpoint() -> None:
     obst, expl = _maps([wall])
     res = _filter(SafetyConfig(enabled=False)).filter(FWD, POSE, _render([wall], POSE), obst, expl)
     assert res.velocity == FWD
+
+
+def test_brakes_when_the_last_motion_runs_out_of_room() -> None:
+    """After a full-speed setpoint towards +x, a wall appearing 0.6 m ahead makes the filter brake (no
+    horizontal speed), even when the new setpoint points elsewhere; with room to stop it does not."""
+    f = _filter()
+    obst, expl = _maps()
+    assert f.filter(FWD, POSE, _render([], POSE), obst, expl).velocity.vx_m_s == pytest.approx(1.0)
+    wall = ((0.6, -3.0, 0.0), (0.7, 3.0, 3.0))
+    side = VelocityCommand(0.0, 1.0, 0.0, 0.5, 0.0)
+    res = f.filter(side, POSE, _render([wall], POSE), *_maps([wall]))
+    assert res.action == "braked" and res.velocity.vx_m_s == 0.0 and res.velocity.vy_m_s == 0.0
+    assert res.velocity.yaw_rate_rad_s == 0.5
+    f2 = _filter()
+    f2.filter(VelocityCommand(0.3, 0.0, 0.0, 0.0, 0.0), POSE, _render([], POSE), obst, expl)
+    calm = f2.filter(side, POSE, _render([wall], POSE), *_maps([wall]))
+    assert calm.action != "braked"
