@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from sitl.eval.config import EvalConfig
 from sitl.eval.metrics import mcnemar_exact_p, paired_bootstrap_diff, wilson_interval
@@ -67,6 +68,36 @@ def coverage_curve(records: list[dict[str, Any]], ticks: np.ndarray) -> np.ndarr
     return np.mean(curves, axis=0)
 
 
+def _by_subtask(sts: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """SR, SPL, steps and false STOPs per subtask index (0 = an episode's first goal)."""
+    out = []
+    for k in sorted({int(st["index"]) for st in sts}):
+        group = [st for st in sts if int(st["index"]) == k]
+        n = len(group)
+        out.append(
+            {
+                "index": k,
+                "n": n,
+                "sr": sum(bool(st["success"]) for st in group) / n,
+                "spl": float(np.mean([st["spl"] for st in group])),
+                "avg_steps": float(np.mean([st["steps"] for st in group])),
+                "false_stops": int(sum(st["false_stop"] for st in group)),
+            }
+        )
+    return out
+
+
+def clearance_quantile_m(hist_cm: NDArray[np.int64] | list[int], q: float) -> float | None:
+    """The ``q`` quantile (0..1) of per-tick drone clearances from a 1 cm histogram (last bin = 50 cm
+    or more), as the lower edge of its bin (m): a conservative value. None without samples."""
+    h = np.asarray(hist_cm, dtype=np.int64)
+    total = int(h.sum())
+    if total == 0:
+        return None
+    k = int(np.searchsorted(np.cumsum(h), q * total, side="left"))
+    return min(k, h.size - 1) / 100.0
+
+
 def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: int) -> dict[str, Any]:
     sts = [st for r in recs for st in r["subtasks"]]
     n = len(sts)
@@ -80,13 +111,22 @@ def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: 
     else:
         spl_ci = [0.0, 0.0]
     final_cov = [r["coverage"][-1][1] for r in recs if r.get("coverage")]
+    by_subtask = _by_subtask(sts)
+    first = by_subtask[0] if by_subtask and by_subtask[0]["index"] == 0 else None
     false_stops = int(sum(st["false_stop"] for st in sts))
     collisions = int(sum(st["collisions"] for st in sts))
+    team_path_m = float(sum(st.get("team_path_m") or 0.0 for st in sts))
+    hists = [np.asarray(st["clearance_hist_cm"], dtype=np.int64) for st in sts if st.get("clearance_hist_cm")]
+    hist = np.sum(hists, axis=0) if hists else np.zeros(0, dtype=np.int64)
+    mins = [st["min_clearance_m"] for st in sts if st.get("min_clearance_m") is not None]
     return {
         "sr": k / n if n else 0.0,
         "sr_ci95": [lo, hi],
         "spl": float(spl.mean()) if n else 0.0,
         "spl_ci95": spl_ci,
+        "sr_first": first["sr"] if first else None,
+        "spl_first": first["spl"] if first else None,
+        "by_subtask": by_subtask,
         "avg_steps": float(np.mean([st["steps"] for st in sts])) if n else 0.0,
         "n_subtasks": n,
         "n_episodes": len(recs),
@@ -96,6 +136,11 @@ def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: 
         "no_stop": int(sum(not st["stopped"] for st in sts)),
         "collisions": collisions,
         "collisions_per_subtask": collisions / n if n else 0.0,
+        "contacts_per_subtask": collisions / n if n else 0.0,
+        "contacts_per_100m": 100.0 * collisions / team_path_m if team_path_m > 0 else None,
+        "subtasks_without_contact": int(sum(st["collisions"] == 0 for st in sts)),
+        "min_clearance_m_p01": clearance_quantile_m(hist, 0.01) if hist.size else None,
+        "min_clearance_m": float(min(mins)) if mins else None,
         "coverage_final": float(np.mean(final_cov)) if final_cov else None,
         "strategy": recs[0]["strategy"] if recs else None,
         "n_agents": recs[0]["n_agents"] if recs else None,
@@ -161,6 +206,10 @@ def write_results(results: dict[str, Any], out_dir: Path) -> Path:
     return path
 
 
+def _opt(x: float | None, fmt: str) -> str:
+    return "—" if x is None else format(x, fmt)
+
+
 def _pct(x: float) -> str:
     return f"{100.0 * x:.1f}"
 
@@ -173,8 +222,8 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
         f" ({len(results['seeds'])} scenes x {results['episodes_per_seed']} episode(s) x "
         f"{results['subtasks_per_episode']} subtasks), git {results['git']}.",
         "",
-        f"| config | strategy | drones | SR % [95% CI] | SPL [95% CI] | avg steps | false STOPs | collisions | ΔSR vs {base} [95% CI] | McNemar p | n |",
-        "|---|---|---:|---|---|---:|---:|---:|---|---:|---:|",
+        f"| config | strategy | drones | SR % [95% CI] | SPL [95% CI] | avg steps | false STOPs | contacts / subtask | contacts / 100 m | clearance p01 (m) | ΔSR vs {base} [95% CI] | McNemar p | n |",
+        "|---|---|---:|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
     ]
     for name, c in results["configs"].items():
         p = results["paired"].get(name)
@@ -183,8 +232,23 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
         lines.append(
             f"| {name} | {c['strategy']} | {c['n_agents']} | {_pct(c['sr'])} [{_pct(c['sr_ci95'][0])}, "
             f"{_pct(c['sr_ci95'][1])}] | {c['spl']:.3f} [{c['spl_ci95'][0]:.3f}, {c['spl_ci95'][1]:.3f}] | "
-            f"{c['avg_steps']:.1f} | {c['false_stops']} | {c['collisions']} | {diff} | {mp} | {c['n_subtasks']} |"
+            f"{c['avg_steps']:.1f} | {c['false_stops']} | {c['contacts_per_subtask']:.2f} | {_opt(c.get('contacts_per_100m'), '.2f')} | "
+            f"{_opt(c.get('min_clearance_m_p01'), '.2f')} | {diff} | {mp} | {c['n_subtasks']} |"
         )
+    n_idx = max((len(c.get("by_subtask") or []) for c in results["configs"].values()), default=0)
+    if n_idx > 1:
+        head = " | ".join(f"subtask {k + 1}" for k in range(n_idx))
+        lines += [
+            "",
+            "SR % / SPL by subtask index (subtask 1 = each episode's first goal):",
+            "",
+            f"| config | {head} |",
+            "|---|" + "---:|" * n_idx,
+        ]
+        for name, c in results["configs"].items():
+            cells = [f"{_pct(b['sr'])} / {b['spl']:.3f}" for b in c.get("by_subtask") or []]
+            cells += ["—"] * (n_idx - len(cells))
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
     path = Path(out_dir) / "table.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

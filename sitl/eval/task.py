@@ -55,6 +55,10 @@ def coverage(layers: Sequence[dict[str, np.ndarray]], truth: GroundTruth) -> flo
     return truth.coverage(explored) if seen else None
 
 
+CLEARANCE_BINS = 50
+"""Per-tick drone clearances are counted in 1 cm bins 0..49 cm, and one bin for 50 cm or more (or none near)."""
+
+
 class SearchTask:
     """Scoring of one episode on ``world`` (``pose``/``vehicle``) for drones ``ids``.
 
@@ -86,6 +90,8 @@ class SearchTask:
         self._shortest = math.inf
         self._stopper: int | None = None
         self._steps = 0
+        self._clearance_hist = np.zeros(CLEARANCE_BINS + 1, dtype=np.int64)
+        self._clearance_min = math.inf
 
     @property
     def steps(self) -> int:
@@ -111,6 +117,8 @@ class SearchTask:
         self._shortest = self.truth.shortest_m(category, start_xy.values())
         self._stopper = None
         self._steps = 0
+        self._clearance_hist[:] = 0
+        self._clearance_min = math.inf
 
     def after_agent_step(self, i: int, result: StepResult) -> bool:
         """Drone ``i`` stepped; True when its STOP ends the tick (and the subtask)."""
@@ -120,11 +128,16 @@ class SearchTask:
         return False
 
     def after_world_step(self) -> None:
-        """The world moved one tick: the drones' paths grow."""
+        """The world moved one tick: the drones' paths grow, each drone's least clearance to the scene
+        over the tick (``Multirotor.clearance_m``) goes into the subtask's 1 cm histogram."""
         for i in self.ids:
             xy = self._xy(i)
             self._paths[i].append(xy)
             self._trajectories[i].append(xy)
+            c = float(self.world.vehicle(i).clearance_m)
+            self._clearance_min = min(self._clearance_min, c)
+            k = CLEARANCE_BINS if not c < CLEARANCE_BINS / 100.0 else max(0, int(math.floor(c * 100.0)))
+            self._clearance_hist[k] += 1
 
     def after_tick(self, tick: int) -> None:
         """Tick ``tick`` (episode count, after the increment) is over: coverage sample every N ticks."""
@@ -164,6 +177,8 @@ class SearchTask:
                 sum(int(self.world.vehicle(i).state.collisions) - self._coll0[i] for i in self.ids)
             ),
             "team_path_m": float(sum(path_length_m(np.asarray(self._paths[i])) for i in self.ids)),
+            "min_clearance_m": float(self._clearance_min) if math.isfinite(self._clearance_min) else None,
+            "clearance_hist_cm": [int(n) for n in self._clearance_hist],
         }
         return rec
 

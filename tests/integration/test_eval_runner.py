@@ -103,6 +103,7 @@ class FakeVehicle:
         self.state = FakeState(pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad)
         self.cmd = (0.0, 0.0, 0.0, 0.0)
         self.pitch = 0.0
+        self.clearance_m = math.inf  # the grid world measures no clearance
 
     def command(self, vx: float, vy: float, vz: float, yr: float) -> None:
         s = math.hypot(vx, vy)

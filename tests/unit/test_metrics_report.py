@@ -29,6 +29,9 @@ def _rec(config: str, seed: int, wins: list[bool], spl: float = 0.5) -> dict:
                 "steps": 10,
                 "spl": spl if w else 0.0,
                 "collisions": 1,
+                "team_path_m": 25.0,
+                "min_clearance_m": 0.03 if k == 0 else 0.2,
+                "clearance_hist_cm": [0, 0, 0, 1] + [0] * 16 + [99] + [0] * 30,
             }
             for k, w in enumerate(wins)
         ],
@@ -63,6 +66,30 @@ def test_aggregate_paired(tmp_path: Path) -> None:
     assert res["seeds"] == [0, 1]
     text = write_table(res, tmp_path).read_text()
     assert "| single | single | 1 | 30.0 [" in text
+    # contacts and clearance: 1 contact per subtask over 25 m of team path; 1 % of the ticks at 3 cm
+    assert g["contacts_per_subtask"] == 1.0 and g["contacts_per_100m"] == pytest.approx(4.0)
+    assert g["subtasks_without_contact"] == 0
+    assert g["min_clearance_m_p01"] == pytest.approx(0.03) and g["min_clearance_m"] == pytest.approx(0.03)
+    # per subtask index: goalswarm won subtask 1 in both episodes, subtasks 2-5 in one of two
+    by = g["by_subtask"]
+    assert [b["index"] for b in by] == [0, 1, 2, 3, 4] and all(b["n"] == 2 for b in by)
+    assert [b["sr"] for b in by] == [1.0, 0.5, 0.5, 0.5, 0.5]
+    assert g["sr_first"] == 1.0 and g["spl_first"] == pytest.approx(0.5)
+    assert by[1]["spl"] == pytest.approx(0.25) and by[1]["false_stops"] == 1
+    assert s["sr_first"] == 0.5 and [b["sr"] for b in s["by_subtask"]] == [0.5, 0.5, 0.5, 0.0, 0.0]
+    assert "| goalswarm | 100.0 / 0.500 | 50.0 / 0.250 |" in text
+
+
+def test_clearance_quantile_is_the_lower_bin_edge() -> None:
+    """Quantiles of the 1 cm clearance histogram are bin lower edges; the last bin is 50 cm or more."""
+    from sitl.eval.report import clearance_quantile_m
+
+    h = [0] * 51
+    h[5], h[20], h[50] = 2, 97, 1
+    assert clearance_quantile_m(h, 0.01) == pytest.approx(0.05)
+    assert clearance_quantile_m(h, 0.5) == pytest.approx(0.20)
+    assert clearance_quantile_m(h, 1.0) == pytest.approx(0.50)
+    assert clearance_quantile_m([0] * 51, 0.01) is None
 
 
 def test_coverage_curve_holds_last_value() -> None:
