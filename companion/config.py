@@ -213,7 +213,9 @@ class PlannerConfig(StrictModel):
 
     plan_cell_m: float = Field(0.10, gt=0, description="planning grid resolution (coarser than the map)")
     airframe_radius_m: float = Field(0.17, gt=0)
-    inflate_margin_m: float = Field(0.08, ge=0, description="added to the radius when inflating obstacles")
+    inflate_margin_m: float = Field(
+        0.15, ge=0, description="added to the radius when inflating obstacles (>= safety.clearance_m)"
+    )
     stop_cells: int = Field(3, ge=0, description="STOP within this many 5 cm map cells of the goal point")
     viewpoint_radius_m: float = Field(
         1.0, gt=0, description="goal point = free cell within this of the object"

@@ -70,7 +70,7 @@ bidding:
 planner:
   plan_cell_m: 0.10          # planning on 10 cm cells (DESIGN §4 allows a coarser grid)
   airframe_radius_m: 0.17    # (paper) UAV radius
-  inflate_margin_m: 0.08
+  inflate_margin_m: 0.15     # issue 17: paths and viewpoints keep safety.clearance_m (0.10) plus half a 10 cm plan cell
   stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
   viewpoint_radius_m: 1.0    # (paper) success radius
   viewpoint_standoff_m: 0.6  # stop 0.6 m from the object: beyond d_safe_exploit (0.5 m), inside 1.0 m

@@ -27,8 +27,8 @@ STARTS = {1: (-0.3, 0.0), 2: (0.3, 0.0)}
 
 
 def _toy_map() -> tuple[np.ndarray, np.ndarray]:
-    """Explored corridor x in [-4, 4] m, y in [-1, 1] m with walls north and south; a 0.6 m gap in
-    the north wall at x = 0; open (frontier) ends east and west."""
+    """Explored corridor x in [-4, 4] m, y in [-1, 1] m with walls north and south; a 1.0 m door (the
+    houses' door width) in the north wall at x = 0; open (frontier) ends east and west."""
     explored = np.zeros((480, 480), dtype=bool)
     obstacle = np.zeros_like(explored)
     r0, r1 = GEOM.world_to_cell(0.0, -1.0)[0], GEOM.world_to_cell(0.0, 1.0)[0]
@@ -36,7 +36,7 @@ def _toy_map() -> tuple[np.ndarray, np.ndarray]:
     explored[r0 : r1 + 1, c0 : c1 + 1] = True
     obstacle[r0, c0 : c1 + 1] = True
     obstacle[r1, c0 : c1 + 1] = True
-    g0, g1 = GEOM.world_to_cell(-0.3, 0.0)[1], GEOM.world_to_cell(0.3, 0.0)[1]
+    g0, g1 = GEOM.world_to_cell(-0.5, 0.0)[1], GEOM.world_to_cell(0.5, 0.0)[1]
     obstacle[r1, g0:g1] = False
     return explored, obstacle
 
