@@ -79,9 +79,9 @@ def _start_server(labels: Path, port: int) -> subprocess.Popen[str]:
 
 
 def _inprocess_ms(n: int) -> float:
-    from sitl.detector import SitlDetectorBackend
-    from sitl.detector_cli import LabelledInstance, LabelledScene
-    from sitl.textmatch import TextMatcher
+    from sitl.detector.backend import SitlDetectorBackend
+    from sitl.detector.cli import LabelledInstance, LabelledScene
+    from sitl.detector.textmatch import TextMatcher
 
     scene = LabelledScene([LabelledInstance(**i) for i in INSTANCES], [])
     backend = SitlDetectorBackend(scene, DetectorNoiseConfig(), np.random.default_rng(0), TextMatcher())

@@ -52,10 +52,10 @@ def _mission(ticks: int) -> tuple[object, dict[str, float]]:
     from gcs.config import GcsConfig
     from gcs.runtime import GcsRuntime
     from sitl.config import SitlConfig
-    from sitl.detector import SitlDetectorBackend
+    from sitl.detector.backend import SitlDetectorBackend
+    from sitl.detector.textmatch import TextMatcher
     from sitl.scene.generate import default_house
-    from sitl.textmatch import TextMatcher
-    from sitl.world import World, start_poses
+    from sitl.world.lockstep import World, start_poses
 
     cfg, scfg = CompanionConfig(), SitlConfig()
     scene = default_house()
@@ -227,10 +227,10 @@ def _live(ticks: int) -> dict[str, float]:
     from companion.link.messages import geometry_checksum
     from companion.link.swarm import SwarmBus
     from sitl.config import SitlConfig
-    from sitl.detector import SitlDetectorBackend
+    from sitl.detector.backend import SitlDetectorBackend
+    from sitl.detector.textmatch import TextMatcher
     from sitl.scene.generate import default_house
-    from sitl.textmatch import TextMatcher
-    from sitl.world import World, start_poses
+    from sitl.world.lockstep import World, start_poses
     from tests.conftest import child_env, free_port
 
     root = Path(__file__).resolve().parents[1]

@@ -7,7 +7,7 @@ rooms, rgb + depth + instance ids, one process; ``render_cpu_ms_per_frame`` is t
 its threads per frame. ``render_fps_raycast`` / ``render_cpu_ms_per_frame_raycast``: the same for
 the Embree raycast camera (threads: the machine's cores up to 4), ``render_fps_raycast_1thread`` with
 one thread. ``render_backend_agreement``: over poses in houses 7, 101 and 202 (through doors, near
-walls, pitch and roll; ``sitl.camera_check``), the lower of two fractions: pixels valid in both
+walls, pitch and roll; ``sitl.world.camera_check``), the lower of two fractions: pixels valid in both
 whose depths agree within 1 cm, and pixels with identical instance ids (``_depth``, ``_ids`` and
 ``_rgb`` give each); 1.0 = every pixel; NaN if no GL context can be made.
 """
@@ -22,13 +22,13 @@ import numpy as np
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from sitl.camera import RaycastCamera, make_camera
-from sitl.camera_check import Agreement, agreement_poses, compare_frames
-from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig
 from sitl.scene.generate import default_house, generate_house
 from sitl.scene.model import Scene
-from sitl.world import World, start_poses
+from sitl.world.camera import RaycastCamera, make_camera
+from sitl.world.camera_check import Agreement, agreement_poses, compare_frames
+from sitl.world.collision import VoxelCollider
+from sitl.world.lockstep import World, start_poses
 
 THREADS_USED: dict[str, int] = {
     "render_fps": os.cpu_count() or 1,
@@ -59,7 +59,7 @@ def _fps(cam: object, poses: list[Pose]) -> tuple[float, float]:
 
 def agreement(poses_per_house: int) -> Agreement:
     """Raster vs raycast pixel agreement over ``poses_per_house`` poses in each of houses 7, 101, 202."""
-    from sitl.raster import RasterCamera
+    from sitl.world.raster import RasterCamera
 
     total = Agreement()
     for seed in (7, 101, 202):
@@ -74,7 +74,7 @@ def agreement(poses_per_house: int) -> Agreement:
 
 def run(quick: bool) -> dict[str, float]:
     """Measure; ``quick`` does fewer repetitions."""
-    from sitl.raster import gl_unavailable_reason
+    from sitl.world.raster import gl_unavailable_reason
 
     scene = default_house()
     cfg = SitlConfig()

@@ -22,8 +22,8 @@ from sitl.autopilot import Autopilot
 from sitl.autopilot.flavor import ARDUPILOT
 from sitl.autopilot.link import VehicleLink
 from sitl.config import SitlConfig
-from sitl.open_world import OpenWorld
 from sitl.sitl_runner import ClockConfig, SitlRunner
+from sitl.world.open_world import OpenWorld
 
 THREADS_USED = {"bench_sitl": 2}
 M = mavutil.mavlink

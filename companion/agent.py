@@ -170,7 +170,9 @@ class Agent:
         self.planner = Planner(cfg.planner, self.geometry)
         self.nav = DepthSectorController(cfg.navigation, cfg.timing.dt_s, rng, cfg.camera)
         self.altitude = AltitudeManager(cfg.altitude, cfg.timing.dt_s, cfg.camera)
-        self.safety = SafetyFilter(cfg.safety, cfg.camera, cfg.map, self.geometry, cfg.planner.airframe_radius_m)
+        self.safety = SafetyFilter(
+            cfg.safety, cfg.camera, cfg.map, self.geometry, cfg.planner.airframe_radius_m
+        )
         self.stats: Counter[str] = Counter()
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
         g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation

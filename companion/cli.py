@@ -33,7 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     ),
     "scene": ("sitl.scene.cli", "generate a procedural house or summarise a scene file"),
     "sitl": ("sitl.cli", "real-time MAVLink SITL: autopilots, dynamics and camera streams"),
-    "detector": ("sitl.detector_cli", "zero-shot detector server (sitl or sam3 backend)"),
+    "detector": ("sitl.detector.cli", "zero-shot detector server (sitl or sam3 backend)"),
     "companion": ("companion.app_cli", "one drone's companion process"),
     "launch": ("sitl.launch", "SITL + detector + N companions (+ gcs) from a mission file"),
     "eval": ("sitl.eval.cli", "the benchmark: SR/SPL of GoalSwarm and its ablations"),

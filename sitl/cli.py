@@ -5,7 +5,7 @@ Ports (all overridable): ArduPilot flavour, vehicle i listens on TCP ``base + st
 ``px4-local-base + (i-1)`` (14580 + i - 1) to ``base + (i-1)`` (14540 + i - 1) and answers whoever
 writes to it; both also send to UDP ``gcs-port`` (14550) for a ground station. Camera PUB of
 vehicle i at ``camera-base-port + i`` (6000 + i). ``--camera-only --autopilot URL`` renders for
-an external autopilot instead (see :mod:`sitl.camera_only`). ``--signing-key FILE`` starts every
+an external autopilot instead (see :mod:`sitl.world.camera_only`). ``--signing-key FILE`` starts every
 vehicle with that MAVLink 2 signing key installed (docs/protocol.md, "MAVLink signing").
 """
 
@@ -187,7 +187,7 @@ def _load_scene(spec: str, cfg: SitlConfig) -> Any:
 
 def _starts(scene: Any, n: int) -> list[Pose]:
     if scene is not None:
-        from sitl.world import start_poses
+        from sitl.world.lockstep import start_poses
 
         return start_poses(scene, n)
     return [Pose(0.8 * k, 0.0, 0.0, 0.0) for k in range(n)]
@@ -195,11 +195,11 @@ def _starts(scene: Any, n: int) -> list[Pose]:
 
 def _build_world(scene: Any, cfg: SitlConfig, starts: list[Pose], seed: int) -> Any:
     if scene is None:
-        from sitl.open_world import OpenWorld
+        from sitl.world.open_world import OpenWorld
 
         return OpenWorld(cfg.vehicle, starts)
     try:
-        from sitl.world import World
+        from sitl.world.lockstep import World
     except ModuleNotFoundError as err:
         raise CliError(f"the scene world is not available in this build ({err.name} missing)") from None
     return World(scene, cfg, starts, np.random.default_rng(seed))
@@ -267,7 +267,7 @@ def _links(args: argparse.Namespace, cfg: SitlConfig, sel: selectors.BaseSelecto
 def _cameras(args: argparse.Namespace, cfg: SitlConfig, world: Any, scene: Any) -> Any:
     if scene is None or args.camera_rate == 0:
         return None
-    from sitl.camera_stream import CameraStreams
+    from sitl.world.camera_stream import CameraStreams
 
     try:
         return CameraStreams(
@@ -285,7 +285,7 @@ def _detector(args: argparse.Namespace, cfg: SitlConfig, scene: Any, cams: Any) 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")  # the text matcher's model is local; never download
     os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
     try:
-        from sitl.sitl_detector import DetectorService
+        from sitl.detector.service import DetectorService
 
         service = DetectorService(scene, cfg, args.detector_bind, args.seed)
     except ModuleNotFoundError as err:
@@ -308,7 +308,7 @@ def run(args: argparse.Namespace) -> int:
     starts = _starts(scene, args.vehicles)
     world = _build_world(scene, cfg, starts, args.seed)
     if args.camera_only:
-        from sitl.camera_only import run_camera_only
+        from sitl.world.camera_only import run_camera_only
 
         cams = _cameras(args, cfg, world, scene)
         if cams is None:

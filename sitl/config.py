@@ -145,7 +145,7 @@ class CameraNoiseConfig(StrictModel):
 
 
 class DetectorNoiseConfig(StrictModel):
-    """Seeded noise model of the SITL detector backend (sitl/detector.py and docs/protocol.md describe it)."""
+    """Seeded noise model of the SITL detector backend (sitl/detector/backend.py and docs/protocol.md describe it)."""
 
     enabled: bool = True
     miss_base: float = Field(0.05, ge=0, le=1, description="miss probability of a large near object")

@@ -153,11 +153,11 @@ def scene_center(mission: MissionConfig) -> tuple[float, float]:
 
 def goal_category(mission: MissionConfig, scene: Any, matcher: Any = None) -> str:
     """One line: the scene category the mission's goal resolves to, by the SITL detector's matcher
-    (sitl/textmatch.py), or a warning that it matches none / one the scene does not hold.
+    (sitl/detector/textmatch.py), or a warning that it matches none / one the scene does not hold.
     ``matcher`` defaults to the bundled model, loaded only if the goal is not a category name."""
     from companion.config import load_config
     from sitl.config import SitlConfig
-    from sitl.textmatch import TextMatcher, TextMatchError, match_category
+    from sitl.detector.textmatch import TextMatcher, TextMatchError, match_category
 
     have = sorted({i.category for i in scene.instances})
     vocab = list(scene.categories) + have

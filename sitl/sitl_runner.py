@@ -30,7 +30,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.autopilot import Autopilot
 from sitl.autopilot.flavor import Behavior
 from sitl.autopilot.link import VehicleLink
-from sitl.camera_stream import CameraStreams, CameraWorker
+from sitl.world.camera_stream import CameraStreams, CameraWorker
 
 __all__ = ["ClockConfig", "SitlRunner", "WorldLike"]
 
@@ -39,7 +39,7 @@ _POSE_STREAMS = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_
 
 
 class WorldLike(Protocol):
-    """What the runner needs of :class:`sitl.world.World` (or :class:`sitl.open_world.OpenWorld`)."""
+    """What the runner needs of :class:`sitl.world.lockstep.World` (or :class:`sitl.world.open_world.OpenWorld`)."""
 
     n_vehicles: int
     time_s: float

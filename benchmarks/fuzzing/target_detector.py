@@ -3,9 +3,9 @@
 Each input is a list of ZMQ frames (``u32 little-endian length | bytes`` each, as in the swarm
 target). The same frames go
 
-1. as a request to :meth:`sitl.detector_server.DetectorServer.handle` (the server's pure
+1. as a request to :meth:`sitl.detector.server.DetectorServer.handle` (the server's pure
    frames -> frames step: :func:`companion.perception.protocol.decode_request`, the SITL backend
-   :class:`sitl.detector.SitlDetectorBackend` on the built-in house's instances, reading the
+   :class:`sitl.detector.backend.SitlDetectorBackend` on the built-in house's instances, reading the
    request's ``instance_id`` / ``depth_m`` arrays or a :class:`GroundTruthStore` holding frames 1
    and 2 of vehicle 0, then :func:`encode_reply`), and
 2. as a reply to :class:`companion.perception.client.DetectorClient`'s reply handler
@@ -57,8 +57,8 @@ from companion.perception.protocol import (
     encode_request,
 )
 from sitl.config import DetectorNoiseConfig
-from sitl.detector import GroundTruthStore, SitlDetectorBackend
-from sitl.detector_server import DetectorServer
+from sitl.detector.backend import GroundTruthStore, SitlDetectorBackend
+from sitl.detector.server import DetectorServer
 
 __all__ = ["LexicalMatcher", "make_target"]
 

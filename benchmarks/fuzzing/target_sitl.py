@@ -40,7 +40,7 @@ from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
 from sitl.autopilot.link import Peer, VehicleLink
 from sitl.autopilot.telemetry import BUILDERS
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 
 __all__ = ["HANDLED", "make_target"]
 

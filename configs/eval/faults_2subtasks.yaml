@@ -26,3 +26,5 @@ configs:
         z_white_m: 0.02              # white noise of height, m (no drift: rangefinder)
         yaw_white_rad: 0.005         # white noise of heading, rad (0.3 deg)
   goalswarm_lat250:  {strategy: goalswarm, n_agents: 2, faults: {detector_latency_s: 0.25}}  # 1 tick
+  # not a fault: the paired effect of the setpoint safety filter (companion/core/safety.py, issue 17)
+  goalswarm_no_safety: {strategy: goalswarm, n_agents: 2, overrides: {safety: {enabled: false}}}

@@ -1,6 +1,6 @@
 """MAVLink autopilot emulation of one vehicle: ArduPilot-Copter or PX4 flavour.
 
-An :class:`Autopilot` sits between MAVLink and a :class:`~sitl.vehicle.Multirotor`: incoming
+An :class:`Autopilot` sits between MAVLink and a :class:`~sitl.world.vehicle.Multirotor`: incoming
 messages go to :meth:`Autopilot.handle` (dispatched in :mod:`sitl.autopilot.messages` and
 :mod:`sitl.autopilot.commands`, which see it as :class:`~sitl.autopilot.view.AutopilotView`), :meth:`Autopilot.update` runs the flight modes once per physics step and
 commands the vehicle's world-ENU velocity, and :meth:`Autopilot.telemetry` emits the scheduled
@@ -40,7 +40,7 @@ from sitl.autopilot.signing import VehicleSigning
 from sitl.autopilot.streams import StreamScheduler
 from sitl.autopilot.view import Outbox, VehicleLike
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
-from sitl.vehicle import VehicleState
+from sitl.world.vehicle import VehicleState
 
 __all__ = ["Autopilot", "Outbox", "VehicleLike"]
 

@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.autopilot.control import Target, track, track_point
 from sitl.autopilot.flavor import Behavior, Flavor, ModeSpec
 from sitl.config import AutopilotConfig, VehicleConfig
-from sitl.vehicle import VehicleState
+from sitl.world.vehicle import VehicleState
 
 __all__ = [
     "Event",

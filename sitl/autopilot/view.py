@@ -21,17 +21,17 @@ from sitl.autopilot.params import ParamStore
 from sitl.autopilot.signing import VehicleSigning
 from sitl.autopilot.streams import StreamScheduler
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
-from sitl.vehicle import VehicleState
+from sitl.world.vehicle import VehicleState
 
 __all__ = ["AutopilotView", "Outbox", "VehicleLike"]
 
 
 class VehicleLike(Protocol):
-    """What the autopilot needs of :class:`sitl.vehicle.Multirotor`."""
+    """What the autopilot needs of :class:`sitl.world.vehicle.Multirotor`."""
 
     @property
     def state(self) -> VehicleState:
-        """Current :class:`sitl.vehicle.VehicleState` (world ENU)."""
+        """Current :class:`sitl.world.vehicle.VehicleState` (world ENU)."""
         ...
 
     def command(self, vx_m_s: float, vy_m_s: float, vz_m_s: float, yaw_rate_rad_s: float) -> None:

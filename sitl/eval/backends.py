@@ -2,7 +2,7 @@
 
 :class:`SimBackends` bundles one factory per boundary of an episode (scene, ground truth, world,
 detector backend, swarm hub, agent, observation type). :func:`default_backends` wires the real
-components (``sitl.scene``, ``sitl.world``, ``sitl.detector``, ``companion.link.bus``,
+components (``sitl.scene``, ``sitl.world.lockstep``, ``sitl.detector.backend``, ``companion.link.bus``,
 ``companion.agent``); tests replace single factories with fakes. :class:`FrameDetector` is the
 per-drone adapter that gives an Agent the companion-side ``Detector`` interface on top of the
 in-process SITL detector backend.
@@ -110,8 +110,8 @@ _COLLIDERS: OrderedDict[int, tuple[Any, float, Any]] = OrderedDict()
 
 def _world(scene: Any, sitl_cfg: SitlConfig, starts: list[Pose], rng: np.random.Generator) -> Any:
     """A World of ``scene``; the voxel collider (deterministic, ~0.5 s to build) is shared per scene."""
-    from sitl.collision import VoxelCollider
-    from sitl.world import World
+    from sitl.world.collision import VoxelCollider
+    from sitl.world.lockstep import World
 
     voxel_m = sitl_cfg.vehicle.collision_voxel_m
     hit = _COLLIDERS.get(id(scene))
@@ -126,7 +126,7 @@ def _world(scene: Any, sitl_cfg: SitlConfig, starts: list[Pose], rng: np.random.
 @functools.lru_cache(maxsize=1)
 def _matcher() -> Any:
     """One sentence-transformers matcher per process (loading it takes seconds)."""
-    from sitl.textmatch import TextMatcher
+    from sitl.detector.textmatch import TextMatcher
 
     return TextMatcher()
 
@@ -137,7 +137,7 @@ def shared_text_matcher() -> Any:
 
 
 def _detector(scene: Any, sitl_cfg: SitlConfig, rng: np.random.Generator) -> Any:
-    from sitl.detector import SitlDetectorBackend
+    from sitl.detector.backend import SitlDetectorBackend
 
     return SitlDetectorBackend(scene, sitl_cfg.detector, rng, _matcher())
 

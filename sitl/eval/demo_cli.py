@@ -86,9 +86,9 @@ def _demo_config(args: argparse.Namespace) -> EvalConfig:
 
 def target_category(target: str, scene: Any, truth: Any, eval_cfg: EvalConfig, matcher: Any = None) -> str:
     """The category of the house that ``target`` (free text) names, by the SITL detector's matcher
-    (``matcher``: a :class:`~sitl.textmatch.TextMatcher`; None = the detector backend's own)."""
+    (``matcher``: a :class:`~sitl.detector.textmatch.TextMatcher`; None = the detector backend's own)."""
+    from sitl.detector.textmatch import TextMatchError, match_category
     from sitl.eval.backends import shared_text_matcher
-    from sitl.textmatch import TextMatchError, match_category
 
     have = sorted(truth.footprints)
     vocab = list(getattr(scene, "categories", []) or []) + have

@@ -40,7 +40,7 @@ from companion.link.messages import geometry_checksum  # noqa: E402
 from companion.link.swarm import SwarmBus  # noqa: E402
 from sitl.config import SitlConfig  # noqa: E402
 from sitl.scene.generate import default_house, generate_house  # noqa: E402
-from sitl.world import World, start_poses  # noqa: E402
+from sitl.world.lockstep import World, start_poses  # noqa: E402
 
 log = logging.getLogger("swarm_sim")
 
@@ -128,8 +128,8 @@ def main(argv: list[str] | None = None) -> int:
     frames: dict[int, object] = {}
     backend = None
     if args.detector == "sitl":
-        from sitl.detector import SitlDetectorBackend
-        from sitl.textmatch import TextMatcher
+        from sitl.detector.backend import SitlDetectorBackend
+        from sitl.detector.textmatch import TextMatcher
 
         backend = SitlDetectorBackend(
             scene, scfg.detector, np.random.default_rng(args.seed + 1), TextMatcher()

@@ -11,12 +11,12 @@ import pytest
 
 from companion.cli import CliError
 from companion.perception.protocol import DetectRequest, decode_reply, encode_request
-from sitl.detector_server import DetectorServer
+from sitl.detector.server import DetectorServer
 
 torch = pytest.importorskip("torch")
 transformers = pytest.importorskip("transformers")
 
-from sitl.sam3_backend import Sam3Backend, Sam3Error, check_checkpoint  # noqa: E402
+from sitl.detector.sam3 import Sam3Backend, Sam3Error, check_checkpoint  # noqa: E402
 
 HS = 32  # hidden size of every tiny sub-model
 
@@ -147,7 +147,7 @@ def test_missing_or_incomplete_weights_are_one_line(tmp_path: Path, tiny_checkpo
 
 def test_cli_reports_missing_weights(tmp_path: Path) -> None:
     """``goalswarm detector --backend sam3`` without or with a bad --weights is a CliError."""
-    from sitl import detector_cli
+    from sitl.detector import cli as detector_cli
 
     parser = detector_cli.build_parser("goalswarm detector")
     with pytest.raises(CliError, match="needs --weights"):

@@ -2,7 +2,7 @@
 
 The grid world here (``fake_backends``) implements the World / detector / hub contracts on a 2-D
 occupancy grid so the harness can be checked in milliseconds; the real world is exercised in
-test_eval_small.py when ``sitl.world`` is available.
+test_eval_small.py when ``sitl.world.lockstep`` is available.
 """
 
 from __future__ import annotations

@@ -148,7 +148,7 @@ def test_detector_outage_and_killed_companion(tmp_path: Path) -> None:
         t_down = time.monotonic()
         det2_log = (tmp_path / "detector2.log").open("wb")
         det2 = subprocess.Popen(
-            [*WARM, "--at", str(t_down + OUTAGE_S), "--preload", "sentence_transformers,sitl.detector_cli",
+            [*WARM, "--at", str(t_down + OUTAGE_S), "--preload", "sentence_transformers,sitl.detector.cli",
              "--", *_detector_args(port)],
             env=child_env(), stdout=det2_log, stderr=subprocess.STDOUT,
         )  # fmt: skip

@@ -9,7 +9,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sitl.autopilot import Autopilot
 from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 
 M = mavlink
 VEL_ONLY = 0b1101_1100_0111  # ignore position, acceleration, yaw, yaw rate

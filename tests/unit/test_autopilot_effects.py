@@ -14,7 +14,7 @@ from sitl.autopilot.effects import Count, Send, SendBuilt, SetGimbalPitch, SetHo
 from sitl.autopilot.flavor import ARDUPILOT
 from sitl.autopilot.messages import dispatch
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 
 M = mavlink
 GCS = M.MAVLink(None, srcSystem=255, srcComponent=190)

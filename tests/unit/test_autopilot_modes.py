@@ -13,7 +13,7 @@ from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
 from sitl.autopilot.modes import FlightState, ModeChanged, ModeContext, StatusText, step_modes
 from sitl.autopilot.params import ParamStore, default_params
 from sitl.config import AutopilotConfig, VehicleConfig
-from sitl.vehicle import VehicleState
+from sitl.world.vehicle import VehicleState
 
 M = mavlink
 

@@ -114,7 +114,7 @@ def test_sitl_detector_prompt_cache_is_bounded_under_distinct_prompts() -> None:
     tested below)."""
     from benchmarks.fuzzing.target_detector import LexicalMatcher
     from sitl.config import DetectorNoiseConfig
-    from sitl.detector import SitlDetectorBackend
+    from sitl.detector.backend import SitlDetectorBackend
     from sitl.scene.generate import default_house
 
     noise = DetectorNoiseConfig()
@@ -150,7 +150,7 @@ def test_text_matcher_embedding_cache_is_bounded_under_distinct_prompts() -> Non
     """10^5 distinct prompts against the same descriptions keep at most text_cache_size embeddings,
     memory stays flat, and a cached text still gives the same similarity."""
     from sitl.config import DetectorNoiseConfig
-    from sitl.textmatch import TextMatcher
+    from sitl.detector.textmatch import TextMatcher
 
     size = DetectorNoiseConfig().text_cache_size
     matcher = TextMatcher.__new__(TextMatcher)  # the real class without loading the real model

@@ -11,11 +11,11 @@ import pytest
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from sitl.camera import RaycastCamera
 from sitl.config import CameraNoiseConfig
-from sitl.raster import RasterCamera, gl_unavailable_reason
 from sitl.scene.mesh import MeshBuilder
 from sitl.scene.model import Instance, Scene
+from sitl.world.camera import RaycastCamera
+from sitl.world.raster import RasterCamera, gl_unavailable_reason
 
 
 def _scene(boxes: list[tuple[tuple, tuple, int]]) -> Scene:

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig, VehicleConfig
 from sitl.scene.generate import generate_house
 from sitl.scene.truth import iter_triangle_samples
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.collision import VoxelCollider
+from sitl.world.vehicle import Multirotor, VehicleState
 
 CFG = SitlConfig()
 R = CFG.vehicle.radius_m

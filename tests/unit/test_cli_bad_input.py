@@ -148,7 +148,7 @@ def test_one_scene_reading_everywhere(capsys: pytest.CaptureFixture[str]) -> Non
     import argparse
 
     from gcs.cli import _scene_centre
-    from sitl import detector_cli
+    from sitl.detector import cli as detector_cli
     from sitl.scene.io import SceneError
     from sitl.scene.spec import load_scene_spec
 

@@ -25,7 +25,7 @@ from companion.link.curve import (
 from companion.link.swarm import SwarmBus
 from companion.perception.client import DetectorClient
 from sitl.config import DetectorServerConfig
-from sitl.detector_server import DetectorServer
+from sitl.detector.server import DetectorServer
 from tests.conftest import free_port
 from tests.unit.test_perception_client import _Backend
 
@@ -137,8 +137,8 @@ def test_sitl_built_in_detector_serves_curve_with_the_config_keys(keys: Path) ->
     and a plaintext client gets no reply, a handshake failure."""
     from benchmarks.fuzzing.target_detector import LexicalMatcher
     from sitl.config import SitlConfig
+    from sitl.detector.service import DetectorService
     from sitl.scene.generate import default_house
-    from sitl.sitl_detector import DetectorService
 
     cfg = SitlConfig()
     cfg.detector_server.curve_keys_dir = str(keys)

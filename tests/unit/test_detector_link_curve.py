@@ -16,7 +16,7 @@ from companion.config import PerceptionConfig
 from companion.link.curve import CurveError, explain_handshake_failure, generate_keys
 from companion.perception.client import DetectorClient
 from sitl.config import DetectorServerConfig
-from sitl.detector_server import DetectorServer
+from sitl.detector.server import DetectorServer
 from tests.conftest import free_port
 from tests.unit.test_perception_client import _Backend
 
@@ -145,7 +145,7 @@ def test_detector_cli_missing_keys_is_one_line(tmp_path: Path, capsys: pytest.Ca
 def test_cli_flags_override_the_config() -> None:
     """--curve-dir / --curve-name win over detector_server of the config; absent flags keep it."""
     from sitl.config import SitlConfig
-    from sitl.detector_cli import build_parser, server_config
+    from sitl.detector.cli import build_parser, server_config
 
     cfg = SitlConfig()
     cfg.detector_server.curve_keys_dir = "from-config"

@@ -152,7 +152,15 @@ def test_fault_options_default_to_none_and_validate(tmp_path: Path) -> None:
         assert "\n" not in msg and field in msg, msg
     shipped = load_config(ROOT / "configs" / "eval" / "faults_2subtasks.yaml", EvalConfig)
     specs = shipped.configs
-    assert list(specs) == ["goalswarm", "goalswarm_loss30", "goalswarm_odom", "goalswarm_lat250"]
+    assert list(specs) == [
+        "goalswarm",
+        "goalswarm_loss30",
+        "goalswarm_odom",
+        "goalswarm_lat250",
+        "goalswarm_no_safety",
+    ]
+    assert specs["goalswarm_no_safety"].overrides == {"safety": {"enabled": False}}
+    assert not specs["goalswarm_no_safety"].faults.any()
     assert {s.strategy for s in specs.values()} == {"goalswarm"} and {s.n_agents for s in specs.values()} == {
         2
     }

@@ -26,7 +26,7 @@ from sitl.autopilot import Autopilot
 from sitl.autopilot.flavor import ARDUPILOT, PX4, Flavor
 from sitl.autopilot.link import VehicleLink
 from sitl.config import AutopilotConfig, CameraConfig, VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 from tests.unit.autopilot_helpers import DT, Outbox, cmd, set_mode
 
 M = mavlink

@@ -38,7 +38,7 @@ from companion.perception.protocol import (
     rle_decode,
 )
 from sitl.autopilot.flavor import ARDUPILOT, PX4
-from sitl.detector_server import DetectorServer
+from sitl.detector.server import DetectorServer
 from tests.unit.autopilot_helpers import GCS, _in, cmd, make
 
 M = mavlink

@@ -95,16 +95,16 @@ def test_a_backend_exception_behind_an_error_reply_is_a_crash(
     """A planted exception in the SITL detector backend, which the server answers with a "backend
     failure" error reply and survives, is still a crash of the detector target, with the backend's
     own exception type and frame; without it the same inputs replay clean."""
-    import sitl.detector
+    import sitl.detector.backend
 
-    real = sitl.detector.SitlDetectorBackend.detect_request
+    real = sitl.detector.backend.SitlDetectorBackend.detect_request
 
     def broken(self: object, req: object) -> object:
         if getattr(req, "prompt", "") == "sofa":
             raise KeyError("planted backend bug")
         return real(self, req)  # type: ignore[arg-type]
 
-    monkeypatch.setattr(sitl.detector.SitlDetectorBackend, "detect_request", broken)
+    monkeypatch.setattr(sitl.detector.backend.SitlDetectorBackend, "detect_request", broken)
     target = targets["detector_protocol"]
     r = run_target(target, 200, target_rng(SEED, target.name), SEED, tmp_path)
     assert r.crashes > 0 and list(r.crash_kinds) == ["KeyError@test_fuzz_short:" + str(_line(broken) + 1)]

@@ -261,12 +261,14 @@ def test_rules_catch_a_forbidden_import() -> None:
     the rule fail: a probe module in companion/core importing sitl inside a function."""
     f = ROOT / "companion" / "core" / "_probe_for_import_rules.py"
     try:
-        f.write_text("import os\nfrom . import grid\n\n\ndef g():\n    import sitl.world\n", encoding="utf-8")
+        f.write_text(
+            "import os\nfrom . import grid\n\n\ndef g():\n    import sitl.world.lockstep\n", encoding="utf-8"
+        )
         got = imports_of(f)
-        assert {"os", "companion.core", "companion.core.grid", "sitl.world"} <= got
-        with pytest.raises(AssertionError, match="_probe_for_import_rules.py: sitl.world"):
+        assert {"os", "companion.core", "companion.core.grid", "sitl.world.lockstep"} <= got
+        with pytest.raises(AssertionError, match="_probe_for_import_rules.py: sitl.world.lockstep"):
             test_core_imports_only_numpy_cv2_skfmm_and_config()
-        with pytest.raises(AssertionError, match="sitl.world"):
+        with pytest.raises(AssertionError, match="sitl.world.lockstep"):
             test_companion_imports_neither_sitl_nor_gcs()
     finally:
         f.unlink(missing_ok=True)

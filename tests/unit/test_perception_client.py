@@ -11,7 +11,7 @@ import zmq
 
 from companion.perception.client import DetectorClient
 from companion.perception.protocol import Detection, DetectReply, DetectRequest, box_from_mask, encode_reply
-from sitl.detector_server import DetectorServer
+from sitl.detector.server import DetectorServer
 from tests.conftest import free_port
 
 RGB = np.zeros((24, 32, 3), dtype=np.uint8)

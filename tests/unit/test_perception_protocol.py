@@ -22,7 +22,7 @@ from companion.perception.protocol import (
     rle_decode,
     rle_encode,
 )
-from sitl.detector_server import DetectorServer
+from sitl.detector.server import DetectorServer
 
 
 def _rgb(h: int = 36, w: int = 64, seed: int = 0) -> np.ndarray:

@@ -10,8 +10,8 @@ import pytest
 from companion.perception.gate import gate_confidence
 from companion.perception.protocol import DetectRequest
 from sitl.config import DetectorNoiseConfig
-from sitl.detector import BackendError, SitlDetectorBackend
-from sitl.detector_cli import LabelledInstance, LabelledScene
+from sitl.detector.backend import BackendError, SitlDetectorBackend
+from sitl.detector.cli import LabelledInstance, LabelledScene
 
 H, W = 360, 640
 
@@ -164,7 +164,7 @@ def test_unknown_instance_ids_are_ignored() -> None:
 
 def test_frame_detector_keys_ground_truth_by_frame_id() -> None:
     """SitlFrameDetector answers for frames it holds (the last `capacity`) and None for unknown ids."""
-    from sitl.detector import SitlFrameDetector
+    from sitl.detector.backend import SitlFrameDetector
 
     fd = SitlFrameDetector(_backend(enabled=False), capacity=2)
     rgb = np.zeros((H, W, 3), dtype=np.uint8)
@@ -182,7 +182,7 @@ def test_backend_reads_ground_truth_from_the_store_by_vehicle_and_frame() -> Non
     """Without arrays in the request the backend looks up (meta vehicle_id, frame_id); a late frame is awaited."""
     import threading
 
-    from sitl.detector import GroundTruthStore
+    from sitl.detector.backend import GroundTruthStore
 
     store = GroundTruthStore(capacity=4)
     b = SitlDetectorBackend(

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from sitl.config import DetectorNoiseConfig
-from sitl.detector import SitlDetectorBackend
-from sitl.detector_cli import LabelledInstance, LabelledScene
-from sitl.textmatch import TextMatcher, TextMatchError
+from sitl.detector.backend import SitlDetectorBackend
+from sitl.detector.cli import LabelledInstance, LabelledScene
+from sitl.detector.textmatch import TextMatcher, TextMatchError
 
 pytestmark = pytest.mark.slow  # loads the sentence-transformers model (a few seconds)
 
@@ -77,8 +77,8 @@ def test_rendered_default_house_chair_is_found(matcher: TextMatcher) -> None:
     from companion.config import CameraConfig, PerceptionConfig
     from companion.core.types import Pose
     from companion.perception.gate import gate_confidence
-    from sitl.camera import RaycastCamera
     from sitl.scene.generate import default_house
+    from sitl.world.camera import RaycastCamera
 
     scene = default_house()
     chair = scene.instances_of("chair")[0]

@@ -17,14 +17,14 @@ import pytest
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from sitl import camera as camera_mod
-from sitl import raster
-from sitl.camera import RaycastCamera, make_camera
-from sitl.camera_check import Agreement, agreement_poses, compare_frames
-from sitl.collision import VoxelCollider
 from sitl.config import CameraNoiseConfig, SitlConfig
 from sitl.scene.generate import default_house, generate_house
-from sitl.world import World, start_poses
+from sitl.world import camera as camera_mod
+from sitl.world import raster
+from sitl.world.camera import RaycastCamera, make_camera
+from sitl.world.camera_check import Agreement, agreement_poses, compare_frames
+from sitl.world.collision import VoxelCollider
+from sitl.world.lockstep import World, start_poses
 
 CAM = CameraConfig()
 

@@ -9,11 +9,11 @@ import pytest
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from sitl.camera import RaycastCamera
 from sitl.config import DEFAULT_CATEGORIES, SceneConfig
 from sitl.scene.furniture import BUILDERS, PALETTE, make_item
 from sitl.scene.generate import DEFAULT_HOUSE_SEED, MAP_SIZE_M, default_house, generate_house
 from sitl.scene.layout import LayoutError, make_layout, wall_segments
+from sitl.world.camera import RaycastCamera
 
 SEEDS = range(0, 50, 7)
 

@@ -39,7 +39,7 @@ from sitl.autopilot.flavor import ARDUPILOT
 from sitl.autopilot.link import VehicleLink
 from sitl.autopilot.signing import SigningStoreError, VehicleSigning
 from sitl.config import AutopilotConfig, CameraConfig, SigningConfig, SitlConfig, VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 
 M = mavlink
 KEY = hashlib.sha256(b"right").digest()

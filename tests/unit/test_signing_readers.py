@@ -1,6 +1,6 @@
 """MAVLink 2 signing on the two pymavlink readers outside the companion's link: the ground
 station's telemetry listener (gcs.telemetry) and the camera-only SITL's autopilot followers
-(sitl.camera_only). With a key each uses only frames signed with it, and the follower signs what it
+(sitl.world.camera_only). With a key each uses only frames signed with it, and the follower signs what it
 sends; real UDP sockets on loopback, no timed assertions (bounded waits only)."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from companion.core.types import Pose
 from companion.link.signing import Verdict, check_frame, signing_timestamp
 from gcs.telemetry import MavlinkTelemetry
-from sitl.camera_only import ExternalPose
+from sitl.world.camera_only import ExternalPose
 from tests.conftest import free_port
 
 M = mavlink

@@ -1,4 +1,4 @@
-"""Free-text targets resolve to a scene category with the SITL detector's own matcher (sitl/textmatch.py):
+"""Free-text targets resolve to a scene category with the SITL detector's own matcher (sitl/detector/textmatch.py):
 `demo --target fridge` searches the refrigerator, launch says which category its goal matched."""
 
 from __future__ import annotations
@@ -11,10 +11,10 @@ import pytest
 
 from companion.cli import CliError
 from companion.mission_config import MissionConfig
+from sitl.detector.textmatch import TextMatcher, TextMatchError, match_category
 from sitl.eval.config import EvalConfig
 from sitl.eval.demo_cli import target_category
 from sitl.launch import goal_category
-from sitl.textmatch import TextMatcher, TextMatchError, match_category
 
 
 class TableMatcher:

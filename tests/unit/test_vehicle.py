@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sitl.config import VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 
 
 class WallX:

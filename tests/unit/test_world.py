@@ -10,10 +10,10 @@ import pytest
 from embreex import mesh_construction, rtcore_scene
 
 from companion.core.types import Pose
-from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig
 from sitl.scene.generate import generate_house
-from sitl.world import World, start_poses
+from sitl.world.collision import VoxelCollider
+from sitl.world.lockstep import World, start_poses
 
 CFG = SitlConfig()
 R = CFG.vehicle.radius_m

@@ -1,7 +1,7 @@
 """Pinhole RGB-D-instance camera: the frame contract, the Embree (embreex) raycast backend, the factory.
 
 Two backends render the same :class:`Frame` s: :class:`RaycastCamera` here (Embree) and
-:class:`sitl.raster.RasterCamera` (OpenGL through a headless EGL context, moderngl), which agrees
+:class:`sitl.world.raster.RasterCamera` (OpenGL through a headless EGL context, moderngl), which agrees
 with it pixel for pixel up to triangle edges. :func:`make_camera` picks one from the config's
 ``camera.backend`` (``raster`` by default; raycast, with one warning line per process saying why,
 where no GL context can be made). The rest of this docstring describes the raycast.
@@ -96,7 +96,7 @@ def make_camera(
     if backend not in ("raster", "raycast"):
         raise ValueError(f"unknown camera backend {backend!r} (raster or raycast)")
     if backend == "raster":
-        from sitl.raster import GlUnavailableError, RasterCamera
+        from sitl.world.raster import GlUnavailableError, RasterCamera
 
         try:
             return RasterCamera(scene, camera, noise, rng, threads=threads)

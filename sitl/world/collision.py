@@ -31,7 +31,7 @@ _NEAR_M = 0.5  # gap_m is computed exactly (to the voxel squares) within this of
 
 
 class VoxelCollider:
-    """Implements :class:`sitl.vehicle.Collider` for a scene; outside the grid is free space."""
+    """Implements :class:`sitl.world.vehicle.Collider` for a scene; outside the grid is free space."""
 
     def __init__(self, scene: Scene, voxel_m: float = 0.05, pad_m: float = 1.0) -> None:
         if not voxel_m > 0:

@@ -3,7 +3,7 @@
 The real-time SITL publishes every vehicle's frames on a ZMQ PUB (codec:
 :mod:`companion.link.camera_codec`: vehicle id, per-vehicle frame id, pose, rgb, depth, instance
 ids). A standalone SITL detector subscribes to those streams and keeps the recent frames' instance
-ids and depth in a :class:`~sitl.detector.GroundTruthStore` keyed by (vehicle id, frame id); a
+ids and depth in a :class:`~sitl.detector.backend.GroundTruthStore` keyed by (vehicle id, frame id); a
 request then needs only the prompt, the frame id, the image and ``meta.vehicle_id``.
 Malformed stream messages are dropped and counted.
 """
@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import zmq
 
 from companion.link.camera_codec import TOPIC, CameraCodecError, decode_frame
-from sitl.detector import GroundTruthStore
+from sitl.detector.backend import GroundTruthStore
 
 __all__ = ["CameraStreamSubscriber"]
 

@@ -1,7 +1,7 @@
 """SITL detector backend: emulates SAM3 from the simulator's ground truth, with a seeded noise model.
 
 For a frame it receives the instance-id image (and depth) of, it finds the visible instances and
-scores each against the prompt by sentence-embedding similarity (:class:`~sitl.textmatch.TextMatcher`):
+scores each against the prompt by sentence-embedding similarity (:class:`~sitl.detector.textmatch.TextMatcher`):
 
 1. Matching. s_cat = cos(prompt, category), s_desc = cos(prompt, description). An instance matches
    when s_cat >= ``match_threshold`` and s_cat is within ``category_margin`` of the best category of

@@ -116,7 +116,7 @@ def match_category(
     matcher: TextMatcher | Any, phrase: str, categories: Sequence[str], threshold: float
 ) -> CategoryMatch:
     """Resolve a free-text target to one of ``categories`` as the SITL detector does
-    (sitl/detector.py, step 1): the most similar category, if its similarity is >= ``threshold``
+    (sitl/detector/backend.py, step 1): the most similar category, if its similarity is >= ``threshold``
     (``detector.match_threshold``). ``matcher`` is anything with :meth:`TextMatcher.similarity`."""
     vocab = list(dict.fromkeys(categories))
     key = phrase.strip().lower()

@@ -31,7 +31,7 @@ from pymavlink import mavutil
 from companion.core.types import Pose
 from companion.link.mavlink_signing import LinkSigner
 from sitl.autopilot.frames import ned_to_enu, yaw_ned_to_enu
-from sitl.camera_stream import CameraStreams
+from sitl.world.camera_stream import CameraStreams
 
 __all__ = ["ExternalPose", "run_camera_only"]
 

@@ -24,7 +24,7 @@ __all__ = ["CameraStreams", "CameraWorker"]
 
 logger = logging.getLogger(__name__)
 
-RenderFn = Callable[[int], Any]  # vehicle id -> sitl.camera.Frame (rgb, depth_m, instance_id, pose)
+RenderFn = Callable[[int], Any]  # vehicle id -> sitl.world.camera.Frame (rgb, depth_m, instance_id, pose)
 
 
 class CameraStreams:

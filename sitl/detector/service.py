@@ -1,8 +1,8 @@
 """The SITL's own detector service: the SITL detector backend for its world, fed by its own renders.
 
-``goalswarm sitl --detector-bind URL`` serves :class:`sitl.detector.SitlDetectorBackend` on a REP
-socket (the perception branch's :class:`sitl.detector_server.DetectorServer` protocol). Every frame
-the camera streams publish is also put into the backend's :class:`sitl.detector.GroundTruthStore`
+``goalswarm sitl --detector-bind URL`` serves :class:`sitl.detector.backend.SitlDetectorBackend` on a REP
+socket (the perception branch's :class:`sitl.detector.server.DetectorServer` protocol). Every frame
+the camera streams publish is also put into the backend's :class:`sitl.detector.backend.GroundTruthStore`
 under its ``(vehicle_id, frame_id)``, so a companion asks with the frame id of the frame it got
 (``DetectorClient(..., default_meta={"vehicle_id": i})``) and no ground truth travels twice.
 
@@ -31,9 +31,9 @@ class DetectorService:
 
     def __init__(self, scene: Any, cfg: SitlConfig, bind: str, seed: int, matcher: Any = None) -> None:
         """``matcher``: the text matcher (default: the bundled sentence-embedding one)."""
-        from sitl.detector import GroundTruthStore, SitlDetectorBackend
-        from sitl.detector_server import DetectorServer
-        from sitl.textmatch import TextMatcher
+        from sitl.detector.backend import GroundTruthStore, SitlDetectorBackend
+        from sitl.detector.server import DetectorServer
+        from sitl.detector.textmatch import TextMatcher
 
         self.store = GroundTruthStore(cfg.detector.stream_capacity_frames)
         backend = SitlDetectorBackend(

@@ -2,7 +2,7 @@
 
 ``goalswarm sitl --scene none`` flies this: the autopilot protocol, dynamics and fence without
 meshes, for MAVLink client tests and flight-stack work where no images are needed. It offers the
-part of :class:`sitl.world.World`'s interface the SITL runner uses (``n_vehicles``, ``vehicle(i)``,
+part of :class:`sitl.world.lockstep.World`'s interface the SITL runner uses (``n_vehicles``, ``vehicle(i)``,
 ``pose(i)``, ``step(dt_s)``, ``time_s``).
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from companion.core.types import Pose
 from sitl.config import VehicleConfig
-from sitl.vehicle import Multirotor, VehicleState
+from sitl.world.vehicle import Multirotor, VehicleState
 
 __all__ = ["OpenWorld"]
 

@@ -1,6 +1,6 @@
 """Pinhole RGB-D-instance camera that rasterizes the scene mesh with OpenGL (moderngl, headless EGL).
 
-Same contract and conventions as :class:`sitl.camera.RaycastCamera`: camera x right, y down, z
+Same contract and conventions as :class:`sitl.world.camera.RaycastCamera`: camera x right, y down, z
 forward; pixel (v, u) sees the ray ((u - cx) / f, (v - cy) / f, 1) with cx = (W-1)/2, cy = (H-1)/2.
 With GL's pixel centres at window coordinates (u + 0.5, r + 0.5) that is a *symmetric* frustum
 x_ndc = (2f/W) x/z, y_ndc = (2f/H) y/z, and with y_ndc growing with image row the framebuffer's
@@ -41,9 +41,9 @@ import numpy as np
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from sitl.camera import Frame, add_depth_noise, camera_rotation, face_shading
 from sitl.config import CameraNoiseConfig
 from sitl.scene.model import Scene
+from sitl.world.camera import Frame, add_depth_noise, camera_rotation, face_shading
 
 __all__ = ["GlUnavailableError", "PendingFrame", "RasterCamera", "gl_unavailable_reason"]
 
@@ -281,7 +281,7 @@ def _bbox_corners(scene: Scene) -> np.ndarray:
 
 
 class RasterCamera:
-    """Renders :class:`~sitl.camera.Frame` s of ``scene`` for ``camera`` by rasterizing it (see module doc).
+    """Renders :class:`~sitl.world.camera.Frame` s of ``scene`` for ``camera`` by rasterizing it (see module doc).
 
     ``noise`` (if enabled) adds the same seeded depth noise and dropout as the raycast camera, after
     rendering. ``threads``: llvmpipe threads if the process's context is made here and

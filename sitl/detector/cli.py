@@ -128,8 +128,8 @@ def _scene(args: argparse.Namespace) -> object:
 
 def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:
     if args.backend == "sitl":
-        from sitl.detector import GroundTruthStore, SitlDetectorBackend
-        from sitl.textmatch import TextMatcher, TextMatchError
+        from sitl.detector.backend import GroundTruthStore, SitlDetectorBackend
+        from sitl.detector.textmatch import TextMatcher, TextMatchError
 
         cfg = sitl_cfg.detector
         if args.no_noise:
@@ -144,7 +144,7 @@ def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:
         return SitlDetectorBackend(scene, cfg, rng, matcher, store=store)  # type: ignore[arg-type]
     if args.weights is None:
         raise CliError("--backend sam3 needs --weights DIR (a local SAM3 checkpoint)")
-    from sitl.sam3_backend import Sam3Backend, Sam3Error
+    from sitl.detector.sam3 import Sam3Backend, Sam3Error
 
     try:
         return Sam3Backend.from_pretrained(
@@ -187,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     import zmq
 
     from companion.link.curve import CurveError, list_keys, load_keypair
-    from sitl.detector_server import DetectorServer
+    from sitl.detector.server import DetectorServer
 
     sitl_cfg = load_config(args.config, SitlConfig)
     link = server_config(args, sitl_cfg)
@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(str(err)) from None
     subscriber = None
     if args.backend == "sitl" and args.camera:
-        from sitl.detector_stream import CameraStreamSubscriber
+        from sitl.detector.stream import CameraStreamSubscriber
 
         subscriber = CameraStreamSubscriber(args.camera, backend.store)  # type: ignore[attr-defined]
         subscriber.start()

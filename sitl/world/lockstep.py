@@ -14,11 +14,11 @@ from typing import Any
 import numpy as np
 
 from companion.core.types import Pose
-from sitl.camera import Camera, Frame, make_camera
-from sitl.collision import VoxelCollider
 from sitl.config import SitlConfig
 from sitl.scene.model import Scene
-from sitl.vehicle import Collider, Multirotor, VehicleState
+from sitl.world.camera import Camera, Frame, make_camera
+from sitl.world.collision import VoxelCollider
+from sitl.world.vehicle import Collider, Multirotor, VehicleState
 
 __all__ = ["World", "start_poses"]
 
@@ -53,7 +53,7 @@ class World:
 
     ``collider`` and ``camera`` may be passed in to share them between worlds of the same scene
     (both take a moment to build); by default they are built here from ``cfg`` (the camera of
-    ``cfg.camera.backend``, see :func:`sitl.camera.make_camera`). Every vehicle renders through the
+    ``cfg.camera.backend``, see :func:`sitl.world.camera.make_camera`). Every vehicle renders through the
     one camera, so the scene's geometry (Embree BVH or GL vertex buffers) is held once.
     """
 

@@ -15,10 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.core.types import Pose
-from sitl.camera import Frame
 from sitl.config import SceneConfig
 from sitl.scene.layout import make_layout
 from sitl.scene.model import Scene
+from sitl.world.camera import Frame
 
 __all__ = ["Agreement", "agreement_poses", "compare_frames"]
 
