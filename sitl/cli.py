@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
 import selectors
 import signal
@@ -384,9 +385,11 @@ def run(args: argparse.Namespace) -> int:
         for name in ("unsigned", "bad_signature", "replay", "old_timestamp")
     }
     detail = ", ".join(f"{name.replace('_', ' ')} {n}" for name, n in rejected.items())
+    clear = ", ".join("-" if not math.isfinite(c) else f"{c:.2f}" for c in runner.min_clearance_m)
     print(
         f"stopped after {runner.sim_time_s:.1f} s simulated; {bad} bad frames dropped, "
-        f"{sum(rejected.values())} frames rejected by signing ({detail}), {runner.errors} errors",
+        f"{sum(rejected.values())} frames rejected by signing ({detail}), {runner.errors} errors; "
+        f"contacts per vehicle {runner.contacts()}, least clearance per vehicle [{clear}] m",
         file=sys.stderr,
     )
     return 0

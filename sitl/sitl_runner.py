@@ -18,6 +18,7 @@ simulated seconds:
 from __future__ import annotations
 
 import logging
+import math
 import selectors
 import threading
 import time
@@ -88,6 +89,7 @@ class SitlRunner:
         self._tick_wait_since: float | None = None
         self._next_camera_sim_s = 0.0
         self._last_stale_check = 0.0
+        self.min_clearance_m = [math.inf] * world.n_vehicles
 
     def stop(self) -> None:
         """Ask :meth:`run` to return (thread-safe)."""
@@ -99,6 +101,14 @@ class SitlRunner:
             ap.update(dt_s)
         self.world.step(dt_s)
         self.sim_time_s += dt_s
+        for k in range(self.world.n_vehicles):  # the least airframe-to-scene gap of the run, per vehicle
+            c = float(getattr(self.world.vehicle(k + 1), "clearance_m", math.inf))
+            if c < self.min_clearance_m[k]:
+                self.min_clearance_m[k] = c
+
+    def contacts(self) -> list[int]:
+        """Contacts (steps in which a vehicle's contact with the scene started) so far, per vehicle."""
+        return [int(self.world.vehicle(k + 1).state.collisions) for k in range(self.world.n_vehicles)]
 
     def _gating(self) -> list[int]:
         out = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from pathlib import Path
 
@@ -51,7 +52,7 @@ def test_camera_stream_matches_mavlink_pose() -> None:
         str(cam_port - 1),
         "--camera-rate",
         "4",
-    ):
+    ) as proc:
         sub = _subscriber(cam_port)
         conn = connect("ardupilot", mav_port)
         f1, f2 = _frame(sub), _frame(sub)
@@ -78,6 +79,10 @@ def test_camera_stream_matches_mavlink_pose() -> None:
         assert pitch == pytest.approx(math.radians(-30), abs=1e-3)
         sub.close()
         conn.close()
+    # the stop line reports each vehicle's contacts and least clearance to the scene (issue 17)
+    assert re.search(
+        r"contacts per vehicle \[0\], least clearance per vehicle \[(\d+\.\d\d|-)\] m", proc.exit_stderr
+    ), proc.exit_stderr
 
 
 @pytest.mark.slow
