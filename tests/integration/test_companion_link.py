@@ -5,6 +5,7 @@ landing. Plus the same link against a real ArduPilot SITL when one is installed.
 
 from __future__ import annotations
 
+import os
 import shutil
 import socket
 import subprocess
@@ -112,10 +113,25 @@ def test_link_flies_the_sitl(sitl) -> None:
         link.close()
 
 
+_ARDUCOPTER = os.environ.get("GOALSWARM_ARDUCOPTER") or shutil.which("arducopter")
+
+# What sim_vehicle.py's copter defaults set that a bare ``arducopter`` needs: a frame (quad, plus),
+# and a servo tilt gimbal on SERVO9 with its attitude in the EXTRA3 stream of both serial ports, so
+# the companion's DO_MOUNT_CONTROL has a mount to move (stock SITL has MNT1_TYPE 0: no mount).
+_ARDUCOPTER_DEFAULTS = """FRAME_CLASS 1
+FRAME_TYPE 0
+MNT1_TYPE 1
+SERVO9_FUNCTION 7
+SR0_EXTRA3 10
+SR1_EXTRA3 10
+SR2_EXTRA3 10
+"""
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(
-    shutil.which("arducopter") is None and shutil.which("sim_vehicle.py") is None,
-    reason="no real ArduPilot SITL (arducopter / sim_vehicle.py) on PATH",
+    _ARDUCOPTER is None,
+    reason="no real ArduCopter SITL binary (set GOALSWARM_ARDUCOPTER or put arducopter on PATH)",
 )
 def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
     """A real ArduCopter SITL: the link takes off in GUIDED, and ``goalswarm sitl --camera-only``
@@ -124,37 +140,42 @@ def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
     from companion.link.camera_codec import decode_frame
 
     port = free_port()
-    exe = shutil.which("arducopter")
-    assert exe is not None, "sim_vehicle.py alone: start it by hand as in docs/notes/mavlink.md"
+    assert _ARDUCOPTER is not None
+    defaults = tmp_path / "copter.parm"
+    defaults.write_text(_ARDUCOPTER_DEFAULTS)
     ap = subprocess.Popen(
-        [exe, "--model", "+", "--speedup", "1", "--defaults", "copter", "-I0", "--base-port", str(port)],
+        [_ARDUCOPTER, "--model", "+", "--speedup", "1", "--defaults", str(defaults), "-I0", "--base-port", str(port)],
         cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
     )  # fmt: skip
-    cam_port = free_port()
-    cam = subprocess.Popen(
-        goalswarm_argv(
-            "sitl", "--camera-only", "--autopilot", f"tcp:127.0.0.1:{port + 2}", "--scene", "7",
-            "--camera-base-port", str(cam_port - 1),
-        ),
-        env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-    )  # fmt: skip
+    procs = [ap]
+    # ArduCopter opens its second and third TCP ports only once a client is on the first: connect the
+    # companion's link first, then start camera-only on port + 2
     link = AutopilotLink(
         f"tcp:127.0.0.1:{port}", LinkConfig(connect_timeout_s=60, ready_timeout_s=120), 10.0, 1
     )
-    source = ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
+    source = None
     try:
         assert link.connect() is Flavor.ARDUPILOT
+        cam_port = free_port()
+        procs.append(subprocess.Popen(
+            goalswarm_argv(
+                "sitl", "--camera-only", "--autopilot", f"tcp:127.0.0.1:{port + 2}", "--scene", "7",
+                "--camera-base-port", str(cam_port - 1),
+            ),
+            env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        ))  # fmt: skip
+        source = ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
         st = FlightController(link).takeoff(1.5)
         assert st.pose is not None and st.pose.z_m > 1.2
         frame = source.latest(timeout_s=20.0)
         assert frame is not None and frame.depth_m.shape == (360, 640)
         FlightController(link).land()
     finally:
-        source.close()
+        if source is not None:
+            source.close()
         link.close()
-        for p in (cam, ap):
-            p.terminate()
-            p.wait(timeout=10)
+        for p in reversed(procs):
+            stop_process(p)
 
 
 def _frame(msg):  # CameraMessage -> CameraFrame
