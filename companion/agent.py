@@ -33,7 +33,7 @@ from companion.agent_swarm import SwarmView
 from companion.config import CompanionConfig
 from companion.core.allocation import AllocationContext, Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
-from companion.core.frontiers import Frontier, extract_frontiers, score_ucb
+from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb
 from companion.core.geofence import Fence, fence_velocity
 from companion.core.goal import localize_goal
 from companion.core.grid import GridGeometry
@@ -102,6 +102,7 @@ class SubtaskState:
     returning: tuple[float, float] | None = None
     gated_now: bool = False
     candidate: tuple[tuple[float, float], int] | None = None
+    peer_goals_seen: int = 0  # how many of the swarm's announced goals were marked on the map
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,6 +269,7 @@ class Agent:
             self.stats["off_map"] += 1  # the geofence brings it back inside
             return self._hover(pose, "off_map")
         self.swarm.receive(self.semantic_map)
+        self._mark_peer_goals()
         self._perceive_and_map(obs)
         self._exchange(obs)
         if self.subtask.returning is not None:
@@ -369,6 +371,36 @@ class Agent:
                 self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
                 self.semantic_map.integrate_cells(GOAL_CHANNEL, rc, value)
                 self.subtask.confirmed = True
+                if not self.subtask.announced and self.prompt is not None:
+                    # hand-off (issue 15): tell the team at once, with the object's position, so a
+                    # peer can plan to it before the next map delta carries the goal cells
+                    cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
+                    self.swarm.send(
+                        GoalFound(
+                            x_m=float(cx), y_m=float(cy), label=self.prompt, confidence=min(1.0, res.v_gate)
+                        )
+                    )
+                    self.subtask.announced = True
+                    self.stats["goals_announced"] += 1
+
+    def _mark_peer_goals(self) -> None:
+        """Goals peers announced for this prompt become goal-channel cells of the map we plan on (a
+        disc of ``goal_min_cells`` or more around the object), so they are localized at once."""
+        goals = self.swarm.goals
+        while self.subtask.peer_goals_seen < len(goals):
+            g = goals[self.subtask.peer_goals_seen]
+            self.subtask.peer_goals_seen += 1
+            if self.prompt is None or g.label != self.prompt:
+                continue
+            r, c = self.geometry.world_to_cell(g.x_m, g.y_m)
+            offs = disc_offsets(max(1.5, math.sqrt(self.cfg.agent.goal_min_cells)))
+            rc = offs + np.array([int(r), int(c)])
+            w = self.geometry.width_cells
+            rc = rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
+            if rc.shape[0]:
+                value = int(round(255 * min(1.0, max(0.0, g.confidence))))
+                self.semantic_map.integrate_cells(GOAL_CHANNEL, rc.astype(np.int64), max(1, value))
+                self.stats["peer_goals"] += 1
 
     def _exchange(self, obs: Observation) -> None:
         a = self.subtask.assignment
@@ -397,8 +429,13 @@ class Agent:
         peers: list[PeerState],
         my_xy: XY,
     ) -> GoalTarget | None:
-        """The goal to exploit once one is confirmed (by us or a peer): see :func:`localize_goal`."""
-        if not (self.subtask.confirmed or self.swarm.goals):
+        """The goal to exploit once one is known: confirmed by us, announced by a peer, or goal cells
+        that arrived with a peer's map (see :func:`localize_goal`)."""
+        known = self.subtask.confirmed or self.subtask.peer_goals_seen > 0
+        if (
+            not known
+            and np.count_nonzero(self.semantic_map.data[GOAL_CHANNEL]) < self.cfg.agent.goal_min_cells
+        ):
             return None
         goal = localize_goal(
             self.semantic_map.data[GOAL_CHANNEL],
@@ -437,11 +474,6 @@ class Agent:
         self.subtask.bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
         if a.mode == "exploit" and a.target_xy is not None:
             self.subtask.goal_xy = a.target_xy
-            if not self.subtask.announced and self.prompt is not None:
-                self.swarm.send(
-                    GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
-                )
-                self.subtask.announced = True
         elif a.mode == "explore" and a.target_xy is not None and a.frontier_id is not None:
             self.swarm.claim(a.frontier_id, a.target_xy, a.score, self.cfg.bidding.claim_timeout_s)
 

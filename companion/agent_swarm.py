@@ -60,6 +60,7 @@ class SwarmView:
     peer_values: PeerValueLayers
     shared_map: bool = True
     peer_xy: dict[int, tuple[float, float]] = field(default_factory=dict)
+    peer_mode: dict[int, str] = field(default_factory=dict)
     peer_labels: dict[int, dict[str, int]] = field(default_factory=dict)
     goals: list[PeerGoal] = field(default_factory=list)
     commands: list[GcsCommand] = field(default_factory=list)
@@ -78,10 +79,12 @@ class SwarmView:
         for pid, info in self.bus.peers().items():
             if info.lost:
                 self.peer_xy.pop(pid, None)
+                self.peer_mode.pop(pid, None)
 
     def _handle(self, msg: Message, fused: SemanticMap) -> None:
         if isinstance(msg, Heartbeat):
             self.peer_xy[msg.sender] = (float(msg.x_m), float(msg.y_m))
+            self.peer_mode[msg.sender] = str(msg.mode)
         elif isinstance(msg, LabelTable):
             self.peer_labels[msg.sender] = dict(msg.labels)
         elif isinstance(msg, MapDelta):  # FullMap included
@@ -109,7 +112,7 @@ class SwarmView:
             claim = None
             if cl is not None and not cl.released:
                 claim = PeerClaim((float(cl.x_m), float(cl.y_m)), float(cl.score), time_s)
-            out.append(PeerState(pid, xy, claim))
+            out.append(PeerState(pid, xy, claim, self.peer_mode.get(pid, "")))
         return out
 
     def value_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -196,10 +196,14 @@ class BiddingConfig(StrictModel):
     sep_lambda: float = Field(0.5, ge=0, description="lambda of the separation penalty, per metre")
     d_min_m: float = Field(3.0, ge=0, description="d_min of the separation penalty")
     tau_goal: float = Field(
-        0.5,
+        0.3,
         ge=0,
         le=1,
-        description="mu~ (value map or goal-channel confidence) above which a goal is localized",
+        description="mu~ (value map or goal-channel confidence) above which a confirmed goal is exploited",
+    )
+    goal_handoff: bool = Field(
+        True,
+        description="yield a goal only to a nearer peer that reports exploiting it (False: to any nearer peer)",
     )
     claim_timeout_s: float = Field(5.0, gt=0, description="a claim not renewed for this long is released")
     claim_radius_m: float = Field(

@@ -62,7 +62,8 @@ bidding:
   w_size: 0.005              # w3: a 100-cell (5 m) frontier adds 0.5
   sep_lambda: 0.5            # lambda per metre inside d_min
   d_min_m: 3.0               # about one room width
-  tau_goal: 0.5              # confirmed detections' median confidence on the goal blob (gate tau = 0.3 lets candidates in)
+  tau_goal: 0.3              # issue 15: = the gate tau; confirmed goals hold gate values 0.3-0.5, so 0.5 never let them in
+  goal_handoff: true         # issue 15: yield a goal only to a nearer peer whose heartbeat says it is exploiting it
   claim_timeout_s: 5.0
   claim_radius_m: 1.0        # claims closer than this are the same frontier
   reached_m: 0.5             # the random strategy re-picks when its target is this close

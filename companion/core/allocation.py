@@ -57,11 +57,13 @@ class PeerClaim:
 
 @dataclass(frozen=True, slots=True)
 class PeerState:
-    """What a drone knows about one peer: id, last position (world m) and current claim."""
+    """What a drone knows about one peer: id, last position (world m), current claim and the mode its
+    last heartbeat reported (``exploit`` once it flies to a goal; "" when unknown)."""
 
     id: int
     xy: tuple[float, float]
     claim: PeerClaim | None = None
+    mode: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,7 +203,10 @@ class Strategy(ABC):
         mine = cost(ctx.my_id, ctx.my_xy)
         for p in peers:
             c = cost(p.id, p.xy)
-            if c < mine or (c == mine and p.id < ctx.my_id):
+            nearer = c < mine or (c == mine and p.id < ctx.my_id)
+            # hand-off: yield only to a nearer peer that says it is flying to the goal; until one
+            # does, every drone that knows the goal goes for it (a peer that never heard is no help)
+            if nearer and (p.mode == "exploit" or not self.cfg.goal_handoff):
                 return None
         if not math.isfinite(mine):
             return None

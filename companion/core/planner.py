@@ -266,13 +266,34 @@ class Planner:
         window: Window | None = None,
     ) -> dict[int, float]:
         """Geodesic cost (m) from each drone position to ``goal_xy``, by drone id, from one field
-        seeded at the goal (geodesic distance is symmetric); ``inf`` for an unreachable drone."""
+        seeded at the goal (geodesic distance is symmetric). A drone whose own cell is not traversable
+        (hovering inside the inflated obstacles, which are wider than the airframe) is costed from the
+        nearest reachable cell within the inflation radius plus one cell, adding that distance;
+        ``inf`` for a drone with none."""
         field = self.cost_field(traversable, goal_xy, window)
         ids = sorted(positions_xy)
         if not ids:
             return {}
-        costs = self.costs_at(field, np.array([positions_xy[i] for i in ids], dtype=np.float64))
+        xy = np.array([positions_xy[i] for i in ids], dtype=np.float64)
+        costs = self.costs_at(field, xy)
+        for k in np.flatnonzero(~np.isfinite(costs)):
+            costs[k] = self._nearest_reachable_cost(field, (float(xy[k, 0]), float(xy[k, 1])))
         return {i: float(c) for i, c in zip(ids, costs, strict=True)}
+
+    def _nearest_reachable_cost(self, field: NDArray[np.float64], xy: tuple[float, float]) -> float:
+        """min over finite field cells within the inflation radius + 1 cell of xy: cost + distance (m)."""
+        r, c = self.geometry.world_to_cell(xy[0], xy[1])
+        reach = int(math.ceil(self.inflate_cells)) + 1
+        w = self.geometry.width_cells
+        r0, r1 = max(0, int(r) - reach), min(w, int(r) + reach + 1)
+        c0, c1 = max(0, int(c) - reach), min(w, int(c) + reach + 1)
+        if r0 >= r1 or c0 >= c1:
+            return math.inf
+        sub = field[r0:r1, c0:c1]
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        d_m = np.hypot(rr - int(r), cc - int(c)) * self.geometry.cell_m
+        total = np.where(np.isfinite(sub) & (d_m <= reach * self.geometry.cell_m), sub + d_m, np.inf)
+        return float(total.min())
 
     # ------------------------------------------------------------------ paths
     def path(self, field: NDArray[np.float64], goal_xy: tuple[float, float]) -> NDArray[np.float64]:

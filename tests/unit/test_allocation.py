@@ -150,15 +150,20 @@ def test_claims_stronger_peer_wins_ties_to_lower_id_and_stale_claims_expire() ->
 
 
 def test_confirmed_goal_sends_only_the_nearest_drone() -> None:
-    """mu~ > tau_goal: the drone with the lowest geodesic cost exploits, the other keeps exploring."""
+    """mu~ > tau_goal: the drone with the lowest geodesic cost exploits; the other yields to it once the
+    nearer one's heartbeat says it is exploiting (the hand-off), and goes for the goal itself until then."""
     cfg = BiddingConfig()
     goal = GoalTarget((3.0, 3.0), cfg.tau_goal + 0.1, {1: 4.0, 2: 6.0})
     s1 = make_strategy("goalswarm", cfg, np.random.default_rng(0))
     s2 = make_strategy("goalswarm", cfg, np.random.default_rng(0))
     a1 = s1.allocate(_ctx([1.0], [PeerState(2, (1.0, 1.0))], goal, my_id=1))
-    a2 = s2.allocate(_ctx([1.0], [PeerState(1, (1.0, 1.0))], goal, my_id=2))
     assert a1.mode == "exploit" and a1.target_xy == (3.0, 3.0) and a1.cost_m == 4.0
+    unaware = s2.allocate(_ctx([1.0], [PeerState(1, (1.0, 1.0))], goal, my_id=2))
+    assert unaware.mode == "exploit"  # the nearer drone has not acknowledged the goal yet
+    a2 = s2.allocate(_ctx([1.0], [PeerState(1, (1.0, 1.0), None, "exploit")], goal, my_id=2))
     assert a2.mode == "explore"
+    old = make_strategy("goalswarm", BiddingConfig(goal_handoff=False), np.random.default_rng(0))
+    assert old.allocate(_ctx([1.0], [PeerState(1, (1.0, 1.0))], goal, my_id=2)).mode == "explore"
     weak = GoalTarget((3.0, 3.0), cfg.tau_goal, {1: 4.0, 2: 6.0})
     assert s1.allocate(_ctx([1.0], [], weak)).mode == "explore"
 

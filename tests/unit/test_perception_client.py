@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -93,7 +94,17 @@ def _dropping_server(endpoint: str, ctx: zmq.Context, answer_after_restart: bool
         rep.close(linger=0)
         if not answer_after_restart:
             return
+        # the dead socket's port is freed by ZMQ's I/O thread a moment after close(): bind again until
+        # it is (bounded), as a restarted server process would be started again
         again = DetectorServer(_Backend(0.0), endpoint, context=ctx)
+        for _ in range(200):
+            try:
+                again.open()
+                break
+            except zmq.ZMQError:
+                again.close()
+                time.sleep(0.05)
+                again = DetectorServer(_Backend(0.0), endpoint, context=ctx)
         again.serve(max_requests=1, poll_ms=20)
         again.close()
 
