@@ -33,7 +33,7 @@ from companion.agent_swarm import SwarmView
 from companion.config import CompanionConfig
 from companion.core.allocation import AllocationContext, Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
-from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb
+from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb, search_targets
 from companion.core.geofence import Fence, fence_velocity
 from companion.core.goal import localize_goal
 from companion.core.grid import GridGeometry
@@ -371,7 +371,7 @@ class Agent:
                 self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
                 self.semantic_map.integrate_cells(GOAL_CHANNEL, rc, value)
                 self.subtask.confirmed = True
-                if not self.subtask.announced and self.prompt is not None:
+                if self.cfg.bidding.goal_handoff and not self.subtask.announced and self.prompt is not None:
                     # hand-off (issue 15): tell the team at once, with the object's position, so a
                     # peer can plan to it before the next map delta carries the goal cells
                     cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
@@ -387,6 +387,9 @@ class Agent:
         """Goals peers announced for this prompt become goal-channel cells of the map we plan on (a
         disc of ``goal_min_cells`` or more around the object), so they are localized at once."""
         goals = self.swarm.goals
+        if not self.cfg.bidding.goal_handoff:
+            self.subtask.peer_goals_seen = len(goals)  # without the hand-off a peer's goal waits for its map
+            return
         while self.subtask.peer_goals_seen < len(goals):
             g = goals[self.subtask.peer_goals_seen]
             self.subtask.peer_goals_seen += 1
@@ -431,7 +434,7 @@ class Agent:
     ) -> GoalTarget | None:
         """The goal to exploit once one is known: confirmed by us, announced by a peer, or goal cells
         that arrived with a peer's map (see :func:`localize_goal`)."""
-        known = self.subtask.confirmed or self.subtask.peer_goals_seen > 0
+        known = self.subtask.confirmed or bool(self.swarm.goals)
         if (
             not known
             and np.count_nonzero(self.semantic_map.data[GOAL_CHANNEL]) < self.cfg.agent.goal_min_cells
@@ -467,6 +470,34 @@ class Agent:
         plan = replan(
             self.strategy, self.planner, trav, window, frontiers, self.id, my_xy, obs.time_s, peers, goal
         )
+        ac = self.cfg.agent
+        if plan.assignment.target_xy is None and ac.search_when_no_frontiers:
+            # no reachable frontier and no goal: search the explored space not yet looked at for this prompt
+            targets = search_targets(
+                explored,
+                obstacle,
+                var,
+                ac.search_var_frac * self.cfg.value_map.var0,
+                max(1, int(round(ac.search_block_m / self.cfg.map.cell_m))),
+                ac.search_min_cells,
+            )
+            if targets:
+                targets = score_ucb(targets, mean, var, self._ucb_radius_cells, self.cfg.frontier.ucb_beta)
+                window = self.planner.window(explored, [my_xy, *(p.xy for p in peers)])
+                plan = replan(
+                    self.strategy,
+                    self.planner,
+                    trav,
+                    window,
+                    targets,
+                    self.id,
+                    my_xy,
+                    obs.time_s,
+                    peers,
+                    goal,
+                )
+                frontiers = targets
+                self.stats["search_replans"] += 1
         a = plan.assignment
         self.subtask.cost_field = plan.field
         self.subtask.frontiers = frontiers
@@ -474,6 +505,11 @@ class Agent:
         self.subtask.bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
         if a.mode == "exploit" and a.target_xy is not None:
             self.subtask.goal_xy = a.target_xy
+            if not self.subtask.announced and self.prompt is not None:  # without the hand-off: as before
+                self.swarm.send(
+                    GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
+                )
+                self.subtask.announced = True
         elif a.mode == "explore" and a.target_xy is not None and a.frontier_id is not None:
             self.swarm.claim(a.frontier_id, a.target_xy, a.score, self.cfg.bidding.claim_timeout_s)
 

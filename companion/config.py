@@ -347,6 +347,19 @@ class AgentConfig(StrictModel):
     fence_margin_m: float = Field(0.5, ge=0, description="geofence: keep this far inside the map square")
     max_alt_m: float = Field(3.2, gt=0, description="geofence: never climb above this camera height")
     goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
+    search_when_no_frontiers: bool = Field(
+        True,
+        description="issue 15: with no reachable frontier, fly to space not yet searched for this prompt",
+    )
+    search_var_frac: float = Field(
+        0.9, gt=0, le=1, description="a cell is unsearched while its value-map variance exceeds this x var0"
+    )
+    search_block_m: float = Field(
+        1.0, gt=0, description="unsearched cells are grouped into blocks of this side, m"
+    )
+    search_min_cells: int = Field(
+        40, ge=1, description="a block needs this many unsearched cells to be a target"
+    )
 
 
 class SafetyConfig(StrictModel):

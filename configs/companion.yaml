@@ -144,6 +144,10 @@ agent:
   fence_margin_m: 0.5        # geofence: the map square less 0.5 m (houses are <= 22 m in the 24 m map)
   max_alt_m: 3.2             # geofence: survey height 3.0 m plus the PID's overshoot margin
   goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
+  search_when_no_frontiers: true  # issue 15: frontiers run out long before the prompt was looked for everywhere
+  search_var_frac: 0.9       # value-map variance above 0.9 var0: the detector never saw the cell for this prompt
+  search_block_m: 1.0        # unsearched space grouped in 1 m blocks, each a target the drones bid for
+  search_min_cells: 40       # at least 0.1 m^2 unsearched in a block
 
 memory:                      # keyframes kept across subtasks (issue 16): what the cameras saw, for the next prompt
   enabled: true

@@ -107,6 +107,57 @@ def extract_frontiers(
     return out
 
 
+SEARCH_ID_BASE = 1_000_000
+"""Search targets get ids from here on, so their claims never collide with frontier ids."""
+
+
+def search_targets(
+    explored: NDArray[np.bool_],
+    obstacle: NDArray[np.bool_],
+    var: NDArray[np.floating],
+    var_min: float,
+    block_cells: int,
+    min_cells: int,
+) -> list[Frontier]:
+    """Where the team has not looked for the current prompt: targets for when frontiers run out.
+
+    A cell is unsearched when it is explored free space whose value-map variance (the team's
+    combined ``var``, reset for every prompt and lowered only where the detector was asked about a
+    frame that saw the cell) is still above ``var_min``. Unsearched cells are grouped into
+    ``block_cells`` x ``block_cells`` blocks; a block with at least ``min_cells`` of them is one
+    target (a :class:`Frontier` with ids from :data:`SEARCH_ID_BASE`, its unsearched cells, the one
+    nearest their centroid as the point to fly to). Utilities are 0; see :func:`score_ucb`.
+    Deterministic (blocks in raster order)."""
+    if block_cells < 1 or min_cells < 1:
+        raise ValueError(f"block_cells and min_cells must be >= 1, got {block_cells}, {min_cells}")
+    cand = np.asarray(explored, dtype=bool) & ~np.asarray(obstacle, dtype=bool) & (np.asarray(var) > var_min)
+    rows, cols = np.nonzero(cand)
+    if rows.size == 0:
+        return []
+    nb = -(-cand.shape[1] // block_cells)
+    block = (rows // block_cells) * nb + cols // block_cells
+    order = np.argsort(block, kind="stable")
+    block, rows, cols = block[order], rows[order], cols[order]
+    ids, starts, counts = np.unique(block, return_index=True, return_counts=True)
+    out: list[Frontier] = []
+    for b, s0, n in zip(ids, starts, counts, strict=True):
+        if n < min_cells:
+            continue
+        cells = np.stack([rows[s0 : s0 + n], cols[s0 : s0 + n]], axis=1).astype(np.int64)
+        centroid = cells.mean(axis=0)
+        tr, tc = cells[int(np.argmin(((cells - centroid) ** 2).sum(axis=1)))]
+        out.append(
+            Frontier(
+                id=SEARCH_ID_BASE + int(b),
+                cells_rc=cells,
+                centroid_rc=(float(centroid[0]), float(centroid[1])),
+                size=int(n),
+                target_rc=(int(tr), int(tc)),
+            )
+        )
+    return out
+
+
 def disc_offsets(radius_cells: float) -> NDArray[np.int64]:
     """Int64 (K, 2) (drow, dcol) offsets of the cells whose centres lie within ``radius_cells``."""
     r = max(0, int(np.floor(radius_cells)))

@@ -99,3 +99,30 @@ def test_ucb_disc_partly_off_the_map_uses_on_map_cells() -> None:
     assert scored[0].mean == pytest.approx(0.8)
     many = score_ucb(fronts * 50, mean, np.zeros_like(mean), radius_cells=30, beta=1.7)
     assert all(f.mean == pytest.approx(0.8) for f in many)
+
+
+def test_search_targets_are_the_explored_space_not_yet_looked_at() -> None:
+    """Free explored cells still at the prior variance, in 1 m blocks with enough of them, are targets;
+    where the detector looked (variance lowered) and obstacle cells are not; ids do not collide with
+    frontier ids; the same inputs give the same targets."""
+    from companion.core.frontiers import SEARCH_ID_BASE, search_targets
+
+    w = 100
+    explored = np.zeros((w, w), dtype=bool)
+    explored[10:50, 10:50] = True  # 2 m x 2 m explored at 5 cm
+    obstacle = np.zeros_like(explored)
+    obstacle[10:50, 30] = True
+    var = np.full((w, w), 0.5, dtype=np.float32)
+    var[10:30, 10:30] = 0.2  # looked at for this prompt
+    t = search_targets(explored, obstacle, var, 0.45, 20, 40)
+    blocks = {((f.id - SEARCH_ID_BASE) // 5, (f.id - SEARCH_ID_BASE) % 5) for f in t}
+    assert blocks == {(br, bc) for br in range(3) for bc in range(3)} - {(0, 0)}  # (0, 0) fully looked at
+    for f in t:
+        assert f.id >= SEARCH_ID_BASE and f.size >= 40
+        rr, cc = f.cells_rc[:, 0], f.cells_rc[:, 1]
+        assert explored[rr, cc].all() and not obstacle[rr, cc].any() and (var[rr, cc] > 0.45).all()
+        assert tuple(f.target_rc) in {tuple(x) for x in f.cells_rc.tolist()}
+    assert not any((f.cells_rc < 30).all(axis=1).any() for f in t)  # the searched corner gives none
+    again = search_targets(explored, obstacle, var, 0.45, 20, 40)
+    assert [(f.id, f.size, f.target_rc) for f in again] == [(f.id, f.size, f.target_rc) for f in t]
+    assert search_targets(explored, obstacle, np.full_like(var, 0.2), 0.45, 20, 40) == []
