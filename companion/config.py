@@ -380,6 +380,15 @@ class SafetyConfig(StrictModel):
         0.1, ge=0, description="depth points this far above/below the airframe count, m"
     )
     pixel_stride: int = Field(4, ge=1, le=32, description="every n-th depth pixel in u and v is checked")
+    memory_ticks: int = Field(
+        20, ge=1, description="depth points of this many recent frames are kept as a local obstacle memory"
+    )
+    max_points_per_frame: int = Field(
+        2000, ge=10, description="a frame's band points are thinned to this many"
+    )
+    min_valid_fraction: float = Field(
+        0.2, ge=0, le=1, description="a frame with fewer valid depth pixels also consults the map ahead"
+    )
     descent_guard_m: float = Field(
         0.1, ge=0, description="no descent over a map obstacle below this above the obstacle band's top, m"
     )

@@ -169,4 +169,7 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   airframe_half_height_m: 0.1
   band_margin_m: 0.1         # depth points 0.1 m above and below the airframe count
   pixel_stride: 4            # 90 x 160 of the 360 x 640 depth pixels
+  memory_ticks: 20           # 5 s of recent depth points: what was ahead is beside the drone now (drift-free locally)
+  max_points_per_frame: 2000 # band points kept per frame
+  min_valid_fraction: 0.2    # a frame of mostly no-returns may face something nearer than 0.5 m: use the map too
   descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band

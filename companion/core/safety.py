@@ -10,9 +10,13 @@ filter does, every tick, from the current depth frame and the map:
   is touched after ``along - sqrt(R^2 - lateral^2)`` metres of travel; the free distance ``d`` is
   the least of that over the obstacle points within ``lookahead_m``.
 * **What counts as an obstacle**: depth points in the airframe's height band (its half height
-  plus ``band_margin_m`` above and below the vehicle position) when u is inside the camera's
-  horizontal field of view (less ``fov_margin_deg``), and always the map's obstacle cells. Depth
-  0 (no return) is not an obstacle here: the map carries what was seen closer earlier.
+  plus ``band_margin_m`` above and below the vehicle position) of this frame and of the last
+  ``memory_ticks`` frames (a local obstacle memory: what was ahead a moment ago is beside the drone
+  now, and it was placed with nearly the same odometry, so drift does not move it), and, for motion
+  outside the camera's horizontal field of view (less ``fov_margin_deg``), also the map's obstacle
+  cells (the map is built over the whole flight: with odometry drift its old obstacles can sit
+  tens of centimetres off, so it is not used where the camera sees). Depth 0 (no return) is not
+  an obstacle here.
 * **Unseen space**: when u is outside the view, the corridor must also be known free on the map
   (explored and not obstacle) for ``d``; the distance to the first unexplored cell on the corridor's
   centre line or edges bounds ``d``. Backing out of a stuck state into space the camera never saw
@@ -33,6 +37,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -119,10 +124,15 @@ class SafetyFilter:
         self._band_top_m = band_limits_m(map_cfg)[1]
         self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0}
         self._last_xy_m_s = (0.0, 0.0)
+        self._recent: deque[NDArray[np.float32]] = deque(maxlen=cfg.memory_ticks)
+        self._recent_xy = np.zeros((0, 2), dtype=np.float32)
+        self._valid_frac = 1.0
 
     def reset(self) -> None:
-        """Forget the last setpoint (a new flight, or after the vehicle was stopped by other means)."""
+        """Forget the last setpoint and the local obstacle memory (a new flight)."""
         self._last_xy_m_s = (0.0, 0.0)
+        self._recent.clear()
+        self._recent_xy = np.zeros((0, 2), dtype=np.float32)
 
     def filter(
         self,
@@ -136,6 +146,8 @@ class SafetyFilter:
         the map's bool (W, W) ``obstacle`` and ``explored`` cells."""
         if not self.cfg.enabled:
             return SafetyResult(cmd, "clear", math.inf)
+        self._recent.append(self._frame_points(pose, depth_m))
+        self._recent_xy = np.concatenate(list(self._recent)) if self._recent else np.zeros((0, 2), np.float32)
         res = self._limit(cmd, pose, depth_m, obstacle, explored)
         self._last_xy_m_s = (res.velocity.vx_m_s, res.velocity.vy_m_s)
         return res
@@ -155,10 +167,12 @@ class SafetyFilter:
         in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= math.radians(
             self.camera.hfov_deg / 2.0 - self.cfg.fov_margin_deg
         )
-        free = self._map_obstacle_distance(pose, ux, uy, obstacle, box)
-        if in_view:
-            free = min(free, self._depth_distance(pose, ux, uy, depth_m))
-        else:
+        pts = self._recent_xy
+        free = _corridor_distance(pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m, ux, uy, self.radius_m)
+        if not in_view or self._valid_frac < self.cfg.min_valid_fraction:
+            # out of view, or a frame of mostly no-returns (something nearer than the depth minimum?)
+            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, box))
+        if not in_view:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
         return min(free, lookahead) if math.isfinite(free) else free
 
@@ -234,23 +248,28 @@ class SafetyFilter:
         d = _corridor_distance(rx, ry, ux, uy, self.radius_m + 0.5 * self.geometry.cell_m)
         return d
 
-    def _depth_distance(self, pose: Pose, ux: float, uy: float, depth_m: NDArray[np.floating]) -> float:
-        """Free travel before the inflated disc touches a depth point in the airframe's height band."""
+    def _frame_points(self, pose: Pose, depth_m: NDArray[np.floating]) -> NDArray[np.float32]:
+        """World xy (N, 2) of this frame's depth points in the airframe's height band (at most
+        ``max_points_per_frame``, evenly thinned); none for a frame of the wrong shape."""
         cam = self.camera
         depth = np.asarray(depth_m)
         if depth.shape != (cam.height_px, cam.width_px):
-            return 0.0  # no usable frame: nothing is known to be free ahead
+            self._valid_frac = 0.0
+            return np.zeros((0, 2), dtype=np.float32)
         s = self.cfg.pixel_stride
         ds = depth[s // 2 :: s, s // 2 :: s].ravel().astype(np.float32)
         valid = (ds >= cam.depth_min_m) & (ds <= cam.depth_max_m)
+        self._valid_frac = float(np.count_nonzero(valid)) / max(1, valid.size)
         if not valid.any():
-            return math.inf
+            return np.zeros((0, 2), dtype=np.float32)
         rot = camera_rotation(pose).astype(np.float32)
         off = (rot @ _rays(cam.height_px, cam.width_px, cam.focal_px, s)) * ds
         dz = off[2] + np.float32(cam.mount_offset_m)  # relative to the vehicle position
         half = self.cfg.airframe_half_height_m + self.cfg.band_margin_m
-        keep = valid & (np.abs(dz) <= half)
-        return _corridor_distance(off[0][keep], off[1][keep], ux, uy, self.radius_m)
+        keep = np.flatnonzero(valid & (np.abs(dz) <= half))
+        step = max(1, -(-keep.size // self.cfg.max_points_per_frame))
+        keep = keep[::step]
+        return np.stack([off[0][keep] + np.float32(pose.x_m), off[1][keep] + np.float32(pose.y_m)], axis=1)
 
     def _known_free_distance(
         self, pose: Pose, ux: float, uy: float, obstacle: NDArray[np.bool_], explored: NDArray[np.bool_]

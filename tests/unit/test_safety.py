@@ -133,14 +133,21 @@ def test_backing_into_unseen_space_is_refused_and_into_mapped_space_allowed() ->
 
 
 def test_moving_away_from_a_close_wall_is_allowed() -> None:
-    """0.09 m from a wall ahead (inside the clearance), backing away into mapped free space is not
-    limited by that wall, and moving on towards it is refused."""
+    """0.09 m from a wall ahead (inside the clearance, nearer than the depth minimum: the frame has no
+    return from it), backing away into mapped free space is not limited by that wall, and moving on
+    towards it is refused: from the local memory of the frame that saw it 0.5 m earlier, and from the
+    map when the frame is mostly no-returns."""
     wall = ((0.26, -3.0, 0.0), (0.4, 3.0, 3.0))
     obst, expl = _maps([wall])
     res = _filter().filter(VelocityCommand(-0.4, 0.0, 0.0, 0.0, 0.0), POSE, _render([wall], POSE), obst, expl)
     assert res.velocity.vx_m_s == pytest.approx(-0.4)
     ahead = _filter().filter(FWD, POSE, _render([wall], POSE), obst, expl)
-    assert ahead.velocity.vx_m_s == 0.0
+    assert ahead.velocity.vx_m_s == 0.0  # blank frame: the map
+    f = _filter()
+    back = Pose(-0.5, 0.0, 1.3, 0.0)
+    f.filter(VelocityCommand(0.0, 0.0, 0.0, 0.0, 0.0), back, _render([wall], back), *_maps())
+    remembered = f.filter(FWD, POSE, _render([wall], POSE), *_maps())  # map knows nothing: memory
+    assert remembered.velocity.vx_m_s == 0.0
 
 
 def test_no_descent_onto_furniture_near_the_band() -> None:
