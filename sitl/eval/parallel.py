@@ -17,6 +17,8 @@ import signal
 import sys
 import traceback
 from collections.abc import Callable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
 
@@ -157,21 +159,72 @@ def _ray_work(ref: BackendsRef, eval_json: str, job: tuple[UnitKey, bool]) -> tu
 def _iter_pool(
     jobs: list[tuple[UnitKey, bool]], workers: int, ref: BackendsRef, eval_json: str
 ) -> Iterator[Any]:
+    """Results of ``jobs`` as they finish, on ``workers`` spawned processes.
+
+    At most ``workers`` units are in flight, so when a worker process dies (a crash in native code:
+    a segfault, the OOM killer) the units that may have killed it are known: they are run again on a
+    fresh pool, and a unit that was in flight in two such deaths is reported failed ("worker process
+    died") instead of the run hanging or losing the other units."""
     if workers <= 1:
         _init_worker(ref, eval_json)
         for job in jobs:
             yield _work(job)
         return
     ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers, initializer=_init_pool_worker, initargs=(ref, eval_json))
-    try:
-        yield from pool.imap_unordered(_work, jobs, chunksize=1)
-        pool.close()
-    except BaseException:
-        pool.terminate()
-        raise
-    finally:
-        pool.join()
+    queue = list(jobs)
+    suspect: dict[UnitKey, int] = {}
+    while queue:
+        pool = ProcessPoolExecutor(
+            workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(ref, eval_json)
+        )
+        running: dict[Future[Any], tuple[UnitKey, bool]] = {}
+        try:
+            while queue or running:
+                broken = False
+                while queue and len(running) < workers and not broken:
+                    job = queue.pop(0)
+                    try:
+                        running[pool.submit(_work, job)] = job
+                    except BrokenProcessPool:  # a worker died since the last wait
+                        queue.insert(0, job)
+                        broken = True
+                if not broken:
+                    finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        if isinstance(fut.exception(), BrokenProcessPool):
+                            broken = True
+                            continue
+                        running.pop(fut)
+                        yield fut.result()
+                if broken:
+                    wait(running)  # every future of a broken pool ends (with its result or the error)
+                    lost = []
+                    for fut, job in running.items():
+                        if fut.exception() is None:
+                            yield fut.result()
+                        else:
+                            lost.append(job)
+                    running.clear()
+                    for key, keep in reversed(lost):
+                        suspect[key] = suspect.get(key, 0) + 1
+                        if suspect[key] >= 2:
+                            logger.warning("unit %s was running when a worker died twice: failed", key)
+                            yield key, None, "worker process died (a crash in native code?)"
+                        else:
+                            queue.insert(0, (key, keep))
+                    logger.warning(
+                        "an eval worker process died; %d unit(s) run again on a new pool", len(lost)
+                    )
+                    break
+        except BaseException:
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            for proc in procs:  # an interrupt: do not leave workers running (or waiting for work)
+                proc.terminate()
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.join(timeout=10)
+            raise
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _iter_ray(

@@ -211,6 +211,37 @@ def test_signal_to_eval_ends_its_workers(tmp_path: Path, sig: int) -> None:
     }
 
 
+def test_a_crashed_worker_fails_its_units_and_the_run_finishes(tmp_path: Path) -> None:
+    """A worker process that dies (SIGSEGV while building seed 1's scene): the run neither hangs nor
+    loses the other units; seed 1's units are reported failed after a second try on a fresh pool, the
+    others are recorded, and no worker outlives the command."""
+    out = tmp_path / "run"
+    argv = goalswarm_argv(
+        "eval", "--config", str(_eval_config(tmp_path)), "--seeds", "0-2", "--workers", "2", "--out", str(out),
+        "--backends", "blocking_backends:crashing_backends", "--no-progress",
+    )  # fmt: skip
+    proc = subprocess.Popen(
+        argv, env=child_env(**EVAL_ENV), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )  # fmt: skip
+    workers: set[int] = set()
+    try:
+        deadline = time.monotonic() + 240
+        while proc.poll() is None:
+            assert time.monotonic() < deadline, "eval hung after a worker died"
+            workers |= _children(proc.pid)
+            time.sleep(0.1)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        stop_process(proc)
+    assert "Traceback" not in err, err[-2000:]
+    recorded = {(r["config"], r["seed"]) for r in _records(out / "episodes.jsonl")}
+    assert recorded == {("goalswarm", 0), ("single", 0), ("goalswarm", 2), ("single", 2)}
+    errors = [json.loads(ln) for ln in (out / "errors.jsonl").read_text().splitlines() if ln.strip()]
+    assert {(e["config"], e["seed"]) for e in errors} == {("goalswarm", 1), ("single", 1)}
+    assert all("worker process died" in e["error"] for e in errors)
+    assert _wait_gone(workers) == set(), "workers outlived the eval"
+
+
 # ------------------------------------------------------------------ launch reports the SITL's own exit
 
 

@@ -327,7 +327,18 @@ def test_straight_flight_to_viewpoint_succeeds_with_high_spl() -> None:
     _, truth, _ = cache.get(0, cfg, e_cfg)
     from sitl.eval.episodes import generate_episode
 
-    ep = generate_episode(truth, (-3.0, 0.0), 0, 0, 1, 8, 1.5, 0.6, 1.31)
+    ep = generate_episode(
+        truth,
+        (-3.0, 0.0),
+        0,
+        0,
+        1,
+        8,
+        1.5,
+        0.6,
+        1.31,
+        first_goal_min_geodesic_m=cfg.first_goal_min_geodesic_m,
+    )  # the episode run_unit flies
     cat = ep.subtasks[0]
     start = ep.starts[0]
     field_m = truth.geodesic(cat)

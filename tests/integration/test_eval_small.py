@@ -55,7 +55,8 @@ def _check_results(out: Path, n_seeds: int) -> dict:
         assert p["ci95"][0] <= p["sr_diff_vs_goalswarm"] <= p["ci95"][1]
         assert p["n_pairs"] == 2 * n_seeds
     assert res["git"]
-    assert (out / "table.md").read_text().count("\n| ") == len(NAMES) + 1
+    main_table = (out / "table.md").read_text().split("\n\n")[1]  # then the per-subtask-index table
+    assert main_table.count("\n| ") == len(NAMES)
     for png in ("sr_spl.png", "coverage.png", "trajectories.png"):
         assert (out / png).stat().st_size > 1000
     return res
