@@ -307,9 +307,12 @@ def test_demo_progress_bar_on_a_terminal(tmp_path: Path) -> None:
     )
     code, out, term = _run_on_pty(argv, env)
     assert code == 0, term[-2000:]
-    assert "demo" in term and "40/40 ticks" in term and "coverage 49 %" in term and "1:? 2:?" in term, term[
-        -2000:
-    ]
+    assert (
+        "demo" in term
+        and "40/40 ticks" in term
+        and "coverage 49 %" in term
+        and "1:scripted 2:scripted" in term
+    ), term[-2000:]
     assert "ticks" not in out and "\x1b" not in out
     assert out.splitlines()[-2].startswith("SR ")
 
