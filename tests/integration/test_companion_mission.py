@@ -160,6 +160,10 @@ def test_two_drone_mission_finds_target(tmp_path: Path, flavor: str) -> None:
     chairs = default_house().instances_of("chair")
     found = [d for d in summary["drones"] if d["goal_found"]]
     assert found, proc.stdout
+    # the goal point is a viewpoint within planner.viewpoint_radius_m of the detected object and the
+    # drone STOPs within planner.stop_cells map cells of it (DESIGN §4)
+    pc, mc = comp["planner"], comp["map"]
+    bound_m = pc["viewpoint_radius_m"] + pc["stop_cells"] * mc["cell_m"]
     for d in found:
         x, y = d["final_pose"]["x_m"], d["final_pose"]["y_m"]
         dist = min(
@@ -168,7 +172,7 @@ def test_two_drone_mission_finds_target(tmp_path: Path, flavor: str) -> None:
             )
             for c in chairs
         )
-        assert dist <= 1.0, (d, dist)
+        assert dist <= bound_m, (d, dist)
     for d in summary["drones"]:
         assert d["extra"]["bus_received"].get("MapDelta", 0) > 0, d
     print(proc.stdout, file=sys.stderr)
