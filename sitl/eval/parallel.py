@@ -161,10 +161,10 @@ def _iter_pool(
 ) -> Iterator[Any]:
     """Results of ``jobs`` as they finish, on ``workers`` spawned processes.
 
-    At most ``workers`` units are in flight, so when a worker process dies (a crash in native code:
-    a segfault, the OOM killer) the units that may have killed it are known: they are run again on a
-    fresh pool, and a unit that was in flight in two such deaths is reported failed ("worker process
-    died") instead of the run hanging or losing the other units."""
+    At most ``workers`` units are in flight. When a worker process dies (a crash in native code: a
+    segfault, the OOM killer) the units in flight are run again one at a time on a fresh pool, so a
+    unit that kills its worker alone is known and reported failed ("worker process died"), and the
+    others are recorded as usual; the run neither hangs nor loses them."""
     if workers <= 1:
         _init_worker(ref, eval_json)
         for job in jobs:
@@ -172,30 +172,30 @@ def _iter_pool(
         return
     ctx = mp.get_context("spawn")
     queue = list(jobs)
-    suspect: dict[UnitKey, int] = {}
-    while queue:
+    isolate: list[tuple[UnitKey, bool]] = []  # in flight when a worker died: each runs alone
+    while queue or isolate:
         pool = ProcessPoolExecutor(
             workers, mp_context=ctx, initializer=_init_pool_worker, initargs=(ref, eval_json)
         )
         running: dict[Future[Any], tuple[UnitKey, bool]] = {}
         try:
-            while queue or running:
-                broken = False
-                while queue and len(running) < workers and not broken:
-                    job = queue.pop(0)
+            broken = False
+            while (queue or isolate or running) and not broken:
+                alone = bool(isolate)
+                while (isolate or queue) and len(running) < (1 if alone else workers) and not broken:
+                    job = isolate.pop(0) if alone else queue.pop(0)
                     try:
                         running[pool.submit(_work, job)] = job
                     except BrokenProcessPool:  # a worker died since the last wait
-                        queue.insert(0, job)
+                        (isolate if alone else queue).insert(0, job)
                         broken = True
                 if not broken:
                     finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                    broken = any(isinstance(f.exception(), BrokenProcessPool) for f in finished)
                     for fut in finished:
-                        if isinstance(fut.exception(), BrokenProcessPool):
-                            broken = True
-                            continue
-                        running.pop(fut)
-                        yield fut.result()
+                        if not isinstance(fut.exception(), BrokenProcessPool):
+                            running.pop(fut)
+                            yield fut.result()
                 if broken:
                     wait(running)  # every future of a broken pool ends (with its result or the error)
                     lost = []
@@ -205,17 +205,13 @@ def _iter_pool(
                         else:
                             lost.append(job)
                     running.clear()
-                    for key, keep in reversed(lost):
-                        suspect[key] = suspect.get(key, 0) + 1
-                        if suspect[key] >= 2:
-                            logger.warning("unit %s was running when a worker died twice: failed", key)
+                    if alone:  # it was the only unit in flight: it killed its worker
+                        for key, _ in lost:
+                            logger.warning("unit %s killed its worker process: failed", key)
                             yield key, None, "worker process died (a crash in native code?)"
-                        else:
-                            queue.insert(0, (key, keep))
-                    logger.warning(
-                        "an eval worker process died; %d unit(s) run again on a new pool", len(lost)
-                    )
-                    break
+                    else:
+                        isolate.extend(lost)
+                        logger.warning("an eval worker died; %d unit(s) run again one at a time", len(lost))
         except BaseException:
             procs = list((getattr(pool, "_processes", None) or {}).values())
             for proc in procs:  # an interrupt: do not leave workers running (or waiting for work)

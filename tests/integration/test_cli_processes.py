@@ -213,8 +213,9 @@ def test_signal_to_eval_ends_its_workers(tmp_path: Path, sig: int) -> None:
 
 def test_a_crashed_worker_fails_its_units_and_the_run_finishes(tmp_path: Path) -> None:
     """A worker process that dies (SIGSEGV while building seed 1's scene): the run neither hangs nor
-    loses the other units; seed 1's units are reported failed after a second try on a fresh pool, the
-    others are recorded, and no worker outlives the command."""
+    loses the other units; the units in flight are run again one at a time on a fresh pool, so seed 1's
+    units (which kill their worker alone) are reported failed and every other unit is recorded, however
+    slow the machine; no worker outlives the command."""
     out = tmp_path / "run"
     argv = goalswarm_argv(
         "eval", "--config", str(_eval_config(tmp_path)), "--seeds", "0-2", "--workers", "2", "--out", str(out),
