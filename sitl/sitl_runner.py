@@ -102,7 +102,7 @@ class SitlRunner:
         self.world.step(dt_s)
         self.sim_time_s += dt_s
         for k in range(self.world.n_vehicles):  # the least airframe-to-scene gap of the run, per vehicle
-            c = float(getattr(self.world.vehicle(k + 1), "clearance_m", math.inf))
+            c = float(self.world.vehicle(k + 1).clearance_m)
             if c < self.min_clearance_m[k]:
                 self.min_clearance_m[k] = c
 

@@ -92,19 +92,21 @@ def extract_frontiers(
     clusters.sort(key=lambda item: item[0])
     out: list[Frontier] = []
     for fid, (_, cells) in enumerate(clusters):
-        centroid = cells.mean(axis=0)
-        d2 = ((cells - centroid) ** 2).sum(axis=1)
-        tr, tc = cells[int(np.argmin(d2))]
-        out.append(
-            Frontier(
-                id=fid,
-                cells_rc=cells,
-                centroid_rc=(float(centroid[0]), float(centroid[1])),
-                size=int(cells.shape[0]),
-                target_rc=(int(tr), int(tc)),
-            )
-        )
+        out.append(_cluster(fid, cells))
     return out
+
+
+def _cluster(cluster_id: int, cells: NDArray[np.int64]) -> Frontier:
+    """A :class:`Frontier` of ``cells`` (N, 2): centroid, and the cell nearest it as the target."""
+    centroid = cells.mean(axis=0)
+    tr, tc = cells[int(np.argmin(((cells - centroid) ** 2).sum(axis=1)))]
+    return Frontier(
+        id=cluster_id,
+        cells_rc=cells,
+        centroid_rc=(float(centroid[0]), float(centroid[1])),
+        size=int(cells.shape[0]),
+        target_rc=(int(tr), int(tc)),
+    )
 
 
 SEARCH_ID_BASE = 1_000_000
@@ -144,17 +146,7 @@ def search_targets(
         if n < min_cells:
             continue
         cells = np.stack([rows[s0 : s0 + n], cols[s0 : s0 + n]], axis=1).astype(np.int64)
-        centroid = cells.mean(axis=0)
-        tr, tc = cells[int(np.argmin(((cells - centroid) ** 2).sum(axis=1)))]
-        out.append(
-            Frontier(
-                id=SEARCH_ID_BASE + int(b),
-                cells_rc=cells,
-                centroid_rc=(float(centroid[0]), float(centroid[1])),
-                size=int(n),
-                target_rc=(int(tr), int(tc)),
-            )
-        )
+        out.append(_cluster(SEARCH_ID_BASE + int(b), cells))
     return out
 
 

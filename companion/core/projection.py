@@ -49,6 +49,7 @@ __all__ = [
     "LocalObservation",
     "band_limits_m",
     "camera_rotation",
+    "pixel_rays",
     "project_depth",
     "project_mask",
 ]
@@ -95,7 +96,7 @@ def band_limits_m(map_cfg: MapConfig) -> tuple[float, float]:
 
 
 @lru_cache(maxsize=8)
-def _pixel_rays(height_px: int, width_px: int, focal_px: float, stride: int) -> NDArray[np.float32]:
+def pixel_rays(height_px: int, width_px: int, focal_px: float, stride: int) -> NDArray[np.float32]:
     """(3, n) optical-frame rays (x/f, y/f, 1) of every ``stride``-th pixel; z-depth scales them to points."""
     u = np.arange(stride // 2, width_px, stride, dtype=np.float64)
     v = np.arange(stride // 2, height_px, stride, dtype=np.float64)
@@ -240,7 +241,7 @@ def project_depth(
     n_invalid = int(ds.size - n_valid)
     if n_valid == 0:
         return _empty_observation(n_invalid)
-    off = (rot32 @ _pixel_rays(camera.height_px, camera.width_px, camera.focal_px, stride)) * ds
+    off = (rot32 @ pixel_rays(camera.height_px, camera.width_px, camera.focal_px, stride)) * ds
     h = off[2] + np.float32(cam_h)
     low = valid & (h < top_m)
     rows, cols = geometry.world_to_cell(
@@ -251,7 +252,7 @@ def project_depth(
     # free space (every ray_stride-th pixel): t in [t0, t1] of cam + t * off is below the band top
     rs = map_cfg.ray_stride
     dr_ = d_full[rs // 2 :: rs, rs // 2 :: rs].ravel()
-    roff = (rot32 @ _pixel_rays(camera.height_px, camera.width_px, camera.focal_px, rs)) * dr_
+    roff = (rot32 @ pixel_rays(camera.height_px, camera.width_px, camera.focal_px, rs)) * dr_
     rh = roff[2] + np.float32(cam_h)
     rvalid = (dr_ >= dmin) & (dr_ <= dmax)
     if cam_h < top_m:

@@ -39,14 +39,13 @@ import logging
 import math
 from collections import deque
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import CameraConfig, MapConfig, SafetyConfig
 from companion.core.grid import GridGeometry
-from companion.core.projection import band_limits_m, camera_rotation
+from companion.core.projection import band_limits_m, camera_rotation, pixel_rays
 from companion.core.types import Pose, VelocityCommand, wrap_angle
 
 __all__ = ["SafetyFilter", "SafetyResult", "stopping_speed_m_s"]
@@ -75,17 +74,6 @@ def stopping_speed_m_s(free_m: float, reaction_s: float, brake_accel_m_s2: float
         return math.inf
     a, t = brake_accel_m_s2, reaction_s
     return a * (math.sqrt(t * t + 2.0 * free_m / a) - t)
-
-
-@lru_cache(maxsize=8)
-def _rays(height_px: int, width_px: int, focal_px: float, stride: int) -> NDArray[np.float32]:
-    """(3, n) optical-frame rays (x/f, y/f, 1) of every ``stride``-th pixel (z-depth scales them)."""
-    u = np.arange(stride // 2, width_px, stride, dtype=np.float64)
-    v = np.arange(stride // 2, height_px, stride, dtype=np.float64)
-    xx, yy = np.meshgrid((u - (width_px - 1) / 2.0) / focal_px, (v - (height_px - 1) / 2.0) / focal_px)
-    rays = np.stack([xx.ravel(), yy.ravel(), np.ones(xx.size)]).astype(np.float32)
-    rays.flags.writeable = False
-    return rays
 
 
 def _corridor_distance(
@@ -163,7 +151,6 @@ class SafetyFilter:
     ) -> float:
         """Free distance (m, at most ``lookahead_m``) along the unit direction (ux, uy)."""
         lookahead = self.cfg.lookahead_m
-        box = self._map_box(pose, lookahead + self.radius_m)
         in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= math.radians(
             self.camera.hfov_deg / 2.0 - self.cfg.fov_margin_deg
         )
@@ -171,6 +158,7 @@ class SafetyFilter:
         free = _corridor_distance(pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m, ux, uy, self.radius_m)
         if not in_view or self._valid_frac < self.cfg.min_valid_fraction:
             # out of view, or a frame of mostly no-returns (something nearer than the depth minimum?)
+            box = self._map_box(pose, lookahead + self.radius_m)
             free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, box))
         if not in_view:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
@@ -263,7 +251,7 @@ class SafetyFilter:
         if not valid.any():
             return np.zeros((0, 2), dtype=np.float32)
         rot = camera_rotation(pose).astype(np.float32)
-        off = (rot @ _rays(cam.height_px, cam.width_px, cam.focal_px, s)) * ds
+        off = (rot @ pixel_rays(cam.height_px, cam.width_px, cam.focal_px, s)) * ds
         dz = off[2] + np.float32(cam.mount_offset_m)  # relative to the vehicle position
         half = self.cfg.airframe_half_height_m + self.cfg.band_margin_m
         keep = np.flatnonzero(valid & (np.abs(dz) <= half))
