@@ -39,6 +39,9 @@ class _Timed:
         self._sink = sink
         self.semantic_map = getattr(inner, "semantic_map", None)
 
+    def map_layers(self) -> dict[str, np.ndarray]:
+        return self._inner.map_layers()
+
     def set_goal(self, prompt: str) -> None:
         self._inner.set_goal(prompt)
 
