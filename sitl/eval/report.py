@@ -69,21 +69,39 @@ def coverage_curve(records: list[dict[str, Any]], ticks: np.ndarray) -> np.ndarr
 
 
 def _by_subtask(sts: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """SR, SPL, steps and false STOPs per subtask index (0 = an episode's first goal)."""
+    """SR, SPL, steps, false STOPs, idle drone-ticks, ticks to the first flight to a found goal and
+    hand-off messages per subtask index (0 = an episode's first goal); fields that older records lack
+    are None."""
     out = []
     for k in sorted({int(st["index"]) for st in sts}):
         group = [st for st in sts if int(st["index"]) == k]
         n = len(group)
-        out.append(
-            {
-                "index": k,
-                "n": n,
-                "sr": sum(bool(st["success"]) for st in group) / n,
-                "spl": float(np.mean([st["spl"] for st in group])),
-                "avg_steps": float(np.mean([st["steps"] for st in group])),
-                "false_stops": int(sum(st["false_stop"] for st in group)),
-            }
-        )
+        row: dict[str, Any] = {
+            "index": k,
+            "n": n,
+            "sr": sum(bool(st["success"]) for st in group) / n,
+            "spl": float(np.mean([st["spl"] for st in group])),
+            "avg_steps": float(np.mean([st["steps"] for st in group])),
+            "false_stops": int(sum(st["false_stop"] for st in group)),
+        }
+        row.update(_subtask_counters(group))
+        out.append(row)
+    return out
+
+
+def _subtask_counters(group: list[dict[str, Any]]) -> dict[str, Any]:
+    """Sums and medians of the per-subtask counters of ``group`` (None where no record has them)."""
+    idle = [int(st["idle_drone_ticks"]) for st in group if st.get("idle_drone_ticks") is not None]
+    first = [int(st["first_exploit_tick"]) for st in group if st.get("first_exploit_tick") is not None]
+    has_first = any("first_exploit_tick" in st for st in group)
+    out: dict[str, Any] = {
+        "idle_drone_ticks": int(sum(idle)) if idle else None,
+        "first_exploit_tick_p50": float(np.median(first)) if first else None,
+        "with_exploit": len(first) if has_first else None,
+    }
+    for key in ("goals_announced", "peer_goals"):
+        vals = [int(st[key]) for st in group if st.get(key) is not None]
+        out[key] = int(sum(vals)) if vals else None
     return out
 
 
@@ -127,6 +145,7 @@ def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: 
         "sr_first": first["sr"] if first else None,
         "spl_first": first["spl"] if first else None,
         "by_subtask": by_subtask,
+        **_subtask_counters(sts),
         "avg_steps": float(np.mean([st["steps"] for st in sts])) if n else 0.0,
         "n_subtasks": n,
         "n_episodes": len(recs),
@@ -249,6 +268,20 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
             cells = [f"{_pct(b['sr'])} / {b['spl']:.3f}" for b in c.get("by_subtask") or []]
             cells += ["—"] * (n_idx - len(cells))
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Around the goal: idle drone-ticks with the goal unknown (all subtasks), median subtask tick of the first",
+        "flight to a found goal (and in how many subtasks a drone flew to one), GoalFound messages sent and peers'",
+        "goals marked:",
+        "",
+        "| config | idle drone-ticks | first exploit tick p50 | subtasks with exploit | goals announced | peer goals marked |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for name, c in results["configs"].items():
+        lines.append(
+            f"| {name} | {_opt(c.get('idle_drone_ticks'), 'd')} | {_opt(c.get('first_exploit_tick_p50'), '.0f')} | "
+            f"{_opt(c.get('with_exploit'), 'd')} | {_opt(c.get('goals_announced'), 'd')} | {_opt(c.get('peer_goals'), 'd')} |"
+        )
     path = Path(out_dir) / "table.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return path

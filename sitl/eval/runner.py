@@ -196,6 +196,7 @@ def _fly(
         lambda: [agents[i].map_layers() for i in ids],
         cfg.timing.subtask_budget_ticks,
         eval_cfg.coverage_every_ticks,
+        stats=lambda: [agents[i].snapshot().get("stats", {}) for i in ids],
     )
     dt_s = cfg.timing.dt_s
     tick = 0

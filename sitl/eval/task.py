@@ -28,6 +28,10 @@ __all__ = ["SearchTask", "coverage", "fused_map"]
 
 XY = tuple[float, float]
 MapsOf = Callable[[], Sequence[dict[str, np.ndarray]]]
+StatsOf = Callable[[], Sequence[dict[str, Any]]]
+
+HANDOFF_STATS = ("goals_announced", "peer_goals")
+"""Agent counters whose per-subtask increase the record reports (GoalFound messages sent; peers' goals marked)."""
 
 
 def fused_map(layers: Sequence[dict[str, np.ndarray]]) -> np.ndarray | None:
@@ -63,7 +67,13 @@ class SearchTask:
     """Scoring of one episode on ``world`` (``pose``/``vehicle``) for drones ``ids``.
 
     ``maps()`` gives the agents' map layers (``AgentLike.map_layers``) for the coverage; ``budget_ticks``
-    is the step budget of each subtask.
+    is the step budget of each subtask; ``stats()``, when given, the agents' counters
+    (``snapshot()["stats"]``), read at the start and the end of each subtask.
+
+    Per subtask it also counts, from the drones' commands: ``idle_drone_ticks`` (a drone's command
+    was ``idle`` while no drone of the team flew to a known goal: the goal unknown and budget left)
+    and ``first_exploit_tick`` (the subtask tick at which a drone first flew to a goal it holds as
+    found, None if none did).
     """
 
     def __init__(
@@ -74,8 +84,10 @@ class SearchTask:
         maps: MapsOf,
         budget_ticks: int,
         coverage_every_ticks: int,
+        stats: StatsOf | None = None,
     ) -> None:
         self.world = world
+        self.stats = stats
         self.truth = truth
         self.ids = list(ids)
         self.maps = maps
@@ -92,6 +104,11 @@ class SearchTask:
         self._steps = 0
         self._clearance_hist = np.zeros(CLEARANCE_BINS + 1, dtype=np.int64)
         self._clearance_min = math.inf
+        self._idle_ticks = 0
+        self._idle_now = 0
+        self._exploit_now = False
+        self._first_exploit: int | None = None
+        self._stats0: dict[str, int] = {}
 
     @property
     def steps(self) -> int:
@@ -119,9 +136,27 @@ class SearchTask:
         self._steps = 0
         self._clearance_hist[:] = 0
         self._clearance_min = math.inf
+        self._idle_ticks = self._idle_now = 0
+        self._exploit_now = False
+        self._first_exploit = None
+        self._stats0 = self._handoff_counts()
+
+    def _handoff_counts(self) -> dict[str, int]:
+        if self.stats is None:
+            return {}
+        totals = dict.fromkeys(HANDOFF_STATS, 0)
+        for st in self.stats():
+            for key in HANDOFF_STATS:
+                totals[key] += int(st.get(key, 0))
+        return totals
 
     def after_agent_step(self, i: int, result: StepResult) -> bool:
         """Drone ``i`` stepped; True when its STOP ends the tick (and the subtask)."""
+        mode = str(result.command.mode) if result.command is not None else ""
+        if mode == "exploit":
+            self._exploit_now = True
+        elif mode == "idle":
+            self._idle_now += 1
         if result.status is StepStatus.STOPPED:
             self._stopper = i
             return True
@@ -141,6 +176,11 @@ class SearchTask:
 
     def after_tick(self, tick: int) -> None:
         """Tick ``tick`` (episode count, after the increment) is over: coverage sample every N ticks."""
+        if self._exploit_now and self._first_exploit is None:
+            self._first_exploit = self._steps
+        if not self._exploit_now:
+            self._idle_ticks += self._idle_now
+        self._idle_now, self._exploit_now = 0, False
         self._steps += 1
         if tick % self.coverage_every_ticks == 0:
             cov = coverage(self.maps(), self.truth)
@@ -179,7 +219,12 @@ class SearchTask:
             "team_path_m": float(sum(path_length_m(np.asarray(self._paths[i])) for i in self.ids)),
             "min_clearance_m": float(self._clearance_min) if math.isfinite(self._clearance_min) else None,
             "clearance_hist_cm": [int(n) for n in self._clearance_hist],
+            "idle_drone_ticks": int(self._idle_ticks),
+            "first_exploit_tick": self._first_exploit,
         }
+        if self.stats is not None:
+            end = self._handoff_counts()
+            rec.update({key: end[key] - self._stats0.get(key, 0) for key in HANDOFF_STATS})
         return rec
 
     def finish(self, tick: int) -> list[list[float]]:

@@ -32,6 +32,10 @@ def _rec(config: str, seed: int, wins: list[bool], spl: float = 0.5) -> dict:
                 "team_path_m": 25.0,
                 "min_clearance_m": 0.03 if k == 0 else 0.2,
                 "clearance_hist_cm": [0, 0, 0, 1] + [0] * 16 + [99] + [0] * 30,
+                "idle_drone_ticks": 3,
+                "first_exploit_tick": 4 + k if w else None,
+                "goals_announced": 1 if w else 0,
+                "peer_goals": 0,
             }
             for k, w in enumerate(wins)
         ],
@@ -78,6 +82,12 @@ def test_aggregate_paired(tmp_path: Path) -> None:
     assert by[1]["spl"] == pytest.approx(0.25) and by[1]["false_stops"] == 1
     assert s["sr_first"] == 0.5 and [b["sr"] for b in s["by_subtask"]] == [0.5, 0.5, 0.5, 0.0, 0.0]
     assert "| goalswarm | 100.0 / 0.500 | 50.0 / 0.250 |" in text
+    # around the goal: 3 idle drone-ticks per subtask; goalswarm flew to a goal in its 6 won subtasks,
+    # at subtask ticks 4, 5, 6, 7, 8 (episode 0) and 4 (episode 1): median 5.5
+    assert g["idle_drone_ticks"] == 30 and g["with_exploit"] == 6 and g["first_exploit_tick_p50"] == 5.5
+    assert g["goals_announced"] == 6 and g["peer_goals"] == 0
+    assert by[0]["first_exploit_tick_p50"] == 4.0 and by[1]["with_exploit"] == 1
+    assert "| goalswarm | 30 | 6 | 6 | 6 | 0 |" in text
 
 
 def test_clearance_quantile_is_the_lower_bin_edge() -> None:

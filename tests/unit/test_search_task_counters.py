@@ -1,0 +1,90 @@
+"""SearchTask's per-subtask counters around the goal: idle drone-ticks with the goal unknown, the
+first tick a drone flies to a found goal, and the hand-off messages (agent counters' increase)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.core.types import Pose
+from companion.mission import StepResult, StepStatus
+from sitl.eval.task import SearchTask
+
+
+@dataclass
+class _State:
+    collisions: int = 0
+
+
+@dataclass
+class _Vehicle:
+    state: _State = field(default_factory=_State)
+    clearance_m: float = 1.0
+
+
+class _World:
+    def __init__(self, n: int) -> None:
+        self.vehicles = {i: _Vehicle() for i in range(1, n + 1)}
+
+    def pose(self, i: int) -> Pose:
+        return Pose(float(i), 0.0, 1.5, 0.0)
+
+    def vehicle(self, i: int) -> _Vehicle:
+        return self.vehicles[i]
+
+
+class _Truth:
+    def shortest_m(self, category: str, starts: Any) -> float:
+        return 5.0
+
+    def is_success(self, category: str, x_m: float, y_m: float) -> bool:
+        return False
+
+
+@dataclass
+class _Cmd:
+    mode: str
+
+
+def _flown(mode: str) -> StepResult:
+    return StepResult(StepStatus.FLOWN, command=_Cmd(mode))  # type: ignore[arg-type]
+
+
+def _run(task: SearchTask, modes_per_tick: list[tuple[str, str]]) -> dict[str, Any]:
+    for tick, modes in enumerate(modes_per_tick, start=1):
+        for i, mode in zip((1, 2), modes, strict=True):
+            task.after_agent_step(i, _flown(mode))
+        task.after_world_step()
+        task.after_tick(tick)
+    return task.subtask_record()
+
+
+def test_idle_ticks_count_only_while_no_drone_flies_to_a_goal() -> None:
+    stats = [{"goals_announced": 1, "peer_goals": 0}, {"goals_announced": 0, "peer_goals": 2}]
+    task = SearchTask(_World(2), _Truth(), [1, 2], lambda: [], 100, 25, stats=lambda: stats)  # type: ignore[arg-type]
+    task.before_subtask(0, "chair")
+    stats[0] = {"goals_announced": 2, "peer_goals": 0}  # one GoalFound sent during the subtask
+    stats[1] = {"goals_announced": 0, "peer_goals": 3}  # one peer goal marked
+    rec = _run(
+        task,
+        [
+            ("explore", "idle"),  # tick 0: 1 idle drone-tick, goal unknown
+            ("idle", "idle"),  # tick 1: 2
+            ("exploit", "idle"),  # tick 2: the goal is known to the team: not counted
+            ("exploit", "explore"),
+        ],
+    )
+    assert rec["idle_drone_ticks"] == 3
+    assert rec["first_exploit_tick"] == 2
+    assert rec["goals_announced"] == 1 and rec["peer_goals"] == 1
+
+
+def test_no_exploit_gives_none_and_counters_restart_per_subtask() -> None:
+    task = SearchTask(_World(2), _Truth(), [1, 2], lambda: [], 100, 25)  # type: ignore[arg-type]
+    task.before_subtask(0, "chair")
+    first = _run(task, [("idle", "idle")])
+    assert first["idle_drone_ticks"] == 2 and first["first_exploit_tick"] is None
+    assert "goals_announced" not in first  # no stats source: not reported
+    task.before_subtask(1, "bed")
+    second = _run(task, [("explore", "explore"), ("exploit", "idle")])
+    assert second["idle_drone_ticks"] == 0 and second["first_exploit_tick"] == 1
