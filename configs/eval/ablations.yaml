@@ -6,6 +6,7 @@ subtasks_per_episode: 5        # GOAT-Bench style: 5 object categories per episo
 max_agents: 8                  # starts drawn per episode; a run with n drones uses the first n
 start_radius_m: 1.5            # starts within this of the scene's start point
 start_min_sep_m: 0.6           # two airframes (0.34 m) plus margin
+start_clearance_m: 0.3         # starts 0.3 m beyond the airframe from walls and furniture (a start touching a wall was a contact at tick 0)
 first_goal_min_geodesic_m: 1.5 # Habitat/GOAT: no episode starts within 1.5 m (geodesic) of its first goal
 viewpoint_radius_m: 1.0        # issue 6: viewpoints within 1.0 m of the instance footprint
 success_radius_m: 1.0          # issue 6: STOP within 1.0 m of a viewpoint

@@ -149,6 +149,9 @@ class EvalConfig(StrictModel):
         1.5, gt=0, description="starts are drawn within this of the scene's start point"
     )
     start_min_sep_m: float = Field(0.6, gt=0, description="least distance between two drones' starts")
+    start_clearance_m: float = Field(
+        0.3, ge=0, description="a start keeps this beyond the airframe radius from walls and furniture, m"
+    )
     first_goal_min_geodesic_m: float = Field(
         1.5, ge=0, description="the first goal's viewpoints are at least this far (geodesic) from every start"
     )

@@ -146,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         max_agents=eval_cfg.max_agents,
         start_radius_m=eval_cfg.start_radius_m,
         start_min_sep_m=eval_cfg.start_min_sep_m,
+        start_clearance_m=eval_cfg.start_clearance_m,
         start_z_m=cfg.altitude.takeoff_m + cfg.map.floor_z_m,
     )
     ep = dataclasses.replace(ep, subtasks=(category,))

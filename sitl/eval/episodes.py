@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from companion.core.types import Pose
 from sitl.eval.groundtruth import GroundTruth
@@ -84,9 +85,17 @@ def _draw_starts(
     min_sep_m: float,
     z_m: float,
     rng: np.random.Generator,
+    clearance_m: float = 0.0,
 ) -> tuple[Pose, ...]:
     geo = truth.geometry
-    rows, cols = np.nonzero(truth.free)
+    free = truth.free
+    if clearance_m > 0.0:
+        # keep only cells at least clearance_m beyond the airframe from anything (free is already
+        # shrunk by the airframe radius); fall back to all free cells where none is that clear
+        clear = ndimage.distance_transform_edt(free) * geo.cell_m >= clearance_m + 0.5 * geo.cell_m
+        if clear.any():
+            free = clear
+    rows, cols = np.nonzero(free)
     xs, ys = geo.cell_to_world(rows, cols)
     d = np.hypot(xs - start_xy[0], ys - start_xy[1])
     # widen the start area until it holds enough separated cells (small houses, cluttered halls)
@@ -163,15 +172,20 @@ def generate_episode(
     start_min_sep_m: float,
     start_z_m: float,
     first_goal_min_geodesic_m: float = 0.0,
+    start_clearance_m: float = 0.0,
 ) -> Episode:
     """The episode ``index`` of scene ``scene_seed``: starts in free space near ``start_xy``, subtasks
     drawn from the categories with a reachable viewpoint. Starts are at height ``start_z_m`` (m),
     at least ``start_min_sep_m`` apart, within ``start_radius_m`` of the start point (widened if needed).
     As in Habitat/GOAT episodes, the first goal's nearest viewpoint is at least
     ``first_goal_min_geodesic_m`` (geodesic) from every start, so a subtask never begins solved.
+    A start keeps ``start_clearance_m`` beyond the airframe radius from walls and furniture (nobody
+    launches a drone touching a wall; where no cell of the start area is that clear, any free one).
     """
     rng = RngTree(scene_seed, index).episode()
-    starts = _draw_starts(truth, start_xy, max_agents, start_radius_m, start_min_sep_m, start_z_m, rng)
+    starts = _draw_starts(
+        truth, start_xy, max_agents, start_radius_m, start_min_sep_m, start_z_m, rng, start_clearance_m
+    )
     subtasks = _draw_subtasks(truth.categories(), n_subtasks, rng)
     subtasks = _far_first(truth, starts, subtasks, first_goal_min_geodesic_m, rng)
     return Episode(int(scene_seed), int(index), starts, subtasks)

@@ -320,6 +320,7 @@ def run_unit(
         max_agents=eval_cfg.max_agents,
         start_radius_m=eval_cfg.start_radius_m,
         start_min_sep_m=eval_cfg.start_min_sep_m,
+        start_clearance_m=eval_cfg.start_clearance_m,
         start_z_m=start_z_m,
         first_goal_min_geodesic_m=eval_cfg.first_goal_min_geodesic_m,
     )

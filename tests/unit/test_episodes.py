@@ -109,3 +109,24 @@ def test_first_goal_is_far_enough_from_every_start() -> None:
     assert replaced > 0  # the starts are next to the chair: some episodes began with it
     with pytest.raises(EpisodeError, match="50.0 m"):
         generate_episode(t, (0.6, 0.6), 7, 0, first_goal_min_geodesic_m=50.0, **kw)
+
+
+def test_starts_keep_their_clearance_from_walls_and_furniture() -> None:
+    """With start_clearance_m every start lies that far (beyond the airframe, already taken off ``free``)
+    from any non-free cell; without it some start of the same episodes is closer."""
+    from scipy import ndimage
+
+    t = _truth()
+    kw = dict(n_subtasks=2, max_agents=8, start_radius_m=1.5, start_min_sep_m=0.6, start_z_m=1.31)
+    dist_m = ndimage.distance_transform_edt(t.free) * t.geometry.cell_m
+    near_any = False
+    for index in range(6):
+        clear = generate_episode(t, (-2.4, 0.0), 7, index, start_clearance_m=0.4, **kw)
+        plain = generate_episode(t, (-2.4, 0.0), 7, index, **kw)
+        for p in clear.starts:
+            r, c = t.geometry.world_to_cell(p.x_m, p.y_m)
+            assert dist_m[int(r), int(c)] >= 0.4
+        for p in plain.starts:
+            r, c = t.geometry.world_to_cell(p.x_m, p.y_m)
+            near_any |= bool(dist_m[int(r), int(c)] < 0.4)
+    assert near_any
