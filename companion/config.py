@@ -392,6 +392,12 @@ class SafetyConfig(StrictModel):
     descent_guard_m: float = Field(
         0.1, ge=0, description="no descent over a map obstacle below this above the obstacle band's top, m"
     )
+    map_near_m: float = Field(
+        0.0,
+        ge=0,
+        description="map obstacles within this of the airframe's edge count in every direction, also in view "
+        "(a pitched camera does not see its own height band up close), m; 0 = only out of view",
+    )
 
 
 class MemoryConfig(StrictModel):

@@ -173,3 +173,4 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   max_points_per_frame: 2000 # band points kept per frame
   min_valid_fraction: 0.2    # a frame of mostly no-returns may face something nearer than 0.5 m: use the map too
   descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band
+  map_near_m: 0.0            # map obstacles within this of the airframe edge count also in view (0 = out of view only)

@@ -160,6 +160,11 @@ class SafetyFilter:
             # out of view, or a frame of mostly no-returns (something nearer than the depth minimum?)
             box = self._map_box(pose, lookahead + self.radius_m)
             free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, box))
+        elif self.cfg.map_near_m > 0.0:
+            reach = self.radius_m + self.cfg.map_near_m
+            free = min(
+                free, self._map_obstacle_distance(pose, ux, uy, obstacle, self._map_box(pose, reach), reach)
+            )
         if not in_view:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
         return min(free, lookahead) if math.isfinite(free) else free
@@ -229,10 +234,20 @@ class SafetyFilter:
         return np.asarray(xs, dtype=np.float64) - pose.x_m, np.asarray(ys, dtype=np.float64) - pose.y_m
 
     def _map_obstacle_distance(
-        self, pose: Pose, ux: float, uy: float, obstacle: NDArray[np.bool_], box: tuple[int, int, int, int]
+        self,
+        pose: Pose,
+        ux: float,
+        uy: float,
+        obstacle: NDArray[np.bool_],
+        box: tuple[int, int, int, int],
+        within_m: float = math.inf,
     ) -> float:
-        """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a cell)."""
+        """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a
+        cell); only cells within ``within_m`` of the drone count."""
         rx, ry = self._cells_rel(obstacle, box, pose)
+        if math.isfinite(within_m):
+            near = np.hypot(rx, ry) <= within_m
+            rx, ry = rx[near], ry[near]
         d = _corridor_distance(rx, ry, ux, uy, self.radius_m + 0.5 * self.geometry.cell_m)
         return d
 

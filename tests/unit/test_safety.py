@@ -186,3 +186,18 @@ def test_brakes_when_the_last_motion_runs_out_of_room() -> None:
     f2.filter(VelocityCommand(0.3, 0.0, 0.0, 0.0, 0.0), POSE, _render([], POSE), obst, expl)
     calm = f2.filter(side, POSE, _render([wall], POSE), *_maps([wall]))
     assert calm.action != "braked"
+
+
+def test_map_near_counts_a_mapped_jamb_the_pitched_camera_cannot_see() -> None:
+    """A door jamb at the drone's height 0.2 m beside the flight line, 0.35 m ahead, known only to the
+    map (the camera, pitched 30 deg down, sees only floor): by default in-view motion ignores the map
+    and goes on at full speed; with ``map_near_m`` the jamb is in the corridor and the drone slows."""
+    pitched = Pose(0.0, 0.0, 1.5, 0.0, cam_pitch_rad=math.radians(-30.0))
+    jamb = ((0.35, 0.15, 0.0), (0.45, 0.3, 2.2))
+    obst, expl = _maps([jamb])
+    depth = np.full((CAM.height_px, CAM.width_px), 1.2, dtype=np.float32)  # returns, none in the band
+    default = _filter().filter(FWD, pitched, depth, obst, expl)
+    near = _filter(SafetyConfig(map_near_m=0.3)).filter(FWD, pitched, depth, obst, expl)
+    assert default.velocity.vx_m_s == pytest.approx(1.0)
+    assert near.velocity.vx_m_s < 0.8 and near.action == "slowed"
+    assert near.free_m < 0.35
