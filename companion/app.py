@@ -33,6 +33,7 @@ from companion.app_bus import BusLike, GcsTap
 from companion.app_plant import MavlinkPlant
 from companion.app_return import Breadcrumbs, follow_velocity
 from companion.config import CompanionConfig
+from companion.core.obstacle import obstacle_distances_cm, sector_limits_cm
 from companion.core.types import Pose
 from companion.link.camera import CameraSource, FrameMetaDetector
 from companion.link.mavlink import (
@@ -137,6 +138,10 @@ class CompanionApp:
         self._aborting = False
         self._t_start = clock()
         self._reboots = link.state().reboots  # restarts seen before this mission are not ours
+        self.obstacle_errors = 0
+        ob = cfg.obstacle
+        if ob.enabled:  # OBSTACLE_DISTANCE at its own rate from the link's writer thread
+            link.enable_obstacles(ob.rate_hz * settings.speedup, ob.max_age_s / settings.speedup)
 
     # ----------------------------------------------------------------- run
 
@@ -216,6 +221,7 @@ class CompanionApp:
                 continue
             frame, pose, cmd = res.frame, res.pose, res.command
             assert frame is not None and pose is not None and cmd is not None
+            self._update_obstacles(frame, pose)
             flown = st.pose or pose  # the autopilot's frame, the one the way home is flown in
             self.crumbs.add(flown.x_m, flown.y_m)
             if self._start_xy is None:
@@ -234,6 +240,28 @@ class CompanionApp:
                 out.reason = "aborted" if self._aborting else "budget"  # aborting: land where it is
                 return
             self._pace(next_t)
+
+    def _update_obstacles(self, frame: FrameLike, pose: Pose) -> None:
+        """The 72 OBSTACLE_DISTANCE sectors of this frame and the agent's own map, to the link."""
+        if not self.cfg.obstacle.enabled:
+            return
+        own = getattr(self.agent, "own_map", None)  # the Agent's map of what this drone saw
+        try:
+            if own is not None:
+                grid = (own.geometry, own.obstacle(), own.explored())
+                d = obstacle_distances_cm(
+                    frame.depth_m, pose, self.cfg.camera, self.cfg.map, self.cfg.obstacle, *grid
+                )
+            else:
+                d = obstacle_distances_cm(
+                    frame.depth_m, pose, self.cfg.camera, self.cfg.map, self.cfg.obstacle
+                )
+        except ValueError as err:  # a bad frame: dropped and counted, the flight goes on
+            self.obstacle_errors += 1
+            if self.obstacle_errors == 1:
+                log.warning("drone %d: obstacle sectors: %s", self.settings.drone_id, err)
+            return
+        self.link.set_obstacles(d, *sector_limits_cm(self.cfg.camera))
 
     def _pace(self, next_t: float) -> None:
         left = next_t - self._clock()

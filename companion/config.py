@@ -29,6 +29,7 @@ __all__ = [
     "MapConfig",
     "MemoryConfig",
     "NavigationConfig",
+    "ObstacleConfig",
     "PerceptionConfig",
     "PlannerConfig",
     "SafetyConfig",
@@ -394,6 +395,24 @@ class SafetyConfig(StrictModel):
     )
 
 
+class ObstacleConfig(StrictModel):
+    """OBSTACLE_DISTANCE to the autopilot (companion/core/obstacle.py; issue 17)."""
+
+    enabled: bool = Field(True, description="send OBSTACLE_DISTANCE from the depth frames and the map")
+    rate_hz: float = Field(10.0, gt=0, description="send rate, Hz (the link's own thread, not the tick)")
+    max_age_s: float = Field(
+        1.0, gt=0, description="sectors older than this are not sent (the autopilot's timeout then acts), s"
+    )
+    band_half_height_m: float = Field(
+        0.3, gt=0, description="depth points this far above/below the vehicle count as obstacles, m"
+    )
+    floor_clear_m: float = Field(
+        0.15, ge=0, description="points lower than this above the floor are floor, m"
+    )
+    pixel_stride: int = Field(4, ge=1, le=32, description="every n-th depth pixel in u and v is used")
+    rays_per_sector: int = Field(3, ge=1, le=16, description="map rays spread over each 5 deg sector")
+
+
 class MemoryConfig(StrictModel):
     """Keyframe memory across subtasks (companion/core/keyframes.py; issue 16)."""
 
@@ -429,6 +448,7 @@ class CompanionConfig(StrictModel):
     agent: AgentConfig = Field(default_factory=AgentConfig)
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
+    obstacle: ObstacleConfig = Field(default_factory=ObstacleConfig)
 
     @field_validator("strategy")
     @classmethod

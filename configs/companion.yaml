@@ -173,3 +173,12 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   max_points_per_frame: 2000 # band points kept per frame
   min_valid_fraction: 0.2    # a frame of mostly no-returns may face something nearer than 0.5 m: use the map too
   descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band
+
+obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72 sectors of 5 deg, body FRD
+  enabled: true
+  rate_hz: 10.0              # sent from the link's own thread (the tick is 4 Hz)
+  max_age_s: 1.0             # no new frame for 1 s: stop sending, the autopilot's 0.5 s timeout acts
+  band_half_height_m: 0.3    # depth points within 0.3 m of the vehicle's height are obstacles
+  floor_clear_m: 0.15        # below 0.15 m above the floor is floor
+  pixel_stride: 4
+  rays_per_sector: 3         # map rays per sector (at 5 m a sector is 0.44 m wide)

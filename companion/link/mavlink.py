@@ -10,7 +10,11 @@ onboard-computer heartbeats are ignored), detects the flavour from it, and then 
 - the writer sends the companion's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz) and streams
   the current velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity + yaw rate) at
   ``setpoint_rate_hz``. A new setpoint from :meth:`AutopilotLink.set_velocity` is written at once in
-  the caller's thread; the stream only repeats it.
+  the caller's thread; the stream only repeats it. With :meth:`AutopilotLink.enable_obstacles` it
+  also sends OBSTACLE_DISTANCE at its own rate: the latest sectors handed to
+  :meth:`AutopilotLink.set_obstacles`, aged to the current pose
+  (:func:`companion.core.obstacle.age_sectors`); sectors older than ``max_age_s`` are not sent, so
+  the autopilot's own stale-data timeout acts.
 
 With ``cfg.signing.key_file`` set the link is MAVLink 2 signed both ways
 (:mod:`companion.link.mavlink_signing`); with ``cfg.signing.install`` it first installs the key on
@@ -34,13 +38,17 @@ import math
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.core.lru import LruDict
+from companion.core.obstacle import N_SECTORS, SECTOR_DEG, age_sectors
 from companion.core.types import VelocityCommand
 from companion.link.mavlink_commands import (
     AutopilotCommandError,
@@ -171,6 +179,19 @@ class HeardLog:
         return f"{self.frames} frames received, none an autopilot heartbeat"
 
 
+@dataclass(frozen=True, slots=True)
+class _Obstacles:
+    """Sectors as measured: distances (cm, body FRD), the link's pose then, the limits, the time."""
+
+    distances_cm: NDArray[np.uint16]
+    x_m: float
+    y_m: float
+    yaw_rad: float
+    min_cm: int
+    max_cm: int
+    time_s: float
+
+
 class AutopilotLink:
     """Thread-backed MAVLink link to one autopilot; see the module docstring.
 
@@ -214,6 +235,12 @@ class AutopilotLink:
         self._last_setpoint_s = -math.inf
         self._eof_conn: Any = None  # the connection whose TCP peer closed it (reader reopens)
         self.setpoints_sent = 0
+        self.obstacles_sent = 0
+        self._obstacle_period_s = math.inf  # OBSTACLE_DISTANCE off until enable_obstacles
+        self._obstacle_max_age_s = 0.0
+        self._obstacles: _Obstacles | None = None
+        self._last_obstacle_s = -math.inf
+        self._warned_v1 = False
         self.commands = CommandChannel(cfg, self._send, self._target, lambda: self.flavor, self._lock, clock)
         self.signer: LinkSigner | None = None
         sc = cfg.signing
@@ -550,9 +577,13 @@ class AutopilotLink:
                 due = now - self._last_setpoint_s >= self.setpoint_period_s
             if due and (self.commanding() or self._px4_keepalive()):
                 self._send_setpoint()
+            if now - self._last_obstacle_s >= self._obstacle_period_s:
+                self._last_obstacle_s = now
+                self._send_obstacles(now)
             with self._lock:
                 next_sp = self._last_setpoint_s + self.setpoint_period_s
-            wait = max(0.001, min(next_hb, max(next_sp, now + 0.005)) - self._clock())
+            next_ob = self._last_obstacle_s + self._obstacle_period_s
+            wait = max(0.001, min(next_hb, next_ob, max(next_sp, now + 0.005)) - self._clock())
             self._stop.wait(min(wait, self.setpoint_period_s))
 
     def _send(self, fn: Callable[[Any], None]) -> bool:
@@ -665,4 +696,69 @@ class AutopilotLink:
         )
         if ok:
             self.setpoints_sent += 1
+        return ok
+
+    # ----------------------------------------------------------------- obstacle distances
+
+    def enable_obstacles(self, rate_hz: float, max_age_s: float) -> None:
+        """Send OBSTACLE_DISTANCE at ``rate_hz`` from the writer thread, from sectors at most
+        ``max_age_s`` old (older ones are not sent: the autopilot's stale-data timeout acts)."""
+        if not (rate_hz > 0 and max_age_s > 0):
+            raise AutopilotLinkError(f"bad obstacle stream rate {rate_hz} Hz / age {max_age_s} s")
+        with self._lock:
+            self._obstacle_period_s = 1.0 / rate_hz
+            self._obstacle_max_age_s = max_age_s
+
+    def set_obstacles(self, distances_cm: NDArray[np.uint16], min_cm: int, max_cm: int) -> bool:
+        """The newest 72 sectors (cm, body FRD, :mod:`companion.core.obstacle`), measured at the
+        link's current pose; False (ignored) before the first position or for a wrong shape."""
+        d = np.asarray(distances_cm)
+        if d.shape != (N_SECTORS,):
+            log.warning("obstacle sectors of shape %s dropped", d.shape)
+            return False
+        st = self.state()
+        if st.pose is None:
+            return False
+        with self._lock:
+            self._obstacles = _Obstacles(
+                d.astype(np.uint16), st.pose.x_m, st.pose.y_m, st.pose.yaw_rad, min_cm, max_cm, self._clock()
+            )
+        return True
+
+    def _send_obstacles(self, now: float) -> bool:
+        """One OBSTACLE_DISTANCE from the latest sectors aged to the current pose (if fresh enough)."""
+        with self._lock:
+            ob = self._obstacles
+            max_age = self._obstacle_max_age_s
+            connected = now - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
+        if ob is None or not connected or now - ob.time_s > max_age:
+            return False
+        pose = self.state().pose
+        if pose is None:
+            return False
+        moved = math.hypot(pose.x_m - ob.x_m, pose.y_m - ob.y_m)
+        dyaw = math.remainder(pose.yaw_rad - ob.yaw_rad, math.tau)
+        d = age_sectors(ob.distances_cm, dyaw, moved, ob.min_cm, ob.max_cm)
+        values = [int(v) for v in d]
+        conn = self._conn
+        if conn is not None and not conn.mavlink20():
+            if not self._warned_v1:  # message id 330 exists only in MAVLink 2
+                self._warned_v1 = True
+                log.warning("MAVLink %s speaks MAVLink 1: no OBSTACLE_DISTANCE until it speaks 2", self.url)
+            return False
+        ok = self._send(
+            lambda m: m.obstacle_distance_send(
+                int(self.time_boot_ms()) * 1000,
+                mavlink2.MAV_DISTANCE_SENSOR_UNKNOWN,
+                values,
+                int(SECTOR_DEG),
+                ob.min_cm,
+                ob.max_cm,
+                float(SECTOR_DEG),
+                0.0,
+                mavlink2.MAV_FRAME_BODY_FRD,
+            )
+        )
+        if ok:
+            self.obstacles_sent += 1
         return ok

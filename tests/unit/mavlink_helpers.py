@@ -32,12 +32,14 @@ FAST = LinkConfig(
 class FakeAutopilot:
     """Minimal autopilot: heartbeat, local position, modes, arming, takeoff, velocity, land."""
 
-    def __init__(self, flavor: Flavor, port: int) -> None:
+    def __init__(self, flavor: Flavor, port: int, mavlink2: bool = False) -> None:
         self.flavor = flavor
         url = f"tcpin:127.0.0.1:{port}" if flavor is Flavor.ARDUPILOT else f"udpout:127.0.0.1:{port}"
         self.conn = mavutil.mavlink_connection(
             url, source_system=1, source_component=1, dialect="ardupilotmega"
         )
+        if mavlink2:  # real autopilots speak MAVLink 2 (OBSTACLE_DISTANCE, id 330, needs it)
+            self.conn.auto_mavlink_version(bytes([253]))
         self.mode = "STABILIZE" if flavor is Flavor.ARDUPILOT else "POSCTL"
         self.armed = False
         self.pos = [0.0, 0.0, 0.0]  # NED
@@ -49,6 +51,7 @@ class FakeAutopilot:
         self.mount_pitch_deg: float | None = None
         self.gimbal_controller: tuple[int, int] | None = None
         self.timesync_replies = 0
+        self.obstacles: list[tuple[float, object]] = []  # (receive time, OBSTACLE_DISTANCE)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -101,6 +104,8 @@ class FakeAutopilot:
         kind = msg.get_type()
         if kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 == 123:
             self.timesync_replies += 1
+        elif kind == "OBSTACLE_DISTANCE":
+            self.obstacles.append((now, msg))
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.last_sp = now
             self.setpoints.append((msg.vx, msg.vy, msg.vz, msg.yaw_rate, msg.type_mask))

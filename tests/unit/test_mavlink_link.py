@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
@@ -39,15 +40,15 @@ from tests.unit.mavlink_helpers import (
 )
 
 
-def _connect(flavor: Flavor) -> tuple[FakeAutopilot, AutopilotLink]:
+def _connect(flavor: Flavor, mavlink2: bool = False) -> tuple[FakeAutopilot, AutopilotLink]:
     if flavor is Flavor.ARDUPILOT:
         port = free_port()
-        ap = FakeAutopilot(flavor, port)
+        ap = FakeAutopilot(flavor, port, mavlink2)
         link = AutopilotLink(f"tcp:127.0.0.1:{port}", FAST, 20.0, source_system=1)
     else:
         port = free_port(__import__("socket").SOCK_DGRAM)
         link = AutopilotLink(f"udpin:127.0.0.1:{port}", FAST, 20.0, source_system=1)
-        ap = FakeAutopilot(flavor, port)
+        ap = FakeAutopilot(flavor, port, mavlink2)
     return ap, link
 
 
@@ -176,3 +177,47 @@ def test_tcp_link_lost_and_reconnected() -> None:
     finally:
         link.close()
         ap.close()
+
+
+@pytest.fixture(params=[Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])
+def flying_v2(request):
+    """As ``flying``, the autopilot speaking MAVLink 2 (as real ones do)."""
+    ap, link = _connect(request.param, mavlink2=True)
+    try:
+        assert link.connect() is request.param
+        yield ap, link
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_obstacle_distance_stream_from_the_writer_thread(flying_v2) -> None:
+    """One set of sectors is repeated by the link's own thread as OBSTACLE_DISTANCE (72 x 5 deg,
+    body FRD, cm, the given limits); both flavours. The caller never sends it itself."""
+    ap, link = flying_v2
+    link.enable_obstacles(10.0, 30.0)
+    link.wait_until(lambda st: st.pose is not None, 5.0, "a position")
+    d = np.full(72, 501, dtype=np.uint16)
+    d[0], d[36] = 150, 65535
+    assert link.set_obstacles(d, 50, 500)
+    deadline = time.monotonic() + 10.0
+    while len(ap.obstacles) < 3 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(ap.obstacles) >= 3
+    msg = ap.obstacles[-1][1]
+    assert msg.frame == m2.MAV_FRAME_BODY_FRD and msg.increment == 5 and msg.increment_f == 5.0
+    assert (msg.min_distance, msg.max_distance) == (50, 500)
+    assert msg.distances[0] <= 150 and msg.distances[36] == 65535 and msg.distances[18] == 501
+    assert link.set_obstacles(np.zeros(10, dtype=np.uint16), 50, 500) is False  # wrong shape: dropped
+
+
+def test_stale_obstacles_are_not_sent(flying_v2) -> None:
+    """Sectors older than max_age_s are not repeated: the autopilot's own timeout then acts."""
+    ap, link = flying_v2
+    link.enable_obstacles(20.0, 0.2)
+    link.wait_until(lambda st: st.pose is not None, 5.0, "a position")
+    assert link.set_obstacles(np.full(72, 300, dtype=np.uint16), 50, 500)
+    time.sleep(0.6)
+    n = len(ap.obstacles)
+    time.sleep(0.5)
+    assert len(ap.obstacles) == n
