@@ -19,6 +19,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sitl.autopilot import modes
 from sitl.autopilot import telemetry as ap_telemetry
+from sitl.autopilot.avoidance import Proximity, ardupilot_limit, px4_limit
 from sitl.autopilot.control import Fence, Target
 from sitl.autopilot.effects import (
     Count,
@@ -27,6 +28,7 @@ from sitl.autopilot.effects import (
     SendBuilt,
     SetGimbalPitch,
     SetHome,
+    SetProximity,
     SetSpeedLimit,
     SetStreamInterval,
     Status,
@@ -150,6 +152,7 @@ class Autopilot:
         self._fence_text_s = -math.inf
         self._tilt_rad = (0.0, 0.0)
         self._last_vel: tuple[float, float] | None = None
+        self.proximity: Proximity | None = None  # latest OBSTACLE_DISTANCE
 
     @staticmethod
     def _fast_streams() -> tuple[int, ...]:
@@ -274,6 +277,9 @@ class Autopilot:
                 self.speed_limit_m_s = fx.speed_m_s
             elif isinstance(fx, SetStreamInterval):
                 self.streams.set_interval(fx.msg_id, fx.interval_s)
+            elif isinstance(fx, SetProximity):
+                assert isinstance(fx.proximity, Proximity)
+                self.proximity = fx.proximity
             elif isinstance(fx, SetGimbalPitch):
                 self.vehicle.set_gimbal_pitch(fx.pitch_rad)
 
@@ -409,11 +415,42 @@ class Autopilot:
         self._emit(step.events)
         v = step.velocity
         cmd = np.array(v[:3], dtype=float)
+        cmd[0], cmd[1] = self._avoid(float(cmd[0]), float(cmd[1]))
         if self.armed:
             cmd, hit = self.fence.limit(self._pos(), cmd)
             if hit:
                 self._fence_breach("limit reached")
         self.vehicle.command(float(cmd[0]), float(cmd[1]), float(cmd[2]), float(v[3]))
+
+    def _avoid(self, vx_m_s: float, vy_m_s: float) -> tuple[float, float]:
+        """Obstacle avoidance (:mod:`sitl.autopilot.avoidance`) on GUIDED / OFFBOARD velocity control."""
+        t = self.target
+        if (
+            not self.armed
+            or self.mode.behavior is not Behavior.OFFBOARD
+            or self.takeoff_goal_z_m is not None
+            or t is None
+            or t.pos_m[0] is not None
+            or t.pos_m[1] is not None
+            or t.vel_m_s[0] is None
+        ):
+            return vx_m_s, vy_m_s
+        yaw, now, p = self.vehicle.state.yaw_rad, self.time_boot_s, self.param
+        if self.flavor.name == "px4":
+            v, hit = px4_limit(
+                (vx_m_s, vy_m_s), yaw, self.proximity, now, p("CP_DIST"), p("CP_DELAY"),
+                p("MPC_ACC_HOR"), p("CP_GO_NO_DATA") == 1, self.cfg.pos_gain_1_s,
+            )  # fmt: skip
+        elif int(p("PRX1_TYPE")) == 2 and int(p("AVOID_ENABLE")) & 2:
+            v, hit = ardupilot_limit(
+                (vx_m_s, vy_m_s), yaw, self.proximity, now, p("AVOID_MARGIN"), p("AVOID_ACCEL_MAX"),
+                int(p("AVOID_BEHAVE")) == 1, self.cfg.pos_gain_1_s,
+            )  # fmt: skip
+        else:
+            return vx_m_s, vy_m_s
+        if hit:
+            self.counters["avoid_limited"] = self.counters.get("avoid_limited", 0) + 1
+        return v
 
     def _update_tilt(self, dt_s: float) -> None:
         s = self.vehicle.state

@@ -86,3 +86,10 @@ class SetGimbalPitch:
 
 
 Effect = Send | SendBuilt | Status | Count | SetHome | SetSpeedLimit | SetStreamInterval | SetGimbalPitch
+
+
+@dataclass(frozen=True, eq=False)
+class SetProximity:
+    """Keep the latest OBSTACLE_DISTANCE (:class:`sitl.autopilot.avoidance.Proximity`)."""
+
+    proximity: object

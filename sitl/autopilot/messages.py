@@ -15,6 +15,7 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sitl.autopilot.avoidance import parse_obstacle_distance
 from sitl.autopilot.commands import (
     ack,
     handle_command_int,
@@ -23,7 +24,7 @@ from sitl.autopilot.commands import (
     set_mode_from,
 )
 from sitl.autopilot.control import Target
-from sitl.autopilot.effects import Count, Effect, Send, SendBuilt, SetStreamInterval, Status
+from sitl.autopilot.effects import Count, Effect, Send, SendBuilt, SetProximity, SetStreamInterval, Status
 from sitl.autopilot.frames import body_to_enu, ned_to_enu, yaw_ned_to_enu
 from sitl.autopilot.signing import SigningStoreError
 from sitl.autopilot.streams import DATA_STREAMS
@@ -280,6 +281,14 @@ def _setup_signing(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effe
     return []
 
 
+def _obstacle_distance(ap: AutopilotView, msg: mavlink.MAVLink_message) -> list[Effect]:
+    """OBSTACLE_DISTANCE from a companion (PX4 Collision Prevention / ArduPilot proximity type 2)."""
+    prox = parse_obstacle_distance(msg, ap.time_boot_s)
+    if prox is None:
+        return [Count("bad_obstacle_distance")]
+    return [SetProximity(prox)]
+
+
 def dispatch(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
     """Route one incoming message and have the autopilot apply the handler's effects; exceptions
     from bad field values are caught and counted."""
@@ -304,6 +313,7 @@ def dispatch(ap: AutopilotView, msg: mavlink.MAVLink_message) -> None:
         "GIMBAL_MANAGER_SET_PITCHYAW": (_gimbal_pitchyaw, True),
         "SET_GPS_GLOBAL_ORIGIN": (_set_origin, True),
         "SETUP_SIGNING": (_setup_signing, False),
+        "OBSTACLE_DISTANCE": (_obstacle_distance, True),
     }
     entry = handlers.get(name)
     if entry is None:

@@ -83,6 +83,11 @@ def _ardupilot(sysid: int, ap: AutopilotConfig, veh: VehicleConfig) -> list[Para
         Param("EK3_SRC1_VELXY", 3 if ap.gps_enabled else 6, _INT8),
         Param("EK3_SRC1_POSZ", 1, _INT8),
         Param("VISO_TYPE", 0 if ap.gps_enabled else 1, _INT8),
+        Param("PRX1_TYPE", 0, _INT8),  # 2 = MAVLink (OBSTACLE_DISTANCE); 0 = none (ArduPilot default)
+        Param("AVOID_ENABLE", 3, _INT8),  # bit 0 fence, bit 1 proximity (ArduPilot default 3)
+        Param("AVOID_MARGIN", 2.0, _REAL32),  # m kept from obstacles (ArduPilot default 2)
+        Param("AVOID_BEHAVE", 0, _INT8),  # 0 slide, 1 stop (Copter default slide)
+        Param("AVOID_ACCEL_MAX", min(3.0, veh.max_accel_m_s2), _REAL32),  # m/s^2 (ArduPilot default 3)
         Param("MNT1_TYPE", 1, _INT8),
         Param("MNT1_PITCH_MIN", -90, _INT16),
         Param("MNT1_PITCH_MAX", 30, _INT16),
@@ -137,6 +142,10 @@ def _px4(sysid: int, ap: AutopilotConfig, veh: VehicleConfig) -> list[Param]:
         Param("BAT1_CAPACITY", 3300.0, _REAL32),
         Param("BAT_LOW_THR", 0.15, _REAL32),
         Param("BAT_CRIT_THR", 0.07, _REAL32),
+        Param("CP_DIST", -1.0, _REAL32),  # m; < 0 = Collision Prevention off (PX4 default)
+        Param("CP_DELAY", 0.4, _REAL32),  # s sensor + tracking delay (PX4 default)
+        Param("CP_GUIDE_ANG", 30.0, _REAL32),  # deg (PX4 default; the emulation does not steer)
+        Param("CP_GO_NO_DATA", 0, _INT32),  # 1 = may move where no data (PX4 default 0)
         Param("MNT_MODE_IN", 4, _INT32),
         Param("MNT_MODE_OUT", 0, _INT32),
         Param("MNT_RANGE_PITCH", 120.0, _REAL32),
