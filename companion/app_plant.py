@@ -55,8 +55,15 @@ class MavlinkPlant:
         self.link.set_velocity(velocity)
 
     def gimbal(self, pitch_rad: float) -> None:
-        """Camera pitch, sent when it changed."""
+        """Camera pitch, sent when it changed (nothing once the camera is known fixed)."""
         self.link.set_camera_pitch(pitch_rad)
+
+    @property
+    def fixed_camera_pitch_rad(self) -> float | None:
+        """The camera's fixed pitch (rad, positive up) once the vehicle has shown it has no gimbal
+        (its gimbal command refused or unanswered); None while a gimbal may be there. An agent
+        that plans camera pitch reads this to fly a pitch policy by altitude instead."""
+        return self.link.fixed_camera_pitch_rad
 
     def hover(self) -> None:
         """Zero-velocity setpoint."""

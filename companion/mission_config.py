@@ -81,6 +81,12 @@ class LinkConfig(StrictModel):
     set_origin: bool = Field(
         True, description="send SET_GPS_GLOBAL_ORIGIN when the autopilot has no home (no GPS indoors)"
     )
+    origin_wait_s: float = Field(
+        5.0, ge=0, description="wait this long for the vehicle's GPS_GLOBAL_ORIGIN / HOME_POSITION first"
+    )
+    fixed_camera_pitch_deg: float = Field(
+        0.0, ge=-90, le=90, description="camera pitch when the vehicle has no gimbal (fixed mount), deg"
+    )
     origin_lat_deg: float = Field(47.397742, ge=-90, le=90)
     origin_lon_deg: float = Field(8.545594, ge=-180, le=180)
     origin_alt_m: float = Field(488.0)

@@ -45,6 +45,8 @@ link:
   param_senders_max: 4       # senders whose PARAM_VALUEs are kept
   require_gps: false         # indoors: no GPS; readiness from the EKF's local position
   set_origin: true           # no home without GPS: send SET_GPS_GLOBAL_ORIGIN at these coordinates
+  origin_wait_s: 5.0         # ... only after asking for the vehicle's own origin / home for 5 s
+  fixed_camera_pitch_deg: 0.0 # no gimbal (mount command FAILED/UNSUPPORTED): the fixed camera's pitch
   origin_lat_deg: 47.397742
   origin_lon_deg: 8.545594
   origin_alt_m: 488.0

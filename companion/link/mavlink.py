@@ -236,11 +236,13 @@ class AutopilotLink:
         self._eof_conn: Any = None  # the connection whose TCP peer closed it (reader reopens)
         self.setpoints_sent = 0
         self.obstacles_sent = 0
+        self.mode_changes = 0  # autopilot mode changes seen (every one is logged)
         self._obstacle_period_s = math.inf  # OBSTACLE_DISTANCE off until enable_obstacles
         self._obstacle_max_age_s = 0.0
         self._obstacles: _Obstacles | None = None
         self._last_obstacle_s = -math.inf
         self._warned_v1 = False
+        self._fixed_noted = False
         self.commands = CommandChannel(cfg, self._send, self._target, lambda: self.flavor, self._lock, clock)
         self.signer: LinkSigner | None = None
         sc = cfg.signing
@@ -442,8 +444,35 @@ class AutopilotLink:
         self.commands.request_telemetry()
 
     def set_camera_pitch(self, pitch_rad: float) -> None:
-        """:meth:`CommandChannel.set_camera_pitch` (rad, positive = up; sent when it changes)."""
+        """:meth:`CommandChannel.set_camera_pitch` (rad, positive = up; sent when it changes).
+
+        Once the vehicle has shown it has no gimbal (:meth:`CommandChannel.check_gimbal`) the camera
+        is fixed: nothing is sent, the pose's camera pitch is the mount's fixed value
+        (``fixed_camera_pitch_deg``, unless the autopilot reports a mount attitude), said once."""
         self.commands.set_camera_pitch(pitch_rad)
+        self._note_fixed_camera()
+
+    def _note_fixed_camera(self) -> None:
+        reason = self.commands.check_gimbal()
+        if reason is None or self._fixed_noted:
+            return
+        self._fixed_noted = True
+        pitch = math.radians(self.cfg.fixed_camera_pitch_deg)
+        with self._lock:
+            if not self._telemetry.mount_reported:
+                self._telemetry.cam_pitch_rad = pitch
+            pitch = self._telemetry.cam_pitch_rad
+        log.warning("%s: fixed camera, pitch %.1f deg from now on", reason, math.degrees(pitch))
+
+    @property
+    def fixed_camera_pitch_rad(self) -> float | None:
+        """The fixed camera's pitch (rad, positive up) once the vehicle has shown it has no
+        gimbal; None while a gimbal may be there (the agent's pitch assumption reads this)."""
+        if self.commands.check_gimbal() is None:
+            return None
+        self._note_fixed_camera()
+        with self._lock:
+            return self._telemetry.cam_pitch_rad
 
     def send_message(self, build: Callable[[Any], None]) -> bool:
         """Send any message: ``build(mav)`` calls one ``mav.<name>_send(...)``; False on failure."""
@@ -544,7 +573,17 @@ class AutopilotLink:
             return
         with self._lock:
             was_connected = now - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
+            mode_before = self._telemetry.custom_mode
             self._telemetry.apply(msg, now)
+            if kind == "HEARTBEAT" and self._telemetry.custom_mode != mode_before:
+                self.mode_changes += 1
+                tel = self._telemetry
+                assert tel.flavor is not None
+                log.info(
+                    "autopilot mode %s -> %s",
+                    mode_name(tel.flavor, mode_before),
+                    mode_name(tel.flavor, tel.custom_mode),
+                )
             if kind == "COMMAND_ACK":
                 self.commands.on_ack(int(msg.command), int(msg.result))
             if kind == "HEARTBEAT":

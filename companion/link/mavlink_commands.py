@@ -106,6 +106,10 @@ class CommandChannel:
         self._ack_cond = threading.Condition(lock)
         self._cam_pitch_cmd_rad: float | None = None
         self._gimbal_configured = False
+        self._gimbal_command: int | None = None  # the gimbal command whose ack is awaited
+        self._gimbal_sent_s = -math.inf
+        self._gimbal_answered = False
+        self.fixed_camera_reason: str | None = None  # set once the vehicle has shown it has no gimbal
 
     def on_ack(self, command: int, result: int) -> None:
         """A COMMAND_ACK arrived (called by the link's reader with ``lock`` held)."""
@@ -148,19 +152,47 @@ class CommandChannel:
         """Ask for the messages the companion reads (MAV_CMD_SET_MESSAGE_INTERVAL, no ack wait)."""
         fast_us = 1e6 / self.cfg.telemetry_rate_hz
         slow_us = 1e6 / self.cfg.status_rate_hz
+        # PX4 can fail safe out of OFFBOARD and back within a second; the mode is only in HEARTBEAT,
+        # so on PX4 heartbeats come at the telemetry rate: a mode change is seen within 1/rate s
+        fast = _FAST_MESSAGES + (("HEARTBEAT",) if self._flavor() is Flavor.PX4 else ())
         for name in _FAST_MESSAGES + _STATUS_MESSAGES:
             msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
-            interval = fast_us if name in _FAST_MESSAGES else slow_us
+            interval = fast_us if name in fast else slow_us
             self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval), wait_ack=False)
         self.command_long(
             mavlink2.MAV_CMD_REQUEST_MESSAGE, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), wait_ack=False
         )
 
+    def check_gimbal(self) -> str | None:
+        """The reason the camera is fixed (None while a gimbal may be there), from the gimbal
+        command's ack: FAILED / UNSUPPORTED / DENIED (ArduPilot without a mount, ``MNT1_TYPE`` 0,
+        answers FAILED), or no ack within the command timeout times the attempts."""
+        if self.fixed_camera_reason is not None or self._gimbal_command is None or self._gimbal_answered:
+            return self.fixed_camera_reason
+        with self._lock:
+            result = self._acks.get(self._gimbal_command)
+        if result is not None:
+            r = MavResult.of(result)
+            if r in (MavResult.FAILED, MavResult.UNSUPPORTED, MavResult.DENIED):
+                name = r.name if isinstance(r, MavResult) else str(r)
+                self.fixed_camera_reason = f"gimbal command refused ({name})"
+            else:
+                self._gimbal_answered = True
+        elif self._clock() - self._gimbal_sent_s > self.cfg.command_timeout_s * (
+            1 + self.cfg.command_retries
+        ):
+            self.fixed_camera_reason = "gimbal command not answered"
+        return self.fixed_camera_reason
+
     def set_camera_pitch(self, pitch_rad: float) -> None:
-        """Point the camera gimbal (positive = up); sent only when it changes, no ack wait."""
+        """Point the camera gimbal (positive = up); sent only when it changes, no ack wait (the ack
+        is read on later calls, :meth:`check_gimbal`); nothing once the camera is known fixed."""
+        if self.check_gimbal() is not None:
+            return
         if self._cam_pitch_cmd_rad is not None and abs(self._cam_pitch_cmd_rad - pitch_rad) < 1e-4:
             return
         self._cam_pitch_cmd_rad = float(pitch_rad)
+        first = self._gimbal_command is None
         deg = math.degrees(pitch_rad)
         if self._flavor() is Flavor.PX4:
             if not self._gimbal_configured:
@@ -169,14 +201,12 @@ class CommandChannel:
                     mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, (-2, -2, -1, -1, 0, 0, 0), wait_ack=False
                 )
                 self._gimbal_configured = True
-            self.command_long(
-                mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW,
-                (deg, 0.0, math.nan, math.nan, 0, 0, 0),
-                wait_ack=False,
-            )
+            command = mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW
+            params: tuple[float, ...] = (deg, 0.0, math.nan, math.nan, 0, 0, 0)
         else:
-            self.command_long(
-                mavlink2.MAV_CMD_DO_MOUNT_CONTROL,
-                (deg, 0.0, 0.0, 0, 0, 0, mavlink2.MAV_MOUNT_MODE_MAVLINK_TARGETING),
-                wait_ack=False,
-            )
+            command = mavlink2.MAV_CMD_DO_MOUNT_CONTROL
+            params = (deg, 0.0, 0.0, 0, 0, 0, mavlink2.MAV_MOUNT_MODE_MAVLINK_TARGETING)
+        self.command_long(command, params, wait_ack=False)
+        if first or not self._gimbal_answered:
+            self._gimbal_command = command
+            self._gimbal_sent_s = self._clock() if first else self._gimbal_sent_s

@@ -83,6 +83,8 @@ class FlightController:
         deadline = self._clock() + self.cfg.ready_timeout_s
         origin_sent = False
         start = self._clock()
+        for msg_id in (mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink2.MAVLINK_MSG_ID_HOME_POSITION):
+            self.link.command_long(mavlink2.MAV_CMD_REQUEST_MESSAGE, (msg_id,), wait_ack=False)
         while True:
             st = self.link.state()
             problems = self._not_ready(st)
@@ -93,9 +95,10 @@ class FlightController:
                 and not origin_sent
                 and self.cfg.set_origin
                 and not self.cfg.require_gps
-                and self._clock() - start > 2.0
+                and self._clock() - start > self.cfg.origin_wait_s
             ):
-                self._send_origin()
+                # the vehicle's own origin / home did not come for origin_wait_s: set what is missing
+                self._send_origin(with_origin=not st.origin_set)
                 origin_sent = True
             if self._clock() > deadline:
                 raise AutopilotLinkError(
@@ -115,14 +118,18 @@ class FlightController:
             problems.append("no 3D GPS fix")
         return ", ".join(problems)
 
-    def _send_origin(self) -> None:
-        """Indoors: give the EKF an origin (SET_GPS_GLOBAL_ORIGIN) and set home at the vehicle."""
-        log.info("no home: sending SET_GPS_GLOBAL_ORIGIN and DO_SET_HOME (current position)")
-        target = self.link.state().system_id
-        lat = int(self.cfg.origin_lat_deg * 1e7)
-        lon = int(self.cfg.origin_lon_deg * 1e7)
-        alt = int(self.cfg.origin_alt_m * 1000)
-        self.link.send_message(lambda m: m.set_gps_global_origin_send(target, lat, lon, alt, 0))
+    def _send_origin(self, with_origin: bool) -> None:
+        """Indoors: give the EKF an origin (SET_GPS_GLOBAL_ORIGIN, only ``with_origin``: the vehicle
+        reported none) and set home at the vehicle."""
+        if with_origin:
+            log.info("no origin, no home: sending SET_GPS_GLOBAL_ORIGIN and DO_SET_HOME (current position)")
+            target = self.link.state().system_id
+            lat = int(self.cfg.origin_lat_deg * 1e7)
+            lon = int(self.cfg.origin_lon_deg * 1e7)
+            alt = int(self.cfg.origin_alt_m * 1000)
+            self.link.send_message(lambda m: m.set_gps_global_origin_send(target, lat, lon, alt, 0))
+        else:
+            log.info("the vehicle has an origin but no home: sending DO_SET_HOME (current position)")
         self.link.command_long(mavlink2.MAV_CMD_DO_SET_HOME, (1.0,), wait_ack=False)
         self.link.command_long(
             mavlink2.MAV_CMD_REQUEST_MESSAGE, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), wait_ack=False

@@ -53,6 +53,7 @@ class LinkState:
     bad_messages: int
     status_text: str
     reboots: int = 0
+    origin_set: bool = False
 
 
 # a time_boot_ms this far below the last one is a restart of the autopilot, not reordering
@@ -86,6 +87,8 @@ class TelemetryState:
     pitch_rad: float = 0.0
     yaw_ned_rad: float = 0.0
     cam_pitch_rad: float = 0.0
+    mount_reported: bool = False  # MOUNT_STATUS / GIMBAL_DEVICE_ATTITUDE_STATUS heard
+    origin_set: bool = False  # GPS_GLOBAL_ORIGIN heard: the vehicle has an EKF origin
     have_position: bool = False
     have_attitude: bool = False
     position_time_s: float = -math.inf
@@ -143,6 +146,8 @@ class TelemetryState:
             self.ekf_flags = int(msg.flags)  # type: ignore[attr-defined]
         elif kind == "HOME_POSITION":
             self.home_set = True
+        elif kind == "GPS_GLOBAL_ORIGIN":
+            self.origin_set = True
         elif kind == "GPS_RAW_INT":
             self.gps_fix_type = int(msg.fix_type)  # type: ignore[attr-defined]
         elif kind == "SYS_STATUS":
@@ -153,10 +158,12 @@ class TelemetryState:
             self.battery_pct = float(remaining) if remaining >= 0 else None
         elif kind == "MOUNT_STATUS":
             self.cam_pitch_rad = math.radians(float(msg.pointing_a) / 100.0)  # type: ignore[attr-defined]
+            self.mount_reported = True
         elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
             w, x, y, z = (float(v) for v in msg.q)  # type: ignore[attr-defined]
             if all(math.isfinite(v) for v in (w, x, y, z)):
                 self.cam_pitch_rad = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+                self.mount_reported = True
         elif kind == "STATUSTEXT":
             self.status_text = str(msg.text)  # type: ignore[attr-defined]
 
@@ -203,6 +210,7 @@ class TelemetryState:
             position_age_s=now_s - self.position_time_s,
             ekf_ok=ekf_ok,
             home_set=self.home_set,
+            origin_set=self.origin_set,
             gps_fix_type=self.gps_fix_type,
             battery_pct=self.battery_pct,
             heartbeat_age_s=hb_age,

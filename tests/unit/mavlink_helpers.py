@@ -32,8 +32,21 @@ FAST = LinkConfig(
 class FakeAutopilot:
     """Minimal autopilot: heartbeat, local position, modes, arming, takeoff, velocity, land."""
 
-    def __init__(self, flavor: Flavor, port: int, mavlink2: bool = False) -> None:
+    def __init__(
+        self,
+        flavor: Flavor,
+        port: int,
+        mavlink2: bool = False,
+        mount: bool = True,
+        home: bool = True,
+        origin: bool = False,
+    ) -> None:
         self.flavor = flavor
+        self.mount = mount  # False: gimbal commands answered FAILED (ArduPilot) / UNSUPPORTED (PX4)
+        self.home = home  # sends HOME_POSITION
+        self.origin = origin  # sends GPS_GLOBAL_ORIGIN
+        self.origins_received = 0  # SET_GPS_GLOBAL_ORIGIN messages
+        self.commands: list[tuple[int, tuple[float, ...]]] = []
         url = f"tcpin:127.0.0.1:{port}" if flavor is Flavor.ARDUPILOT else f"udpout:127.0.0.1:{port}"
         self.conn = mavutil.mavlink_connection(
             url, source_system=1, source_component=1, dialect="ardupilotmega"
@@ -88,7 +101,10 @@ class FakeAutopilot:
             mav.attitude_send(0, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0)
             landed = m2.MAV_LANDED_STATE_IN_AIR if self.pos[2] < -0.05 else m2.MAV_LANDED_STATE_ON_GROUND
             mav.extended_sys_state_send(0, landed)
-            mav.home_position_send(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            if self.home:
+                mav.home_position_send(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            if self.origin:
+                mav.gps_global_origin_send(473977420, 85455940, 488000)
             if self.flavor is Flavor.ARDUPILOT:
                 mav.ekf_status_report_send(
                     m2.EKF_ATTITUDE | m2.EKF_VELOCITY_HORIZ | m2.EKF_POS_HORIZ_REL, 0, 0, 0, 0, 0
@@ -104,6 +120,9 @@ class FakeAutopilot:
         kind = msg.get_type()
         if kind == "TIMESYNC" and msg.tc1 != 0 and msg.ts1 == 123:
             self.timesync_replies += 1
+        elif kind == "SET_GPS_GLOBAL_ORIGIN":
+            self.origins_received += 1
+            self.origin = True
         elif kind == "OBSTACLE_DISTANCE":
             self.obstacles.append((now, msg))
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
@@ -113,7 +132,16 @@ class FakeAutopilot:
                 self.vel = [msg.vx, msg.vy, msg.vz]
         elif kind == "COMMAND_LONG":
             c = msg.command
+            self.commands.append((c, (msg.param1, msg.param2, msg.param3)))
             ok, no = m2.MAV_RESULT_ACCEPTED, m2.MAV_RESULT_DENIED
+            gimbal = (m2.MAV_CMD_DO_MOUNT_CONTROL, m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
+            if c in gimbal and not self.mount:
+                self._ack(
+                    c, m2.MAV_RESULT_FAILED if self.flavor is Flavor.ARDUPILOT else m2.MAV_RESULT_UNSUPPORTED
+                )
+                return
+            if c == m2.MAV_CMD_DO_SET_HOME:
+                self.home = True
             if c == m2.MAV_CMD_DO_SET_MODE:
                 if self.flavor is Flavor.ARDUPILOT:
                     name = mode_name(Flavor.ARDUPILOT, int(msg.param2))

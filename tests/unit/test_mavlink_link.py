@@ -40,15 +40,17 @@ from tests.unit.mavlink_helpers import (
 )
 
 
-def _connect(flavor: Flavor, mavlink2: bool = False) -> tuple[FakeAutopilot, AutopilotLink]:
+def _connect(
+    flavor: Flavor, mavlink2: bool = False, cfg: LinkConfig = FAST, **fake: bool
+) -> tuple[FakeAutopilot, AutopilotLink]:
     if flavor is Flavor.ARDUPILOT:
         port = free_port()
-        ap = FakeAutopilot(flavor, port, mavlink2)
-        link = AutopilotLink(f"tcp:127.0.0.1:{port}", FAST, 20.0, source_system=1)
+        ap = FakeAutopilot(flavor, port, mavlink2, **fake)
+        link = AutopilotLink(f"tcp:127.0.0.1:{port}", cfg, 20.0, source_system=1)
     else:
         port = free_port(__import__("socket").SOCK_DGRAM)
-        link = AutopilotLink(f"udpin:127.0.0.1:{port}", FAST, 20.0, source_system=1)
-        ap = FakeAutopilot(flavor, port, mavlink2)
+        link = AutopilotLink(f"udpin:127.0.0.1:{port}", cfg, 20.0, source_system=1)
+        ap = FakeAutopilot(flavor, port, mavlink2, **fake)
     return ap, link
 
 
@@ -221,3 +223,107 @@ def test_stale_obstacles_are_not_sent(flying_v2) -> None:
     n = len(ap.obstacles)
     time.sleep(0.5)
     assert len(ap.obstacles) == n
+
+
+def _wait(pred, timeout_s: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not pred() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return pred()
+
+
+@pytest.mark.parametrize("flavor", [Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])
+def test_gimbal_refused_means_fixed_camera(flavor: Flavor, caplog) -> None:
+    """A vehicle without a mount answers the gimbal command FAILED / UNSUPPORTED: the companion
+    treats the camera as fixed (pitch = fixed_camera_pitch_deg in the pose), says so once, and
+    sends no more gimbal commands."""
+    cfg = FAST.model_copy(update={"fixed_camera_pitch_deg": -20.0})
+    ap, link = _connect(flavor, cfg=cfg, mount=False)
+    gimbal = (m2.MAV_CMD_DO_MOUNT_CONTROL, m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW)
+    try:
+        link.connect()
+        assert link.fixed_camera_pitch_rad is None  # nothing known yet
+        link.set_camera_pitch(math.radians(-30))
+        assert _wait(lambda: any(c in gimbal for c, _ in ap.commands))
+        with caplog.at_level("WARNING"):
+            assert _wait(lambda: link.fixed_camera_pitch_rad is not None)
+        assert link.fixed_camera_pitch_rad == pytest.approx(math.radians(-20.0))
+        sent = sum(c in gimbal for c, _ in ap.commands)
+        link.set_camera_pitch(math.radians(0))
+        link.set_camera_pitch(math.radians(-60))
+        time.sleep(0.3)
+        assert sum(c in gimbal for c, _ in ap.commands) == sent  # no more gimbal commands
+        assert link.state().pose.cam_pitch_rad == pytest.approx(math.radians(-20.0))
+        assert sum("fixed camera" in r.getMessage() for r in caplog.records) == 1
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_gimbal_accepted_keeps_the_gimbal(flying) -> None:
+    ap, link = flying
+    link.set_camera_pitch(math.radians(-30))
+    assert _wait(lambda: ap.mount_pitch_deg is not None or ap.gimbal_controller is not None)
+    time.sleep(0.3)
+    link.set_camera_pitch(math.radians(-30))
+    assert link.fixed_camera_pitch_rad is None
+
+
+def test_origin_only_when_the_vehicle_has_none() -> None:
+    """SET_GPS_GLOBAL_ORIGIN is sent only after origin_wait_s without the vehicle's own origin or
+    home; a vehicle that reports its GPS_GLOBAL_ORIGIN gets none (only DO_SET_HOME)."""
+    cfg = FAST.model_copy(update={"origin_wait_s": 0.5})
+    for has_origin, expect in ((True, 0), (False, 1)):
+        ap, link = _connect(Flavor.ARDUPILOT, cfg=cfg, home=False, origin=has_origin)
+        try:
+            link.connect()
+            FlightController(link).wait_ready()
+            assert ap.origins_received == expect, has_origin
+            assert any(c == m2.MAV_CMD_DO_SET_HOME for c, _ in ap.commands)
+        finally:
+            link.close()
+            ap.close()
+
+
+def test_home_in_time_means_no_origin_sent() -> None:
+    ap, link = _connect(Flavor.ARDUPILOT, cfg=FAST.model_copy(update={"origin_wait_s": 0.5}))
+    try:
+        link.connect()
+        FlightController(link).wait_ready()
+        time.sleep(0.6)
+        assert ap.origins_received == 0
+        assert not any(c == m2.MAV_CMD_DO_SET_HOME for c, _ in ap.commands)
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None:
+    """PX4: HEARTBEAT (the only carrier of the mode) is asked for at the telemetry rate; every
+    mode change the heartbeats show is counted and logged, a failsafe out of OFFBOARD and back too."""
+    ap, link = _connect(Flavor.PX4)
+    try:
+        link.connect()
+        assert _wait(
+            lambda: any(
+                p[0] == m2.MAVLINK_MSG_ID_HEARTBEAT
+                for c, p in ap.commands
+                if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL
+            )
+        )
+        hb = [
+            p
+            for c, p in ap.commands
+            if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == m2.MAVLINK_MSG_ID_HEARTBEAT
+        ]
+        assert hb[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
+        with caplog.at_level("INFO"):
+            n = link.mode_changes
+            ap.mode = "OFFBOARD"
+            assert _wait(lambda: link.mode_changes == n + 1)
+            ap.mode = "POSCTL"
+            assert _wait(lambda: link.mode_changes == n + 2)
+        assert any("OFFBOARD -> POSCTL" in r.getMessage() for r in caplog.records)
+    finally:
+        link.close()
+        ap.close()
