@@ -172,6 +172,8 @@ def _run(
         fx.append(Send(ap.mav.message_interval_encode(int(p[0]) & 0xFFFF, int(iv * 1e6) if iv > 0 else -1)))
         return M.MAV_RESULT_ACCEPTED
     if cmd == M.MAV_CMD_DO_MOUNT_CONTROL or cmd == M.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
+        if ap.flavor.name == "ardupilot" and "MNT1_TYPE" in ap.params and int(ap.param("MNT1_TYPE")) == 0:
+            return M.MAV_RESULT_FAILED  # no mount configured: ArduPilot answers FAILED (issue 17)
         if not math.isfinite(p[0]):
             return M.MAV_RESULT_DENIED
         fx.append(set_gimbal_pitch_deg(ap, p[0]))

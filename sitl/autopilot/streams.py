@@ -23,6 +23,7 @@ DATA_STREAMS: dict[int, tuple[int, ...]] = {
         M.MAVLINK_MSG_ID_BATTERY_STATUS,
         M.MAVLINK_MSG_ID_SYSTEM_TIME,
         M.MAVLINK_MSG_ID_EKF_STATUS_REPORT,
+        M.MAVLINK_MSG_ID_MOUNT_STATUS,  # Copter sends its gimbal attitude in EXTRA3
     ),  # fmt: skip
 }
 

@@ -3,11 +3,13 @@
 No autopilot is emulated. For each vehicle a pymavlink connection to its autopilot (``--autopilot
 URL``, one per vehicle) asks for LOCAL_POSITION_NED and ATTITUDE at ``stream_hz`` (both
 SET_MESSAGE_INTERVAL and REQUEST_DATA_STREAM, so PX4 and ArduPilot both answer) and sends a GCS
-heartbeat at 1 Hz. The reported pose is placed in the world relative to the vehicle's start pose:
+heartbeat at 1 Hz; it also asks for the gimbal's attitude (MOUNT_STATUS, MOUNT_ORIENTATION and
+GIMBAL_DEVICE_ATTITUDE_STATUS by SET_MESSAGE_INTERVAL, and ArduPilot Copter's EXTRA3 stream group,
+which carries it there). The reported pose is placed in the world relative to the vehicle's start pose:
 the autopilot's LOCAL_NED origin (where its EKF started, on the floor) is the start position, so
-``world = start + ENU(local)``. The camera pitch follows MOUNT_STATUS (ArduPilot) or
-GIMBAL_DEVICE_ATTITUDE_STATUS (PX4) when the autopilot reports one; the camera is otherwise level
-(a stabilised gimbal). Frames go out on the normal camera streams.
+``world = start + ENU(local)``. The camera pitch is the one the autopilot reports (MOUNT_STATUS or
+MOUNT_ORIENTATION from ArduPilot, GIMBAL_DEVICE_ATTITUDE_STATUS from either); without any report
+the camera is level (a vehicle without a mount: what a fixed camera sees). Frames go out on the normal camera streams.
 
 With a MAVLink 2 signing key (``goalswarm sitl --camera-only --signing-key FILE``, or the config's
 ``signing.key_file``) each connection signs what it sends (heartbeats, stream requests) and uses
@@ -27,16 +29,24 @@ from collections.abc import Callable
 from typing import Any
 
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.core.types import Pose
 from companion.link.mavlink_signing import LinkSigner
 from sitl.autopilot.frames import ned_to_enu, yaw_ned_to_enu
 from sitl.world.camera_stream import CameraStreams
 
-__all__ = ["ExternalPose", "run_camera_only"]
+__all__ = ["GIMBAL_MESSAGES", "ExternalPose", "run_camera_only"]
 
 logger = logging.getLogger(__name__)
 M = mavutil.mavlink
+
+# the messages that carry the gimbal's attitude (ArduPilot: the first two, both: the last)
+GIMBAL_MESSAGES = (
+    mavlink2.MAVLINK_MSG_ID_MOUNT_STATUS,
+    mavlink2.MAVLINK_MSG_ID_MOUNT_ORIENTATION,
+    mavlink2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS,
+)
 
 
 class ExternalPose:
@@ -80,11 +90,11 @@ class ExternalPose:
 
     def _send_requests(self) -> None:
         ts, tc = self.target_system, 1
-        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE):
+        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE, *GIMBAL_MESSAGES):
             self.conn.mav.command_long_send(
                 ts, tc, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.stream_hz, 0, 0, 0, 0, 0
             )
-        for sid in (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1):
+        for sid in (M.MAV_DATA_STREAM_POSITION, M.MAV_DATA_STREAM_EXTRA1, M.MAV_DATA_STREAM_EXTRA3):
             self.conn.mav.request_data_stream_send(ts, tc, sid, int(self.stream_hz), 1)
 
     def poll(self) -> None:
@@ -126,6 +136,9 @@ class ExternalPose:
         elif t == "MOUNT_STATUS":
             with self._lock:
                 self._cam_pitch_rad = math.radians(m.pointing_a / 100.0)
+        elif t == "MOUNT_ORIENTATION" and math.isfinite(m.pitch):
+            with self._lock:
+                self._cam_pitch_rad = math.radians(m.pitch)
         elif t == "GIMBAL_DEVICE_ATTITUDE_STATUS":
             w, x, y, z = m.q
             pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))

@@ -121,6 +121,14 @@ def test_camera_only_follows_external_autopilot() -> None:
             while time.monotonic() < deadline and z < z0 + 1.1:
                 z = _frame(sub).pose.z_m
             assert z > z0 + 1.1, (z0, z)
+            # the gimbal: camera-only asks for the mount's attitude (EXTRA3 / MOUNT_STATUS) and
+            # renders the pitch the autopilot reports
+            assert command(conn, 1, M.MAV_CMD_DO_MOUNT_CONTROL, -30, 0, 0, 0, 0, 0, 2) == 0
+            deadline = time.monotonic() + 15
+            pitch = 0.0
+            while time.monotonic() < deadline and abs(pitch + 30.0) > 1.0:
+                pitch = math.degrees(_frame(sub).pose.cam_pitch_rad)
+            assert abs(pitch + 30.0) <= 1.0, pitch
             sub.close()
             conn.close()
 

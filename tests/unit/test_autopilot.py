@@ -324,3 +324,10 @@ def test_px4_offboard_takeoff_from_ground() -> None:
     assert ap.mode.name == "OFFBOARD" and veh.state.z_m > 0.6
     ap.send_built(M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
     assert out.of("EXTENDED_SYS_STATE")[-1].landed_state == M.MAV_LANDED_STATE_IN_AIR
+
+
+def test_no_mount_answers_failed() -> None:
+    """ArduPilot without a mount (MNT1_TYPE 0, stock SITL) answers DO_MOUNT_CONTROL with FAILED."""
+    ap, _veh, out = make(ARDUPILOT)
+    ap.params.set_from_wire("MNT1_TYPE", 0.0, M.MAV_PARAM_TYPE_INT8)
+    assert cmd(ap, out, M.MAV_CMD_DO_MOUNT_CONTROL, -30.0, 0, 0, 0, 0, 0, 2) == M.MAV_RESULT_FAILED
