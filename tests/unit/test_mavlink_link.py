@@ -327,3 +327,20 @@ def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None
     finally:
         link.close()
         ap.close()
+
+
+def test_setpoint_stream_does_not_wait_for_a_busy_tick(flying_v2) -> None:
+    """The writer thread streams setpoints and OBSTACLE_DISTANCE while the caller's thread is busy
+    computing (a long tick holding the interpreter) and sends nothing itself."""
+    ap, link = flying_v2
+    link.set_stream(StreamPolicy.ALWAYS)
+    link.enable_obstacles(10.0, 30.0)
+    link.wait_until(lambda st: st.pose is not None, 5.0, "a position")
+    assert link.set_velocity(VelocityCommand(vx_m_s=0.1))
+    assert link.set_obstacles(np.full(72, 300, dtype=np.uint16), 50, 500)
+    n_sp, n_ob = len(ap.setpoints), len(ap.obstacles)
+    t_end = time.monotonic() + 1.0
+    x = 0
+    while time.monotonic() < t_end:  # pure-Python work, as an agent tick
+        x += sum(i * i for i in range(1000))
+    assert len(ap.setpoints) - n_sp >= 5 and len(ap.obstacles) - n_ob >= 3
