@@ -328,3 +328,53 @@ def test_agent_crash_lands_and_reports(setup) -> None:
     out = _app(link, tap, tmp_path, BrokenAgent(stop_at=None, bus=tap)).run()
     assert out.reason == "error" and "boom" in out.error and out.landed
     assert json.loads((tmp_path / "drone1_summary.json").read_text())["reason"] == "error"
+
+
+class WallCamera(Camera):
+    """Full-size frames of a wall 2 m ahead (every depth pixel 2 m: the z-depth of a facing wall)."""
+
+    def latest(self, timeout_s: float) -> CameraFrame | None:
+        time.sleep(min(timeout_s, 0.005))
+        self.n += 1
+        c = CompanionConfig().camera
+        depth = np.full((c.height_px, c.width_px), 2.0, np.float32)
+        return CameraFrame(np.zeros((c.height_px, c.width_px, 3), np.uint8), depth, self.n, 0.0)
+
+
+@pytest.mark.parametrize("flavor", [Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])
+def test_app_sends_obstacle_distance_from_its_frames(tmp_path, flavor: Flavor) -> None:
+    """The app turns each frame into 72 sectors and the link streams them: the wall 2 m ahead
+    arrives as OBSTACLE_DISTANCE sector 0 ~ 200 cm (less the ageing), unseen sectors unknown."""
+    if flavor is Flavor.ARDUPILOT:
+        port = free_port()
+        ap = FakeAutopilot(flavor, port, mavlink2=True)
+        link = AutopilotLink(f"tcp:127.0.0.1:{port}", FAST, 20.0, source_system=1)
+    else:
+        port = free_port(socket.SOCK_DGRAM)
+        link = AutopilotLink(f"udpin:127.0.0.1:{port}", FAST, 20.0, source_system=1)
+        ap = FakeAutopilot(flavor, port, mavlink2=True)
+    try:
+        link.connect()
+        tap = GcsTap(Bus())
+        cfg = CompanionConfig()
+        settings = AppSettings(drone_id=1, goal="chair", max_ticks=40, speedup=1.0)
+        app = CompanionApp(
+            cfg, settings, link, WallCamera(), ScriptedAgent(stop_at=None, bus=tap), Obs,
+            MissionLog(tmp_path, 1), bus=tap,
+        )  # fmt: skip
+        out = app.run()
+        assert out.reason == "budget" and app.obstacle_errors == 0
+        assert len(ap.obstacles) >= 5
+        d = ap.obstacles[-1][1].distances
+        assert 150 <= d[0] <= 200 and d[36] == 65535
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_bad_frame_for_obstacles_is_counted_not_fatal(setup) -> None:
+    """A depth image of the wrong size cannot give sectors: counted, the flight goes on."""
+    ap, link, bus, tap, tmp_path = setup
+    app = _app(link, tap, tmp_path, ScriptedAgent(stop_at=None, bus=tap), max_ticks=6)
+    out = app.run()
+    assert out.reason == "budget" and app.obstacle_errors == 6
