@@ -1,5 +1,6 @@
 # The simulated world. Unknown keys are errors.
 camera_rate_hz: 4.0
+camera_only_connect_s: 120.0  # --camera-only retries a refused autopilot port this long (ArduCopter opens 5762 after 5760)
 render_threads: 0            # render threads per camera: raycast threads / llvmpipe LP_NUM_THREADS (0 = cores; raycast at most 4)
 
 camera:                      # same intrinsics as the companion's camera

@@ -328,6 +328,7 @@ def run(args: argparse.Namespace) -> int:
                 args.duration,
                 lambda s: print(s, flush=True),
                 signing_key=key,
+                connect_timeout_s=cfg.camera_only_connect_s,
             )
         except ValueError as err:
             raise CliError(str(err)) from None

@@ -288,6 +288,12 @@ class SitlConfig(StrictModel):
     autopilot: AutopilotConfig = Field(default_factory=AutopilotConfig)
     signing: SigningConfig = Field(default_factory=SigningConfig)
     camera_rate_hz: float = Field(4.0, gt=0, description="camera stream rate per vehicle")
+    camera_only_connect_s: float = Field(
+        120.0,
+        gt=0,
+        description="--camera-only: keep trying to reach each autopilot this long (ArduCopter opens its "
+        "second and third TCP ports only after a client connects to the first), s",
+    )
     render_threads: int = Field(
         0,
         ge=0,

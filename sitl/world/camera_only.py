@@ -49,18 +49,43 @@ GIMBAL_MESSAGES = (
 )
 
 
+def _open(url: str, connect_timeout_s: float) -> Any:
+    """pymavlink connection to ``url``; a refused or unreachable endpoint is retried every second
+    for ``connect_timeout_s`` (ArduCopter SITL opens its 5762/5763 only once a client is on 5760).
+    ValueError (one line) when it cannot be opened."""
+    deadline = time.monotonic() + connect_timeout_s
+    told = False
+    while True:
+        try:
+            return mavutil.mavlink_connection(
+                url, source_system=245, source_component=M.MAV_COMP_ID_CAMERA, autoreconnect=True
+            )
+        except OSError as err:
+            if time.monotonic() >= deadline:
+                raise ValueError(f"cannot open autopilot connection {url!r}: {err}") from None
+            if not told:
+                told = True
+                logger.warning(
+                    "%s: %s; retrying for %.0f s (ArduCopter opens its second port only after a "
+                    "client connects to the first)", url, err, connect_timeout_s,
+                )  # fmt: skip
+            time.sleep(1.0)
+        except Exception as err:  # pymavlink raises SerialException / ValueError on a bad URL
+            raise ValueError(f"cannot open autopilot connection {url!r}: {err}") from None
+
+
 class ExternalPose:
     """Follows one external autopilot's reported pose; thread-safe :meth:`pose`."""
 
     def __init__(
-        self, url: str, start: Pose, stream_hz: float = 20.0, signing_key: bytes | None = None
+        self,
+        url: str,
+        start: Pose,
+        stream_hz: float = 20.0,
+        signing_key: bytes | None = None,
+        connect_timeout_s: float = 0.0,
     ) -> None:
-        try:
-            self.conn = mavutil.mavlink_connection(
-                url, source_system=245, source_component=M.MAV_COMP_ID_CAMERA, autoreconnect=True
-            )
-        except Exception as err:  # pymavlink raises OSError / SerialException / ValueError on a bad URL
-            raise ValueError(f"cannot open autopilot connection {url!r}: {err}") from None
+        self.conn = _open(url, connect_timeout_s)
         self.url = url
         self.start = start
         self.stream_hz = stream_hz
@@ -168,11 +193,13 @@ def run_camera_only(
     duration_s: float | None,
     announce: Callable[[str], None],
     signing_key: bytes | None = None,
+    connect_timeout_s: float = 0.0,
 ) -> int:
     """Follow the external autopilots and publish their camera frames until interrupted.
 
     ``announce`` receives the human-readable endpoint lines and finally ``"ready"``;
-    ``signing_key`` (32 bytes) signs and checks every autopilot connection.
+    ``signing_key`` (32 bytes) signs and checks every autopilot connection; an autopilot that
+    refuses the connection is retried for ``connect_timeout_s`` (``ready`` comes after).
     """
     if len(urls) != world.n_vehicles:
         raise ValueError(
@@ -183,7 +210,10 @@ def run_camera_only(
     for i, p in enumerate(starts, start=1):
         s = world.vehicle(i).state
         origins.append(Pose(s.x_m, s.y_m, s.z_m, p.yaw_rad))
-    followers = [ExternalPose(u, o, signing_key=signing_key) for u, o in zip(urls, origins, strict=True)]
+    followers = [
+        ExternalPose(u, o, signing_key=signing_key, connect_timeout_s=connect_timeout_s)
+        for u, o in zip(urls, origins, strict=True)
+    ]
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

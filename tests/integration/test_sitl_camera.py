@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import re
+import subprocess
 import time
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from mav_helpers import M, command, connect, wait_for
 from sitl_proc import sitl_process
 
 from companion.link.camera_codec import CameraMessage, decode_frame
-from tests.conftest import free_port
+from tests.conftest import child_env, free_port, goalswarm_argv, stop_process
 
 
 def _noise_free_config(directory: Path) -> Path:
@@ -169,3 +170,39 @@ def test_sitl_serves_its_own_detector(tmp_path: Path) -> None:
         best = max(dets, key=lambda d: d.score)
         assert np.count_nonzero(best.mask & (frame.instance_id == biggest)) > 0
         sub.close()
+
+
+@pytest.mark.slow
+def test_camera_only_started_before_its_autopilot_waits_for_it() -> None:
+    """README order with ArduCopter: camera-only may start before the autopilot's port is open
+    (ArduCopter opens 5762 only after a client is on 5760); it retries instead of exiting."""
+    ext_port, cam_port = free_port(), free_port()
+    cam_args = [
+        "--camera-only", "--autopilot", f"tcp:127.0.0.1:{ext_port}", "--scene", "3",
+        "--camera-base-port", str(cam_port - 1), "--camera-rate", "5",
+    ]  # fmt: skip
+    proc = subprocess.Popen(
+        goalswarm_argv("sitl", *cam_args), env=child_env(), stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        time.sleep(5.0)  # longer than pymavlink's own connect retries
+        assert proc.poll() is None, proc.stderr.read()[-500:] if proc.stderr else ""
+        with sitl_process("--base-port", str(ext_port), "--gcs-port", "0"):
+            assert proc.stdout is not None
+            deadline = time.monotonic() + 60
+            lines = []
+            while time.monotonic() < deadline:
+                line = proc.stdout.readline()
+                lines.append(line)
+                if line.strip() == "ready" or (not line and proc.poll() is not None):
+                    break
+            assert lines and lines[-1].strip() == "ready", lines
+            sub = _subscriber(cam_port)
+            assert _frame(sub).pose is not None
+            sub.close()
+    finally:
+        stop_process(proc)
+        for s in (proc.stdout, proc.stderr):
+            if s is not None:
+                s.close()
