@@ -110,6 +110,7 @@ autopilot:
   telemetry_rate_hz: 10.0
   arrive_radius_m: 0.1
   home_max_alt_diff_m: 50000.0  # ArduCopter EKF_ORIGIN_MAX_ALT_KM: home within 50 km of the origin vertically
+  px4_cp_offboard: false     # PX4 documents Collision Prevention (CP_DIST) for Position mode only: not in OFFBOARD
 
 signing:                     # MAVLink 2 signing (docs/protocol.md, "MAVLink signing")
   key_file: null             # installed on every vehicle at start (32 raw bytes or 64 hex; `goalswarm keys signing`)

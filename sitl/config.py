@@ -259,6 +259,11 @@ class AutopilotConfig(StrictModel):
     home_max_alt_diff_m: float = Field(
         50_000.0, gt=0, description="DO_SET_HOME farther above/below the EKF origin is refused (ArduCopter)"
     )
+    px4_cp_offboard: bool = Field(
+        False,
+        description="PX4 flavour: apply Collision Prevention (CP_DIST) to OFFBOARD velocity setpoints too; "
+        "PX4 documents it for Position mode only, so a real PX4 does not (an experiment switch)",
+    )
 
 
 class SigningConfig(StrictModel):

@@ -11,8 +11,9 @@ What the real autopilots document, rendered on the emulation's velocity control 
   ``s cos(theta) <= min(a (sqrt(t^2 + 2 e / a) - t), kP e)``, ``e = d - CP_DIST``; the direction
   is kept. The bin the setpoint points into must hold data: a "no data" bin there stops the motion
   unless ``CP_GO_NO_DATA`` = 1 (PX4: "prevents motion in directions where no sensor data is
-  available"). PX4 documents Collision Prevention for Position mode; the emulation has no sticks,
-  so it applies it to the velocity setpoints of OFFBOARD, where the companion flies.
+  available"). PX4 documents Collision Prevention for Position mode only; the emulation has no
+  sticks, so by default it never applies it (a real PX4 does not limit OFFBOARD setpoints);
+  ``autopilot.px4_cp_offboard: true`` applies it to OFFBOARD velocity setpoints as an experiment.
 * **ArduPilot simple avoidance** (``PRX1_TYPE`` = 2 MAVLink and ``AVOID_ENABLE`` bit 1 = proximity,
   value 2). Proximity data older than 0.5 s is not used (AP_Proximity_MAV's timeout), nor sectors
   reported as UINT16_MAX or outside [min, max]: ArduPilot then does not limit. In GUIDED velocity

@@ -423,7 +423,9 @@ class Autopilot:
         self.vehicle.command(float(cmd[0]), float(cmd[1]), float(cmd[2]), float(v[3]))
 
     def _avoid(self, vx_m_s: float, vy_m_s: float) -> tuple[float, float]:
-        """Obstacle avoidance (:mod:`sitl.autopilot.avoidance`) on GUIDED / OFFBOARD velocity control."""
+        """Obstacle avoidance (:mod:`sitl.autopilot.avoidance`) on GUIDED velocity control (ArduPilot);
+        on PX4 OFFBOARD only with ``px4_cp_offboard`` (PX4 documents Collision Prevention for Position
+        mode, which the emulation, having no sticks, does not fly)."""
         t = self.target
         if (
             not self.armed
@@ -437,6 +439,8 @@ class Autopilot:
             return vx_m_s, vy_m_s
         yaw, now, p = self.vehicle.state.yaw_rad, self.time_boot_s, self.param
         if self.flavor.name == "px4":
+            if not self.cfg.px4_cp_offboard:  # as documented: Collision Prevention is a Position-mode feature
+                return vx_m_s, vy_m_s
             v, hit = px4_limit(
                 (vx_m_s, vy_m_s), yaw, self.proximity, now, p("CP_DIST"), p("CP_DELAY"),
                 p("MPC_ACC_HOR"), p("CP_GO_NO_DATA") == 1, self.cfg.pos_gain_1_s,

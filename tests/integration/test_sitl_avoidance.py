@@ -5,7 +5,9 @@ A virtual wall 2 m north of where the vehicle starts is reported as a depth sens
 (72 body-FRD sectors of 5 deg, cm), a 1 m/s velocity setpoint flies toward it: with the feature on
 the vehicle stops the margin short of it, with it off it flies through. Stale data (the sender
 stops): PX4 treats every sector as "no data" and does not move (CP_GO_NO_DATA 0), ArduPilot stops
-using the proximity data and flies on.
+using the proximity data and flies on. PX4 documents Collision Prevention for Position mode only,
+so with CP_DIST set an OFFBOARD flight is not limited (the default), unless the SITL's experiment
+switch ``autopilot.px4_cp_offboard`` applies it there too.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import math
 import socket
 import time
+from pathlib import Path
 
 import pytest
 from mav_helpers import M, command, connect, local_position, send_velocity, set_mode, wait_for
@@ -91,13 +94,29 @@ def fly_north(conn: mavutil.mavfile, wall_north_m: float | None, seconds: float)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("enabled", [True, False], ids=["on", "off"])
-@pytest.mark.parametrize("flavor", ["px4", "ardupilot"])
-def test_wall_reported_by_obstacle_distance(flavor: str, enabled: bool) -> None:
+@pytest.mark.parametrize(
+    ("flavor", "enabled", "px4_cp_offboard"),
+    [
+        ("ardupilot", True, False),
+        ("ardupilot", False, False),
+        ("px4", True, True),  # the experiment switch: CP applied to OFFBOARD setpoints
+        ("px4", False, True),
+        ("px4", True, False),  # as PX4 documents: CP_DIST set, but OFFBOARD is not limited
+    ],
+    ids=["ardupilot-on", "ardupilot-off", "px4-offboard-cp-on", "px4-offboard-cp-off", "px4-documented"],
+)
+def test_wall_reported_by_obstacle_distance(
+    flavor: str, enabled: bool, px4_cp_offboard: bool, tmp_path: Path
+) -> None:
     port = free_port(socket.SOCK_DGRAM if flavor == "px4" else socket.SOCK_STREAM)
     args = ["--flavor", flavor, "--base-port", str(port), "--gcs-port", "0", "--speedup", "1"]
     if flavor == "px4":
         args += ["--px4-local-base", str(free_port(socket.SOCK_DGRAM))]
+    if px4_cp_offboard:
+        cfg = tmp_path / "sitl.yaml"
+        cfg.write_text("autopilot:\n  px4_cp_offboard: true\n")
+        args += ["--config", str(cfg)]
+    limited = enabled and (flavor == "ardupilot" or px4_cp_offboard)
     with sitl_process(*args):
         conn = connect(flavor, port)
         if not conn.mavlink20():
@@ -112,8 +131,11 @@ def test_wall_reported_by_obstacle_distance(flavor: str, enabled: bool) -> None:
         start = local_position(conn).x
         wall = start + WALL_AHEAD_M
         end = fly_north(conn, wall, 5.0)  # 5 m of travel unhindered
-        if not enabled:
-            assert end > wall, (start, end)  # the feature off: straight through the reported wall
+        if not limited:
+            assert end > wall, (
+                start,
+                end,
+            )  # the feature off (or PX4 OFFBOARD): straight through the reported wall
             conn.close()
             return
         assert wall - MARGIN_M - 0.3 < end <= wall - MARGIN_M + TOL_M, (start, end, wall)
