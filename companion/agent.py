@@ -48,6 +48,7 @@ from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
+from companion.memory_search import FrameContext, MemorySearch
 from companion.perception.client import Detector
 from companion.perception.deferred import DeferredDetector, PendingQueries, PendingQuery, max_wait_ticks
 from companion.perception.gate import ConfirmationGate, filter_small
@@ -61,7 +62,6 @@ log = logging.getLogger(__name__)
 GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
 _MAX_BIDS = 32  # bids kept for the snapshot (a house has ~5-20 frontiers at a time)
 XY = tuple[float, float]
-FrameContext = tuple[LocalObservation, NDArray[np.float32], Pose]  # what fusing a detection needs
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +103,7 @@ class SubtaskState:
     gated_now: bool = False
     candidate: tuple[tuple[float, float], int] | None = None
     peer_goals_seen: int = 0  # how many of the swarm's announced goals were marked on the map
+    from_memory: bool = False  # the goal was confirmed by answers about remembered frames
 
 
 @dataclass(frozen=True, slots=True)
@@ -168,6 +169,7 @@ class Agent:
             else ImmediateDetector(detector)
         )
         self.subtask = self._new_subtask(None)
+        self.memory = MemorySearch(cfg, self.geometry)  # kept across subtasks (issue 16)
         self.planner = Planner(cfg.planner, self.geometry)
         self.nav = DepthSectorController(cfg.navigation, cfg.timing.dt_s, rng, cfg.camera)
         self.altitude = AltitudeManager(cfg.altitude, cfg.timing.dt_s, cfg.camera)
@@ -222,6 +224,7 @@ class Agent:
         self.nav.reset()
         self.altitude.start_subtask()
         self.swarm.goals.clear()
+        self.memory.start(self._queries, self.stats)
 
     def return_to(self, xy_m: tuple[float, float]) -> bool:
         """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b).
@@ -302,6 +305,7 @@ class Agent:
             return
         self.own_map.integrate(local)
         self.semantic_map.integrate(local)
+        self.memory.offer(obs.rgb, obs.depth_m, pose, obs.tick, obs.time_s, local, self.stats)
         st = self.subtask
         st.gated_now = False
         queries = self._queries
@@ -316,7 +320,9 @@ class Agent:
                 log.warning("detector failed: %s", err)
                 self._fuse(None, local, obs.depth_m, pose)
             else:
-                st.pending.add(PendingQuery(frame_id, obs.tick, (local, obs.depth_m, pose)))
+                st.pending.add(PendingQuery(frame_id, obs.tick, FrameContext(local, obs.depth_m, pose)))
+        if st.prompt is not None and not st.confirmed:
+            self.memory.submit(queries, st.prompt, self.value_map.mean, obs.tick, st.pending, self.stats)
         self._collect(queries, obs.tick)
 
     def _collect(self, queries: DeferredDetector, tick: int) -> None:
@@ -337,8 +343,10 @@ class Agent:
         local: LocalObservation,
         depth_m: NDArray[np.float32],
         pose: Pose,
+        from_memory: bool = False,
     ) -> None:
-        """Gate one detector answer (None = no answer) and fuse it with the frame it is about."""
+        """Gate one detector answer (None = no answer) and fuse it with the frame it is about
+        (``from_memory``: a keyframe of the memory, asked about on a new prompt)."""
         cfg = self.cfg
         if dets is not None:
             dets = filter_small(dets, cfg.perception.min_mask_px)
@@ -353,6 +361,8 @@ class Agent:
         self.subtask.gated_now = res.gated
         if res.gated and res.best is not None:
             self.stats["gated"] += 1
+            if from_memory:
+                self.stats["memory_detections"] += 1
             try:
                 rc = project_mask(res.best.mask, depth_m, pose, cfg.camera, cfg.map, self.geometry)
             except ValueError as err:
@@ -370,7 +380,12 @@ class Agent:
                 value = int(round(255 * min(1.0, res.v_gate)))
                 self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
                 self.semantic_map.integrate_cells(GOAL_CHANNEL, rc, value)
+                if not self.subtask.confirmed:
+                    self.subtask.from_memory = from_memory
+                    if from_memory:
+                        self.stats["memory_goals"] += 1
                 self.subtask.confirmed = True
+                self.memory.stop()
                 if self.cfg.bidding.goal_handoff and not self.subtask.announced and self.prompt is not None:
                     # hand-off (issue 15): tell the team at once, with the object's position, so a
                     # peer can plan to it before the next map delta carries the goal cells
@@ -637,6 +652,7 @@ class Agent:
             "yielded_xy": list(a.yielded_xy) if a is not None and a.yielded_xy is not None else None,
             "goal_xy": list(self.subtask.goal_xy) if self.subtask.goal_xy is not None else None,
             "confirmed": self.subtask.confirmed,
+            "goal_from_memory": self.subtask.from_memory,
             "phase": self.altitude.phase.value,
             "n_frontiers": len(self.subtask.frontiers),
             "bids": self.subtask.bids,

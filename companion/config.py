@@ -409,6 +409,9 @@ class MemoryConfig(StrictModel):
     )
     min_view_cells: int = Field(10, ge=1, description="frames that see fewer coverage cells are ignored")
     jpeg_quality: int = Field(90, ge=10, le=100, description="JPEG quality of the stored rgb")
+    queries_per_tick: int = Field(
+        2, ge=1, description="stored-frame detector queries submitted per tick after a new prompt"
+    )
 
 
 class CompanionConfig(StrictModel):

@@ -158,6 +158,7 @@ memory:                      # keyframes kept across subtasks (issue 16): what t
   same_view_overlap: 0.8     # replaces a keyframe whose space it covers 80 % of, when it sees more
   min_view_cells: 10         # ignores frames that see under 0.4 m^2 (a wall close up)
   jpeg_quality: 90
+  queries_per_tick: 2        # stored frames asked about per tick after a new prompt, beside the live query
 
 safety:                      # contact-free flight (issue 17): every setpoint limited to what the drone can stop within
   enabled: true

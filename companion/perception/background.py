@@ -11,6 +11,10 @@ depth of the frame it was asked about.
 At most one query is in flight and one waits: a new query replaces a waiting one, whose answer is
 "no answer" (counted in ``superseded``). A detector that raises answers "no answer" (counted in
 ``errors``). Only the worker thread touches the wrapped detector's socket after ``start``.
+
+Stored-frame queries (``submit_stored``: keyframes of the memory, issue 16) wait in a slot of their
+own (``stored_room`` says whether it is free) and are sent only when no live query waits, so the
+re-query of the memory never delays live perception.
 """
 
 from __future__ import annotations
@@ -42,6 +46,7 @@ class BackgroundDetector:
         self.errors = 0
         self._cv = threading.Condition()
         self._waiting: tuple[int, Callable[[], Any]] | None = None
+        self._stored: tuple[int, Callable[[], Any]] | None = None
         self._answers: list[Answer] = []
         self._closed = False
         self._thread = threading.Thread(target=self._work, name="detector-queries", daemon=True)
@@ -79,6 +84,32 @@ class BackgroundDetector:
             self.submitted += 1
             self._cv.notify()
 
+    def stored_room(self) -> int:
+        """How many stored-frame queries :meth:`submit_stored` takes now (0 or 1)."""
+        with self._cv:
+            return 0 if self._stored is not None or self._closed else 1
+
+    def submit_stored(self, prompt: str, frame_id: int, rgb: np.ndarray, pose: Any, time_s: float) -> None:
+        """Queue a query about a stored frame (``pose``, capture time ``time_s`` s); sent when no
+        live query waits. The detector's ``detect_stored`` is used where it has one, else ``detect``."""
+        stored = getattr(self.detector, "detect_stored", None)
+
+        def job() -> Any:
+            if callable(stored):
+                return stored(prompt, frame_id, rgb, pose, time_s)
+            return self.detector.detect(prompt, frame_id, rgb)
+
+        with self._cv:
+            if self._closed:
+                self._answers.append((int(frame_id), None))
+                return
+            if self._stored is not None:
+                self.superseded += 1
+                self._answers.append((self._stored[0], None))
+            self._stored = (int(frame_id), job)
+            self.submitted += 1
+            self._cv.notify()
+
     def collect(self) -> list[Answer]:
         """The answers that arrived since the last call, oldest first."""
         with self._cv:
@@ -88,13 +119,17 @@ class BackgroundDetector:
     def _work(self) -> None:
         while True:
             with self._cv:
-                while self._waiting is None and not self._closed:
+                while self._waiting is None and self._stored is None and not self._closed:
                     self._cv.wait()
                 if self._closed:
                     return
-                assert self._waiting is not None
-                frame_id, job = self._waiting
-                self._waiting = None
+                if self._waiting is not None:
+                    frame_id, job = self._waiting
+                    self._waiting = None
+                else:
+                    assert self._stored is not None
+                    frame_id, job = self._stored
+                    self._stored = None
             try:
                 dets = job()
             except Exception as err:  # a broken adapter must not end the thread
@@ -111,6 +146,7 @@ class BackgroundDetector:
         with self._cv:
             self._closed = True
             self._waiting = None
+            self._stored = None
             self._cv.notify_all()
         self._thread.join(self.join_timeout_s)
         if self._thread.is_alive():

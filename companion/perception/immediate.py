@@ -5,12 +5,17 @@
 :class:`~companion.perception.deferred.DeferredDetector`: ``submit`` asks at once and keeps the
 answer, ``collect`` hands it back on the same tick. An exception of the wrapped detector comes out of
 ``submit`` (the Agent counts it and fuses "no answer", as for a deferred detector that raises).
+
+A stored-frame query (``submit_stored``: a keyframe of the memory, with its pose and capture time)
+goes to the wrapped detector's ``detect_stored(prompt, frame_id, rgb, pose, time_s)`` where it has
+one, else to its ``detect`` (a detector that looks only at the image, such as SAM3, needs nothing more).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from companion.core.types import Pose
 from companion.perception.client import Detector
 from companion.perception.protocol import Detection
 
@@ -27,6 +32,15 @@ class ImmediateDetector:
     def submit(self, prompt: str, frame_id: int, rgb: np.ndarray) -> None:
         """Ask ``prompt`` about frame ``frame_id`` now (``rgb`` uint8 (H, W, 3)); raises what detect raises."""
         self._answers.append((int(frame_id), self.detector.detect(prompt, frame_id, rgb)))
+
+    def submit_stored(self, prompt: str, frame_id: int, rgb: np.ndarray, pose: Pose, time_s: float) -> None:
+        """Ask ``prompt`` about a stored frame (its pose and capture time ``time_s``, s) now."""
+        stored = getattr(self.detector, "detect_stored", None)
+        if callable(stored):
+            dets = stored(prompt, frame_id, rgb, pose, time_s)
+        else:
+            dets = self.detector.detect(prompt, frame_id, rgb)
+        self._answers.append((int(frame_id), dets))
 
     def collect(self) -> list[tuple[int, list[Detection] | None]]:
         """The answers since the last call: (frame id, detections or None), in query order."""

@@ -35,3 +35,4 @@ configs:
   goalswarm_n1:   {strategy: goalswarm, n_agents: 1}
   goalswarm_n4:   {strategy: goalswarm, n_agents: 4}
   goalswarm_n8:   {strategy: goalswarm, n_agents: 8}
+  goalswarm_no_memory: {strategy: goalswarm, n_agents: 2, overrides: {memory: {enabled: false}}}  # issue 16: no re-query of past frames

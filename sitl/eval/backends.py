@@ -38,10 +38,23 @@ class FrameDetector:
     backend is queried with that frame's ground truth, so the noise model is the same as the
     detector server's. A frame id that was never registered falls back to the latest frame and
     is counted in ``unknown_frames``. Only the last ``keep`` frames are held.
+
+    A stored-frame query (:meth:`detect_stored`, a keyframe of the Agent's memory) is answered from
+    the scene at the stored pose: ``render_ids(pose)`` (given by the runner: the world's camera)
+    draws the instance ids and depth again, and the backend answers them with the same noise model,
+    so answers stay honest for frames long gone from the ``keep`` buffer. Without ``render_ids`` a
+    stored query has no answer (None, counted in ``unknown_frames``).
     """
 
-    def __init__(self, backend: Any, keep: int = 4) -> None:
+    def __init__(
+        self,
+        backend: Any,
+        keep: int = 4,
+        render_ids: Callable[[Pose], tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
         self._backend = backend
+        self.render_ids = render_ids
+        self.stored_queries = 0
         self._frames: OrderedDict[int, tuple[np.ndarray, np.ndarray]] = OrderedDict()
         self._keep = int(keep)
         self.queries = 0
@@ -63,6 +76,19 @@ class FrameDetector:
             self.unknown_frames += 1
             item = next(reversed(self._frames.values()))
         return list(self._backend.detect(prompt, item[0], item[1]))
+
+    def detect_stored(
+        self, prompt: str, frame_id: int, rgb: np.ndarray | None, pose: Pose, time_s: float
+    ) -> list[Any] | None:
+        """Detections of ``prompt`` in a stored frame taken at ``pose`` (``time_s``, s, is not needed:
+        the scene is static), from the instance ids rendered again at that pose."""
+        self.queries += 1
+        self.stored_queries += 1
+        if self.render_ids is None:
+            self.unknown_frames += 1
+            return None
+        ids, depth = self.render_ids(pose)
+        return list(self._backend.detect(prompt, ids, depth))
 
 
 @dataclass

@@ -20,6 +20,7 @@ faults the loop is exactly the one above. A faulted episode's record has a ``fau
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections import OrderedDict
@@ -31,6 +32,7 @@ import numpy as np
 
 from companion.config import CompanionConfig
 from companion.core.grid import GridGeometry, geometry_from_map_config
+from companion.core.types import Pose
 from companion.mission import mission_step
 from sitl.eval.backends import FrameDetector, SimBackends
 from sitl.eval.config import EvalConfig, FaultConfig
@@ -181,6 +183,9 @@ def _fly(
         )
         for i in ids
     }
+    if getattr(world, "camera", None) is not None:  # stored-frame queries re-render at the stored pose
+        for d in detectors.values():
+            d.render_ids = functools.partial(render_ids, world)
     agents = {i: backends.agent(i, cfg, detectors[i], hub.bus(i), tree.agent(i), n_agents) for i in ids}
     odom = (
         {i: OdometryError(faults.odom_noise, world.pose(i), tree.odometry(i)) for i in ids}
@@ -267,6 +272,22 @@ def _faults(eval_cfg: EvalConfig, name: str) -> FaultConfig:
     """The faults of configuration ``name`` (none for a run outside the eval config, e.g. the demo)."""
     spec = eval_cfg.configs.get(name)
     return spec.faults if spec is not None else FaultConfig()
+
+
+def render_ids(world: Any, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """Instance ids int32 (H, W) and z-depth float32 (H, W) m seen from ``pose`` through ``world``'s
+    camera, drawn without depth noise so the live frames' noise stream is the same with or without
+    stored-frame queries (a world without a camera raises ValueError)."""
+    camera = getattr(world, "camera", None)
+    if camera is None:
+        raise ValueError("this world has no camera to render a stored pose")
+    noise = getattr(camera, "noise", None)
+    camera.noise = None
+    try:
+        frame = camera.render(pose)
+    finally:
+        camera.noise = noise
+    return frame.instance_id, frame.depth_m
 
 
 def _frame_detector(backend: Any, latency_s: float, cfg: CompanionConfig) -> FrameDetector:

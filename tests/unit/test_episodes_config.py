@@ -16,9 +16,11 @@ SWEEP = {"goalswarm_n1": 1, "goalswarm_n4": 4, "goalswarm_n8": 8}
 
 @pytest.mark.parametrize("name", ["ablations.yaml", "smoke.yaml"])
 def test_shipped_eval_configs(name: str) -> None:
-    """Both files name the paper's Table I configurations and the agent-count sweep."""
+    """Both files name the paper's Table I configurations and the agent-count sweep (the benchmark
+    also the memory ablation of issue 16)."""
     cfg = load_config(ROOT / "configs" / "eval" / name, EvalConfig)
-    assert {n: s.n_agents for n, s in cfg.configs.items()} == {**TABLE_I, **SWEEP}
+    extra = {"goalswarm_no_memory": 2} if name == "ablations.yaml" else {}
+    assert {n: s.n_agents for n, s in cfg.configs.items()} == {**TABLE_I, **SWEEP, **extra}
     assert cfg.baseline == "goalswarm"
     for n, spec in cfg.configs.items():
         assert cfg.companion_config(n).strategy == spec.strategy
@@ -63,3 +65,12 @@ def test_bad_eval_config_is_one_line(tmp_path: Path) -> None:
     cfg = EvalConfig(configs={"a": {"strategy": "goalswarm", "n_agents": 2}}, baseline="a")
     with pytest.raises(ConfigError, match="unknown configuration"):
         cfg.select(["b"])
+
+
+def test_no_memory_ablation() -> None:
+    """goalswarm_no_memory is goalswarm with the keyframe memory off (issue 16), paired with it."""
+    cfg = load_config(ROOT / "configs" / "eval" / "ablations.yaml", EvalConfig)
+    on, off = cfg.companion_config("goalswarm"), cfg.companion_config("goalswarm_no_memory")
+    assert on.memory.enabled and not off.memory.enabled
+    assert off.model_copy(update={"memory": on.memory}) == on
+    assert cfg.configs["goalswarm_no_memory"].n_agents == cfg.configs["goalswarm"].n_agents
