@@ -33,6 +33,7 @@ import numpy as np
 import zmq
 
 from companion.config import PerceptionConfig
+from companion.core.types import Pose
 from companion.link.curve import (
     HandshakeMonitor,
     KeyPair,
@@ -44,6 +45,7 @@ from companion.perception.protocol import (
     Detection,
     DetectRequest,
     ProtocolError,
+    StoredFrame,
     decode_reply,
     encode_request,
 )
@@ -209,13 +211,26 @@ class DetectorClient:
             if left_ms == 0 or not ready:
                 return None
 
+    def detect_stored(
+        self, prompt: str, frame_id: int, rgb: np.ndarray, pose: Pose, time_s: float
+    ) -> list[Detection] | None:
+        """Detections of ``prompt`` in a stored frame (keyframe memory): ``rgb`` uint8 (H, W, 3) taken
+        at ``pose`` at time ``time_s`` (s); the request says so (``stored``), so a backend that needs
+        the frame's ground truth renders it at that pose instead of looking up a stream frame."""
+        return self.detect(prompt, frame_id, rgb, stored=StoredFrame(pose, float(time_s)))
+
     def detect(
-        self, prompt: str, frame_id: int, rgb: np.ndarray, camera_meta: dict[str, Any] | None = None
+        self,
+        prompt: str,
+        frame_id: int,
+        rgb: np.ndarray,
+        camera_meta: dict[str, Any] | None = None,
+        stored: StoredFrame | None = None,
     ) -> list[Detection] | None:
         """Detections of ``prompt`` in ``rgb`` uint8 (H, W, 3), or None when no usable answer came in time."""
         self._req_id += 1
         meta = {**self.default_meta, **(camera_meta or {})}
-        req = DetectRequest(prompt, int(frame_id), rgb, meta, req_id=self._req_id)
+        req = DetectRequest(prompt, int(frame_id), rgb, meta, req_id=self._req_id, stored=stored)
         try:
             frames = encode_request(req, self.encoding, self.jpeg_quality)
         except ProtocolError as err:

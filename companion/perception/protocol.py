@@ -5,7 +5,8 @@ Request frames::
     frame 0   JSON header {"v": 1, "prompt": str, "frame_id": int, "req_id": int,
               "encoding": "jpeg" | "png", "height": H, "width": W,
               "meta": {...JSON camera metadata...},
-              "arrays": [{"name": str, "dtype": str, "shape": [..]}, ...]}
+              "arrays": [{"name": str, "dtype": str, "shape": [..]}, ...],
+              "stored": {"pose": [x, y, z, yaw, roll, pitch, cam_pitch], "time_s": t}  (optional)}
     frame 1   the RGB image, encoded by OpenCV as JPEG or PNG
     frame 2.. one raw C-order buffer per entry of "arrays" (numpy arrays of the camera metadata,
               e.g. the SITL backend's ``instance_id`` and ``depth_m``)
@@ -17,6 +18,10 @@ Reply frames::
               "detections": [{"score": float, "box_xyxy": [x0, y0, x1, y1], "label": str,
                               "instance_id": int, "mask": {"order": "row-major", "size": [H, W],
                               "counts": [int, ...]}}]}
+
+A request with ``stored`` is about a remembered frame (the keyframe memory, issue 16), not a live
+stream frame: it carries the pose (m, rad) and capture time (s) of that frame; its ``frame_id`` is the
+client's own (negative) key and names no stream frame.
 
 Masks are run-length encoded over the row-major (C-order) flattening of the H x W boolean mask;
 ``counts`` alternate runs of False and True pixels and always start with a (possibly zero) False run.
@@ -34,8 +39,11 @@ from typing import Any
 import cv2
 import numpy as np
 
+from companion.core.types import Pose
+
 __all__ = [
     "PROTOCOL_VERSION",
+    "StoredFrame",
     "DetectReply",
     "DetectRequest",
     "Detection",
@@ -84,10 +92,46 @@ class Detection:
 
 
 @dataclass(frozen=True, slots=True)
+class StoredFrame:
+    """What a request about a stored frame says of it: the pose it was taken at (m, rad; the
+    drone's pose, as :class:`~companion.core.types.Pose`) and its capture time ``time_s`` (s)."""
+
+    pose: Pose
+    time_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        """The header's ``stored`` object."""
+        p = self.pose
+        vals = [p.x_m, p.y_m, p.z_m, p.yaw_rad, p.roll_rad, p.pitch_rad, p.cam_pitch_rad]
+        return {"pose": [float(v) for v in vals], "time_s": float(self.time_s)}
+
+    @classmethod
+    def from_json(cls, obj: Any) -> StoredFrame:
+        """Parse the header's ``stored`` object; :class:`ProtocolError` (one line) when malformed."""
+        if not isinstance(obj, dict):
+            raise ProtocolError("header field 'stored' must be an object")
+        pose, t = obj.get("pose"), obj.get("time_s")
+        ok = (
+            isinstance(pose, list)
+            and len(pose) == 7
+            and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in pose)
+        )
+        if not ok:
+            raise ProtocolError(
+                "header field 'stored.pose' must be 7 finite numbers (x y z yaw roll pitch cam_pitch)"
+            )
+        if isinstance(t, bool) or not isinstance(t, int | float) or not math.isfinite(t) or t < 0:
+            raise ProtocolError("header field 'stored.time_s' must be a finite number >= 0")
+        assert isinstance(pose, list)
+        return cls(Pose(*(float(v) for v in pose)), float(t))
+
+
+@dataclass(frozen=True, slots=True)
 class DetectRequest:
     """A query: ``prompt`` (goal text), ``frame_id`` (camera frame counter), ``rgb`` uint8 (H, W, 3).
 
-    ``camera_meta`` holds optional JSON-able values and numpy arrays (sent as raw frames).
+    ``camera_meta`` holds optional JSON-able values and numpy arrays (sent as raw frames);
+    ``stored`` is set when the request is about a stored frame (its pose and capture time).
     """
 
     prompt: str
@@ -95,6 +139,7 @@ class DetectRequest:
     rgb: np.ndarray
     camera_meta: dict[str, Any] = field(default_factory=dict)
     req_id: int = 0
+    stored: StoredFrame | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +257,8 @@ def encode_request(req: DetectRequest, encoding: str = "jpeg", jpeg_quality: int
         "meta": meta,
         "arrays": arrays,
     }
+    if req.stored is not None:
+        header["stored"] = req.stored.to_json()
     try:
         head = json.dumps(header, separators=(",", ":")).encode()
     except (TypeError, ValueError):
@@ -259,8 +306,11 @@ def decode_request(frames: list[bytes]) -> DetectRequest:
     for spec, blob in zip(arrays, frames[2:], strict=True):
         name = _array_name(spec)
         camera_meta[name] = _decode_array(name, spec, blob)
+    stored = StoredFrame.from_json(header["stored"]) if header.get("stored") is not None else None
     rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    return DetectRequest(prompt=prompt, frame_id=frame_id, rgb=rgb, camera_meta=camera_meta, req_id=req_id)
+    return DetectRequest(
+        prompt=prompt, frame_id=frame_id, rgb=rgb, camera_meta=camera_meta, req_id=req_id, stored=stored
+    )
 
 
 _PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -31,13 +31,14 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
 from companion.core.lru import LruDict
+from companion.core.types import Pose
 from companion.perception.protocol import Detection, DetectRequest, box_from_mask
 from sitl.config import DetectorNoiseConfig
 
@@ -105,9 +106,12 @@ class SitlDetectorBackend:
         matcher: TextSimilarity,
         categories: Sequence[str] | None = None,
         store: GroundTruthStore | None = None,
+        render_ids: Callable[[Pose], tuple[np.ndarray, np.ndarray]] | None = None,
     ) -> None:
         self.noise = noise
         self.store = store
+        self.render_ids = render_ids
+        self.stored_requests = 0
         self.store_wait_ms = float(noise.stream_wait_ms)
         self.rng = rng
         self.matcher = matcher
@@ -146,8 +150,21 @@ class SitlDetectorBackend:
         """Serve a wire request.
 
         Ground truth comes from the request's ``camera_meta`` arrays ``instance_id`` (+ ``depth_m``),
-        or else from ``store`` by (``camera_meta['vehicle_id']`` (default 0), ``frame_id``).
+        or else from ``store`` by (``camera_meta['vehicle_id']`` (default 0), ``frame_id``). A request
+        about a stored frame (``req.stored``) is answered from the scene: ``render_ids`` draws the
+        instance ids and depth again at the stored pose (frames older than the stream buffer too).
         """
+        if req.stored is not None:
+            if self.render_ids is None:
+                raise BackendError("this sitl backend has no scene camera to answer a stored-frame request")
+            self.stored_requests += 1
+            ids, depth = self.render_ids(req.stored.pose)
+            if ids.shape != req.rgb.shape[:2]:
+                raise BackendError(
+                    f"stored frame is {req.rgb.shape[1]}x{req.rgb.shape[0]}, the scene camera renders "
+                    f"{ids.shape[1]}x{ids.shape[0]}"
+                )
+            return self.detect(req.prompt, ids, depth)
         ids = req.camera_meta.get("instance_id")
         depth = req.camera_meta.get("depth_m")
         if ids is None and self.store is not None:
@@ -326,3 +343,24 @@ class SitlFrameDetector:
             log.debug("no ground truth for frame %d", frame_id)
             return None
         return self.backend.detect(prompt, frame[0], frame[1])
+
+
+class SceneIdRenderer:
+    """``render_ids`` of a mesh scene: instance ids int32 (H, W) and z-depth float32 (H, W) m seen
+    from a pose, through a noise-free raycast camera of ``camera`` (built at the first call: the BVH
+    takes a moment)."""
+
+    def __init__(self, scene: object, camera: object) -> None:
+        self.scene = scene
+        self.camera_cfg = camera
+        self._camera: object | None = None
+        self._lock = threading.Lock()
+
+    def __call__(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        from sitl.world.camera import RaycastCamera
+
+        with self._lock:
+            if self._camera is None:
+                self._camera = RaycastCamera(self.scene, self.camera_cfg, None, None, threads=1)  # type: ignore[arg-type]
+            frame = self._camera.render(pose)  # type: ignore[attr-defined]
+        return frame.instance_id, frame.depth_m

@@ -128,7 +128,7 @@ def _scene(args: argparse.Namespace) -> object:
 
 def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:
     if args.backend == "sitl":
-        from sitl.detector.backend import GroundTruthStore, SitlDetectorBackend
+        from sitl.detector.backend import GroundTruthStore, SceneIdRenderer, SitlDetectorBackend
         from sitl.detector.textmatch import TextMatcher, TextMatchError
 
         cfg = sitl_cfg.detector
@@ -141,7 +141,9 @@ def _backend(args: argparse.Namespace, sitl_cfg: SitlConfig) -> object:
             raise CliError(str(err)) from None
         store = GroundTruthStore(cfg.stream_capacity_frames) if args.camera else None
         rng = np.random.default_rng(args.seed)
-        return SitlDetectorBackend(scene, cfg, rng, matcher, store=store)  # type: ignore[arg-type]
+        # a mesh scene answers stored-frame requests by rendering the ids again at the stored pose
+        render = SceneIdRenderer(scene, sitl_cfg.camera) if hasattr(scene, "faces") else None
+        return SitlDetectorBackend(scene, cfg, rng, matcher, store=store, render_ids=render)  # type: ignore[arg-type]
     if args.weights is None:
         raise CliError("--backend sam3 needs --weights DIR (a local SAM3 checkpoint)")
     from sitl.detector.sam3 import Sam3Backend, Sam3Error

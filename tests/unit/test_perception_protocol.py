@@ -203,3 +203,24 @@ def test_array_frame_with_wrong_byte_count_is_protocol_error() -> None:
     )
     with pytest.raises(ProtocolError, match="bytes"):
         decode_request([*frames[:2], frames[2][:-3]])
+
+
+def test_stored_frame_request_round_trip_and_malformed() -> None:
+    """A request about a stored frame carries its pose and capture time through the wire; a live
+    request has none; a malformed ``stored`` header is a one-line ProtocolError naming it."""
+    from companion.core.types import Pose
+    from companion.perception.protocol import StoredFrame
+
+    rgb = np.zeros((8, 12, 3), np.uint8)
+    pose = Pose(1.0, -2.5, 1.2, 0.3, 0.0, 0.01, -0.2)
+    req = DetectRequest("chair", -4, rgb, {"vehicle_id": 2}, req_id=3, stored=StoredFrame(pose, 7.25))
+    back = decode_request(encode_request(req, "png"))
+    assert back.stored == StoredFrame(pose, 7.25) and back.frame_id == -4
+    assert decode_request(encode_request(DetectRequest("chair", 4, rgb), "png")).stored is None
+    for bad in ({"pose": [1, 2, 3], "time_s": 0}, {"pose": [True] * 7, "time_s": 0}, {"pose": [0] * 7}, [1]):
+        frames = encode_request(DetectRequest("chair", -1, rgb), "png")
+        header = json.loads(frames[0])
+        header["stored"] = bad
+        frames[0] = json.dumps(header).encode()
+        with pytest.raises(ProtocolError, match="stored"):
+            decode_request(frames)
