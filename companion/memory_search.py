@@ -5,11 +5,12 @@ offers it every frame it maps (with the projection's view cells); the memory out
 :meth:`~companion.agent.Agent.set_goal` and is dropped with the Agent. On a new prompt
 (:meth:`MemorySearch.start`) every keyframe kept so far is queued; on each tick (:meth:`MemorySearch.
 submit`) up to ``memory.queries_per_tick`` of them, most promising first by the new prompt's value
-map (re-ranked every tick, so once one stored frame gates, the frames that saw the same place come
-next), are decoded, projected with their own depth and pose, and submitted to the detector as
+map (re-ranked every tick; once one stored frame's answer gates, :meth:`MemorySearch.focus` puts the
+frames that saw the same place first, so a second view can confirm it), are decoded, projected with their own depth and pose, and submitted to the detector as
 *stored-frame* queries beside the live one. Their answers take the live path (same
-:class:`~companion.perception.deferred.PendingQueries`, same gate, same confirmation); the query's
-context carries ``from_memory=True`` so the Agent can count and report them.
+:class:`~companion.perception.deferred.PendingQueries`, the same gate parameters and confirmation
+rule, in a gate instance of their own); the query's context carries ``from_memory=True`` so the
+Agent can count and report them.
 
 A stored-frame query is ``submit_stored(prompt, frame_id, rgb, pose, time_s)`` on the deferred
 detector (frame ids are negative: ``-1 - key``, never a live stream frame); ``stored_room()``, where
@@ -64,6 +65,7 @@ class MemorySearch:
         )
         self._time_s: dict[int, float] = {}  # capture time of each keyframe by key, s
         self._queue: set[int] = set()  # keys still to ask about for this prompt
+        self._focus: NDArray[np.int64] = np.zeros(0, dtype=np.int64)  # coarse cells of gated answers
 
     @property
     def queued(self) -> int:
@@ -106,6 +108,7 @@ class MemorySearch:
         """A new prompt: queue every keyframe kept so far (none when the detector cannot take
         stored-frame queries)."""
         self._queue.clear()
+        self._focus = np.zeros(0, dtype=np.int64)
         mem = self.memory
         if mem is None or len(mem) == 0 or queries is None:
             return
@@ -113,6 +116,14 @@ class MemorySearch:
             stats["memory_unsupported"] += 1
             return
         self._queue = {f.key for f in mem.frames}
+
+    def focus(self, goal_rc: NDArray[np.integer]) -> None:
+        """A stored frame's answer gated with its mask on map cells ``goal_rc`` (N, 2) (row, col):
+        the frames that saw those cells are asked next (most of them first), so a second view of
+        the same object can confirm it."""
+        if self.memory is None:
+            return
+        self._focus = np.union1d(self._focus, self.memory.coarse_cells(goal_rc))
 
     def stop(self) -> None:
         """Ask nothing more for this prompt (the goal is confirmed)."""
@@ -134,21 +145,16 @@ class MemorySearch:
             return 0
         n = self.cfg.memory.queries_per_tick
         room = getattr(queries, "stored_room", None)
-        if callable(room):
-            n = min(n, int(room()))
-        if n <= 0:
-            return 0
         frames = mem.frames
         alive = {f.key for f in frames}
         self._queue &= alive  # frames evicted or replaced since the prompt are gone
-        chosen: list[Keyframe] = []
-        for f in mem.ranked(value_mean):
-            if f.key in self._queue:
-                chosen.append(f)
-                if len(chosen) == n:
-                    break
+        ranked = [f for f in mem.ranked(value_mean) if f.key in self._queue]
+        if self._focus.size:  # stable: among equal overlaps the value-map order is kept
+            ranked.sort(key=lambda f: -np.intersect1d(f.cells, self._focus, assume_unique=True).size)
         sent = 0
-        for f in chosen:
+        for f in ranked:
+            if sent >= n or (callable(room) and int(room()) <= 0):  # a busy worker takes no more now
+                break
             self._queue.discard(f.key)
             if self._submit_one(queries, prompt, f, tick, pending, stats):
                 sent += 1

@@ -150,6 +150,7 @@ class DelayedFrameDetector(FrameDetector):
         self._now_s = -math.inf
         self._in_flight: tuple[float, int, list[Any] | None] | None = None  # (ends s, frame, answer)
         self._waiting: tuple[int, list[Any] | None] | None = None
+        self._stored: tuple[int, list[Any] | None] | None = None  # the worker's stored-frame slot
         self._arrived: list[tuple[int, list[Any] | None]] = []
 
     def put(self, frame_id: int, instance_id: np.ndarray, depth_m: np.ndarray) -> None:
@@ -176,6 +177,9 @@ class DelayedFrameDetector(FrameDetector):
             if self._waiting is not None:
                 self._send(ends_s, *self._waiting)
                 self._waiting = None
+            elif self._stored is not None:
+                self._send(ends_s, *self._stored)
+                self._stored = None
 
     def submit(self, prompt: str, frame_id: int, rgb: np.ndarray | None = None) -> None:
         """Ask about frame ``frame_id`` now (see the class doc for when the answer comes)."""
@@ -188,6 +192,27 @@ class DelayedFrameDetector(FrameDetector):
             self.superseded += 1
             self._arrived.append((self._waiting[0], None))
         self._waiting = (int(frame_id), answer)
+
+    def stored_room(self) -> int:
+        """How many stored-frame queries the worker takes now (its one stored slot: 0 or 1)."""
+        self._advance()
+        return 0 if self._stored is not None else 1
+
+    def submit_stored(
+        self, prompt: str, frame_id: int, rgb: np.ndarray | None, pose: Any, time_s: float
+    ) -> None:
+        """Ask about a stored frame (keyframe memory) as the companion's worker would: it waits in
+        its own slot and is sent only when no live query waits (answered from the ids rendered again
+        at ``pose``, see :meth:`FrameDetector.detect_stored`)."""
+        answer = super().detect_stored(prompt, frame_id, rgb, pose, time_s)
+        self._advance()
+        if self._in_flight is None and self._waiting is None:
+            self._send(self._now_s, int(frame_id), answer)
+            return
+        if self._stored is not None:
+            self.superseded += 1
+            self._arrived.append((self._stored[0], None))
+        self._stored = (int(frame_id), answer)
 
     def collect(self) -> list[tuple[int, list[Any] | None]]:
         """The (frame id, detections or None) answers that arrived by the current tick, oldest first."""
