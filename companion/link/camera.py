@@ -164,14 +164,6 @@ class FrameMetaDetector:
         """Forward to the client, with the attached frame's meta when it is that frame."""
         return self.bind(prompt, frame_id, rgb)()
 
-    def detect_stored(self, prompt: str, frame_id: int, rgb: np.ndarray, pose: Any, time_s: float) -> Any:
-        """A stored frame (keyframe memory): no live frame's meta; the client's stored-frame request
-        carries its pose and capture time (s), or a plain request where the client has none."""
-        stored = getattr(self.client, "detect_stored", None)
-        if callable(stored):
-            return stored(prompt, frame_id, rgb, pose, time_s)
-        return self.client.detect(prompt, frame_id, rgb)
-
     def close(self) -> None:
         """Close the wrapped client when it can be closed."""
         close = getattr(self.client, "close", None)

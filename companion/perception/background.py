@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.perception.immediate import stored_detect
+
 __all__ = ["BackgroundDetector"]
 
 log = logging.getLogger(__name__)
@@ -92,7 +94,7 @@ class BackgroundDetector:
     def submit_stored(self, prompt: str, frame_id: int, rgb: np.ndarray, pose: Any, time_s: float) -> None:
         """Queue a query about a stored frame (``pose``, capture time ``time_s`` s); sent when no
         live query waits. The detector's ``detect_stored`` is used where it has one, else ``detect``."""
-        stored = getattr(self.detector, "detect_stored", None)
+        stored = stored_detect(self.detector)
 
         def job() -> Any:
             if callable(stored):

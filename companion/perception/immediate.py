@@ -13,13 +13,15 @@ one, else to its ``detect`` (a detector that looks only at the image, such as SA
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from companion.core.types import Pose
 from companion.perception.client import Detector
 from companion.perception.protocol import Detection
 
-__all__ = ["ImmediateDetector"]
+__all__ = ["ImmediateDetector", "stored_detect"]
 
 
 class ImmediateDetector:
@@ -35,7 +37,7 @@ class ImmediateDetector:
 
     def submit_stored(self, prompt: str, frame_id: int, rgb: np.ndarray, pose: Pose, time_s: float) -> None:
         """Ask ``prompt`` about a stored frame (its pose and capture time ``time_s``, s) now."""
-        stored = getattr(self.detector, "detect_stored", None)
+        stored = stored_detect(self.detector)
         if callable(stored):
             dets = stored(prompt, frame_id, rgb, pose, time_s)
         else:
@@ -46,3 +48,13 @@ class ImmediateDetector:
         """The answers since the last call: (frame id, detections or None), in query order."""
         out, self._answers = self._answers, []
         return out
+
+
+def stored_detect(detector: Any) -> Any:
+    """The ``detect_stored(prompt, frame_id, rgb, pose, time_s)`` of ``detector``, or of its
+    ``client`` (the SITL frame-meta wrapper's DetectorClient), or None."""
+    stored = getattr(detector, "detect_stored", None)
+    if callable(stored):
+        return stored
+    stored = getattr(getattr(detector, "client", None), "detect_stored", None)
+    return stored if callable(stored) else None
