@@ -8,7 +8,10 @@ the instance ids again at the stored poses). ``memory_requery_ms_p50`` is the me
 answer was fused (its queue empty, none in flight; a goal confirmed from memory ends it early), in
 the lockstep loop, so it includes the live ticks flown meanwhile (rendering, detector, dynamics).
 ``memory_bytes`` is the largest memory of the two drones at the end of the run (the target is
-<= 25 MB per drone at the default bound); ``memory_frames`` its keyframes.
+<= 25 MB per drone at the default bound); ``memory_frames`` its keyframes. ``memory_query_prep_ms_p50``
+is what one stored-frame query costs the flight loop itself on a drone (decoding the keyframe's
+JPEG + PNG and projecting its depth; the detector runs on the worker thread), median over the
+keyframes of that memory.
 """
 
 from __future__ import annotations
@@ -24,7 +27,12 @@ from sitl.eval.config import EvalConfig, RunSpec
 from sitl.eval.episodes import generate_episode
 from sitl.eval.runner import SceneCache, run_episode
 
-THREADS_USED = {"memory_requery_ms_p50": 1, "memory_bytes": 1, "memory_frames": 1}
+THREADS_USED = {
+    "memory_requery_ms_p50": 1,
+    "memory_bytes": 1,
+    "memory_frames": 1,
+    "memory_query_prep_ms_p50": 1,
+}
 PROMPTS = ("chair", "sofa", "tv", "bed", "table")
 
 
@@ -90,7 +98,19 @@ def run(quick: bool) -> dict[str, float]:
     _matcher()  # load the text matcher outside the timed loop
     run_episode("bench", cfg, 2, ep, scene, truth, eval_cfg, backends)
     mems = [a.inner.memory.memory for a in agents if a.inner.memory.memory is not None]
+    prep_s: list[float] = []
+    if mems:
+        from companion.core.projection import project_depth
+
+        big = max(mems, key=len)
+        g = agents[0].inner.geometry
+        for f in big.frames:
+            t0 = time.perf_counter()
+            f.rgb()
+            project_depth(f.depth_m(), f.pose, cfg.camera, cfg.map, g, cfg.value_map)
+            prep_s.append(time.perf_counter() - t0)
     return {
+        "memory_query_prep_ms_p50": float(np.median(prep_s) * 1e3) if prep_s else float("nan"),
         "memory_requery_ms_p50": float(np.median(requery_s) * 1e3) if requery_s else float("nan"),
         "memory_bytes": float(max((m.nbytes for m in mems), default=0)),
         "memory_frames": float(max((len(m) for m in mems), default=0)),

@@ -104,7 +104,7 @@ class SubtaskState:
     candidate: tuple[tuple[float, float], int] | None = None
     peer_goals_seen: int = 0  # how many of the swarm's announced goals were marked on the map
     from_memory: bool = False  # the goal was confirmed by answers about remembered frames
-    memory_gate: ConfirmationGate | None = None  # the same gate, for the answers about remembered frames
+    replan_now: bool = False  # allocate on this tick (a goal was just confirmed from memory)
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,7 +199,6 @@ class Agent:
             prompt,
             ConfirmationGate(p.tau_gate, p.confirm_count, p.confirm_window, p.gate_area_ref_frac),
             PendingQueries(max_wait_ticks(p, self.cfg.timing.dt_s)),
-            memory_gate=ConfirmationGate(p.tau_gate, p.confirm_count, p.confirm_window, p.gate_area_ref_frac),
         )
 
     @property
@@ -282,11 +281,8 @@ class Agent:
         if self.prompt is None:
             return self._hover(pose, "idle")
         st = self.subtask
-        replan = (
-            st.assignment is None
-            or st.tick % self.cfg.agent.replan_every_ticks == 0
-            or (st.from_memory and st.assignment.mode != "exploit")  # found in memory: go now
-        )
+        replan = st.assignment is None or st.tick % self.cfg.agent.replan_every_ticks == 0 or st.replan_now
+        st.replan_now = False
         if replan:
             self._allocate(obs)
             a = self.subtask.assignment
@@ -353,16 +349,12 @@ class Agent:
         """Gate one detector answer (None = no answer) and fuse it with the frame it is about
         (``from_memory``: a keyframe of the memory, asked about on a new prompt).
 
-        Answers about remembered frames pass a gate of their own with the same parameters (live
-        answers interleaved with them would break their run of consecutive gated answers, and the
-        other way round), and a gated one that is not yet confirmed sets no inspect candidate (the
-        place is usually out of view): it focuses the memory's next queries on the frames that saw
-        the place instead."""
+        Answers about remembered frames take exactly this path (the same gate and confirmation);
+        a gated one also focuses the memory's next queries on the frames that saw the place."""
         cfg = self.cfg
         if dets is not None:
             dets = filter_small(dets, cfg.perception.min_mask_px)
-        gate = self.subtask.memory_gate if from_memory and self.subtask.memory_gate is not None else self.gate
-        res = gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)
+        res = self.gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)
         self.stats["queries"] += 1
         if not res.answered:
             self.stats["no_answer"] += 1
@@ -383,7 +375,7 @@ class Agent:
                 return
             if from_memory and rc.shape[0] > 0:
                 self.memory.focus(rc)  # ask next about the frames that saw this place
-            if rc.shape[0] > 0 and not res.confirmed and not from_memory:
+            if rc.shape[0] > 0 and not res.confirmed:
                 cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
                 self.subtask.candidate = (
                     (float(cx), float(cy)),
@@ -398,6 +390,7 @@ class Agent:
                     self.subtask.from_memory = from_memory
                     if from_memory:
                         self.stats["memory_goals"] += 1
+                        self.subtask.replan_now = True  # go for it now, not at the next replan tick
                 self.subtask.confirmed = True
                 self.memory.stop()
                 if self.cfg.bidding.goal_handoff and not self.subtask.announced and self.prompt is not None:

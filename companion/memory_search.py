@@ -8,9 +8,9 @@ submit`) up to ``memory.queries_per_tick`` of them, most promising first by the 
 map (re-ranked every tick; once one stored frame's answer gates, :meth:`MemorySearch.focus` puts the
 frames that saw the same place first, so a second view can confirm it), are decoded, projected with their own depth and pose, and submitted to the detector as
 *stored-frame* queries beside the live one. Their answers take the live path (same
-:class:`~companion.perception.deferred.PendingQueries`, the same gate parameters and confirmation
-rule, in a gate instance of their own); the query's context carries ``from_memory=True`` so the
-Agent can count and report them.
+:class:`~companion.perception.deferred.PendingQueries`, the same gate, the same confirmation, the
+same inspect candidate); the query's context carries ``from_memory=True`` so the Agent can count
+and report them.
 
 A stored-frame query is ``submit_stored(prompt, frame_id, rgb, pose, time_s)`` on the deferred
 detector (frame ids are negative: ``-1 - key``, never a live stream frame); ``stored_room()``, where

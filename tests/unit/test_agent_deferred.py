@@ -173,10 +173,8 @@ def test_set_goal_replaces_the_whole_subtask_state() -> None:
     assert new is not old and new.prompt == "table" and a.prompt == "table"
     fresh = a._new_subtask("table")
     for f in fields(SubtaskState):
-        if f.name in ("gate", "memory_gate", "pending", "path"):
+        if f.name in ("gate", "pending", "path"):
             continue
         assert getattr(new, f.name) == getattr(fresh, f.name), f.name
     assert new.gate is not old.gate and new.gate.history == ()
-    assert new.memory_gate is not None and new.memory_gate is not old.memory_gate
-    assert new.memory_gate.history == ()
     assert new.pending is not old.pending and len(new.pending) == 0 and new.path.shape == (0, 2)
