@@ -373,7 +373,7 @@ class Agent:
                 self.stats["mask_error"] += 1
                 log.warning("detection mask dropped: %s", err)
                 return
-            if from_memory and rc.shape[0] > 0:
+            if from_memory and rc.shape[0] > 0 and self.cfg.memory.focus:
                 self.memory.focus(rc)  # ask next about the frames that saw this place
             if rc.shape[0] > 0 and not res.confirmed:
                 cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())

@@ -412,6 +412,9 @@ class MemoryConfig(StrictModel):
     queries_per_tick: int = Field(
         2, ge=1, description="stored-frame detector queries submitted per tick after a new prompt"
     )
+    focus: bool = Field(
+        False, description="after a gated stored answer, ask next about the frames that saw the same place"
+    )
 
 
 class CompanionConfig(StrictModel):

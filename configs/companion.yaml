@@ -159,6 +159,7 @@ memory:                      # keyframes kept across subtasks (issue 16): what t
   min_view_cells: 10         # ignores frames that see under 0.4 m^2 (a wall close up)
   jpeg_quality: 90
   queries_per_tick: 2        # stored frames asked about per tick after a new prompt, beside the live query
+  focus: false               # true: after a gated stored answer, ask the frames that saw that place next
 
 safety:                      # contact-free flight (issue 17): every setpoint limited to what the drone can stop within
   enabled: true

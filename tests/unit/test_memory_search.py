@@ -210,3 +210,24 @@ def test_background_worker_sends_live_queries_before_stored_ones() -> None:
         assert inner.order == [1, 2, -2]
     finally:
         bg.close()
+
+
+def test_focus_asks_first_the_frames_that_saw_the_place() -> None:
+    """With memory.focus, the cells of a gated stored answer put the keyframes that saw them first
+    (here the newest keyframe's own cells: it is asked before the value-map order would)."""
+    cfg = small_config()
+    cfg.memory = cfg.memory.model_copy(update={"queries_per_tick": 1, "focus": True})
+    det = PromptBoxDetector(cfg)
+    agent, tick = _first_subtask(cfg, det)
+    mem = agent.memory.memory
+    assert mem is not None and len(mem) >= 2
+    agent.set_goal("lamp")
+    unfocused = mem.ranked(agent.value_map.mean)[0]
+    target = next(f for f in mem.frames if f.key != unfocused.key)
+    k = int(round(cfg.memory.coverage_cell_m / cfg.map.cell_m))
+    cw = -(-cfg.map.width_cells // k)
+    rc = np.stack([target.cells // cw * k, target.cells % cw * k], axis=1)
+    agent.memory.focus(rc)
+    det.pose = P1
+    agent.step(_obs(cfg, P1, tick))
+    assert det.stored[0][0] == stored_frame_id(target.key)
