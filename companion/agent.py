@@ -350,7 +350,7 @@ class Agent:
         (``from_memory``: a keyframe of the memory, asked about on a new prompt).
 
         Answers about remembered frames take exactly this path (the same gate and confirmation);
-        a gated one also focuses the memory's next queries on the frames that saw the place."""
+        with ``memory.focus`` a gated one also puts first the frames that saw the same place."""
         cfg = self.cfg
         if dets is not None:
             dets = filter_small(dets, cfg.perception.min_mask_px)

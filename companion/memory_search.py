@@ -5,9 +5,10 @@ offers it every frame it maps (with the projection's view cells); the memory out
 :meth:`~companion.agent.Agent.set_goal` and is dropped with the Agent. On a new prompt
 (:meth:`MemorySearch.start`) every keyframe kept so far is queued; on each tick (:meth:`MemorySearch.
 submit`) up to ``memory.queries_per_tick`` of them, most promising first by the new prompt's value
-map (re-ranked every tick; once one stored frame's answer gates, :meth:`MemorySearch.focus` puts the
-frames that saw the same place first, so a second view can confirm it), are decoded, projected with their own depth and pose, and submitted to the detector as
-*stored-frame* queries beside the live one. Their answers take the live path (same
+map (re-ranked every tick; with ``memory.focus``, once a stored frame's answer gates,
+:meth:`MemorySearch.focus` puts the frames that saw the same place first), are decoded, projected
+with their own depth and pose, and submitted to the detector as *stored-frame* queries beside the
+live one. Their answers take the live path (same
 :class:`~companion.perception.deferred.PendingQueries`, the same gate, the same confirmation, the
 same inspect candidate); the query's context carries ``from_memory=True`` so the Agent can count
 and report them.
