@@ -393,6 +393,14 @@ class SafetyConfig(StrictModel):
     descent_guard_m: float = Field(
         0.1, ge=0, description="no descent over a map obstacle below this above the obstacle band's top, m"
     )
+    guide_angle_deg: float = Field(
+        0.0,
+        ge=0,
+        le=90,
+        description="when the corridor ahead limits the speed, try directions up to this far either side "
+        "(15 deg steps) and fly the one that makes most progress along the setpoint (as PX4's CP_GUIDE_ANG); "
+        "0 = off",
+    )
     map_near_m: float = Field(
         0.0,
         ge=0,

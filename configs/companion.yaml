@@ -175,6 +175,7 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   max_points_per_frame: 2000 # band points kept per frame
   min_valid_fraction: 0.2    # a frame of mostly no-returns may face something nearer than 0.5 m: use the map too
   descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band
+  guide_angle_deg: 0.0       # limited ahead: try up to this far either side (15 deg steps), fly the most progress (0 = off)
   map_near_m: 0.0            # map obstacles within this of the airframe edge count also in view (0 = out of view only)
 
 obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72 sectors of 5 deg, body FRD

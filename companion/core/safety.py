@@ -24,6 +24,9 @@ filter does, every tick, from the current depth frame and the map:
 * **Speed**: the largest speed that stops within ``d`` after a reaction time ``reaction_s`` (one
   tick of a held setpoint plus the vehicle's lag) at ``brake_accel_m_s2``:
   ``v = a (sqrt(t^2 + 2 d / a) - t)``. The direction and the yaw rate are kept.
+* **Guidance** (``guide_angle_deg`` > 0, as PX4's ``CP_GUIDE_ANG``): when the corridor limits the
+  speed, directions up to that angle either side (15° steps) are tried and the one that makes most
+  progress along the setpoint is flown (slide past a door jamb instead of stalling at it).
 * **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
   command, most visibly in turns). If the free distance along that motion is less than its
   stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
@@ -57,7 +60,7 @@ _MIN_SPEED_M_S = 1e-3
 
 @dataclass(frozen=True, slots=True)
 class SafetyResult:
-    """The filtered setpoint, what was done (``clear``, ``slowed``, ``stopped``, ``no_descent``) and
+    """The filtered setpoint, what was done (``clear``, ``slowed``, ``guided``, ``stopped``, ``no_descent``) and
     the free distance (m) found along the commanded direction (inf when not moving horizontally)."""
 
     velocity: VelocityCommand
@@ -110,7 +113,7 @@ class SafetyFilter:
         self.geometry = geometry
         self.radius_m = float(airframe_radius_m) + cfg.clearance_m
         self._band_top_m = band_limits_m(map_cfg)[1]
-        self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0}
+        self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0, "guided": 0}
         self._last_xy_m_s = (0.0, 0.0)
         self._recent: deque[NDArray[np.float32]] = deque(maxlen=cfg.memory_ticks)
         self._recent_xy = np.zeros((0, 2), dtype=np.float32)
@@ -196,6 +199,12 @@ class SafetyFilter:
         ux, uy = vx / speed, vy / speed
         free = self._free_along(pose, ux, uy, depth_m, obstacle, explored)
         allowed = stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2)
+        if allowed < speed and self.cfg.guide_angle_deg > 0.0:
+            guided = self._guide(pose, ux, uy, speed, allowed, depth_m, obstacle, explored)
+            if guided is not None:
+                gx, gy, gfree = guided
+                self.stats["guided"] += 1
+                return SafetyResult(self._with(cmd, gx, gy, vz), "guided", gfree)
         if allowed < speed:
             scale = allowed / speed
             vx, vy = vx * scale, vy * scale
@@ -207,6 +216,38 @@ class SafetyFilter:
                 action = "slowed" if action == "clear" else action
                 self.stats["slowed"] += 1
         return SafetyResult(self._with(cmd, vx, vy, vz), action, free)
+
+    def _guide(
+        self,
+        pose: Pose,
+        ux: float,
+        uy: float,
+        speed: float,
+        allowed: float,
+        depth_m: NDArray[np.floating],
+        obstacle: NDArray[np.bool_],
+        explored: NDArray[np.bool_],
+    ) -> tuple[float, float, float] | None:
+        """A direction within ``guide_angle_deg`` of (ux, uy), in 15 deg steps nearest first, whose
+        allowed speed makes more progress along (ux, uy) than ``allowed`` straight on: its velocity
+        (m/s) and free distance (m); None if none does."""
+        best: tuple[float, float, float] | None = None
+        best_progress = allowed
+        n = int(self.cfg.guide_angle_deg // 15.0)
+        for k in range(1, n + 1):
+            ang = math.radians(15.0 * k)
+            cos_a = math.cos(ang)
+            if speed * cos_a <= best_progress:
+                break  # farther turns cannot make more progress
+            for sign in (1.0, -1.0):
+                c, s_ = math.cos(sign * ang), math.sin(sign * ang)
+                dx, dy = c * ux - s_ * uy, s_ * ux + c * uy
+                free = self._free_along(pose, dx, dy, depth_m, obstacle, explored)
+                v = min(speed, stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2))
+                if v * cos_a > best_progress + 1e-6:
+                    best_progress = v * cos_a
+                    best = (v * dx, v * dy, free)
+        return best
 
     @staticmethod
     def _with(cmd: VelocityCommand, vx: float, vy: float, vz: float) -> VelocityCommand:

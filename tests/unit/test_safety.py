@@ -201,3 +201,34 @@ def test_map_near_counts_a_mapped_jamb_the_pitched_camera_cannot_see() -> None:
     assert default.velocity.vx_m_s == pytest.approx(1.0)
     assert near.velocity.vx_m_s < 0.8 and near.action == "slowed"
     assert near.free_m < 0.35
+
+
+def test_guidance_slides_past_a_post_instead_of_stalling() -> None:
+    """A post 0.1 m left of the flight line, 0.5 m ahead, limits straight flight; with guide_angle_deg
+    the filter flies a direction to the right that makes more progress along the setpoint than the
+    straight limited speed, and the post is clear of that direction's corridor further than straight."""
+    post = ((0.5, 0.05, 0.0), (0.6, 0.15, 2.2))
+    obst, expl = _maps()
+    depth = _render([post], POSE)
+    straight = _filter().filter(FWD, POSE, depth, obst, expl)
+    guided = _filter(SafetyConfig(guide_angle_deg=45.0)).filter(FWD, POSE, depth, obst, expl)
+    assert straight.action == "slowed"
+    assert guided.action == "guided"
+    assert guided.velocity.vy_m_s < 0.0  # away from the post
+    assert guided.velocity.vx_m_s > straight.velocity.vx_m_s  # more progress along +x
+    assert guided.free_m > straight.free_m
+    assert math.hypot(guided.velocity.vx_m_s, guided.velocity.vy_m_s) <= 1.0 + 1e-9
+    assert guided.velocity.yaw_rate_rad_s == FWD.yaw_rate_rad_s
+
+
+def test_guidance_does_nothing_when_straight_is_clear_or_no_side_is_better() -> None:
+    """Nothing ahead: the setpoint passes as it is; a wall across the whole view: every side direction
+    is as blocked, so the filter only slows."""
+    obst, expl = _maps()
+    cfg = SafetyConfig(guide_angle_deg=45.0)
+    clear = _filter(cfg).filter(FWD, POSE, _render([], POSE), obst, expl)
+    assert clear.action == "clear" and clear.velocity.vx_m_s == pytest.approx(1.0)
+    wall = ((0.8, -3.0, 0.0), (1.0, 3.0, 3.0))
+    walled = _filter(cfg).filter(FWD, POSE, _render([wall], POSE), obst, expl)
+    assert walled.action in ("slowed", "stopped")
+    assert walled.velocity.vy_m_s == 0.0
