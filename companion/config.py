@@ -367,7 +367,7 @@ class SafetyConfig(StrictModel):
     """Contact-free flight: the setpoint filter of companion/core/safety.py (issue 17)."""
 
     enabled: bool = Field(True, description="limit every setpoint to what the drone can stop within")
-    clearance_m: float = Field(0.10, ge=0, description="kept from geometry beyond the airframe radius, m")
+    clearance_m: float = Field(0.15, ge=0, description="kept from geometry beyond the airframe radius, m")
     lookahead_m: float = Field(2.0, gt=0, description="obstacles are looked for this far along the motion, m")
     reaction_s: float = Field(
         0.4, ge=0, description="a held setpoint (one 0.25 s tick) plus the vehicle's velocity lag, s"
@@ -394,7 +394,7 @@ class SafetyConfig(StrictModel):
         0.1, ge=0, description="no descent over a map obstacle below this above the obstacle band's top, m"
     )
     guide_angle_deg: float = Field(
-        0.0,
+        45.0,
         ge=0,
         le=90,
         description="when the corridor ahead limits the speed, try directions up to this far either side "
@@ -402,7 +402,7 @@ class SafetyConfig(StrictModel):
         "0 = off",
     )
     map_near_m: float = Field(
-        0.0,
+        0.1,
         ge=0,
         description="map obstacles within this of the airframe's edge count in every direction, also in view "
         "(a pitched camera does not see its own height band up close), m; 0 = only out of view",

@@ -71,7 +71,7 @@ bidding:
 planner:
   plan_cell_m: 0.10          # planning on 10 cm cells (DESIGN §4 allows a coarser grid)
   airframe_radius_m: 0.17    # (paper) UAV radius
-  inflate_margin_m: 0.15     # issue 17: paths and viewpoints keep safety.clearance_m (0.10) plus half a 10 cm plan cell
+  inflate_margin_m: 0.15     # issue 17: paths and viewpoints keep safety.clearance_m (0.15)
   stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
   viewpoint_radius_m: 1.0    # (paper) success radius
   viewpoint_standoff_m: 0.6  # stop 0.6 m from the object: beyond d_safe_exploit (0.5 m), inside 1.0 m
@@ -163,7 +163,7 @@ memory:                      # keyframes kept across subtasks (issue 16): what t
 
 safety:                      # contact-free flight (issue 17): every setpoint limited to what the drone can stop within
   enabled: true
-  clearance_m: 0.10          # kept beyond the 0.17 m airframe radius (a 0.54 m wide swept corridor)
+  clearance_m: 0.15          # kept beyond the 0.17 m airframe radius (a 0.64 m wide swept corridor)
   lookahead_m: 2.0           # obstacles looked for along the motion; 1 m/s needs 0.57 m to stop
   reaction_s: 0.4            # the setpoint is held one 0.25 s tick, the velocity lags 0.15 s
   brake_accel_m_s2: 3.0      # below the vehicle model's 4 m/s^2 acceleration limit
@@ -175,8 +175,8 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   max_points_per_frame: 2000 # band points kept per frame
   min_valid_fraction: 0.2    # a frame of mostly no-returns may face something nearer than 0.5 m: use the map too
   descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band
-  guide_angle_deg: 0.0       # limited ahead: try up to this far either side (15 deg steps), fly the most progress (0 = off)
-  map_near_m: 0.0            # map obstacles within this of the airframe edge count also in view (0 = out of view only)
+  guide_angle_deg: 45.0      # limited ahead: try up to 45 deg either side (15 deg steps), fly the most progress (0 = off)
+  map_near_m: 0.1            # map obstacles within 0.1 m of the corridor count also in view (the pitched camera cannot see its height band up close)
 
 obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72 sectors of 5 deg, body FRD
   enabled: true

@@ -231,3 +231,38 @@ def test_focus_asks_first_the_frames_that_saw_the_place() -> None:
     det.pose = P1
     agent.step(_obs(cfg, P1, tick))
     assert det.stored[0][0] == stored_frame_id(target.key)
+
+
+def test_a_remembered_frame_without_the_goal_changes_nothing() -> None:
+    """Asked about a prompt the memory never saw ("lamp"), every stored answer is a miss: the value
+    map's variance stays where the live frames left it (the space is still unsearched for the
+    prompt) and the confirmation window holds only live answers."""
+    cfg = small_config()
+    det = PromptBoxDetector(cfg)
+    agent, tick = _first_subtask(cfg, det)
+    n = len(agent.memory.memory or ())
+    agent.set_goal("lamp")
+    var0 = agent.value_map.var.copy()
+    live_answers = 0
+    for _ in range(n + 2):
+        det.pose = P1
+        before = agent.stats.get("queries", 0)
+        agent.step(_obs(cfg, P1, tick))
+        live_answers += agent.stats.get("queries", 0) - before
+        tick += 1
+    assert agent.stats["memory_queries"] >= n and agent.stats["memory_misses"] == agent.stats["memory_queries"]
+    assert agent.stats["memory_detections"] == 0
+    assert len(agent.gate.history) == min(live_answers, agent.gate.confirm_window)
+    # the value map is exactly that of a drone without memory that flew the same ticks
+    off = small_config()
+    off.memory = off.memory.model_copy(update={"enabled": False})
+    det_off = PromptBoxDetector(off)
+    ref, tick = _first_subtask(off, det_off)
+    ref.set_goal("lamp")
+    for _ in range(n + 2):
+        det_off.pose = P1
+        ref.step(_obs(off, P1, tick))
+        tick += 1
+    assert not np.array_equal(agent.value_map.var, var0), "the live frames must have been fused"
+    assert np.array_equal(agent.value_map.var, ref.value_map.var)
+    assert np.array_equal(agent.value_map.mean, ref.value_map.mean)

@@ -19,7 +19,7 @@ CAM = CameraConfig()
 MAP = MapConfig()
 GEO = GridGeometry(MAP.width_cells, MAP.cell_m, 0.0, 0.0)
 R_AIR = 0.17
-CFG = SafetyConfig()
+CFG = SafetyConfig(guide_angle_deg=0.0, map_near_m=0.0)  # the corridor law alone; the others tested below
 R = R_AIR + CFG.clearance_m
 
 
@@ -197,7 +197,7 @@ def test_map_near_counts_a_mapped_jamb_the_pitched_camera_cannot_see() -> None:
     obst, expl = _maps([jamb])
     depth = np.full((CAM.height_px, CAM.width_px), 1.2, dtype=np.float32)  # returns, none in the band
     default = _filter().filter(FWD, pitched, depth, obst, expl)
-    near = _filter(SafetyConfig(map_near_m=0.3)).filter(FWD, pitched, depth, obst, expl)
+    near = _filter(CFG.model_copy(update={"map_near_m": 0.3})).filter(FWD, pitched, depth, obst, expl)
     assert default.velocity.vx_m_s == pytest.approx(1.0)
     assert near.velocity.vx_m_s < 0.8 and near.action == "slowed"
     assert near.free_m < 0.35
@@ -211,7 +211,7 @@ def test_guidance_slides_past_a_post_instead_of_stalling() -> None:
     obst, expl = _maps()
     depth = _render([post], POSE)
     straight = _filter().filter(FWD, POSE, depth, obst, expl)
-    guided = _filter(SafetyConfig(guide_angle_deg=45.0)).filter(FWD, POSE, depth, obst, expl)
+    guided = _filter(CFG.model_copy(update={"guide_angle_deg": 45.0})).filter(FWD, POSE, depth, obst, expl)
     assert straight.action == "slowed"
     assert guided.action == "guided"
     assert guided.velocity.vy_m_s < 0.0  # away from the post
@@ -225,7 +225,7 @@ def test_guidance_does_nothing_when_straight_is_clear_or_no_side_is_better() -> 
     """Nothing ahead: the setpoint passes as it is; a wall across the whole view: every side direction
     is as blocked, so the filter only slows."""
     obst, expl = _maps()
-    cfg = SafetyConfig(guide_angle_deg=45.0)
+    cfg = CFG.model_copy(update={"guide_angle_deg": 45.0})
     clear = _filter(cfg).filter(FWD, POSE, _render([], POSE), obst, expl)
     assert clear.action == "clear" and clear.velocity.vx_m_s == pytest.approx(1.0)
     wall = ((0.8, -3.0, 0.0), (1.0, 3.0, 3.0))
