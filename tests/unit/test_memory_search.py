@@ -250,7 +250,9 @@ def test_a_remembered_frame_without_the_goal_changes_nothing() -> None:
         agent.step(_obs(cfg, P1, tick))
         live_answers += agent.stats.get("queries", 0) - before
         tick += 1
-    assert agent.stats["memory_queries"] >= n and agent.stats["memory_misses"] == agent.stats["memory_queries"]
+    assert (
+        agent.stats["memory_queries"] >= n and agent.stats["memory_misses"] == agent.stats["memory_queries"]
+    )
     assert agent.stats["memory_detections"] == 0
     assert len(agent.gate.history) == min(live_answers, agent.gate.confirm_window)
     # the value map is exactly that of a drone without memory that flew the same ticks
