@@ -51,6 +51,12 @@ class _Recorder:
     def set_goal(self, prompt: str) -> None:
         self._inner.set_goal(prompt)
 
+    def map_layers(self) -> dict[str, Any]:
+        return self._inner.map_layers()
+
+    def snapshot(self) -> dict[str, Any]:
+        return self._inner.snapshot()
+
     def step(self, obs: Any) -> Any:
         t0 = time.perf_counter()
         out = self._inner.step(obs)

@@ -42,6 +42,9 @@ class _Timed:
     def map_layers(self) -> dict[str, np.ndarray]:
         return self._inner.map_layers()
 
+    def snapshot(self) -> dict[str, Any]:
+        return self._inner.snapshot()
+
     def set_goal(self, prompt: str) -> None:
         self._inner.set_goal(prompt)
 

@@ -1,7 +1,9 @@
-"""The lockstep benchmark runs the shipped loop end to end (smoke run; its speed is not checked here).
+"""The lockstep benchmarks run the shipped loop end to end (smoke runs; their speed is not checked here).
 
-``benchmarks/bench_sim.py`` drives the real Agent through the eval runner; a change of the runner's
-agent interface once broke it at the first coverage sample (tick 25) without any test noticing.
+``bench_sim``, ``bench_large`` and ``bench_memory`` drive the real Agent through the eval runner
+behind a timing wrapper; a change of the runner's agent interface once broke them at the first
+coverage sample (tick 25), and again when the runner began reading the agents' counters, without
+any test noticing.
 """
 
 from __future__ import annotations
@@ -13,10 +15,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_bench_sim_quick_runs_and_reports_every_metric(tmp_path: Path) -> None:
+METRICS = {
+    "bench_sim": ("sim_agent_steps_per_s", "companion_tick_ms_p50", "sim_scripted_agent_steps_per_s"),
+    "bench_large": ("sync_bytes_p50_large", "sync_full_bytes_large"),
+    "bench_memory": ("memory_requery_ms_p50", "memory_bytes"),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("bench", sorted(METRICS))
+def test_lockstep_benchmark_quick_run_reports_its_metrics(bench: str, tmp_path: Path) -> None:
     out = tmp_path / "bench.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT), HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
     proc = subprocess.run(
@@ -25,7 +38,7 @@ def test_bench_sim_quick_runs_and_reports_every_metric(tmp_path: Path) -> None:
             str(ROOT / "benchmarks" / "run.py"),
             "--quick",
             "--only",
-            "bench_sim",
+            bench,
             "--json",
             str(out),
         ],
@@ -39,5 +52,5 @@ def test_bench_sim_quick_runs_and_reports_every_metric(tmp_path: Path) -> None:
     result = json.loads(out.read_text())
     assert result["failed"] == []
     metrics = result["metrics"]
-    for name in ("sim_agent_steps_per_s", "companion_tick_ms_p50", "sim_scripted_agent_steps_per_s"):
-        assert name in metrics and math.isfinite(metrics[name]) and metrics[name] > 0, name
+    for name in METRICS[bench]:
+        assert name in metrics and math.isfinite(metrics[name]) and metrics[name] > 0, (name, metrics)
