@@ -409,7 +409,11 @@ class Agent:
                     cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
                     self.swarm.send(
                         GoalFound(
-                            x_m=float(cx), y_m=float(cy), label=self.prompt, confidence=min(1.0, res.v_gate)
+                            x_m=float(cx),
+                            y_m=float(cy),
+                            label=self.prompt,
+                            confidence=min(1.0, res.v_gate),
+                            from_memory=self.subtask.from_memory,
                         )
                     )
                     self.subtask.announced = True

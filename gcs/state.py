@@ -163,6 +163,7 @@ class SwarmState:
                 x_m=round(msg.x_m, 3),
                 y_m=round(msg.y_m, 3),
                 confidence=round(float(msg.confidence), 3),
+                from_memory=bool(msg.from_memory),
                 px=self.to_px(msg.x_m, msg.y_m),
             )
             if self.mission.state == "searching":

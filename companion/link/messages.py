@@ -92,13 +92,15 @@ class Claim(Message):
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class GoalFound(Message):
-    """A confirmed goal: position (ENU m), label (the prompt) and confidence in [0, 1]."""
+    """A confirmed goal: position (ENU m), label (the prompt), confidence in [0, 1], and whether it
+    was confirmed from the sender's keyframe memory (frames seen before this prompt) rather than live."""
 
     TYPE: ClassVar[int] = 3
     x_m: float
     y_m: float
     label: str
     confidence: float
+    from_memory: bool = False
 
 
 @dataclass(frozen=True, kw_only=True, slots=True, eq=False)

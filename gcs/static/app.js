@@ -145,6 +145,10 @@ function draw() {
   ctx.restore();
 }
 
+// every string a drone or the bus sent (modes, phases, labels, prompts) is text, never markup
+function esc(v) {
+  return String(v ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
+}
 function fmt(v, digits = 1, unit = "") { return v === null || v === undefined ? "–" : `${(+v).toFixed(digits)}${unit}`; }
 
 function renderMission(s) {
@@ -160,11 +164,11 @@ function renderDrones(s) {
     const link = d.link_age_s === null ? "<span class=bad>never</span>"
       : `<span class=${d.link_ok ? "ok" : "bad"}>${fmt(d.link_age_s, 1, " s")}</span>`;
     const armed = d.armed === null ? "–" : d.armed ? "<span class=bad>armed</span>" : "disarmed";
-    const mode = d.mode ? `${d.mode} / ${d.agent_mode || "–"}` : (d.agent_mode || "–");
+    const mode = esc(d.mode ? `${d.mode} / ${d.agent_mode || "–"}` : (d.agent_mode || "–"));
     const claim = d.claim ? `#${d.claim.frontier_id} (${fmt(d.claim.x_m)}, ${fmt(d.claim.y_m)})` : "–";
     const batt = d.battery === null ? "–" : `${Math.round(d.battery * 100)} %`;
     return `<tr data-id="${d.id}"><td><span class=dot style="background:${colour(d.id)}"></span>${d.id}</td>` +
-      `<td>${mode}</td><td>${armed}</td><td>${d.phase || "–"}</td><td>${d.pose ? fmt(d.pose.z_m, 2, " m") : "–"}</td>` +
+      `<td>${mode}</td><td>${armed}</td><td>${esc(d.phase || "–")}</td><td>${d.pose ? fmt(d.pose.z_m, 2, " m") : "–"}</td>` +
       `<td>${batt}</td><td>${link}</td><td>${claim}</td></tr>`;
   });
   $("drones").tBodies[0].innerHTML = rows.join("");
@@ -174,10 +178,11 @@ function renderEvents() {
   const items = gcs.events.slice().reverse().map((e) => {
     const t = `<span class=t>${fmt(e.t_s, 1, " s")}</span>`;
     if (e.kind === "goal_found") {
-      return `<li>${t}<b>goal found</b> “${e.label}” by drone ${e.drone} at (${fmt(e.x_m, 2)}, ${fmt(e.y_m, 2)}) m, conf ${fmt(e.confidence, 2)}</li>`;
+      const where = e.from_memory ? " <b>from memory</b> (a frame seen earlier)" : "";
+      return `<li>${t}<b>goal found</b> “${esc(e.label)}” by drone ${esc(e.drone)}${where} at (${fmt(e.x_m, 2)}, ${fmt(e.y_m, 2)}) m, conf ${fmt(e.confidence, 2)}</li>`;
     }
-    if (e.kind === "command") return `<li>${t}command <b>${e.command}</b>${e.prompt ? ` “${e.prompt}”` : ""}</li>`;
-    return `<li>${t}${e.kind}</li>`;
+    if (e.kind === "command") return `<li>${t}command <b>${esc(e.command)}</b>${e.prompt ? ` “${esc(e.prompt)}”` : ""}</li>`;
+    return `<li>${t}${esc(e.kind)}</li>`;
   });
   $("events").innerHTML = items.join("") || "<li class=muted>no events yet</li>";
 }

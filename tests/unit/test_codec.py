@@ -45,6 +45,7 @@ SMALL = [
     Claim(sender=3, seq=2, frontier_id=11, x_m=1.0, y_m=2.0, score=0.7, valid_for_s=5.0),
     Claim(sender=3, seq=3, frontier_id=11, x_m=1.0, y_m=2.0, score=0.7, valid_for_s=5.0, released=True),
     GoalFound(sender=1, seq=4, x_m=-3.0, y_m=4.0, label="red chair", confidence=0.9),
+    GoalFound(sender=2, seq=6, x_m=1.0, y_m=2.0, label="sink", confidence=0.4, from_memory=True),
     MapRequest(sender=2, seq=5, target=1),
     GcsCommand(sender=0, seq=1, command="set_prompt", prompt="fridge"),
     GcsCommand(sender=0, seq=2, command="abort"),

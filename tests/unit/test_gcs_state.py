@@ -112,6 +112,10 @@ def test_heartbeats_claims_goal_and_status() -> None:
     assert len(d1["trail_px"]) == 2  # 0.0 and 0.6 (0.3 and 0.9 are within 0.5 m of the last point)
     assert s["mission"]["state"] == "goal_found"
     assert [e["kind"] for e in rt.state.events] == ["command", "goal_found"]
+    assert rt.state.events[1]["from_memory"] is False
+    ep.send(GoalFound(x_m=2.0, y_m=1.0, label="sink", confidence=0.5, from_memory=True))
+    _deliver(hub, rt, clock)
+    assert rt.state.events[-1]["kind"] == "goal_found" and rt.state.events[-1]["from_memory"] is True
     d2 = next(d for d in s["drones"] if d["id"] == 2)
     assert d2["pose"] is None and d2["link_age_s"] is None and not d2["link_ok"]
     later = rt.state.summary(clock.t + 5.0)
