@@ -74,3 +74,33 @@ def test_no_memory_ablation() -> None:
     assert on.memory.enabled and not off.memory.enabled
     assert off.model_copy(update={"memory": on.memory}) == on
     assert cfg.configs["goalswarm_no_memory"].n_agents == cfg.configs["goalswarm"].n_agents
+
+
+def test_behaviour_ablations_are_goalswarm_with_one_switch_off() -> None:
+    """configs/eval/behaviours.yaml samples the benchmark's episodes (same sampling fields as
+    ablations.yaml), and each row differs from goalswarm only in its own section."""
+    bench = load_config(ROOT / "configs" / "eval" / "ablations.yaml", EvalConfig)
+    beh = load_config(ROOT / "configs" / "eval" / "behaviours.yaml", EvalConfig)
+    for field in (
+        "subtasks_per_episode",
+        "max_agents",
+        "start_radius_m",
+        "start_min_sep_m",
+        "start_clearance_m",
+        "first_goal_min_geodesic_m",
+        "viewpoint_radius_m",
+        "success_radius_m",
+    ):
+        assert getattr(beh, field) == getattr(bench, field), field
+    assert beh.companion_config("goalswarm") == bench.companion_config("goalswarm")
+    base = beh.companion_config("goalswarm")
+    switched = {
+        "goalswarm_no_handoff": "bidding",
+        "goalswarm_no_search": "agent",
+        "goalswarm_old_safety": "safety",
+    }
+    assert set(beh.configs) == {"goalswarm", *switched}
+    for name, section in switched.items():
+        c = beh.companion_config(name)
+        assert getattr(c, section) != getattr(base, section), name
+        assert c.model_copy(update={section: getattr(base, section)}) == base, name
