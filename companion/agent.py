@@ -354,14 +354,16 @@ class Agent:
         cfg = self.cfg
         if dets is not None:
             dets = filter_small(dets, cfg.perception.min_mask_px)
-        if from_memory and (
-            dets is None
-            or gate_confidence(dets, cfg.camera.height_px, cfg.camera.width_px, self.gate.area_ref_frac)
+        if (
+            from_memory
+            and dets is not None
+            and gate_confidence(dets, cfg.camera.height_px, cfg.camera.width_px, self.gate.area_ref_frac)
             < self.gate.tau_gate
         ):
             # a remembered frame without the goal is weak evidence (an old view, often from afar): it
             # neither lowers the value map's variance (the space stays unsearched for this prompt)
-            # nor breaks the confirmation run of live answers
+            # nor breaks the confirmation run of live answers; no answer at all is counted below
+            self.stats["queries"] += 1
             self.stats["memory_misses"] += 1
             return
         res = self.gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)

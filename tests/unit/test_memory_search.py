@@ -246,9 +246,9 @@ def test_a_remembered_frame_without_the_goal_changes_nothing() -> None:
     live_answers = 0
     for _ in range(n + 2):
         det.pose = P1
-        before = agent.stats.get("queries", 0)
+        before = agent.stats.get("queries", 0) - agent.stats.get("memory_misses", 0)
         agent.step(_obs(cfg, P1, tick))
-        live_answers += agent.stats.get("queries", 0) - before
+        live_answers += agent.stats.get("queries", 0) - agent.stats.get("memory_misses", 0) - before
         tick += 1
     assert (
         agent.stats["memory_queries"] >= n and agent.stats["memory_misses"] == agent.stats["memory_queries"]
