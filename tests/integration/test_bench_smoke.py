@@ -28,8 +28,9 @@ METRICS = {
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("bench", sorted(METRICS))
-def test_lockstep_benchmark_quick_run_reports_its_metrics(bench: str, tmp_path: Path) -> None:
+def test_lockstep_benchmarks_quick_run_reports_their_metrics(tmp_path: Path) -> None:
+    """One ``run.py --quick`` process runs the three benchmarks (one interpreter and text-matcher
+    load for all); each reports its metrics, finite and positive."""
     out = tmp_path / "bench.json"
     env = dict(os.environ, PYTHONPATH=str(ROOT), HF_HUB_OFFLINE="1", TRANSFORMERS_OFFLINE="1")
     proc = subprocess.run(
@@ -38,7 +39,7 @@ def test_lockstep_benchmark_quick_run_reports_its_metrics(bench: str, tmp_path: 
             str(ROOT / "benchmarks" / "run.py"),
             "--quick",
             "--only",
-            bench,
+            *sorted(METRICS),
             "--json",
             str(out),
         ],
@@ -46,11 +47,16 @@ def test_lockstep_benchmark_quick_run_reports_its_metrics(bench: str, tmp_path: 
         env=env,
         capture_output=True,
         text=True,
-        timeout=600,
+        timeout=900,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = json.loads(out.read_text())
     assert result["failed"] == []
     metrics = result["metrics"]
-    for name in METRICS[bench]:
-        assert name in metrics and math.isfinite(metrics[name]) and metrics[name] > 0, (name, metrics)
+    for bench, names in METRICS.items():
+        for name in names:
+            assert name in metrics and math.isfinite(metrics[name]) and metrics[name] > 0, (
+                bench,
+                name,
+                metrics,
+            )

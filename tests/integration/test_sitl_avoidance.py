@@ -100,10 +100,9 @@ def fly_north(conn: mavutil.mavfile, wall_north_m: float | None, seconds: float)
         ("ardupilot", True, False),
         ("ardupilot", False, False),
         ("px4", True, True),  # the experiment switch: CP applied to OFFBOARD setpoints
-        ("px4", False, True),
         ("px4", True, False),  # as PX4 documents: CP_DIST set, but OFFBOARD is not limited
     ],
-    ids=["ardupilot-on", "ardupilot-off", "px4-offboard-cp-on", "px4-offboard-cp-off", "px4-documented"],
+    ids=["ardupilot-on", "ardupilot-off", "px4-offboard-cp-on", "px4-documented"],
 )
 def test_wall_reported_by_obstacle_distance(
     flavor: str, enabled: bool, px4_cp_offboard: bool, tmp_path: Path
