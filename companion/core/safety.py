@@ -118,6 +118,7 @@ class SafetyFilter:
         self._recent: deque[NDArray[np.float32]] = deque(maxlen=cfg.memory_ticks)
         self._recent_xy = np.zeros((0, 2), dtype=np.float32)
         self._valid_frac = 1.0
+        self._map_rel: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
     def reset(self) -> None:
         """Forget the last setpoint and the local obstacle memory (a new flight)."""
@@ -139,7 +140,9 @@ class SafetyFilter:
             return SafetyResult(cmd, "clear", math.inf)
         self._recent.append(self._frame_points(pose, depth_m))
         self._recent_xy = np.concatenate(list(self._recent)) if self._recent else np.zeros((0, 2), np.float32)
+        self._map_rel = None  # this tick's map obstacle cells near the drone, found on first use
         res = self._limit(cmd, pose, depth_m, obstacle, explored)
+        self._map_rel = None
         self._last_xy_m_s = (res.velocity.vx_m_s, res.velocity.vy_m_s)
         return res
 
@@ -161,13 +164,10 @@ class SafetyFilter:
         free = _corridor_distance(pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m, ux, uy, self.radius_m)
         if not in_view or self._valid_frac < self.cfg.min_valid_fraction:
             # out of view, or a frame of mostly no-returns (something nearer than the depth minimum?)
-            box = self._map_box(pose, lookahead + self.radius_m)
-            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, box))
+            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle))
         elif self.cfg.map_near_m > 0.0:
-            reach = self.radius_m + self.cfg.map_near_m
-            free = min(
-                free, self._map_obstacle_distance(pose, ux, uy, obstacle, self._map_box(pose, reach), reach)
-            )
+            within = self.radius_m + self.cfg.map_near_m
+            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, within))
         if not in_view:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
         return min(free, lookahead) if math.isfinite(free) else free
@@ -280,12 +280,17 @@ class SafetyFilter:
         ux: float,
         uy: float,
         obstacle: NDArray[np.bool_],
-        box: tuple[int, int, int, int],
         within_m: float = math.inf,
     ) -> float:
         """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a
-        cell); only cells within ``within_m`` of the drone count."""
-        rx, ry = self._cells_rel(obstacle, box, pose)
+        cell) within the lookahead square around the drone; only cells within ``within_m`` of the
+        drone count. The cells are gathered once per :meth:`filter` call (every direction tried
+        that tick reuses them)."""
+        if self._map_rel is None:
+            self._map_rel = self._cells_rel(
+                obstacle, self._map_box(pose, self.cfg.lookahead_m + self.radius_m), pose
+            )
+        rx, ry = self._map_rel
         if math.isfinite(within_m):
             near = np.hypot(rx, ry) <= within_m
             rx, ry = rx[near], ry[near]
