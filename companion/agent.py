@@ -51,7 +51,7 @@ from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.memory_search import FrameContext, MemorySearch
 from companion.perception.client import Detector
 from companion.perception.deferred import DeferredDetector, PendingQueries, PendingQuery, max_wait_ticks
-from companion.perception.gate import ConfirmationGate, filter_small, gate_confidence
+from companion.perception.gate import ConfirmationGate, filter_small
 from companion.perception.immediate import ImmediateDetector
 from companion.perception.protocol import Detection
 
@@ -357,8 +357,7 @@ class Agent:
         if (
             from_memory
             and dets is not None
-            and gate_confidence(dets, cfg.camera.height_px, cfg.camera.width_px, self.gate.area_ref_frac)
-            < self.gate.tau_gate
+            and not self.gate.passes(dets, cfg.camera.height_px, cfg.camera.width_px)
         ):
             # a remembered frame without the goal is weak evidence (an old view, often from afar): it
             # neither lowers the value map's variance (the space stays unsearched for this prompt)

@@ -147,6 +147,11 @@ class ConfirmationGate:
             answered=True, gated=gated, confirmed=self._confirmed(), v_t=float(v), v_gate=float(v)
         )
 
+    def passes(self, detections: Sequence[Detection], height_px: int, width_px: int) -> bool:
+        """Whether an answer with ``detections`` would gate (``v_gate >= tau_gate``), without
+        recording it in the confirmation window."""
+        return gate_confidence(detections, height_px, width_px, self.area_ref_frac) >= self.tau_gate
+
     def observe(self, detections: Sequence[Detection] | None, height_px: int, width_px: int) -> GateResult:
         """Feed one query's detections (None = no answer): gate on ``v_gate``, report eq. 5 ``v_t``."""
         if detections is None:

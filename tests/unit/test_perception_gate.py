@@ -163,3 +163,12 @@ def test_gate_defaults_come_from_the_config() -> None:
     assert ConfirmationGate(0.3, 2, 3).area_ref_frac == cfg.gate_area_ref_frac
     gate = ConfirmationGate.from_config(cfg.model_copy(update={"confirm_count": 3, "confirm_window": 4}))
     assert (gate.tau_gate, gate.confirm_count, gate.confirm_window) == (cfg.tau_gate, 3, 4)
+
+
+def test_passes_tells_the_gate_outcome_without_recording_it() -> None:
+    """passes() agrees with observe() on whether an answer gates, and leaves the window as it was."""
+    gate = ConfirmationGate(0.3, 2, 3)
+    strong, weak = [_det(0.9, 0.05)], [_det(0.1, 0.05)]
+    assert gate.passes(strong, H, W) and not gate.passes(weak, H, W) and not gate.passes([], H, W)
+    assert gate.history == ()
+    assert gate.observe(strong, H, W).gated and not gate.observe(weak, H, W).gated
