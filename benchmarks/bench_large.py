@@ -43,19 +43,12 @@ class _Recorder:
         self._inner = inner
         self._ticks_s = ticks_s
         self._sink = sink
-        self.semantic_map = getattr(inner, "semantic_map", None)
         self._n = 0
         if "agent" not in sink:
             sink["agent"] = inner
 
-    def set_goal(self, prompt: str) -> None:
-        self._inner.set_goal(prompt)
-
-    def map_layers(self) -> dict[str, Any]:
-        return self._inner.map_layers()
-
-    def snapshot(self) -> dict[str, Any]:
-        return self._inner.snapshot()
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)  # everything but step is the agent's own
 
     def step(self, obs: Any) -> Any:
         t0 = time.perf_counter()

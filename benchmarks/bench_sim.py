@@ -37,16 +37,9 @@ class _Timed:
     def __init__(self, inner: Any, sink: list[float]) -> None:
         self._inner = inner
         self._sink = sink
-        self.semantic_map = getattr(inner, "semantic_map", None)
 
-    def map_layers(self) -> dict[str, np.ndarray]:
-        return self._inner.map_layers()
-
-    def snapshot(self) -> dict[str, Any]:
-        return self._inner.snapshot()
-
-    def set_goal(self, prompt: str) -> None:
-        self._inner.set_goal(prompt)
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._inner, name)  # everything but step is the agent's own
 
     def step(self, obs: Any) -> Any:
         t0 = time.perf_counter()
