@@ -33,19 +33,26 @@ from companion.agent_swarm import SwarmView
 from companion.config import CompanionConfig
 from companion.core.allocation import AllocationContext, Assignment, GoalTarget, PeerState, make_strategy
 from companion.core.altitude import AltitudeManager
-from companion.core.frontiers import Frontier, disc_offsets, extract_frontiers, score_ucb, search_targets
+from companion.core.frontiers import (
+    Frontier,
+    disc_offsets,
+    extract_frontiers,
+    score_ucb,
+    search_targets_relaxed,
+)
 from companion.core.geofence import Fence, fence_velocity
-from companion.core.goal import localize_goal
+from companion.core.goal import largest_blob, localize_goal
 from companion.core.grid import GridGeometry
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
-from companion.core.projection import LocalObservation, project_depth, project_mask
+from companion.core.projection import LocalObservation, mask_points_world, project_depth, project_mask
 from companion.core.replan import Replan, replan
 from companion.core.safety import SafetyFilter
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
+from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, in_view, near_goal
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.memory_search import FrameContext, MemorySearch
@@ -105,6 +112,11 @@ class SubtaskState:
     peer_goals_seen: int = 0  # how many of the swarm's announced goals were marked on the map
     from_memory: bool = False  # the goal was confirmed by answers about remembered frames
     replan_now: bool = False  # allocate on this tick (a goal was just confirmed from memory)
+    goal_z_m: float | None = None  # height of the confirmed object's mask points (median), world m
+    candidate_z_m: float | None = None  # same for the unconfirmed candidate
+    check: GoalCheck | None = None  # the look again before the STOP (issue 15), while it runs
+    check_target: tuple[float, float] | None = None  # the viewpoint the check runs from (the STOP point)
+    rejected: list[tuple[float, float]] = field(default_factory=list)  # objects the check rejected, world xy
 
 
 @dataclass(frozen=True, slots=True)
@@ -274,6 +286,7 @@ class Agent:
             return self._hover(pose, "off_map")
         self.swarm.receive(self.semantic_map)
         self._mark_peer_goals()
+        self._drop_rejected()
         self._perceive_and_map(obs)
         self._exchange(obs)
         if self.subtask.returning is not None:
@@ -281,7 +294,9 @@ class Agent:
         if self.prompt is None:
             return self._hover(pose, "idle")
         st = self.subtask
-        replan = st.assignment is None or st.tick % self.cfg.agent.replan_every_ticks == 0 or st.replan_now
+        replan = st.check is None and (
+            st.assignment is None or st.tick % self.cfg.agent.replan_every_ticks == 0 or st.replan_now
+        )
         st.replan_now = False
         if replan:
             self._allocate(obs)
@@ -312,7 +327,8 @@ class Agent:
         queries = self._queries
         if queries is None:
             return
-        if st.prompt is not None and st.tick % cfg.perception.query_every_ticks == 0:
+        every = cfg.verify.query_every_ticks if st.check is not None else cfg.perception.query_every_ticks
+        if st.prompt is not None and st.tick % every == 0:
             frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
             try:
                 queries.submit(st.prompt, frame_id, obs.rgb)
@@ -321,7 +337,9 @@ class Agent:
                 log.warning("detector failed: %s", err)
                 self._fuse(None, local, obs.depth_m, pose)
             else:
-                st.pending.add(PendingQuery(frame_id, obs.tick, FrameContext(local, obs.depth_m, pose)))
+                st.pending.add(
+                    PendingQuery(frame_id, obs.tick, FrameContext(local, obs.depth_m, pose, False, st.tick))
+                )
         if st.prompt is not None and not st.confirmed:
             self.memory.submit(queries, st.prompt, self.value_map.mean, obs.tick, st.pending, self.stats)
         self._collect(queries, obs.tick)
@@ -345,9 +363,12 @@ class Agent:
         depth_m: NDArray[np.float32],
         pose: Pose,
         from_memory: bool = False,
+        subtask_tick: int = -1,
     ) -> None:
         """Gate one detector answer (None = no answer) and fuse it with the frame it is about
-        (``from_memory``: a keyframe of the memory, asked about on a new prompt).
+        (``from_memory``: a keyframe of the memory, asked about on a new prompt; ``subtask_tick``:
+        when the frame was taken, -1 for a stored frame). While a goal check runs, a live answer
+        about a frame taken since it began, with the object in view, is also counted for the check.
 
         Answers about remembered frames take exactly this path (the same gate and confirmation);
         with ``memory.focus`` a gated one also puts first the frames that saw the same place."""
@@ -370,6 +391,8 @@ class Agent:
         if not res.answered:
             self.stats["no_answer"] += 1
             return
+        if dets is not None:
+            self._count_for_check(dets, depth_m, pose, subtask_tick)
         self.value_map.update_window(
             local.window, local.conf_win, min(1.0, max(0.0, res.v_gate)), local.explored_win
         )
@@ -386,13 +409,20 @@ class Agent:
                 return
             if from_memory and rc.shape[0] > 0 and self.cfg.memory.focus:
                 self.memory.focus(rc)  # ask next about the frames that saw this place
+            if rc.shape[0] > 0 and self._rejected_at(rc):
+                self.stats["rejected_seen_again"] += 1  # the check already rejected this object
+                return
+            z_m = self._mask_height_m(res.best, depth_m, pose)
             if rc.shape[0] > 0 and not res.confirmed:
                 cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
                 self.subtask.candidate = (
                     (float(cx), float(cy)),
                     self.subtask.tick + cfg.altitude.inspect_hold_ticks,
                 )
+                self.subtask.candidate_z_m = z_m
             if res.confirmed and rc.shape[0] > 0:
+                if z_m is not None:
+                    self.subtask.goal_z_m = z_m
                 self.subtask.candidate = None
                 value = int(round(255 * min(1.0, res.v_gate)))
                 self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
@@ -431,6 +461,9 @@ class Agent:
             g = goals[self.subtask.peer_goals_seen]
             self.subtask.peer_goals_seen += 1
             if self.prompt is None or g.label != self.prompt:
+                continue
+            if self._rejected_xy((g.x_m, g.y_m)):
+                self.stats["rejected_peer_goals"] += 1
                 continue
             r, c = self.geometry.world_to_cell(g.x_m, g.y_m)
             offs = disc_offsets(max(1.5, math.sqrt(self.cfg.agent.goal_min_cells)))
@@ -509,15 +542,19 @@ class Agent:
         )
         ac = self.cfg.agent
         if plan.assignment.target_xy is None and ac.search_when_no_frontiers:
-            # no reachable frontier and no goal: search the explored space not yet looked at for this prompt
-            targets = search_targets(
-                explored,
-                obstacle,
-                var,
-                ac.search_var_frac * self.cfg.value_map.var0,
-                max(1, int(round(ac.search_block_m / self.cfg.map.cell_m))),
-                ac.search_min_cells,
+            # no reachable frontier and no goal: search the explored space not yet looked at for this
+            # prompt; once all of it was looked at, the space looked at least (the threshold relaxed
+            # step by step, last to any explored free block: a drone never hovers while budget is left)
+            block = max(1, int(round(ac.search_block_m / self.cfg.map.cell_m)))
+            var0 = self.cfg.value_map.var0
+            levels = [
+                ac.search_var_frac * var0 * ac.search_relax**k for k in range(ac.search_relax_steps + 1)
+            ]
+            targets, level = search_targets_relaxed(
+                explored, obstacle, var, [*levels, 0.0], block, ac.search_min_cells
             )
+            if level > 0:
+                self.stats["search_relaxed"] += 1
             if targets:
                 targets = score_ucb(targets, mean, var, self._ucb_radius_cells, self.cfg.frontier.ucb_beta)
                 window = self.planner.window(explored, [my_xy, *(p.xy for p in peers)])
@@ -584,18 +621,161 @@ class Agent:
         xy = (pose.x_m, pose.y_m)
         exploit = a is not None and a.mode == "exploit"
         target = a.target_xy if a is not None else None
-        if exploit and target is not None and self.planner.at_goal(xy, target):
-            self.stats["stops"] += 1
-            return self._hover(pose, "stop", stop=True, goal=target)
+        st = self.subtask
+        if st.check is not None or (exploit and target is not None and self.planner.at_goal(xy, target)):
+            cmd = self._check_goal(obs, target if st.check is None else st.check_target)
+            if cmd is not None:
+                return cmd
+            # the goal was rejected: allocate again now and fly on toward what is left
+            self._allocate(obs)
+            a = self.subtask.assignment
+            target = a.target_xy if a is not None else None
+            self.subtask.path = (
+                self.planner.path(self.subtask.cost_field, target) if target is not None else np.zeros((0, 2))
+            )
+            exploit = a is not None and a.mode == "exploit"
+            if exploit and target is not None and self.planner.at_goal(xy, target):
+                return self._hover(pose, "verify")  # another goal right here: its check starts next tick
         cand = self.subtask.candidate
         if not exploit and cand is not None and self.subtask.tick <= cand[1]:
-            return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0])
+            pitch = None
+            if self.cfg.verify.aim_candidates:
+                pitch = self._aim_pitch(pose, cand[0], self.subtask.candidate_z_m)
+            return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0], pitch)
         waypoint = self._path_waypoint(xy)
         occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
         horiz = self.nav.step(obs.depth_m, pose, waypoint, exploit, occ)
         if exploit and target is not None and math.dist(xy, target) <= self.cfg.agent.approach_m:
             horiz = self._approach(pose, target)
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
+
+    # ------------------------------------------------------------------ look again before the STOP
+    def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:
+        """At the goal's viewpoint ``target``: STOP at once (check off), or turn to the object, aim the
+        gimbal at it and decide from fresh answers (:mod:`companion.core.verify`). None when the check
+        rejected the goal (its cells are dropped and the drone allocates again)."""
+        pose = obs.pose
+        st, v = self.subtask, self.cfg.verify
+        if not v.enabled or self._queries is None:
+            self.stats["stops"] += 1
+            return self._hover(pose, "stop", stop=True, goal=target)
+        if st.check is None:
+            xyz = self._goal_object_xyz(pose)
+            if xyz is None:  # no goal cells left to look at (a peer's goal withdrawn): allocate again
+                st.assignment, st.replan_now = None, True
+                return None
+            st.check = GoalCheck(xyz, st.tick, v.hits, v.misses, v.max_ticks)
+            st.check_target = target
+            self.stats["checks"] += 1
+        check = st.check
+        verdict = check.verdict(st.tick)
+        if verdict is Verdict.VERIFIED:
+            self.stats["checks_verified"] += 1
+            if check.hits + check.misses == 0:
+                self.stats["checks_unanswered"] += 1
+            self.stats["stops"] += 1
+            return self._hover(pose, "stop", stop=True, goal=st.check_target)
+        if verdict is Verdict.REJECTED:
+            self.stats["checks_rejected"] += 1
+            log.info(
+                "goal at (%.2f, %.2f) rejected: %d hits, %d misses", *check.xy_m, check.hits, check.misses
+            )
+            self._reject(check.xy_m)
+            return None
+        horiz = self._face(pose, check.xy_m)
+        pitch = self._aim_pitch(pose, check.xy_m, check.xyz_m[2] - self.cfg.map.floor_z_m)
+        return self._with_altitude(obs, horiz, "verify", st.check_target, pitch)
+
+    def _goal_object_xyz(self, pose: Pose) -> tuple[float, float, float] | None:
+        """The object to look at: the centroid of the largest goal-channel blob (the one planned to)
+        at the measured height of its mask points, else ``verify.default_z_m`` above the floor."""
+        blob = largest_blob(self.semantic_map.data[GOAL_CHANNEL])
+        if blob is None:
+            return None
+        x, y = self.geometry.cell_to_world(*blob[1])
+        z = self.subtask.goal_z_m
+        if z is None:
+            z = self.cfg.map.floor_z_m + self.cfg.verify.default_z_m
+        return (float(x), float(y), float(z))
+
+    def _aim_pitch(self, pose: Pose, xy: XY, z_m: float | None) -> float:
+        """Gimbal pitch (rad) that puts the object at ``xy`` and world height ``z_m`` (None: the
+        default object height) nearest the image centre."""
+        if z_m is None:
+            z_m = self.cfg.map.floor_z_m + self.cfg.verify.default_z_m
+        cam = (pose.x_m, pose.y_m, pose.z_m + self.cfg.camera.mount_offset_m)
+        return aim_pitch_rad(cam, (xy[0], xy[1], z_m), self.cfg.camera)
+
+    def _count_for_check(
+        self, dets: list[Detection], depth_m: NDArray[np.float32], pose: Pose, subtask_tick: int
+    ) -> None:
+        """Count a live answer for the running check: only about a frame taken since the check began
+        with the object in view; a hit is any gating detection whose mask comes near the object."""
+        st, v, cam = self.subtask, self.cfg.verify, self.cfg.camera
+        check = st.check
+        if check is None or subtask_tick < check.start_tick:
+            return
+        if not in_view(pose, check.xyz_m, cam, v.view_margin_frac):
+            self.stats["check_out_of_view"] += 1
+            return
+        hit = False
+        for d in dets:
+            if not self.gate.passes([d], cam.height_px, cam.width_px):
+                continue
+            try:
+                pts = mask_points_world(d.mask, depth_m, pose, cam)
+            except ValueError:
+                continue
+            if near_goal(pts[:2].T, check.xy_m, v.radius_m):
+                hit = True
+                break
+        check.record(hit)
+        self.stats["check_hits" if hit else "check_misses"] += 1
+
+    def _mask_height_m(self, det: Detection, depth_m: NDArray[np.float32], pose: Pose) -> float | None:
+        """Median world height (m) of a detection's mask points, None without valid depth."""
+        try:
+            pts = mask_points_world(det.mask, depth_m, pose, self.cfg.camera)
+        except ValueError:
+            return None
+        return float(np.median(pts[2])) if pts.shape[1] else None
+
+    def _rejected_xy(self, xy: XY) -> bool:
+        r = self.cfg.verify.reject_radius_m
+        return any(math.dist(xy, q) <= r for q in self.subtask.rejected)
+
+    def _rejected_at(self, rc: NDArray[np.int64]) -> bool:
+        """Whether the centroid of map cells ``rc`` lies at an object the check rejected."""
+        if not self.subtask.rejected:
+            return False
+        x, y = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
+        return self._rejected_xy((float(x), float(y)))
+
+    def _reject(self, xy: XY) -> None:
+        """The check rejected the object at ``xy``: drop its goal cells (now and as they come back
+        from peers), forget the confirmation and allocate again at once."""
+        st = self.subtask
+        st.rejected.append((float(xy[0]), float(xy[1])))
+        self._drop_rejected()
+        st.check, st.check_target = None, None
+        st.confirmed, st.announced, st.goal_xy, st.goal_z_m = False, False, None, None
+        st.candidate = None
+        st.assignment, st.replan_now = None, True
+        self.gate.reset()
+
+    def _drop_rejected(self) -> None:
+        """Zero the goal-channel cells within ``verify.reject_radius_m`` of every rejected object in
+        both maps (peers' map deltas may carry them back)."""
+        if not self.subtask.rejected:
+            return
+        w = self.geometry.width_cells
+        offs = disc_offsets(self.cfg.verify.reject_radius_m / self.cfg.map.cell_m)
+        for xy in self.subtask.rejected:
+            r, c = self.geometry.world_to_cell(*xy)
+            rc = offs + np.array([int(r), int(c)])
+            rc = rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
+            for m in (self.own_map, self.semantic_map):
+                m.data[GOAL_CHANNEL, rc[:, 0], rc[:, 1]] = 0
 
     def _path_waypoint(self, xy: XY) -> XY | None:
         return path_waypoint(self.subtask.path, xy, self.cfg.planner.waypoint_lookahead_m)
@@ -630,14 +810,25 @@ class Agent:
         return a.ceiling_m if a.ceiling_m is not None else a.default_ceiling_m
 
     def _with_altitude(
-        self, obs: Observation, horiz: VelocityCommand, mode: str, target: tuple[float, float] | None
+        self,
+        obs: Observation,
+        horiz: VelocityCommand,
+        mode: str,
+        target: tuple[float, float] | None,
+        pitch_rad: float | None = None,
     ) -> AgentCommand:
+        """The horizontal command with the altitude phase's vz and gimbal pitch (``pitch_rad`` instead
+        of the phase's when given: aimed at an object)."""
         alt_m = obs.pose.z_m + self.cfg.camera.mount_offset_m - self.cfg.map.floor_z_m
         alt = self.altitude.step(
-            alt_m, self._ceiling_m(), gated=self.subtask.gated_now, exploit=mode in ("exploit", "inspect")
+            alt_m,
+            self._ceiling_m(),
+            gated=self.subtask.gated_now,
+            exploit=mode in ("exploit", "inspect", "verify"),
         )
-        vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, alt.vz_m_s, horiz.yaw_rate_rad_s, alt.cam_pitch_rad)
-        goal = self.subtask.goal_xy if mode == "exploit" else None
+        pitch = alt.cam_pitch_rad if pitch_rad is None else pitch_rad
+        vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, alt.vz_m_s, horiz.yaw_rate_rad_s, pitch)
+        goal = self.subtask.goal_xy if mode in ("exploit", "verify") else None
         return AgentCommand(vel, False, alt.phase.value, mode, goal, target)
 
     def _hover(

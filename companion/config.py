@@ -37,6 +37,7 @@ __all__ = [
     "SwarmConfig",
     "TimingConfig",
     "ValueMapConfig",
+    "VerifyConfig",
     "check_strategy",
     "load_config",
     "parse_config",
@@ -361,6 +362,15 @@ class AgentConfig(StrictModel):
     search_min_cells: int = Field(
         40, ge=1, description="a block needs this many unsearched cells to be a target"
     )
+    search_relax: float = Field(
+        0.5,
+        gt=0,
+        lt=1,
+        description="once nothing is unsearched, the variance threshold shrinks by this per step",
+    )
+    search_relax_steps: int = Field(
+        3, ge=0, description="relaxed thresholds tried before any explored free block is a target"
+    )
 
 
 class SafetyConfig(StrictModel):
@@ -450,6 +460,34 @@ class MemoryConfig(StrictModel):
     )
 
 
+class VerifyConfig(StrictModel):
+    """Looking again before a STOP (companion/core/verify.py; issue 15)."""
+
+    enabled: bool = Field(True, description="at the goal's viewpoint, ask the detector again before the STOP")
+    hits: int = Field(2, ge=1, description="answers seeing the goal that verify it")
+    misses: int = Field(3, ge=1, description="answers not seeing it (object in view) that reject it")
+    max_ticks: int = Field(24, ge=1, description="longest check, ticks; then the majority decides")
+    query_every_ticks: int = Field(
+        1, ge=1, description="detector queries while checking, every this many ticks"
+    )
+    radius_m: float = Field(1.0, gt=0, description="a hit's mask comes within this of the object, m")
+    reject_radius_m: float = Field(
+        1.0, gt=0, description="goal cells within this of a rejected object are dropped, m"
+    )
+    default_z_m: float = Field(
+        0.5, ge=0, description="object height above the floor when none was measured, m"
+    )
+    view_margin_frac: float = Field(
+        0.8,
+        gt=0,
+        le=1,
+        description="an answer counts when the object is within this of the half fields of view",
+    )
+    aim_candidates: bool = Field(
+        True, description="also point the gimbal at an unconfirmed candidate while turning to it"
+    )
+
+
 class CompanionConfig(StrictModel):
     """Everything one drone's companion needs (configs/companion.yaml)."""
 
@@ -469,6 +507,7 @@ class CompanionConfig(StrictModel):
     memory: MemoryConfig = Field(default_factory=MemoryConfig)
     safety: SafetyConfig = Field(default_factory=SafetyConfig)
     obstacle: ObstacleConfig = Field(default_factory=ObstacleConfig)
+    verify: VerifyConfig = Field(default_factory=VerifyConfig)
 
     @field_validator("strategy")
     @classmethod

@@ -41,13 +41,14 @@ log = logging.getLogger(__name__)
 
 
 class FrameContext(NamedTuple):
-    """What fusing one detector answer needs: the frame's projection, depth (m), pose, and whether
-    the frame came from the keyframe memory."""
+    """What fusing one detector answer needs: the frame's projection, depth (m), pose, whether
+    the frame came from the keyframe memory, and the subtask tick it was taken on (-1: a stored frame)."""
 
     local: LocalObservation
     depth_m: NDArray[np.float32]
     pose: Pose
     from_memory: bool = False
+    subtask_tick: int = -1
 
 
 def stored_frame_id(key: int) -> int:

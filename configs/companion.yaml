@@ -148,6 +148,8 @@ agent:
   search_var_frac: 0.9       # value-map variance above 0.9 var0: the detector never saw the cell for this prompt
   search_block_m: 1.0        # unsearched space grouped in 1 m blocks, each a target the drones bid for
   search_min_cells: 40       # at least 0.1 m^2 unsearched in a block
+  search_relax: 0.5          # all searched: blocks above 0.45, 0.225, 0.11 var0 (looked at least), then any block,
+  search_relax_steps: 3      #   so a drone never hovers idle while budget is left and the goal is unknown
 
 memory:                      # keyframes kept across subtasks (issue 16): what the cameras saw, for the next prompt
   enabled: true
@@ -186,3 +188,15 @@ obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72
   floor_clear_m: 0.15        # below 0.15 m above the floor is floor
   pixel_stride: 4
   rays_per_sector: 3         # map rays per sector (at 5 m a sector is 0.44 m wide)
+
+verify:                      # look again before a STOP (issue 15): confusions and ghosts confirmed from afar
+  enabled: true
+  hits: 2                    # two answers seeing the goal from its viewpoint verify it ...
+  misses: 3                  # ... three with the object in view that do not reject it (true goal 0.995, confusion 0.014)
+  max_ticks: 24              # 6 s at most; then the majority decides (no answers: the confirmation stands)
+  query_every_ticks: 1       # ask on every tick while checking (4 Hz for a few seconds, then the paper's rate again)
+  radius_m: 1.0              # a hit's mask comes within 1 m of the object (= the success radius)
+  reject_radius_m: 1.0       # a rejected object's goal cells within 1 m are dropped for the rest of the subtask
+  default_z_m: 0.5           # object height when only a peer's announcement is known (furniture centre)
+  view_margin_frac: 0.8      # answers count when the object is within 80 % of the half fields of view
+  aim_candidates: true       # point the gimbal at an unconfirmed candidate too (pitch 0 lost low objects)

@@ -150,6 +150,24 @@ def search_targets(
     return out
 
 
+def search_targets_relaxed(
+    explored: NDArray[np.bool_],
+    obstacle: NDArray[np.bool_],
+    var: NDArray[np.floating],
+    var_mins: Sequence[float],
+    block_cells: int,
+    min_cells: int,
+) -> tuple[list[Frontier], int]:
+    """:func:`search_targets` at the first of the decreasing thresholds ``var_mins`` that gives any:
+    the targets and that threshold's index (-1 and no target when none does). With a last threshold
+    of 0 every explored free block of ``min_cells`` cells is a target, ranked later by its variance."""
+    for k, var_min in enumerate(var_mins):
+        targets = search_targets(explored, obstacle, var, var_min, block_cells, min_cells)
+        if targets:
+            return targets, k
+    return [], -1
+
+
 def disc_offsets(radius_cells: float) -> NDArray[np.int64]:
     """Int64 (K, 2) (drow, dcol) offsets of the cells whose centres lie within ``radius_cells``."""
     r = max(0, int(np.floor(radius_cells)))

@@ -12,9 +12,20 @@ from companion.core.allocation import GoalTarget
 from companion.core.frontiers import disc_offsets
 from companion.core.planner import Planner, Window
 
-__all__ = ["localize_goal"]
+__all__ = ["largest_blob", "localize_goal"]
 
 XY = tuple[float, float]
+
+
+def largest_blob(goal_u8: NDArray[np.uint8]) -> tuple[NDArray[np.int64], tuple[float, float]] | None:
+    """The largest 8-connected blob of non-zero cells of ``goal_u8`` (W, W): its cells (N, 2) and
+    centroid (row, col, fractional), or None when the channel is empty."""
+    goal = goal_u8 > 0
+    if not goal.any():
+        return None
+    _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
+    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return np.argwhere(labels == best).astype(np.int64), (float(cents[best][1]), float(cents[best][0]))
 
 
 def localize_goal(
@@ -36,17 +47,17 @@ def localize_goal(
     the disc of ``radius_cells`` around the blob's centroid and the blob's median confidence; every
     drone in ``positions_xy`` gets its geodesic cost to the viewpoint.
     """
-    goal = goal_u8 > 0
-    if int(np.count_nonzero(goal)) < min_cells:
+    if int(np.count_nonzero(goal_u8)) < min_cells:
         return None
-    _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    rc = np.argwhere(labels == best)
+    blob = largest_blob(goal_u8)
+    if blob is None:
+        return None
+    rc, (cr_f, cc_f) = blob
     vp = planner.viewpoint(planner.cost_field(traversable, my_xy, window), rc)
     if vp is None:
         return None
     w = goal_u8.shape[0]
-    cr, cc = int(round(cents[best][1])), int(round(cents[best][0]))
+    cr, cc = int(round(cr_f)), int(round(cc_f))
     offs = disc_offsets(radius_cells)
     rr, ccs = offs[:, 0] + cr, offs[:, 1] + cc
     ok = (rr >= 0) & (rr < w) & (ccs >= 0) & (ccs < w)

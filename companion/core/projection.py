@@ -51,6 +51,7 @@ __all__ = [
     "camera_rotation",
     "pixel_rays",
     "project_depth",
+    "mask_points_world",
     "project_mask",
 ]
 
@@ -355,6 +356,33 @@ def _raster_segments(
     explored[ok] |= cover[pr[ok], pc[ok]]
 
 
+def mask_points_world(
+    mask: NDArray[np.bool_],
+    depth_m: NDArray[np.floating],
+    pose: Pose,
+    camera: CameraConfig,
+) -> NDArray[np.float64]:
+    """World ENU points (3, N), m, of the valid-depth pixels of a detection mask (full resolution)."""
+    _check_pose(pose)
+    d = _check_depth(depth_m, camera)
+    m = np.asarray(mask)
+    if m.shape != d.shape:
+        raise ValueError(f"mask is {m.shape}, depth image is {d.shape}")
+    v, u = np.nonzero(m.astype(bool) & (d >= camera.depth_min_m) & (d <= camera.depth_max_m))
+    if v.size == 0:
+        return np.zeros((3, 0), dtype=np.float64)
+    f = camera.focal_px
+    dv = d[v, u].astype(np.float64)
+    pts = np.stack(
+        [(u - (camera.width_px - 1) / 2.0) / f * dv, (v - (camera.height_px - 1) / 2.0) / f * dv, dv]
+    )
+    off = camera_rotation(pose) @ pts
+    off[0] += pose.x_m
+    off[1] += pose.y_m
+    off[2] += pose.z_m
+    return off
+
+
 def project_mask(
     mask: NDArray[np.bool_],
     depth_m: NDArray[np.floating],
@@ -366,23 +394,12 @@ def project_mask(
     """Map cells (row, col), int (N, 2), unique, of the valid-depth pixels of a detection mask.
 
     Every mask pixel with valid depth is projected (full resolution, any height: the mask already
-    says it is the object); points outside the map are dropped.
+    says it is the object, :func:`mask_points_world`); points outside the map are dropped.
     """
-    _check_pose(pose)
-    d = _check_depth(depth_m, camera)
-    m = np.asarray(mask)
-    if m.shape != d.shape:
-        raise ValueError(f"mask is {m.shape}, depth image is {d.shape}")
-    v, u = np.nonzero(m.astype(bool) & (d >= camera.depth_min_m) & (d <= camera.depth_max_m))
-    if v.size == 0:
+    pts = mask_points_world(mask, depth_m, pose, camera)
+    if pts.shape[1] == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    f = camera.focal_px
-    dv = d[v, u].astype(np.float64)
-    pts = np.stack(
-        [(u - (camera.width_px - 1) / 2.0) / f * dv, (v - (camera.height_px - 1) / 2.0) / f * dv, dv]
-    )
-    off = camera_rotation(pose) @ pts
-    rows, cols = geometry.world_to_cell(off[0] + pose.x_m, off[1] + pose.y_m)
+    rows, cols = geometry.world_to_cell(pts[0], pts[1])
     keep = geometry.in_bounds(rows, cols)
     w = geometry.width_cells
     flat = np.unique(rows[keep] * w + cols[keep])

@@ -153,7 +153,7 @@ class SearchTask:
     def after_agent_step(self, i: int, result: StepResult) -> bool:
         """Drone ``i`` stepped; True when its STOP ends the tick (and the subtask)."""
         mode = str(result.command.mode) if result.command is not None else ""
-        if mode == "exploit":
+        if mode in ("exploit", "verify"):  # flying to, or looking again at, a goal it holds as found
             self._exploit_now = True
         elif mode == "idle":
             self._idle_now += 1

@@ -76,3 +76,51 @@ def test_detector_down_never_stops() -> None:
     assert det.calls > 0
     assert not any(c.stop for c in cmds)
     assert {c.mode for c in cmds} <= {"explore", "idle"}
+
+
+class FarOnlyDetector(BoxDetector):
+    """A confusion seen only from afar: reports the box while the drone is over ``min_range_m`` from
+    its centre, nothing closer (what a similar object does when a close view shows what it is)."""
+
+    def __init__(self, cfg, min_range_m: float = 1.6) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(cfg)
+        self.min_range_m = min_range_m
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray):  # type: ignore[no-untyped-def]
+        assert self.pose is not None
+        cx, cy = (OBJECT.lo[0] + OBJECT.hi[0]) / 2, (OBJECT.lo[1] + OBJECT.hi[1]) / 2
+        if math.hypot(self.pose.x_m - cx, self.pose.y_m - cy) < self.min_range_m:
+            self.calls += 1
+            return []
+        return super().detect(prompt, frame_id, rgb)
+
+
+def test_true_goal_is_verified_before_the_stop() -> None:
+    """At the viewpoint the agent looks again (mode ``verify``, gimbal aimed down at the box) and STOPs
+    only after the check verified the goal."""
+    cfg = small_config()
+    det = BoxDetector(cfg)
+    agent = make_agent(3, det, cfg)
+    cmds, _ = fly(agent, det, 240, START)
+    assert cmds[-1].stop
+    assert agent.stats["checks_verified"] == 1 and agent.stats["check_hits"] >= cfg.verify.hits
+    checking = [c for c in cmds if c.mode == "verify"]
+    assert checking, "no tick looked again before the STOP"
+    assert all(c.velocity.cam_pitch_rad < 0 for c in checking), "the 0.9 m box lies below the camera"
+
+
+def test_goal_that_vanishes_up_close_is_rejected_not_stopped_at() -> None:
+    """A goal confirmed from afar that close views do not show is rejected: no STOP, its cells dropped,
+    and it is not confirmed again; with the check off the same flight STOPs at it (a false STOP)."""
+    cfg = small_config()
+    det = FarOnlyDetector(cfg)
+    agent = make_agent(3, det, cfg)
+    cmds, _ = fly(agent, det, 240, START)
+    assert agent.stats["checks_rejected"] >= 1, dict(agent.stats)
+    assert not any(c.stop for c in cmds)
+    assert agent.stats["checks_rejected"] == agent.stats["checks"] == 1  # never checked twice
+    off = small_config()
+    off.verify = off.verify.model_copy(update={"enabled": False})
+    det2 = FarOnlyDetector(off)
+    cmds2, _ = fly(make_agent(3, det2, off), det2, 240, START)
+    assert cmds2[-1].stop

@@ -1,0 +1,117 @@
+"""Looking again before a STOP (issue 15): aim the camera at a goal and decide from fresh answers.
+
+A goal confirmed from afar (two gated answers in a row, often 2-4 m away) can be a confusion with a
+similar object or a ghost detection. Before declaring it, the drone at the goal's viewpoint turns to
+the object, points the gimbal at it and asks the detector again. :class:`GoalCheck` counts the
+answers about frames that had the object in view: a *hit* is a gated detection whose projected mask
+comes within ``radius_m`` of the object, a *miss* any other answer. ``hits`` hits verify the goal,
+``misses`` misses reject it; when ``max_ticks`` pass first, the majority decides (a tie, and no
+answer at all, keep the earlier confirmation: the check never turns a detector outage into a lost goal).
+
+With a detector that errs independently from frame to frame, a hit rate p_true near the object and
+p_false elsewhere give a verification probability of P(>= hits successes before misses failures):
+for the defaults (2 and 3) and the SITL model's rates at 1 m (p_true ~ 0.89, confusions p_false
+~ 0.05) that is 0.995 for a true goal and 0.014 for a confusion (docs/architecture.md).
+
+Everything here is pure: world ENU metres and radians in, verdicts out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.config import CameraConfig
+from companion.core.types import Pose, wrap_angle
+
+__all__ = ["GoalCheck", "Verdict", "aim_pitch_rad", "in_view", "near_goal"]
+
+
+class Verdict(StrEnum):
+    """Where a check stands."""
+
+    PENDING = "pending"
+    VERIFIED = "verified"
+    REJECTED = "rejected"
+
+
+def aim_pitch_rad(
+    cam_xyz_m: tuple[float, float, float], target_xyz_m: tuple[float, float, float], camera: CameraConfig
+) -> float:
+    """The gimbal pitch (rad, positive up) that puts ``target_xyz_m`` nearest the image centre,
+    from the camera's reachable steps (``pitch_step_deg`` between ``pitch_min_deg`` and ``pitch_max_deg``)."""
+    dx, dy = target_xyz_m[0] - cam_xyz_m[0], target_xyz_m[1] - cam_xyz_m[1]
+    want = math.degrees(math.atan2(target_xyz_m[2] - cam_xyz_m[2], math.hypot(dx, dy)))
+    step = camera.pitch_step_deg
+    lo = math.ceil(camera.pitch_min_deg / step - 1e-9)
+    hi = math.floor(camera.pitch_max_deg / step + 1e-9)
+    k = max(lo, min(hi, round(want / step)))
+    return math.radians(k * step)
+
+
+def in_view(
+    pose: Pose, target_xyz_m: tuple[float, float, float], camera: CameraConfig, margin_frac: float = 0.8
+) -> bool:
+    """True when ``target_xyz_m`` lies inside ``margin_frac`` of the camera's half fields of view at
+    ``pose`` (yaw and gimbal pitch; the airframe's roll and pitch are small and ignored) and in depth range."""
+    dx, dy = target_xyz_m[0] - pose.x_m, target_xyz_m[1] - pose.y_m
+    horiz = math.hypot(dx, dy)
+    rng = math.hypot(horiz, target_xyz_m[2] - pose.z_m)
+    if not camera.depth_min_m <= rng <= camera.depth_max_m:
+        return False
+    bearing = abs(wrap_angle(math.atan2(dy, dx) - pose.yaw_rad))
+    elev = abs(math.atan2(target_xyz_m[2] - pose.z_m, horiz) - pose.cam_pitch_rad)
+    return bool(
+        bearing <= margin_frac * math.radians(camera.hfov_deg) / 2.0
+        and elev <= margin_frac * math.radians(camera.vfov_deg) / 2.0
+    )
+
+
+def near_goal(points_xy_m: NDArray[np.floating], goal_xy_m: tuple[float, float], radius_m: float) -> bool:
+    """True when any of the (N, 2) world points lies within ``radius_m`` of ``goal_xy_m``."""
+    p = np.asarray(points_xy_m, dtype=np.float64).reshape(-1, 2)
+    if p.shape[0] == 0:
+        return False
+    d2 = (p[:, 0] - goal_xy_m[0]) ** 2 + (p[:, 1] - goal_xy_m[1]) ** 2
+    return bool(d2.min() <= radius_m * radius_m)
+
+
+@dataclass(slots=True)
+class GoalCheck:
+    """One goal's check: the object at ``xyz_m`` (world, m), started on subtask tick ``start_tick``.
+
+    ``hits`` / ``misses`` needed to decide and ``max_ticks`` the longest it may take."""
+
+    xyz_m: tuple[float, float, float]
+    start_tick: int
+    need_hits: int
+    need_misses: int
+    max_ticks: int
+    hits: int = 0
+    misses: int = 0
+
+    @property
+    def xy_m(self) -> tuple[float, float]:
+        """The object's position on the map, m."""
+        return (self.xyz_m[0], self.xyz_m[1])
+
+    def record(self, hit: bool) -> None:
+        """Count one answer about a frame that had the object in view."""
+        if hit:
+            self.hits += 1
+        else:
+            self.misses += 1
+
+    def verdict(self, tick: int) -> Verdict:
+        """The decision on subtask tick ``tick`` (see the module docstring for the rule)."""
+        if self.hits >= self.need_hits:
+            return Verdict.VERIFIED
+        if self.misses >= self.need_misses:
+            return Verdict.REJECTED
+        if tick - self.start_tick >= self.max_ticks:
+            return Verdict.REJECTED if self.misses > self.hits else Verdict.VERIFIED
+        return Verdict.PENDING

@@ -1,0 +1,67 @@
+"""The look-again rules of companion/core/verify.py: gimbal aim, field of view, the hit test, verdicts."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import CameraConfig
+from companion.core.types import Pose
+from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, in_view, near_goal
+
+CAM = CameraConfig()
+
+
+@pytest.mark.parametrize(
+    ("target_z", "horiz", "want_deg"),
+    [(1.5, 2.0, 0.0), (0.3, 0.7, -60.0), (0.8, 2.0, -30.0), (0.0, 0.05, -90.0), (9.0, 1.0, 30.0)],
+)
+def test_aim_pitch_takes_the_nearest_reachable_step(target_z: float, horiz: float, want_deg: float) -> None:
+    """Camera at 1.5 m: a level target gives 0, a low one close by -60, straight below -90, and a
+    target far above is clamped to the gimbal's +30 limit."""
+    got = aim_pitch_rad((0.0, 0.0, 1.5), (horiz, 0.0, target_z), CAM)
+    assert math.degrees(got) == pytest.approx(want_deg)
+
+
+def test_in_view_needs_bearing_elevation_and_range() -> None:
+    """In view: ahead within the fields of view and the depth range; not behind, not too far off the
+    image's vertical centre, not closer than depth_min."""
+    pose = Pose(0.0, 0.0, 1.5, yaw_rad=0.0, cam_pitch_rad=math.radians(-30))
+    ahead_low = (1.5, 0.0, 1.5 - 1.5 * math.tan(math.radians(30)))
+    assert in_view(pose, ahead_low, CAM)
+    assert not in_view(pose, (-1.5, 0.0, ahead_low[2]), CAM)  # behind
+    assert not in_view(pose, (1.5, 0.0, 1.5), CAM)  # level: 30 deg above the image centre
+    assert not in_view(pose, (0.2, 0.0, 1.4), CAM)  # under depth_min_m
+    assert not in_view(pose, (1.5, 1.5, ahead_low[2]), CAM)  # 45 deg to the side, beyond hfov/2
+
+
+def test_near_goal_is_any_point_within_the_radius() -> None:
+    pts = np.array([[3.0, 0.0], [1.9, 0.0]])
+    assert near_goal(pts, (1.0, 0.0), 1.0)
+    assert not near_goal(pts, (1.0, 0.0), 0.8)
+    assert not near_goal(np.zeros((0, 2)), (0.0, 0.0), 5.0)
+
+
+def test_verdicts() -> None:
+    """2 hits verify, 3 misses reject, whichever comes first; at the deadline the majority decides and
+    a tie or no answer keeps the confirmation."""
+    c = GoalCheck((1.0, 2.0, 0.5), start_tick=10, need_hits=2, need_misses=3, max_ticks=24)
+    assert c.xy_m == (1.0, 2.0)
+    for hit in (False, True, False):
+        c.record(hit)
+    assert c.verdict(11) is Verdict.PENDING
+    c.record(True)
+    assert c.verdict(11) is Verdict.VERIFIED
+    r = GoalCheck((0.0, 0.0, 0.5), 0, 2, 3, 24)
+    for hit in (False, True, False, False):
+        r.record(hit)
+    assert r.verdict(1) is Verdict.REJECTED
+    t = GoalCheck((0.0, 0.0, 0.5), 0, 2, 3, 24)
+    assert t.verdict(23) is Verdict.PENDING
+    assert t.verdict(24) is Verdict.VERIFIED  # no answer in 24 ticks: the confirmation stands
+    t.record(False)
+    assert t.verdict(24) is Verdict.REJECTED
+    t.record(True)
+    assert t.verdict(24) is Verdict.VERIFIED  # a tie
