@@ -327,7 +327,11 @@ class Agent:
         queries = self._queries
         if queries is None:
             return
-        every = cfg.verify.query_every_ticks if st.check is not None else cfg.perception.query_every_ticks
+        every = cfg.perception.query_every_ticks
+        if st.check is not None:
+            every = cfg.verify.query_every_ticks
+        elif self._looking_around():
+            every = cfg.agent.lookaround_query_every_ticks
         if st.prompt is not None and st.tick % every == 0:
             frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
             try:
@@ -642,12 +646,28 @@ class Agent:
             if self.cfg.verify.aim_candidates:
                 pitch = self._aim_pitch(pose, cand[0], self.subtask.candidate_z_m)
             return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0], pitch)
+        if not exploit and self._looking_around():
+            turn = math.radians(self.cfg.navigation.max_turn_deg) / self.cfg.timing.dt_s
+            look = VelocityCommand(0.0, 0.0, 0.0, turn, pose.cam_pitch_rad)
+            return self._with_altitude(obs, look, "look", target)
         waypoint = self._path_waypoint(xy)
         occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
         horiz = self.nav.step(obs.depth_m, pose, waypoint, exploit, occ)
         if exploit and target is not None and math.dist(xy, target) <= self.cfg.agent.approach_m:
             horiz = self._approach(pose, target)
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
+
+    def _looking_around(self) -> bool:
+        """The first ``agent.lookaround_ticks`` ticks of a subtask, until a goal is known: turn in
+        place and ask on every step (the goal may be in sight of the start; the memory's answers
+        come in meanwhile)."""
+        st = self.subtask
+        a = st.assignment
+        return (
+            st.tick < self.cfg.agent.lookaround_ticks
+            and not st.confirmed
+            and not (a is not None and a.mode == "exploit")
+        )
 
     # ------------------------------------------------------------------ look again before the STOP
     def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:

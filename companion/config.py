@@ -362,6 +362,12 @@ class AgentConfig(StrictModel):
     search_min_cells: int = Field(
         40, ge=1, description="a block needs this many unsearched cells to be a target"
     )
+    lookaround_ticks: int = Field(
+        12, ge=0, description="ticks turning in place at the start of each subtask (0 = none)"
+    )
+    lookaround_query_every_ticks: int = Field(
+        1, ge=1, description="detector queries during the look-around, every this many ticks"
+    )
     search_relax: float = Field(
         0.5,
         gt=0,

@@ -10,6 +10,7 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from companion.agent import Observation
 from tests.unit.agent_helpers import (
@@ -75,7 +76,7 @@ def test_detector_down_never_stops() -> None:
     cmds, _ = fly(make_agent(5, det, cfg), det, 80, START)
     assert det.calls > 0
     assert not any(c.stop for c in cmds)
-    assert {c.mode for c in cmds} <= {"explore", "idle"}
+    assert {c.mode for c in cmds} <= {"look", "explore", "idle"}
 
 
 class FarOnlyDetector(BoxDetector):
@@ -124,3 +125,25 @@ def test_goal_that_vanishes_up_close_is_rejected_not_stopped_at() -> None:
     det2 = FarOnlyDetector(off)
     cmds2, _ = fly(make_agent(3, det2, off), det2, 240, START)
     assert cmds2[-1].stop
+
+
+def test_each_subtask_starts_with_a_look_around() -> None:
+    """The first ``lookaround_ticks`` ticks turn in place at the full turn rate (no translation), asking
+    the detector on every tick; then the drone explores and asks every ``query_every_ticks``; with the
+    look-around off it explores from the first tick."""
+    cfg = small_config()
+    n = cfg.agent.lookaround_ticks
+    assert n * cfg.navigation.max_turn_deg >= 360.0
+    det = BoxDetector(cfg, down=True)
+    cmds, _ = fly(make_agent(5, det, cfg), det, n + 9, START)
+    look = cmds[:n]
+    assert all(c.mode == "look" for c in look) and cmds[n].mode != "look"
+    rate = math.radians(cfg.navigation.max_turn_deg) / cfg.timing.dt_s
+    for c in look:
+        assert (c.velocity.vx_m_s, c.velocity.vy_m_s) == (0.0, 0.0)
+        assert c.velocity.yaw_rate_rad_s == pytest.approx(rate)
+    assert det.calls == n + 9 // cfg.perception.query_every_ticks
+    off = small_config()
+    off.agent = off.agent.model_copy(update={"lookaround_ticks": 0})
+    cmds_off, _ = fly(make_agent(5, None, off), None, 3, START)
+    assert cmds_off[0].mode == "explore"

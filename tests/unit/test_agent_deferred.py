@@ -71,6 +71,9 @@ def test_late_detection_is_fused_k_ticks_later_at_the_frame_pose() -> None:
     before tick k; on tick k the candidate goal and the value map are exactly those of an agent that got
     the same answer on tick 0, and the candidate is where the frame-0 projection puts it, not P1's."""
     cfg = small_config()
+    cfg.agent = cfg.agent.model_copy(
+        update={"lookaround_ticks": 0}
+    )  # queries at the paper's rate from tick 0
     k = 2
     assert k < cfg.perception.query_every_ticks and k <= max_wait_ticks(cfg.perception, cfg.timing.dt_s)
     sync_det = BoxDetector(cfg)
