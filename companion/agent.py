@@ -112,8 +112,10 @@ class SubtaskState:
     peer_goals_seen: int = 0  # how many of the swarm's announced goals were marked on the map
     from_memory: bool = False  # the goal was confirmed by answers about remembered frames
     replan_now: bool = False  # allocate on this tick (a goal was just confirmed from memory)
-    goal_z_m: float | None = None  # height of the confirmed object's mask points (median), world m
-    candidate_z_m: float | None = None  # same for the unconfirmed candidate
+    goal_z_range_m: tuple[float, float] | None = (
+        None  # confirmed object's mask points, 10th-90th % height, world m
+    )
+    candidate_z_range_m: tuple[float, float] | None = None  # same for the unconfirmed candidate
     check: GoalCheck | None = None  # the look again before the STOP (issue 15), while it runs
     check_target: tuple[float, float] | None = None  # the viewpoint the check runs from (the STOP point)
     rejected: list[tuple[float, float]] = field(default_factory=list)  # objects the check rejected, world xy
@@ -416,17 +418,17 @@ class Agent:
             if rc.shape[0] > 0 and self._rejected_at(rc):
                 self.stats["rejected_seen_again"] += 1  # the check already rejected this object
                 return
-            z_m = self._mask_height_m(res.best, depth_m, pose)
+            z_range = self._mask_z_range_m(res.best, depth_m, pose)
             if rc.shape[0] > 0 and not res.confirmed:
                 cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
                 self.subtask.candidate = (
                     (float(cx), float(cy)),
                     self.subtask.tick + cfg.altitude.inspect_hold_ticks,
                 )
-                self.subtask.candidate_z_m = z_m
+                self.subtask.candidate_z_range_m = z_range
             if res.confirmed and rc.shape[0] > 0:
-                if z_m is not None:
-                    self.subtask.goal_z_m = z_m
+                if z_range is not None:
+                    self.subtask.goal_z_range_m = z_range
                 self.subtask.candidate = None
                 value = int(round(255 * min(1.0, res.v_gate)))
                 self.own_map.integrate_cells(GOAL_CHANNEL, rc, value)
@@ -644,7 +646,7 @@ class Agent:
         if not exploit and cand is not None and self.subtask.tick <= cand[1]:
             pitch = None
             if self.cfg.verify.aim_candidates:
-                pitch = self._aim_pitch(pose, cand[0], self.subtask.candidate_z_m)
+                pitch = self._aim_pitch(pose, cand[0], self._z_range(self.subtask.candidate_z_range_m))
             return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0], pitch)
         if not exploit and self._looking_around():
             turn = math.radians(self.cfg.navigation.max_turn_deg) / self.cfg.timing.dt_s
@@ -680,11 +682,11 @@ class Agent:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target)
         if st.check is None:
-            xyz = self._goal_object_xyz(pose)
-            if xyz is None:  # no goal cells left to look at (a peer's goal withdrawn): allocate again
+            obj = self._goal_object()
+            if obj is None:  # no goal cells left to look at (a peer's goal withdrawn): allocate again
                 st.assignment, st.replan_now = None, True
                 return None
-            st.check = GoalCheck(xyz, st.tick, v.hits, v.misses, v.max_ticks)
+            st.check = GoalCheck(obj[0], st.tick, v.hits, v.misses, v.max_ticks, obj[1])
             st.check_target = target
             self.stats["checks"] += 1
         check = st.check
@@ -703,28 +705,33 @@ class Agent:
             self._reject(check.xy_m)
             return None
         horiz = self._face(pose, check.xy_m)
-        pitch = self._aim_pitch(pose, check.xy_m, check.xyz_m[2] - self.cfg.map.floor_z_m)
+        pitch = self._aim_pitch(pose, check.xy_m, check.z_range_m or self._z_range(None))
         return self._with_altitude(obs, horiz, "verify", st.check_target, pitch)
 
-    def _goal_object_xyz(self, pose: Pose) -> tuple[float, float, float] | None:
-        """The object to look at: the centroid of the largest goal-channel blob (the one planned to)
-        at the measured height of its mask points, else ``verify.default_z_m`` above the floor."""
+    def _z_range(self, z_range_m: tuple[float, float] | None) -> tuple[float, float]:
+        """A measured vertical extent, else floor to twice ``verify.default_z_m`` (world m)."""
+        if z_range_m is not None:
+            return z_range_m
+        floor = self.cfg.map.floor_z_m
+        return (floor, floor + 2.0 * self.cfg.verify.default_z_m)
+
+    def _goal_object(self) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
+        """The object to look at: the centroid of the largest goal-channel blob (the one planned to),
+        with the vertical extent of the confirming mask's points (else :meth:`_z_range`'s default)
+        and its middle as the height; None when the goal channel is empty."""
         blob = largest_blob(self.semantic_map.data[GOAL_CHANNEL])
         if blob is None:
             return None
         x, y = self.geometry.cell_to_world(*blob[1])
-        z = self.subtask.goal_z_m
-        if z is None:
-            z = self.cfg.map.floor_z_m + self.cfg.verify.default_z_m
-        return (float(x), float(y), float(z))
+        zr = self._z_range(self.subtask.goal_z_range_m)
+        return (float(x), float(y), 0.5 * (zr[0] + zr[1])), zr
 
-    def _aim_pitch(self, pose: Pose, xy: XY, z_m: float | None) -> float:
-        """Gimbal pitch (rad) that puts the object at ``xy`` and world height ``z_m`` (None: the
-        default object height) nearest the image centre."""
-        if z_m is None:
-            z_m = self.cfg.map.floor_z_m + self.cfg.verify.default_z_m
+    def _aim_pitch(self, pose: Pose, xy: XY, z_range_m: tuple[float, float]) -> float:
+        """Gimbal pitch (rad) that puts the middle of an object at ``xy`` spanning world heights
+        ``z_range_m`` nearest the image centre."""
         cam = (pose.x_m, pose.y_m, pose.z_m + self.cfg.camera.mount_offset_m)
-        return aim_pitch_rad(cam, (xy[0], xy[1], z_m), self.cfg.camera)
+        z = 0.5 * (z_range_m[0] + z_range_m[1])
+        return aim_pitch_rad(cam, (xy[0], xy[1], z), self.cfg.camera)
 
     def _count_for_check(
         self, dets: list[Detection], depth_m: NDArray[np.float32], pose: Pose, subtask_tick: int
@@ -735,7 +742,7 @@ class Agent:
         check = st.check
         if check is None or subtask_tick < check.start_tick:
             return
-        if not in_view(pose, check.xyz_m, cam, v.view_margin_frac):
+        if not in_view(pose, check.xyz_m, cam, v.view_margin_frac, check.z_range_m):
             self.stats["check_out_of_view"] += 1
             return
         hit = False
@@ -752,13 +759,19 @@ class Agent:
         check.record(hit)
         self.stats["check_hits" if hit else "check_misses"] += 1
 
-    def _mask_height_m(self, det: Detection, depth_m: NDArray[np.float32], pose: Pose) -> float | None:
-        """Median world height (m) of a detection's mask points, None without valid depth."""
+    def _mask_z_range_m(
+        self, det: Detection, depth_m: NDArray[np.float32], pose: Pose
+    ) -> tuple[float, float] | None:
+        """10th and 90th percentile world heights (m) of a detection's mask points, None without
+        valid depth."""
         try:
             pts = mask_points_world(det.mask, depth_m, pose, self.cfg.camera)
         except ValueError:
             return None
-        return float(np.median(pts[2])) if pts.shape[1] else None
+        if not pts.shape[1]:
+            return None
+        lo, hi = np.percentile(pts[2], [10.0, 90.0])
+        return (float(lo), float(hi))
 
     def _rejected_xy(self, xy: XY) -> bool:
         r = self.cfg.verify.reject_radius_m
@@ -778,7 +791,7 @@ class Agent:
         st.rejected.append((float(xy[0]), float(xy[1])))
         self._drop_rejected()
         st.check, st.check_target = None, None
-        st.confirmed, st.announced, st.goal_xy, st.goal_z_m = False, False, None, None
+        st.confirmed, st.announced, st.goal_xy, st.goal_z_range_m = False, False, None, None
         st.candidate = None
         st.assignment, st.replan_now = None, True
         self.gate.reset()

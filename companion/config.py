@@ -470,8 +470,8 @@ class VerifyConfig(StrictModel):
     """Looking again before a STOP (companion/core/verify.py; issue 15)."""
 
     enabled: bool = Field(True, description="at the goal's viewpoint, ask the detector again before the STOP")
-    hits: int = Field(2, ge=1, description="answers seeing the goal that verify it")
-    misses: int = Field(3, ge=1, description="answers not seeing it (object in view) that reject it")
+    hits: int = Field(3, ge=1, description="answers seeing the goal that verify it")
+    misses: int = Field(4, ge=1, description="answers not seeing it (object in view) that reject it")
     max_ticks: int = Field(24, ge=1, description="longest check, ticks; then the majority decides")
     query_every_ticks: int = Field(
         1, ge=1, description="detector queries while checking, every this many ticks"

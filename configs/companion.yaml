@@ -193,8 +193,8 @@ obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72
 
 verify:                      # look again before a STOP (issue 15): confusions and ghosts confirmed from afar
   enabled: true
-  hits: 2                    # two answers seeing the goal from its viewpoint verify it ...
-  misses: 3                  # ... three with the object in view that do not reject it (true goal 0.995, confusion 0.014)
+  hits: 3                    # three answers seeing the goal from its viewpoint verify it, four with the object in
+  misses: 4                  #   view that do not reject it: true goal 0.998 / 0.96, confusion 0.002 / 0.05 (default / hard SITL detector)
   max_ticks: 24              # 6 s at most; then the majority decides (no answers: the confirmation stands)
   query_every_ticks: 1       # ask on every tick while checking (4 Hz for a few seconds, then the paper's rate again)
   radius_m: 1.0              # a hit's mask comes within 1 m of the object (= the success radius)

@@ -9,9 +9,12 @@ comes within ``radius_m`` of the object, a *miss* any other answer. ``hits`` hit
 answer at all, keep the earlier confirmation: the check never turns a detector outage into a lost goal).
 
 With a detector that errs independently from frame to frame, a hit rate p_true near the object and
-p_false elsewhere give a verification probability of P(>= hits successes before misses failures):
-for the defaults (2 and 3) and the SITL model's rates at 1 m (p_true ~ 0.89, confusions p_false
-~ 0.05) that is 0.995 for a true goal and 0.014 for a confusion (docs/architecture.md).
+p_false at a confusion give a verification probability of P(>= hits successes before misses
+failures). For the defaults (3 and 4) and the SITL model's rates at about 1 m that is 0.998 for a true
+goal (p_true ~ 0.89) and 0.002 for a confusion (p_false ~ 0.05); under the hard profile
+(configs/eval/hard_detector.yaml: p_true ~ 0.75, p_false ~ 0.15) 0.96 and 0.05. A real detector's
+errors on near-identical frames are correlated, so the check counts for less there: it is a close,
+aimed second look, not a proof.
 
 Everything here is pure: world ENU metres and radians in, verdicts out.
 """
@@ -54,21 +57,29 @@ def aim_pitch_rad(
 
 
 def in_view(
-    pose: Pose, target_xyz_m: tuple[float, float, float], camera: CameraConfig, margin_frac: float = 0.8
+    pose: Pose,
+    target_xyz_m: tuple[float, float, float],
+    camera: CameraConfig,
+    margin_frac: float = 0.8,
+    z_range_m: tuple[float, float] | None = None,
 ) -> bool:
-    """True when ``target_xyz_m`` lies inside ``margin_frac`` of the camera's half fields of view at
-    ``pose`` (yaw and gimbal pitch; the airframe's roll and pitch are small and ignored) and in depth range."""
+    """True when the object at ``target_xyz_m`` is in the camera's view at ``pose`` (yaw and gimbal
+    pitch; the airframe's roll and pitch are small and ignored): its centre within ``margin_frac`` of
+    the half horizontal field of view and in depth range, and its vertical extent ``z_range_m``
+    (world heights, m; None: the centre's height alone) overlapping ``margin_frac`` of the vertical one."""
     dx, dy = target_xyz_m[0] - pose.x_m, target_xyz_m[1] - pose.y_m
     horiz = math.hypot(dx, dy)
     rng = math.hypot(horiz, target_xyz_m[2] - pose.z_m)
     if not camera.depth_min_m <= rng <= camera.depth_max_m:
         return False
     bearing = abs(wrap_angle(math.atan2(dy, dx) - pose.yaw_rad))
-    elev = abs(math.atan2(target_xyz_m[2] - pose.z_m, horiz) - pose.cam_pitch_rad)
-    return bool(
-        bearing <= margin_frac * math.radians(camera.hfov_deg) / 2.0
-        and elev <= margin_frac * math.radians(camera.vfov_deg) / 2.0
-    )
+    if bearing > margin_frac * math.radians(camera.hfov_deg) / 2.0:
+        return False
+    lo_z, hi_z = z_range_m if z_range_m is not None else (target_xyz_m[2], target_xyz_m[2])
+    half_v = margin_frac * math.radians(camera.vfov_deg) / 2.0
+    lo = math.atan2(min(lo_z, hi_z) - pose.z_m, horiz)
+    hi = math.atan2(max(lo_z, hi_z) - pose.z_m, horiz)
+    return bool(hi >= pose.cam_pitch_rad - half_v and lo <= pose.cam_pitch_rad + half_v)
 
 
 def near_goal(points_xy_m: NDArray[np.floating], goal_xy_m: tuple[float, float], radius_m: float) -> bool:
@@ -82,15 +93,16 @@ def near_goal(points_xy_m: NDArray[np.floating], goal_xy_m: tuple[float, float],
 
 @dataclass(slots=True)
 class GoalCheck:
-    """One goal's check: the object at ``xyz_m`` (world, m), started on subtask tick ``start_tick``.
-
-    ``hits`` / ``misses`` needed to decide and ``max_ticks`` the longest it may take."""
+    """One goal's check: the object at ``xyz_m`` (world, m; z the middle of its vertical extent
+    ``z_range_m``), started on subtask tick ``start_tick``; ``need_hits`` / ``need_misses`` decide and
+    ``max_ticks`` is the longest it may take."""
 
     xyz_m: tuple[float, float, float]
     start_tick: int
     need_hits: int
     need_misses: int
     max_ticks: int
+    z_range_m: tuple[float, float] | None = None
     hits: int = 0
     misses: int = 0
 

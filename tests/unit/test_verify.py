@@ -65,3 +65,13 @@ def test_verdicts() -> None:
     assert t.verdict(24) is Verdict.REJECTED
     t.record(True)
     assert t.verdict(24) is Verdict.VERIFIED  # a tie
+
+
+def test_in_view_counts_an_object_whose_extent_reaches_into_the_frame() -> None:
+    """A tall object whose middle lies below the field of view is in view when its top reaches into it
+    (the 30 deg gimbal steps leave the middle outside the 24 deg vertical field often); a low one is not."""
+    pose = Pose(0.0, 0.0, 1.5, yaw_rad=0.0, cam_pitch_rad=0.0)
+    centre = (1.0, 0.0, 0.6)  # 42 deg below the axis
+    assert not in_view(pose, centre, CAM)
+    assert in_view(pose, centre, CAM, z_range_m=(0.0, 1.4))  # its top is 6 deg below the axis
+    assert not in_view(pose, centre, CAM, z_range_m=(0.0, 1.0))  # top 27 deg below: outside
