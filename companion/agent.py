@@ -52,7 +52,7 @@ from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
-from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, in_view, near_goal
+from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, aim_view, in_view, near_goal
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.memory_search import FrameContext, MemorySearch
@@ -705,8 +705,16 @@ class Agent:
             self._reject(check.xy_m)
             return None
         horiz = self._face(pose, check.xy_m)
-        pitch = self._aim_pitch(pose, check.xy_m, check.z_range_m or self._z_range(None))
-        return self._with_altitude(obs, horiz, "verify", st.check_target, pitch)
+        floor, cam = self.cfg.map.floor_z_m, self.cfg.camera
+        z_max = floor + self._ceiling_m() - self.cfg.altitude.ceiling_margin_m
+        pitch, z_cam = aim_view(
+            (pose.x_m, pose.y_m, pose.z_m + cam.mount_offset_m),
+            check.xyz_m,
+            cam,
+            floor + self.cfg.altitude.min_alt_m,
+            z_max,
+        )
+        return self._with_altitude(obs, horiz, "verify", st.check_target, pitch, z_cam - floor)
 
     def _z_range(self, z_range_m: tuple[float, float] | None) -> tuple[float, float]:
         """A measured vertical extent, else floor to twice ``verify.default_z_m`` (world m)."""
@@ -849,15 +857,18 @@ class Agent:
         mode: str,
         target: tuple[float, float] | None,
         pitch_rad: float | None = None,
+        hold_alt_m: float | None = None,
     ) -> AgentCommand:
         """The horizontal command with the altitude phase's vz and gimbal pitch (``pitch_rad`` instead
-        of the phase's when given: aimed at an object)."""
+        of the phase's when given: aimed at an object; ``hold_alt_m``: camera height above the floor
+        to fly instead of the phase's)."""
         alt_m = obs.pose.z_m + self.cfg.camera.mount_offset_m - self.cfg.map.floor_z_m
         alt = self.altitude.step(
             alt_m,
             self._ceiling_m(),
             gated=self.subtask.gated_now,
             exploit=mode in ("exploit", "inspect", "verify"),
+            hold_alt_m=hold_alt_m,
         )
         pitch = alt.cam_pitch_rad if pitch_rad is None else pitch_rad
         vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, alt.vz_m_s, horiz.yaw_rate_rad_s, pitch)

@@ -164,10 +164,21 @@ class AltitudeManager:
         return phase
 
     def step(
-        self, alt_m: float, ceiling_m: float, gated: bool = False, exploit: bool = False
+        self,
+        alt_m: float,
+        ceiling_m: float,
+        gated: bool = False,
+        exploit: bool = False,
+        hold_alt_m: float | None = None,
     ) -> AltitudeCommand:
-        """One tick: ``alt_m`` is the camera height above the floor (m), ``ceiling_m`` the ceiling height."""
+        """One tick: ``alt_m`` is the camera height above the floor (m), ``ceiling_m`` the ceiling height;
+        ``hold_alt_m`` flies this height instead of the phase's (clamped like a phase height: a
+        look at an object from the height that centres it)."""
         phase = self.choose_phase(gated, exploit)
         target = self.target_alt_m(phase, ceiling_m)
+        if hold_alt_m is not None:
+            if not (math.isfinite(hold_alt_m)):
+                raise ValueError(f"hold_alt_m must be finite, got {hold_alt_m}")
+            target = max(self.cfg.min_alt_m, min(hold_alt_m, ceiling_m - self.cfg.ceiling_margin_m))
         vz = self.pid.update(target, alt_m)
         return AltitudeCommand(phase, target, vz, self.cam_pitch_rad(phase))

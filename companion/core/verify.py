@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from companion.config import CameraConfig
 from companion.core.types import Pose, wrap_angle
 
-__all__ = ["GoalCheck", "Verdict", "aim_pitch_rad", "in_view", "near_goal"]
+__all__ = ["GoalCheck", "Verdict", "aim_pitch_rad", "aim_view", "in_view", "near_goal"]
 
 
 class Verdict(StrEnum):
@@ -54,6 +54,33 @@ def aim_pitch_rad(
     hi = math.floor(camera.pitch_max_deg / step + 1e-9)
     k = max(lo, min(hi, round(want / step)))
     return math.radians(k * step)
+
+
+def aim_view(
+    cam_xyz_m: tuple[float, float, float],
+    target_xyz_m: tuple[float, float, float],
+    camera: CameraConfig,
+    z_min_m: float,
+    z_max_m: float,
+) -> tuple[float, float]:
+    """Gimbal pitch (rad) and camera height (world z, m) that put ``target_xyz_m`` on the optical axis
+    from the current horizontal position: of the gimbal's steps (level to 60 deg down, within its
+    limits), the one whose height lies in [``z_min_m``, ``z_max_m``] nearest the current one. The
+    30 deg steps and a 24 deg vertical field leave bands of elevation no step sees; a height change
+    closes them. None feasible: the nearest step from the current height (:func:`aim_pitch_rad`)."""
+    d = math.hypot(target_xyz_m[0] - cam_xyz_m[0], target_xyz_m[1] - cam_xyz_m[1])
+    step = camera.pitch_step_deg
+    lo = math.ceil(max(camera.pitch_min_deg, -89.0) / step - 1e-9)
+    hi = math.floor(min(camera.pitch_max_deg, 0.0) / step + 1e-9)
+    best: tuple[float, float] | None = None
+    for k in range(lo, hi + 1):
+        p = math.radians(k * step)
+        z = target_xyz_m[2] - d * math.tan(p)
+        if z_min_m <= z <= z_max_m and (best is None or abs(z - cam_xyz_m[2]) < abs(best[1] - cam_xyz_m[2])):
+            best = (p, z)
+    if best is None:
+        return aim_pitch_rad(cam_xyz_m, target_xyz_m, camera), cam_xyz_m[2]
+    return best
 
 
 def in_view(

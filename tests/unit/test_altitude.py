@@ -134,3 +134,15 @@ def test_targets_clamped_to_ceiling_and_pitch_snapped() -> None:
     assert odd.cam_pitch_rad(Phase.ROOM) == pytest.approx(math.radians(-60))
     cmd = m.step(1.31, 2.8)
     assert cmd.phase == Phase.SURVEY and cmd.target_alt_m == pytest.approx(2.4) and cmd.vz_m_s > 0
+
+
+def test_hold_altitude_overrides_the_phase_height_within_the_same_limits() -> None:
+    """``hold_alt_m`` (a look at an object from the height that centres it) replaces the phase's target,
+    clamped to the ceiling margin and ``min_alt_m``; the phase itself is still chosen by the rule."""
+    m = AltitudeManager(AltitudeConfig(), DT)
+    cmd = m.step(1.5, 2.5, exploit=True, hold_alt_m=1.07)
+    assert cmd.phase == Phase.INSPECT and cmd.target_alt_m == pytest.approx(1.07) and cmd.vz_m_s < 0
+    assert m.step(1.5, 2.5, exploit=True, hold_alt_m=2.4).target_alt_m == pytest.approx(2.1)
+    assert m.step(1.5, 2.5, exploit=True, hold_alt_m=0.1).target_alt_m == pytest.approx(0.5)
+    with pytest.raises(ValueError, match="hold_alt_m"):
+        m.step(1.5, 2.5, hold_alt_m=float("nan"))

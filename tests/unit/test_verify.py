@@ -9,7 +9,7 @@ import pytest
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, in_view, near_goal
+from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, aim_view, in_view, near_goal
 
 CAM = CameraConfig()
 
@@ -75,3 +75,21 @@ def test_in_view_counts_an_object_whose_extent_reaches_into_the_frame() -> None:
     assert not in_view(pose, centre, CAM)
     assert in_view(pose, centre, CAM, z_range_m=(0.0, 1.4))  # its top is 6 deg below the axis
     assert not in_view(pose, centre, CAM, z_range_m=(0.0, 1.0))  # top 27 deg below: outside
+
+
+def test_aim_view_changes_height_to_centre_an_object_between_gimbal_steps() -> None:
+    """An object 47 deg below a camera at 1.5 m lies between the -30 and -60 deg steps (outside both
+    12 deg half fields): the aim keeps a step and moves the camera to the height that centres it, the
+    nearest such height within the limits; with no feasible height it falls back to the nearest step."""
+    cam_xyz, obj = (0.0, 0.0, 1.5), (0.86, 0.0, 0.57)
+    pitch, z = aim_view(cam_xyz, obj, CAM, 0.5, 2.1)
+    assert math.degrees(pitch) == pytest.approx(-30.0)
+    assert z == pytest.approx(0.57 + 0.86 * math.tan(math.radians(30.0)))  # 1.07 m, 0.43 m down
+    elev = math.degrees(math.atan2(obj[2] - z, 0.86))
+    assert elev == pytest.approx(-30.0)
+    p2, z2 = aim_view(cam_xyz, obj, CAM, 1.4, 2.1)  # may not go below 1.4 m: -60 deg from 2.06 m
+    assert math.degrees(p2) == pytest.approx(-60.0) and z2 == pytest.approx(
+        0.57 + 0.86 * math.tan(math.radians(60))
+    )
+    p3, z3 = aim_view(cam_xyz, obj, CAM, 1.45, 1.55)  # nothing feasible: stay, nearest step
+    assert z3 == 1.5 and p3 == aim_pitch_rad(cam_xyz, obj, CAM)
