@@ -99,7 +99,7 @@ def _subtask_counters(group: list[dict[str, Any]]) -> dict[str, Any]:
         "first_exploit_tick_p50": float(np.median(first)) if first else None,
         "with_exploit": len(first) if has_first else None,
     }
-    for key in ("goals_announced", "peer_goals"):
+    for key in ("goals_announced", "peer_goals", "checks", "checks_rejected"):
         vals = [int(st[key]) for st in group if st.get(key) is not None]
         out[key] = int(sum(vals)) if vals else None
     return out
@@ -271,16 +271,17 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
     lines += [
         "",
         "Around the goal: idle drone-ticks with the goal unknown (all subtasks), median subtask tick of the first",
-        "flight to a found goal (and in how many subtasks a drone flew to one), GoalFound messages sent and peers'",
-        "goals marked:",
+        "flight to a found goal (and in how many subtasks a drone flew to one), GoalFound messages sent, peers'",
+        "goals marked, goal checks before a STOP and the checks that rejected their goal:",
         "",
-        "| config | idle drone-ticks | first exploit tick p50 | subtasks with exploit | goals announced | peer goals marked |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| config | idle drone-ticks | first exploit tick p50 | subtasks with exploit | goals announced | peer goals marked | checks | rejected |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for name, c in results["configs"].items():
         lines.append(
             f"| {name} | {_opt(c.get('idle_drone_ticks'), 'd')} | {_opt(c.get('first_exploit_tick_p50'), '.0f')} | "
-            f"{_opt(c.get('with_exploit'), 'd')} | {_opt(c.get('goals_announced'), 'd')} | {_opt(c.get('peer_goals'), 'd')} |"
+            f"{_opt(c.get('with_exploit'), 'd')} | {_opt(c.get('goals_announced'), 'd')} | {_opt(c.get('peer_goals'), 'd')} | "
+            f"{_opt(c.get('checks'), 'd')} | {_opt(c.get('checks_rejected'), 'd')} |"
         )
     path = Path(out_dir) / "table.md"
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -30,8 +30,9 @@ XY = tuple[float, float]
 MapsOf = Callable[[], Sequence[dict[str, np.ndarray]]]
 StatsOf = Callable[[], Sequence[dict[str, Any]]]
 
-HANDOFF_STATS = ("goals_announced", "peer_goals")
-"""Agent counters whose per-subtask increase the record reports (GoalFound messages sent; peers' goals marked)."""
+HANDOFF_STATS = ("goals_announced", "peer_goals", "checks", "checks_rejected")
+"""Agent counters whose per-subtask increase the record reports: GoalFound messages sent, peers' goals
+marked, goal checks begun before a STOP and checks that rejected their goal."""
 
 
 def fused_map(layers: Sequence[dict[str, np.ndarray]]) -> np.ndarray | None:

@@ -63,7 +63,12 @@ def test_idle_ticks_count_only_while_no_drone_flies_to_a_goal() -> None:
     stats = [{"goals_announced": 1, "peer_goals": 0}, {"goals_announced": 0, "peer_goals": 2}]
     task = SearchTask(_World(2), _Truth(), [1, 2], lambda: [], 100, 25, stats=lambda: stats)  # type: ignore[arg-type]
     task.before_subtask(0, "chair")
-    stats[0] = {"goals_announced": 2, "peer_goals": 0}  # one GoalFound sent during the subtask
+    stats[0] = {
+        "goals_announced": 2,
+        "peer_goals": 0,
+        "checks": 2,
+        "checks_rejected": 1,
+    }  # one sent, a check rejected
     stats[1] = {"goals_announced": 0, "peer_goals": 3}  # one peer goal marked
     rec = _run(
         task,
@@ -71,12 +76,14 @@ def test_idle_ticks_count_only_while_no_drone_flies_to_a_goal() -> None:
             ("explore", "idle"),  # tick 0: 1 idle drone-tick, goal unknown
             ("idle", "idle"),  # tick 1: 2
             ("exploit", "idle"),  # tick 2: the goal is known to the team: not counted
+            ("verify", "idle"),  # tick 3: looking again at a goal held as found: not counted either
             ("exploit", "explore"),
         ],
     )
     assert rec["idle_drone_ticks"] == 3
     assert rec["first_exploit_tick"] == 2
     assert rec["goals_announced"] == 1 and rec["peer_goals"] == 1
+    assert rec["checks"] == 2 and rec["checks_rejected"] == 1
 
 
 def test_no_exploit_gives_none_and_counters_restart_per_subtask() -> None:
