@@ -52,7 +52,15 @@ from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
-from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, aim_view, in_view, near_goal
+from companion.core.verify import (
+    GoalCheck,
+    Verdict,
+    aim_pitch_rad,
+    aim_view,
+    gimbal_steps_rad,
+    in_view,
+    near_goal,
+)
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.memory_search import FrameContext, MemorySearch
@@ -192,6 +200,8 @@ class Agent:
             cfg.safety, cfg.camera, cfg.map, self.geometry, cfg.planner.airframe_radius_m
         )
         self.stats: Counter[str] = Counter()
+        self._pitches_rad = gimbal_steps_rad(cfg.camera)  # what the camera can point at (one if fixed)
+        self._fixed_pitch_rad: float | None = None
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
         g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation
         self._fence = Fence(
@@ -240,6 +250,18 @@ class Agent:
         self.altitude.start_subtask()
         self.swarm.goals.clear()
         self.memory.start(self._queries, self.stats)
+
+    def use_fixed_camera(self, pitch_rad: float) -> None:
+        """The vehicle has no gimbal (its gimbal command was refused or never answered): the camera
+        stays at ``pitch_rad`` (rad, positive up). From now on every command carries that pitch and
+        a look at an object changes the camera's height instead (idempotent)."""
+        if not math.isfinite(pitch_rad):
+            raise ValueError(f"fixed camera pitch must be finite, got {pitch_rad}")
+        if self._fixed_pitch_rad == pitch_rad:
+            return
+        log.info("fixed camera at %.0f deg: aiming by height", math.degrees(pitch_rad))
+        self._fixed_pitch_rad = float(pitch_rad)
+        self._pitches_rad = [float(pitch_rad)]
 
     def return_to(self, xy_m: tuple[float, float]) -> bool:
         """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b).
@@ -710,7 +732,7 @@ class Agent:
         pitch, z_cam = aim_view(
             (pose.x_m, pose.y_m, pose.z_m + cam.mount_offset_m),
             check.xyz_m,
-            cam,
+            self._pitches_rad,
             floor + self.cfg.altitude.min_alt_m,
             z_max,
         )
@@ -739,7 +761,7 @@ class Agent:
         ``z_range_m`` nearest the image centre."""
         cam = (pose.x_m, pose.y_m, pose.z_m + self.cfg.camera.mount_offset_m)
         z = 0.5 * (z_range_m[0] + z_range_m[1])
-        return aim_pitch_rad(cam, (xy[0], xy[1], z), self.cfg.camera)
+        return aim_pitch_rad(cam, (xy[0], xy[1], z), self._pitches_rad)
 
     def _count_for_check(
         self, dets: list[Detection], depth_m: NDArray[np.float32], pose: Pose, subtask_tick: int
@@ -871,6 +893,8 @@ class Agent:
             hold_alt_m=hold_alt_m,
         )
         pitch = alt.cam_pitch_rad if pitch_rad is None else pitch_rad
+        if self._fixed_pitch_rad is not None:
+            pitch = self._fixed_pitch_rad
         vel = VelocityCommand(horiz.vx_m_s, horiz.vy_m_s, alt.vz_m_s, horiz.yaw_rate_rad_s, pitch)
         goal = self.subtask.goal_xy if mode in ("exploit", "verify") else None
         return AgentCommand(vel, False, alt.phase.value, mode, goal, target)

@@ -70,6 +70,10 @@ class AgentLike(Protocol):
         """Abort: fly back to ``xy_m`` (and STOP there); False if this agent cannot plan a way back."""
         ...
 
+    def use_fixed_camera(self, pitch_rad: float) -> None:
+        """The vehicle has no gimbal: its camera stays at ``pitch_rad`` (called only then)."""
+        ...
+
     def map_layers(self) -> dict[str, np.ndarray]:
         """The agent's maps by name (``semantic_map`` uint8 (C, W, W), ``own_map``, ``value_mean``,
         ``value_var`` float32 (W, W)); those it does not keep are left out."""
@@ -109,6 +113,11 @@ class Plant(Protocol):
 
     def gimbal(self, pitch_rad: float) -> None:
         """Point the camera at ``pitch_rad`` (negative = down)."""
+        ...
+
+    @property
+    def fixed_camera_pitch_rad(self) -> float | None:
+        """The camera's pitch (rad) once the vehicle has shown it has no gimbal; None while it may have one."""
         ...
 
     def hover(self) -> None:
@@ -166,6 +175,9 @@ def mission_step(
     obs = make_observation(
         rgb=frame.rgb, depth_m=frame.depth_m, pose=pose, tick=tick, time_s=time_s, frame_id=frame.frame_id
     )
+    fixed = plant.fixed_camera_pitch_rad
+    if fixed is not None:  # the vehicle has no gimbal: the agent aims by height from now on
+        agent.use_fixed_camera(fixed)
     cmd = agent.step(obs)
     vel = cmd.velocity
     if cmd.stop or vel.stop:

@@ -22,6 +22,7 @@ Everything here is pure: world ENU metres and radians in, verdicts out.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 
@@ -31,7 +32,7 @@ from numpy.typing import NDArray
 from companion.config import CameraConfig
 from companion.core.types import Pose, wrap_angle
 
-__all__ = ["GoalCheck", "Verdict", "aim_pitch_rad", "aim_view", "in_view", "near_goal"]
+__all__ = ["GoalCheck", "Verdict", "aim_pitch_rad", "aim_view", "gimbal_steps_rad", "in_view", "near_goal"]
 
 
 class Verdict(StrEnum):
@@ -42,44 +43,53 @@ class Verdict(StrEnum):
     REJECTED = "rejected"
 
 
-def aim_pitch_rad(
-    cam_xyz_m: tuple[float, float, float], target_xyz_m: tuple[float, float, float], camera: CameraConfig
-) -> float:
-    """The gimbal pitch (rad, positive up) that puts ``target_xyz_m`` nearest the image centre,
-    from the camera's reachable steps (``pitch_step_deg`` between ``pitch_min_deg`` and ``pitch_max_deg``)."""
-    dx, dy = target_xyz_m[0] - cam_xyz_m[0], target_xyz_m[1] - cam_xyz_m[1]
-    want = math.degrees(math.atan2(target_xyz_m[2] - cam_xyz_m[2], math.hypot(dx, dy)))
+def gimbal_steps_rad(camera: CameraConfig) -> list[float]:
+    """The gimbal pitches (rad, positive up) the camera can take: multiples of ``pitch_step_deg``
+    within ``pitch_min_deg`` .. ``pitch_max_deg`` (the paper's LOOK_UP / LOOK_DOWN actions)."""
     step = camera.pitch_step_deg
     lo = math.ceil(camera.pitch_min_deg / step - 1e-9)
     hi = math.floor(camera.pitch_max_deg / step + 1e-9)
-    k = max(lo, min(hi, round(want / step)))
-    return math.radians(k * step)
+    return [math.radians(k * step) for k in range(lo, hi + 1)]
+
+
+def aim_pitch_rad(
+    cam_xyz_m: tuple[float, float, float],
+    target_xyz_m: tuple[float, float, float],
+    pitches_rad: Sequence[float],
+) -> float:
+    """Of ``pitches_rad`` (the reachable gimbal pitches, rad, positive up; one for a fixed camera),
+    the one that puts ``target_xyz_m`` nearest the image centre."""
+    if not pitches_rad:
+        raise ValueError("no reachable camera pitch")
+    dx, dy = target_xyz_m[0] - cam_xyz_m[0], target_xyz_m[1] - cam_xyz_m[1]
+    want = math.atan2(target_xyz_m[2] - cam_xyz_m[2], math.hypot(dx, dy))
+    return min(pitches_rad, key=lambda p: (abs(p - want), p))
 
 
 def aim_view(
     cam_xyz_m: tuple[float, float, float],
     target_xyz_m: tuple[float, float, float],
-    camera: CameraConfig,
+    pitches_rad: Sequence[float],
     z_min_m: float,
     z_max_m: float,
 ) -> tuple[float, float]:
     """Gimbal pitch (rad) and camera height (world z, m) that put ``target_xyz_m`` on the optical axis
-    from the current horizontal position: of the gimbal's steps (level to 60 deg down, within its
-    limits), the one whose height lies in [``z_min_m``, ``z_max_m``] nearest the current one. The
-    30 deg steps and a 24 deg vertical field leave bands of elevation no step sees; a height change
-    closes them. None feasible: the nearest step from the current height (:func:`aim_pitch_rad`)."""
+    from the current horizontal position: of ``pitches_rad`` (reachable pitches; those from level to
+    60 deg down are used, or the one of a fixed camera), the one whose height lies in [``z_min_m``,
+    ``z_max_m``] nearest the current one. The 30 deg steps and a 24 deg vertical field leave bands of
+    elevation no step sees, and a fixed camera sees one band only: a height change closes them. None
+    feasible: the nearest pitch from the current height (:func:`aim_pitch_rad`)."""
     d = math.hypot(target_xyz_m[0] - cam_xyz_m[0], target_xyz_m[1] - cam_xyz_m[1])
-    step = camera.pitch_step_deg
-    lo = math.ceil(max(camera.pitch_min_deg, -89.0) / step - 1e-9)
-    hi = math.floor(min(camera.pitch_max_deg, 0.0) / step + 1e-9)
+    usable = [p for p in pitches_rad if -math.radians(60.0) - 1e-9 <= p <= 1e-9] or list(pitches_rad)
     best: tuple[float, float] | None = None
-    for k in range(lo, hi + 1):
-        p = math.radians(k * step)
+    for p in usable:
+        if abs(p) >= math.radians(89.0):
+            continue
         z = target_xyz_m[2] - d * math.tan(p)
         if z_min_m <= z <= z_max_m and (best is None or abs(z - cam_xyz_m[2]) < abs(best[1] - cam_xyz_m[2])):
             best = (p, z)
     if best is None:
-        return aim_pitch_rad(cam_xyz_m, target_xyz_m, camera), cam_xyz_m[2]
+        return aim_pitch_rad(cam_xyz_m, target_xyz_m, pitches_rad), cam_xyz_m[2]
     return best
 
 

@@ -80,6 +80,11 @@ class LockstepPlant:
             vx, vy = self.odometry.to_true_velocity(vx, vy)
         self.world.vehicle(self.id).command(vx, vy, velocity.vz_m_s, velocity.yaw_rate_rad_s)
 
+    @property
+    def fixed_camera_pitch_rad(self) -> float | None:
+        """The emulated vehicles all have a gimbal: None."""
+        return None
+
     def gimbal(self, pitch_rad: float) -> None:
         """Camera pitch, rad."""
         self.world.vehicle(self.id).set_gimbal_pitch(pitch_rad)

@@ -147,3 +147,17 @@ def test_each_subtask_starts_with_a_look_around() -> None:
     off.agent = off.agent.model_copy(update={"lookaround_ticks": 0})
     cmds_off, _ = fly(make_agent(5, None, off), None, 3, START)
     assert cmds_off[0].mode == "explore"
+
+
+def test_fixed_camera_keeps_its_pitch_and_still_verifies_the_goal() -> None:
+    """A vehicle without a gimbal: once told, every command carries the fixed pitch (the look at the
+    goal changes height instead) and the box is still found, checked and STOPped at."""
+    cfg = small_config()
+    det = BoxDetector(cfg)
+    agent = make_agent(3, det, cfg)
+    agent.use_fixed_camera(math.radians(-30.0))
+    cmds, _ = fly(agent, det, 300, START)
+    assert cmds[-1].stop and agent.stats["checks_verified"] == 1, dict(agent.stats)
+    assert {round(math.degrees(c.velocity.cam_pitch_rad)) for c in cmds} == {-30}
+    with pytest.raises(ValueError, match="finite"):
+        agent.use_fixed_camera(math.nan)

@@ -35,6 +35,7 @@ def _mocks(cmd: Cmd, frame: Frame | None) -> tuple[mock.Mock, mock.Mock, mock.Mo
     agent = mock.Mock(spec=AgentLike)
     plant.frame.return_value = frame
     plant.pose.return_value = Pose(9.0, 9.0, 1.0, 0.0)
+    plant.fixed_camera_pitch_rad = None  # a gimbal (or not yet known)
     agent.step.return_value = cmd
     parent.attach_mock(plant, "plant")
     parent.attach_mock(agent, "agent")
@@ -55,6 +56,16 @@ def test_step_order_frame_agent_command_gimbal() -> None:
     plant.command.assert_called_once_with(vel)
     plant.gimbal.assert_called_once_with(-0.5)
     plant.pose.assert_not_called()  # the frame carried its pose
+
+
+def test_a_fixed_camera_is_passed_to_the_agent_before_its_step() -> None:
+    """Once the plant knows its camera has no gimbal, the agent is told (before it steps) on every tick."""
+    parent, plant, agent = _mocks(Cmd(VelocityCommand(0.1)), _frame())
+    plant.fixed_camera_pitch_rad = -0.5
+    mission_step(agent, plant, Obs, 0, 0.0)
+    names = [c[0] for c in parent.mock_calls]
+    assert names[:3] == ["plant.frame", "agent.use_fixed_camera", "agent.step"]
+    agent.use_fixed_camera.assert_called_once_with(-0.5)
 
 
 @pytest.mark.parametrize("flag", ["cmd", "velocity"])

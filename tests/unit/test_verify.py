@@ -9,9 +9,18 @@ import pytest
 
 from companion.config import CameraConfig
 from companion.core.types import Pose
-from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, aim_view, in_view, near_goal
+from companion.core.verify import (
+    GoalCheck,
+    Verdict,
+    aim_pitch_rad,
+    aim_view,
+    gimbal_steps_rad,
+    in_view,
+    near_goal,
+)
 
 CAM = CameraConfig()
+STEPS = gimbal_steps_rad(CAM)
 
 
 @pytest.mark.parametrize(
@@ -21,7 +30,8 @@ CAM = CameraConfig()
 def test_aim_pitch_takes_the_nearest_reachable_step(target_z: float, horiz: float, want_deg: float) -> None:
     """Camera at 1.5 m: a level target gives 0, a low one close by -60, straight below -90, and a
     target far above is clamped to the gimbal's +30 limit."""
-    got = aim_pitch_rad((0.0, 0.0, 1.5), (horiz, 0.0, target_z), CAM)
+    assert [round(math.degrees(p)) for p in STEPS] == [-90, -60, -30, 0, 30]
+    got = aim_pitch_rad((0.0, 0.0, 1.5), (horiz, 0.0, target_z), STEPS)
     assert math.degrees(got) == pytest.approx(want_deg)
 
 
@@ -82,14 +92,24 @@ def test_aim_view_changes_height_to_centre_an_object_between_gimbal_steps() -> N
     12 deg half fields): the aim keeps a step and moves the camera to the height that centres it, the
     nearest such height within the limits; with no feasible height it falls back to the nearest step."""
     cam_xyz, obj = (0.0, 0.0, 1.5), (0.86, 0.0, 0.57)
-    pitch, z = aim_view(cam_xyz, obj, CAM, 0.5, 2.1)
+    pitch, z = aim_view(cam_xyz, obj, STEPS, 0.5, 2.1)
     assert math.degrees(pitch) == pytest.approx(-30.0)
     assert z == pytest.approx(0.57 + 0.86 * math.tan(math.radians(30.0)))  # 1.07 m, 0.43 m down
     elev = math.degrees(math.atan2(obj[2] - z, 0.86))
     assert elev == pytest.approx(-30.0)
-    p2, z2 = aim_view(cam_xyz, obj, CAM, 1.4, 2.1)  # may not go below 1.4 m: -60 deg from 2.06 m
+    p2, z2 = aim_view(cam_xyz, obj, STEPS, 1.4, 2.1)  # may not go below 1.4 m: -60 deg from 2.06 m
     assert math.degrees(p2) == pytest.approx(-60.0) and z2 == pytest.approx(
         0.57 + 0.86 * math.tan(math.radians(60))
     )
-    p3, z3 = aim_view(cam_xyz, obj, CAM, 1.45, 1.55)  # nothing feasible: stay, nearest step
-    assert z3 == 1.5 and p3 == aim_pitch_rad(cam_xyz, obj, CAM)
+    p3, z3 = aim_view(cam_xyz, obj, STEPS, 1.45, 1.55)  # nothing feasible: stay, nearest step
+    assert z3 == 1.5 and p3 == aim_pitch_rad(cam_xyz, obj, STEPS)
+
+
+def test_a_fixed_camera_aims_by_height_only() -> None:
+    """With one pitch (no gimbal) the aim keeps it and moves the camera to the height that centres the object."""
+    fixed = [math.radians(-30.0)]
+    pitch, z = aim_view((0.0, 0.0, 1.5), (2.0, 0.0, 0.4), fixed, 0.5, 2.1)
+    assert pitch == fixed[0] and z == pytest.approx(0.4 + 2.0 * math.tan(math.radians(30.0)))
+    assert aim_pitch_rad((0.0, 0.0, 1.5), (2.0, 0.0, 3.0), fixed) == fixed[0]
+    with pytest.raises(ValueError, match="pitch"):
+        aim_pitch_rad((0.0, 0.0, 1.5), (2.0, 0.0, 3.0), [])
