@@ -116,7 +116,7 @@ def test_goal_that_vanishes_up_close_is_rejected_not_stopped_at() -> None:
     cfg = small_config()
     det = FarOnlyDetector(cfg)
     agent = make_agent(3, det, cfg)
-    cmds, _ = fly(agent, det, 240, START)
+    cmds, _ = fly(agent, det, 100, START)  # rejected on about tick 21: 80 more ticks without a STOP
     assert agent.stats["checks_rejected"] >= 1, dict(agent.stats)
     assert not any(c.stop for c in cmds)
     assert agent.stats["checks_rejected"] == agent.stats["checks"] == 1  # never checked twice
