@@ -41,6 +41,11 @@ __all__ = ["GIMBAL_MESSAGES", "ExternalPose", "run_camera_only"]
 logger = logging.getLogger(__name__)
 M = mavutil.mavlink
 
+MAX_INTERVAL_REQUESTS = 3
+"""SET_MESSAGE_INTERVAL is sent for a message at most this many times (1 s apart) until it arrives:
+ArduCopter 4.5 answers a request for a message it does not have (MOUNT_STATUS, MOUNT_ORIENTATION)
+with a STATUSTEXT to every link, so asking every second flooded the operator's GCS."""
+
 # the messages that carry the gimbal's attitude (ArduPilot: the first two, both: the last)
 GIMBAL_MESSAGES = (
     mavlink2.MAVLINK_MSG_ID_MOUNT_STATUS,
@@ -95,6 +100,8 @@ class ExternalPose:
         self._cam_pitch_rad = 0.0
         self.target_system = 0
         self.received = 0
+        self._asked: dict[int, int] = {}  # SET_MESSAGE_INTERVAL requests sent per message id
+        self._seen: set[int] = set()  # message ids that arrived
         self._next_hb = 0.0
         self._write_lock = threading.Lock()
         self.signer: LinkSigner | None = None
@@ -114,8 +121,14 @@ class ExternalPose:
             self._send_requests()
 
     def _send_requests(self) -> None:
+        """Ask for each message not yet seen, at most MAX_INTERVAL_REQUESTS times (the gimbal's
+        attitude only until one of its messages arrives), and for the legacy streams."""
         ts, tc = self.target_system, 1
-        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE, *GIMBAL_MESSAGES):
+        gimbal = () if self._seen.intersection(GIMBAL_MESSAGES) else GIMBAL_MESSAGES
+        for mid in (M.MAVLINK_MSG_ID_LOCAL_POSITION_NED, M.MAVLINK_MSG_ID_ATTITUDE, *gimbal):
+            if mid in self._seen or self._asked.get(mid, 0) >= MAX_INTERVAL_REQUESTS:
+                continue
+            self._asked[mid] = self._asked.get(mid, 0) + 1
             self.conn.mav.command_long_send(
                 ts, tc, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 1e6 / self.stream_hz, 0, 0, 0, 0, 0
             )
@@ -147,6 +160,8 @@ class ExternalPose:
 
     def _take(self, m: Any) -> None:
         t = m.get_type()
+        if t != "BAD_DATA":
+            self._seen.add(int(m.get_msgId()))
         if t == "HEARTBEAT" and m.autopilot != M.MAV_AUTOPILOT_INVALID and not self.target_system:
             self.target_system = m.get_srcSystem()
             logger.info("%s: autopilot system %d found", self.url, self.target_system)
