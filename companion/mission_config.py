@@ -84,6 +84,12 @@ class LinkConfig(StrictModel):
     origin_wait_s: float = Field(
         5.0, ge=0, description="wait this long for the vehicle's GPS_GLOBAL_ORIGIN / HOME_POSITION first"
     )
+    origin_wait_gps_s: float = Field(
+        60.0,
+        ge=0,
+        description="the same wait when the vehicle reports a GPS receiver (GPS_RAW_INT fix type >= NO_FIX): "
+        "it sets its own origin once the GPS has a fix",
+    )
     fixed_camera_pitch_deg: float = Field(
         0.0, ge=-90, le=90, description="camera pitch when the vehicle has no gimbal (fixed mount), deg"
     )

@@ -46,6 +46,7 @@ link:
   require_gps: false         # indoors: no GPS; readiness from the EKF's local position
   set_origin: true           # no home without GPS: send SET_GPS_GLOBAL_ORIGIN at these coordinates
   origin_wait_s: 5.0         # ... only after asking for the vehicle's own origin / home for 5 s
+  origin_wait_gps_s: 60.0    # ... 60 s when the vehicle has a GPS receiver (ArduCopter SITL sets its own ~19 s after boot)
   fixed_camera_pitch_deg: 0.0 # no gimbal (mount command FAILED/UNSUPPORTED): the fixed camera's pitch
   origin_lat_deg: 47.397742
   origin_lon_deg: 8.545594

@@ -90,14 +90,17 @@ class FlightController:
             problems = self._not_ready(st)
             if not problems:
                 return st
+            # a vehicle with a GPS receiver sets its own origin once the GPS has a fix: give it longer
+            has_gps = st.gps_fix_type >= mavlink2.GPS_FIX_TYPE_NO_FIX
+            wait_s = self.cfg.origin_wait_gps_s if has_gps else self.cfg.origin_wait_s
             if (
                 "home" in problems
                 and not origin_sent
                 and self.cfg.set_origin
                 and not self.cfg.require_gps
-                and self._clock() - start > self.cfg.origin_wait_s
+                and self._clock() - start > wait_s
             ):
-                # the vehicle's own origin / home did not come for origin_wait_s: set what is missing
+                # the vehicle's own origin / home did not come in time: set what is missing
                 self._send_origin(with_origin=not st.origin_set)
                 origin_sent = True
             if self._clock() > deadline:

@@ -125,7 +125,22 @@ SERVO9_FUNCTION 7
 SR0_EXTRA3 10
 SR1_EXTRA3 10
 SR2_EXTRA3 10
+INS_ACCOFFS_X 0.001
+INS_ACCOFFS_Y 0.001
+INS_ACCOFFS_Z 0.001
+INS_ACCSCAL_X 1.001
+INS_ACCSCAL_Y 1.001
+INS_ACCSCAL_Z 1.001
+INS_ACC2OFFS_X 0.001
+INS_ACC2OFFS_Y 0.001
+INS_ACC2OFFS_Z 0.001
+INS_ACC2SCAL_X 1.001
+INS_ACC2SCAL_Y 1.001
+INS_ACC2SCAL_Z 1.001
 """
+# the INS_ACC* lines: as ArduPilot's own SITL defaults (Tools/autotest/default_params/copter.parm),
+# small accelerometer offsets so the INS counts as calibrated; without them ArduCopter 4.5.7 refuses
+# to arm ("PreArm: 3D Accel calibration needed")
 
 
 @pytest.mark.slow

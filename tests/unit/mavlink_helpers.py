@@ -40,8 +40,10 @@ class FakeAutopilot:
         mount: bool = True,
         home: bool = True,
         origin: bool = False,
+        gps_no_fix: bool = False,
     ) -> None:
         self.flavor = flavor
+        self.gps_no_fix = gps_no_fix  # sends GPS_RAW_INT: a receiver without a fix yet
         self.mount = mount  # False: gimbal commands answered FAILED (ArduPilot) / UNSUPPORTED (PX4)
         self.home = home  # sends HOME_POSITION
         self.origin = origin  # sends GPS_GLOBAL_ORIGIN
@@ -105,6 +107,8 @@ class FakeAutopilot:
                 mav.home_position_send(0, 0, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
             if self.origin:
                 mav.gps_global_origin_send(473977420, 85455940, 488000)
+            if self.gps_no_fix:
+                mav.gps_raw_int_send(0, m2.GPS_FIX_TYPE_NO_FIX, 0, 0, 0, 65535, 65535, 65535, 65535, 0)
             if self.flavor is Flavor.ARDUPILOT:
                 mav.ekf_status_report_send(
                     m2.EKF_ATTITUDE | m2.EKF_VELOCITY_HORIZ | m2.EKF_POS_HORIZ_REL, 0, 0, 0, 0, 0

@@ -285,6 +285,24 @@ def test_origin_only_when_the_vehicle_has_none() -> None:
             ap.close()
 
 
+def test_a_vehicle_with_a_gps_receiver_gets_longer_to_set_its_own_origin() -> None:
+    """A vehicle reporting a GPS receiver without a fix (ArduCopter SITL sets its origin from GPS ~19 s
+    after boot) is not given an origin after origin_wait_s, only after origin_wait_gps_s."""
+    cfg = FAST.model_copy(update={"origin_wait_s": 0.2, "origin_wait_gps_s": 1.5, "ready_timeout_s": 10.0})
+    ap, link = _connect(Flavor.ARDUPILOT, cfg=cfg, home=False, gps_no_fix=True)
+    try:
+        link.connect()
+        t0 = time.monotonic()
+        FlightController(link).wait_ready()
+        assert ap.origins_received == 1
+        assert (
+            time.monotonic() - t0 >= 1.5
+        )  # not at origin_wait_s (a lower bound only: never a timing upper bound)
+    finally:
+        link.close()
+        ap.close()
+
+
 def test_home_in_time_means_no_origin_sent() -> None:
     ap, link = _connect(Flavor.ARDUPILOT, cfg=FAST.model_copy(update={"origin_wait_s": 0.5}))
     try:
