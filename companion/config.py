@@ -227,7 +227,7 @@ class PlannerConfig(StrictModel):
         1.0, gt=0, description="goal point = free cell within this of the object"
     )
     viewpoint_standoff_m: float = Field(
-        0.6, ge=0, description="goal point preferably this far from the object (beyond the exploit d_safe)"
+        0.8, ge=0, description="goal point preferably this far from the object (the goal check sees it whole)"
     )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")

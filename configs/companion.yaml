@@ -74,7 +74,8 @@ planner:
   inflate_margin_m: 0.15     # issue 17: paths and viewpoints keep safety.clearance_m (0.15)
   stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
   viewpoint_radius_m: 1.0    # (paper) success radius
-  viewpoint_standoff_m: 0.6  # stop 0.6 m from the object: beyond d_safe_exploit (0.5 m), inside 1.0 m
+  viewpoint_standoff_m: 0.8  # stop 0.8 m from the object, inside the 1.0 m success radius: the goal check sees it whole (at 0.6 m it
+                             #   rejected 10 true goals in 27 dev subtasks, at 0.95 m 1) and the last leg is 0.2 m shorter
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
   unknown_reach_m: 1.0       # ... but only within 1 m of explored cells: FMM cost grows with free cells
