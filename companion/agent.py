@@ -37,8 +37,9 @@ from companion.core.frontiers import (
     Frontier,
     disc_offsets,
     extract_frontiers,
+    relaxed_levels,
     score_ucb,
-    search_targets_relaxed,
+    search_targets,
 )
 from companion.core.geofence import Fence, fence_velocity
 from companion.core.goal import largest_blob, localize_goal
@@ -574,19 +575,16 @@ class Agent:
             # prompt; once all of it was looked at, the space looked at least (the threshold relaxed
             # step by step, last to any explored free block: a drone never hovers while budget is left)
             block = max(1, int(round(ac.search_block_m / self.cfg.map.cell_m)))
-            var0 = self.cfg.value_map.var0
-            levels = [
-                ac.search_var_frac * var0 * ac.search_relax**k for k in range(ac.search_relax_steps + 1)
-            ]
-            targets, level = search_targets_relaxed(
-                explored, obstacle, var, [*levels, 0.0], block, ac.search_min_cells
+            levels = relaxed_levels(
+                ac.search_var_frac * self.cfg.value_map.var0, ac.search_relax, ac.search_relax_steps
             )
-            if level > 0:
-                self.stats["search_relaxed"] += 1
-            if targets:
+            window = self.planner.window(explored, [my_xy, *(p.xy for p in peers)])
+            for k, var_min in enumerate(levels):
+                targets = search_targets(explored, obstacle, var, var_min, block, ac.search_min_cells)
+                if not targets:
+                    continue
                 targets = score_ucb(targets, mean, var, self._ucb_radius_cells, self.cfg.frontier.ucb_beta)
-                window = self.planner.window(explored, [my_xy, *(p.xy for p in peers)])
-                plan = replan(
+                trial = replan(
                     self.strategy,
                     self.planner,
                     trav,
@@ -598,8 +596,13 @@ class Agent:
                     peers,
                     goal,
                 )
-                frontiers = targets
                 self.stats["search_replans"] += 1
+                if trial.assignment.target_xy is None:
+                    continue  # none of these reachable (target points by walls): relax further
+                if k > 0:
+                    self.stats["search_relaxed"] += 1
+                plan, frontiers = trial, targets
+                break
         a = plan.assignment
         self.subtask.cost_field = plan.field
         self.subtask.frontiers = frontiers

@@ -150,22 +150,13 @@ def search_targets(
     return out
 
 
-def search_targets_relaxed(
-    explored: NDArray[np.bool_],
-    obstacle: NDArray[np.bool_],
-    var: NDArray[np.floating],
-    var_mins: Sequence[float],
-    block_cells: int,
-    min_cells: int,
-) -> tuple[list[Frontier], int]:
-    """:func:`search_targets` at the first of the decreasing thresholds ``var_mins`` that gives any:
-    the targets and that threshold's index (-1 and no target when none does). With a last threshold
-    of 0 every explored free block of ``min_cells`` cells is a target, ranked later by its variance."""
-    for k, var_min in enumerate(var_mins):
-        targets = search_targets(explored, obstacle, var, var_min, block_cells, min_cells)
-        if targets:
-            return targets, k
-    return [], -1
+def relaxed_levels(first: float, relax: float, steps: int) -> list[float]:
+    """Variance thresholds for :func:`search_targets`, strictest first: ``first``, then ``steps`` times
+    multiplied by ``relax`` (0 < relax < 1), then 0 (every explored free block is a target, ranked
+    later by its variance): once all space was looked at for a prompt, the space looked at least."""
+    if not 0.0 < relax < 1.0 or steps < 0 or first < 0.0:
+        raise ValueError(f"need first >= 0, 0 < relax < 1, steps >= 0, got {first}, {relax}, {steps}")
+    return [first * relax**k for k in range(steps + 1)] + [0.0]
 
 
 def disc_offsets(radius_cells: float) -> NDArray[np.int64]:

@@ -128,25 +128,20 @@ def test_search_targets_are_the_explored_space_not_yet_looked_at() -> None:
     assert search_targets(explored, obstacle, np.full_like(var, 0.2), 0.45, 20, 40) == []
 
 
-def test_relaxed_search_targets_take_the_space_looked_at_least() -> None:
-    """When every explored cell was looked at (no cell above the first threshold), the first lower
-    threshold that leaves targets is used: the blocks looked at least; with all variance equal and
-    low the last threshold 0 makes every explored free block a target; nothing explored, none."""
-    from companion.core.frontiers import search_targets, search_targets_relaxed
+def test_relaxed_levels_end_at_any_explored_block() -> None:
+    """Thresholds from the first down by the factor, then 0; at the level where a block looked at only
+    once is above the threshold it is the one target, and at 0 every explored free block is one."""
+    from companion.core.frontiers import relaxed_levels, search_targets
 
+    levels = relaxed_levels(0.45, 0.5, 3)
+    assert levels == pytest.approx([0.45, 0.225, 0.1125, 0.05625, 0.0])
+    with pytest.raises(ValueError):
+        relaxed_levels(0.45, 1.0, 3)
     w = 100
     explored = np.zeros((w, w), dtype=bool)
     explored[10:50, 10:50] = True
     obstacle = np.zeros_like(explored)
     var = np.full((w, w), 0.05, dtype=np.float32)
     var[20:40, 20:40] = 0.15  # one 1 m block (20 x 20 cells) looked at only once
-    levels = [0.45, 0.225, 0.1125, 0.0]
-    t, k = search_targets_relaxed(explored, obstacle, var, levels, 20, 40)
-    assert k == 2
-    assert [f.id for f in t] == [f.id for f in search_targets(explored, obstacle, var, 0.1125, 20, 40)]
-    assert len(t) == 1 and ((t[0].cells_rc >= 20) & (t[0].cells_rc < 40)).all()
-    flat = np.full_like(var, 0.05)
-    t0, k0 = search_targets_relaxed(explored, obstacle, flat, levels, 20, 40)
-    assert k0 == 3 and len(t0) == 9  # the 2 m square touches 3 x 3 blocks
-    none, kn = search_targets_relaxed(np.zeros_like(explored), obstacle, var, levels, 20, 40)
-    assert none == [] and kn == -1
+    found = [len(search_targets(explored, obstacle, var, v, 20, 40)) for v in levels]
+    assert found == [0, 0, 1, 1, 9]  # the 2 m square touches 3 x 3 blocks
