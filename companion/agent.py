@@ -67,7 +67,7 @@ from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.memory_search import FrameContext, MemorySearch
 from companion.perception.client import Detector
 from companion.perception.deferred import DeferredDetector, PendingQueries, PendingQuery, max_wait_ticks
-from companion.perception.gate import ConfirmationGate, filter_small
+from companion.perception.gate import ConfirmationGate, filter_small, gate_confidence
 from companion.perception.immediate import ImmediateDetector
 from companion.perception.protocol import Detection
 
@@ -415,6 +415,18 @@ class Agent:
             self.stats["queries"] += 1
             self.stats["memory_misses"] += 1
             return
+        if dets is not None and self._blind_to_candidate(dets, pose):
+            # a live answer without the goal about a frame that did not look at the candidate says
+            # nothing about it: it lowers the value map where the frame looked, but does not break
+            # the candidate's confirmation run (a turning camera, or live answers between stored ones)
+            self.stats["queries"] += 1
+            self.stats["candidate_not_in_view"] += 1
+            v = gate_confidence(dets, cfg.camera.height_px, cfg.camera.width_px, self.gate.area_ref_frac)
+            self.value_map.update_window(
+                local.window, local.conf_win, min(1.0, max(0.0, v)), local.explored_win
+            )
+            self._count_for_check(dets, depth_m, pose, subtask_tick)
+            return
         res = self.gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)
         self.stats["queries"] += 1
         if not res.answered:
@@ -478,6 +490,20 @@ class Agent:
                     )
                     self.subtask.announced = True
                     self.stats["goals_announced"] += 1
+
+    def _blind_to_candidate(self, dets: list[Detection], pose: Pose) -> bool:
+        """True when an answer that does not gate is about a frame whose view missed the unexpired
+        candidate (its position and measured height range not in view, whole fields of view)."""
+        st = self.subtask
+        cand = st.candidate
+        if cand is None or st.tick > cand[1]:
+            return False
+        cam = self.cfg.camera
+        if self.gate.passes(dets, cam.height_px, cam.width_px):
+            return False
+        zr = self._z_range(st.candidate_z_range_m)
+        xyz = (cand[0][0], cand[0][1], 0.5 * (zr[0] + zr[1]))
+        return not in_view(pose, xyz, cam, 1.0, zr)
 
     def _mark_peer_goals(self) -> None:
         """Goals peers announced for this prompt become goal-channel cells of the map we plan on (a

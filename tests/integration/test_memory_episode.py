@@ -82,9 +82,9 @@ def _fly(name: str) -> tuple[dict[str, Any], list[str], Any]:
 
 @pytest.mark.slow
 def test_second_goal_seen_in_the_first_subtask_is_found_from_memory() -> None:
-    """With memory: the table is confirmed from stored frames within 3 ticks of the new prompt and
-    the drone flies to it at once (no frontier flight after the confirmation) and STOPs there within
-    20 ticks; without: more steps (or not found)."""
+    """With memory: the table is confirmed from stored frames during the look-around at the start
+    (confirmed on tick 4 of the 12, nothing explored before) and the drone flies to it at once (no frontier flight after the confirmation, SPL >= 0.75) and STOPs
+    there; without: more steps (or not found)."""
     rec, modes, agent = _fly("goalswarm")
     off, off_modes, off_agent = _fly("goalswarm_no_memory")
     assert rec["subtasks"][0] == off["subtasks"][0], "the first subtask must be the same flight"
@@ -93,9 +93,15 @@ def test_second_goal_seen_in_the_first_subtask_is_found_from_memory() -> None:
     assert second["success"] and agent.subtask.confirmed and agent.subtask.from_memory
     assert agent.snapshot()["goal_from_memory"] is True
     assert agent.stats["memory_detections"] >= 2
-    assert second["steps"] <= 20, f"found after {second['steps']} steps"
+    # flown straight there: the path within 4/3 of the shortest (0.83 measured; 0.51 without memory).
+    # A step bound would depend on where the first subtask ended (l* was 1-2 m in earlier versions, 5 m now)
+    assert second["spl"] >= 0.75, (
+        f"SPL {second['spl']:.2f}: path {second['path_m']} m for l* {second['shortest_m']} m"
+    )
     confirmed_at = next(i for i, m in enumerate(modes) if m.endswith("+"))
-    assert confirmed_at <= 3, f"confirmed on tick {confirmed_at} of the subtask"
+    # confirmed while the drone turns at its start (the look-around, 12 ticks): it never explored
+    assert confirmed_at < agent.cfg.agent.lookaround_ticks, f"confirmed on tick {confirmed_at} of the subtask"
+    assert set(m.rstrip("+") for m in modes[:confirmed_at]) <= {"look", "inspect"}, f"moved before: {modes}"
     assert all(not m.startswith("explore") for m in modes[confirmed_at:]), f"explored after: {modes}"
     assert off_agent.stats["memory_queries"] == 0 and off_agent.memory.memory is None
     assert off["subtasks"][1]["steps"] > second["steps"]
