@@ -105,6 +105,12 @@ def _subtask_counters(group: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _drone_contacts(sts: list[dict[str, Any]]) -> float | None:
+    """Drone-drone contact starts per subtask (None for records from before they were counted)."""
+    vals = [int(st["drone_contacts"]) for st in sts if st.get("drone_contacts") is not None]
+    return float(sum(vals)) / len(vals) if vals else None
+
+
 def clearance_quantile_m(hist_cm: NDArray[np.int64] | list[int], q: float) -> float | None:
     """The ``q`` quantile (0..1) of per-tick drone clearances from a 1 cm histogram (last bin = 50 cm
     or more), as the lower edge of its bin (m): a conservative value. None without samples."""
@@ -158,6 +164,7 @@ def _config_stats(recs: list[dict[str, Any]], rng: np.random.Generator, n_boot: 
         "contacts_per_subtask": collisions / n if n else 0.0,
         "contacts_per_100m": 100.0 * collisions / team_path_m if team_path_m > 0 else None,
         "subtasks_without_contact": int(sum(st["collisions"] == 0 for st in sts)),
+        "drone_contacts_per_subtask": _drone_contacts(sts),
         "min_clearance_m_p01": clearance_quantile_m(hist, 0.01) if hist.size else None,
         "min_clearance_m": float(min(mins)) if mins else None,
         "coverage_final": float(np.mean(final_cov)) if final_cov else None,
@@ -241,8 +248,8 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
         f" ({len(results['seeds'])} scenes x {results['episodes_per_seed']} episode(s) x "
         f"{results['subtasks_per_episode']} subtasks), git {results['git']}.",
         "",
-        f"| config | strategy | drones | SR % [95% CI] | SPL [95% CI] | avg steps | false STOPs | contacts / subtask | contacts / 100 m | clearance p01 (m) | ΔSR vs {base} [95% CI] | McNemar p | n |",
-        "|---|---|---:|---|---|---:|---:|---:|---:|---:|---|---:|---:|",
+        f"| config | strategy | drones | SR % [95% CI] | SPL [95% CI] | avg steps | false STOPs | contacts / subtask | contacts / 100 m | clearance p01 (m) | drone-drone contacts / subtask | ΔSR vs {base} [95% CI] | McNemar p | n |",
+        "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---|---:|---:|",
     ]
     for name, c in results["configs"].items():
         p = results["paired"].get(name)
@@ -252,7 +259,8 @@ def write_table(results: dict[str, Any], out_dir: Path) -> Path:
             f"| {name} | {c['strategy']} | {c['n_agents']} | {_pct(c['sr'])} [{_pct(c['sr_ci95'][0])}, "
             f"{_pct(c['sr_ci95'][1])}] | {c['spl']:.3f} [{c['spl_ci95'][0]:.3f}, {c['spl_ci95'][1]:.3f}] | "
             f"{c['avg_steps']:.1f} | {c['false_stops']} | {c['contacts_per_subtask']:.2f} | {_opt(c.get('contacts_per_100m'), '.2f')} | "
-            f"{_opt(c.get('min_clearance_m_p01'), '.2f')} | {diff} | {mp} | {c['n_subtasks']} |"
+            f"{_opt(c.get('min_clearance_m_p01'), '.2f')} | {_opt(c.get('drone_contacts_per_subtask'), '.2f')} | "
+            f"{diff} | {mp} | {c['n_subtasks']} |"
         )
     n_idx = max((len(c.get("by_subtask") or []) for c in results["configs"].values()), default=0)
     if n_idx > 1:

@@ -202,6 +202,8 @@ def _fly(
         cfg.timing.subtask_budget_ticks,
         eval_cfg.coverage_every_ticks,
         stats=lambda: [agents[i].snapshot().get("stats", {}) for i in ids],
+        airframe_radius_m=sitl_cfg.vehicle.radius_m,
+        airframe_height_m=sitl_cfg.vehicle.height_m,
     )
     dt_s = cfg.timing.dt_s
     tick = 0

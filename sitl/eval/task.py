@@ -86,8 +86,12 @@ class SearchTask:
         budget_ticks: int,
         coverage_every_ticks: int,
         stats: StatsOf | None = None,
+        airframe_radius_m: float = 0.17,
+        airframe_height_m: float = 0.2,
     ) -> None:
         self.world = world
+        self.airframe_radius_m = float(airframe_radius_m)
+        self.airframe_height_m = float(airframe_height_m)
         self.stats = stats
         self.truth = truth
         self.ids = list(ids)
@@ -106,6 +110,8 @@ class SearchTask:
         self._clearance_hist = np.zeros(CLEARANCE_BINS + 1, dtype=np.int64)
         self._clearance_min = math.inf
         self._idle_ticks = 0
+        self._drone_contacts = 0
+        self._touching: set[tuple[int, int]] = set()
         self._idle_now = 0
         self._exploit_now = False
         self._first_exploit: int | None = None
@@ -138,6 +144,8 @@ class SearchTask:
         self._clearance_hist[:] = 0
         self._clearance_min = math.inf
         self._idle_ticks = self._idle_now = 0
+        self._drone_contacts = 0
+        self._touching = self._pairs_touching()
         self._exploit_now = False
         self._first_exploit = None
         self._stats0 = self._handoff_counts()
@@ -163,9 +171,25 @@ class SearchTask:
             return True
         return False
 
+    def _pairs_touching(self) -> set[tuple[int, int]]:
+        """Pairs of drones whose airframe cylinders overlap now (horizontal centre distance under two
+        radii and vertical under one height): the world's collider knows only the scene."""
+        poses = {i: self.world.pose(i) for i in self.ids}
+        out: set[tuple[int, int]] = set()
+        for a_i, a in enumerate(self.ids):
+            for b in self.ids[a_i + 1 :]:
+                pa, pb = poses[a], poses[b]
+                if (
+                    math.hypot(pa.x_m - pb.x_m, pa.y_m - pb.y_m) < 2.0 * self.airframe_radius_m
+                    and abs(pa.z_m - pb.z_m) < self.airframe_height_m
+                ):
+                    out.add((a, b))
+        return out
+
     def after_world_step(self) -> None:
         """The world moved one tick: the drones' paths grow, each drone's least clearance to the scene
-        over the tick (``Multirotor.clearance_m``) goes into the subtask's 1 cm histogram."""
+        over the tick (``Multirotor.clearance_m``) goes into the subtask's 1 cm histogram, and pairs of
+        drones that came to overlap (sampled once per tick) count as drone-drone contacts."""
         for i in self.ids:
             xy = self._xy(i)
             self._paths[i].append(xy)
@@ -174,6 +198,9 @@ class SearchTask:
             self._clearance_min = min(self._clearance_min, c)
             k = CLEARANCE_BINS if not c < CLEARANCE_BINS / 100.0 else max(0, int(math.floor(c * 100.0)))
             self._clearance_hist[k] += 1
+        touching = self._pairs_touching()
+        self._drone_contacts += len(touching - self._touching)
+        self._touching = touching
 
     def after_tick(self, tick: int) -> None:
         """Tick ``tick`` (episode count, after the increment) is over: coverage sample every N ticks."""
@@ -221,6 +248,7 @@ class SearchTask:
             "min_clearance_m": float(self._clearance_min) if math.isfinite(self._clearance_min) else None,
             "clearance_hist_cm": [int(n) for n in self._clearance_hist],
             "idle_drone_ticks": int(self._idle_ticks),
+            "drone_contacts": int(self._drone_contacts),
             "first_exploit_tick": self._first_exploit,
         }
         if self.stats is not None:

@@ -25,9 +25,13 @@ class _Vehicle:
 class _World:
     def __init__(self, n: int) -> None:
         self.vehicles = {i: _Vehicle() for i in range(1, n + 1)}
+        self.at: dict[int, tuple[float, float, float]] = {i: (float(i), 0.0, 1.5) for i in self.vehicles}
 
     def pose(self, i: int) -> Pose:
-        return Pose(float(i), 0.0, 1.5, 0.0)
+        return Pose(*self.at[i], 0.0)
+
+    def place(self, i: int, x: float, y: float, z: float) -> None:
+        self.at[i] = (x, y, z)
 
     def vehicle(self, i: int) -> _Vehicle:
         return self.vehicles[i]
@@ -95,3 +99,25 @@ def test_no_exploit_gives_none_and_counters_restart_per_subtask() -> None:
     task.before_subtask(1, "bed")
     second = _run(task, [("explore", "explore"), ("exploit", "idle")])
     assert second["idle_drone_ticks"] == 0 and second["first_exploit_tick"] == 1
+
+
+def test_drone_drone_contacts_count_pairs_that_come_to_overlap() -> None:
+    """Two drones whose cylinders come to overlap (centres 0.2 m apart at the same height) count one
+    contact, however long they stay; apart and together again, a second; a pair 0.2 m apart but 0.5 m
+    above each other does not overlap."""
+    world = _World(2)
+    task = SearchTask(world, _Truth(), [1, 2], lambda: [], 100, 25)  # type: ignore[arg-type]
+    task.before_subtask(0, "chair")
+    # drone 1 hovers at (1, 0, 1.5); drone 2 moves
+    path = [
+        (2.0, 0.0, 1.5),
+        (1.2, 0.0, 1.5),
+        (1.2, 0.0, 1.5),
+        (2.0, 0.0, 1.5),
+        (1.2, 0.0, 2.0),
+        (1.2, 0.0, 1.5),
+    ]
+    for x, y, z in path:
+        world.place(2, x, y, z)
+        task.after_world_step()
+    assert task.subtask_record()["drone_contacts"] == 2
