@@ -407,6 +407,13 @@ class SafetyConfig(StrictModel):
         description="map obstacles within this of the airframe's edge count in every direction, also in view "
         "(a pitched camera does not see its own height band up close), m; 0 = only out of view",
     )
+    map_side_m: float = Field(
+        0.8,
+        ge=0,
+        description="map obstacles within this of the drone and outside the camera's horizontal view count "
+        "also for motion in view (the corridor's sides near the drone are never in the camera's view: a wall "
+        "corner beside the flight line), m; 0 = off",
+    )
 
 
 class ObstacleConfig(StrictModel):

@@ -119,6 +119,7 @@ class SafetyFilter:
         self._recent_xy = np.zeros((0, 2), dtype=np.float32)
         self._valid_frac = 1.0
         self._map_rel: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+        self._view_half_rad = math.radians(camera.hfov_deg / 2.0 - cfg.fov_margin_deg)
 
     def reset(self) -> None:
         """Forget the last setpoint and the local obstacle memory (a new flight)."""
@@ -157,17 +158,18 @@ class SafetyFilter:
     ) -> float:
         """Free distance (m, at most ``lookahead_m``) along the unit direction (ux, uy)."""
         lookahead = self.cfg.lookahead_m
-        in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= math.radians(
-            self.camera.hfov_deg / 2.0 - self.cfg.fov_margin_deg
-        )
+        in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= self._view_half_rad
         pts = self._recent_xy
         free = _corridor_distance(pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m, ux, uy, self.radius_m)
         if not in_view or self._valid_frac < self.cfg.min_valid_fraction:
             # out of view, or a frame of mostly no-returns (something nearer than the depth minimum?)
             free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle))
-        elif self.cfg.map_near_m > 0.0:
-            within = self.radius_m + self.cfg.map_near_m
-            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, within))
+        elif self.cfg.map_near_m > 0.0 or self.cfg.map_side_m > 0.0:
+            within = self.radius_m + self.cfg.map_near_m if self.cfg.map_near_m > 0.0 else 0.0
+            free = min(
+                free,
+                self._map_obstacle_distance(pose, ux, uy, obstacle, within, self.cfg.map_side_m),
+            )
         if not in_view:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
         return min(free, lookahead) if math.isfinite(free) else free
@@ -281,18 +283,24 @@ class SafetyFilter:
         uy: float,
         obstacle: NDArray[np.bool_],
         within_m: float = math.inf,
+        side_m: float = 0.0,
     ) -> float:
         """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a
-        cell) within the lookahead square around the drone; only cells within ``within_m`` of the
-        drone count. The cells are gathered once per :meth:`filter` call (every direction tried
-        that tick reuses them)."""
+        cell) within the lookahead square around the drone; when ``within_m`` is finite only cells
+        within ``within_m`` of the drone count, and (``side_m`` > 0) those within ``side_m`` that lie
+        outside the camera's horizontal view (less ``fov_margin_deg``: the camera cannot see them now).
+        The cells are gathered once per :meth:`filter` call (every direction tried that tick reuses them)."""
         if self._map_rel is None:
             self._map_rel = self._cells_rel(
                 obstacle, self._map_box(pose, self.cfg.lookahead_m + self.radius_m), pose
             )
         rx, ry = self._map_rel
         if math.isfinite(within_m):
-            near = np.hypot(rx, ry) <= within_m
+            dist = np.hypot(rx, ry)
+            near = dist <= within_m
+            if side_m > 0.0:
+                off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(ry, rx) - pose.yaw_rad))))
+                near |= (dist <= side_m) & (off_axis > self._view_half_rad)
             rx, ry = rx[near], ry[near]
         d = _corridor_distance(rx, ry, ux, uy, self.radius_m + 0.5 * self.geometry.cell_m)
         return d
