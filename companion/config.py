@@ -408,7 +408,7 @@ class SafetyConfig(StrictModel):
         "(a pitched camera does not see its own height band up close), m; 0 = only out of view",
     )
     map_side_m: float = Field(
-        0.8,
+        0.6,
         ge=0,
         description="map obstacles within this of the drone and outside the camera's horizontal view count "
         "also for motion in view (the corridor's sides near the drone are never in the camera's view: a wall "
