@@ -408,11 +408,12 @@ class SafetyConfig(StrictModel):
         "(a pitched camera does not see its own height band up close), m; 0 = only out of view",
     )
     map_side_m: float = Field(
-        0.6,
+        0.0,
         ge=0,
         description="map obstacles within this of the drone and outside the camera's horizontal view count "
         "also for motion in view (the corridor's sides near the drone are never in the camera's view: a wall "
-        "corner beside the flight line), m; 0 = off",
+        "corner beside the flight line; 0.6 removed that contact cause on dev seeds but lost goalswarm subtasks, see "
+        "docs/notes/safety.md, third round), m; 0 = off (default)",
     )
 
 
