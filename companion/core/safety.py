@@ -27,6 +27,9 @@ filter does, every tick, from the current depth frame and the map:
 * **Guidance** (``guide_angle_deg`` > 0, as PX4's ``CP_GUIDE_ANG``): when the corridor limits the
   speed, directions up to that angle either side (15° steps) are tried and the one that makes most
   progress along the setpoint is flown (slide past a door jamb instead of stalling at it).
+* **Map beside the view** (``map_side_m`` > 0; off by default, docs/notes/safety.md "Third round"):
+  for motion in view, map obstacle cells within that distance which lie outside the camera's view
+  count too (the corridor's sides near the drone are never in view: a wall corner beside the line).
 * **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
   command, most visibly in turns). If the free distance along that motion is less than its
   stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
