@@ -412,7 +412,7 @@ class SafetyConfig(StrictModel):
         ge=0,
         description="map obstacles within this of the drone and outside the camera's horizontal view count "
         "also for motion in view (the corridor's sides near the drone are never in the camera's view: a wall "
-        "corner beside the flight line; 0.6 removed that contact cause on dev seeds but lost goalswarm subtasks, see "
+        "corner beside the flight line; 0.8 removed that contact cause on dev seeds but lost goalswarm subtasks, see "
         "docs/notes/safety.md, third round), m; 0 = off (default)",
     )
 

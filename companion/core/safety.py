@@ -291,8 +291,7 @@ class SafetyFilter:
         """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a
         cell) within the lookahead square around the drone; when ``within_m`` is finite only cells
         within ``within_m`` of the drone count, and (``side_m`` > 0) those within ``side_m`` that lie
-        outside the camera's horizontal view (less ``fov_margin_deg``: the camera cannot see them now),
-        these with their centre (not less half a cell) kept at the corridor's radius.
+        outside the camera's horizontal view (less ``fov_margin_deg``: the camera cannot see them now).
         The cells are gathered once per :meth:`filter` call (every direction tried that tick reuses them)."""
         if self._map_rel is None:
             self._map_rel = self._cells_rel(
@@ -303,15 +302,11 @@ class SafetyFilter:
         if not math.isfinite(within_m):
             return _corridor_distance(rx, ry, ux, uy, cell_r)
         dist = np.hypot(rx, ry)
-        near = dist <= within_m
-        d = _corridor_distance(rx[near], ry[near], ux, uy, cell_r)
+        keep = dist <= within_m
         if side_m > 0.0:
             off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(ry, rx) - pose.yaw_rad))))
-            side = ~near & (dist <= side_m) & (off_axis > self._view_half_rad)
-            # a side cell's centre is kept at the corridor's radius (the planner's inflation), not
-            # less half a cell: a path the planner accepts along a wall is not slowed by it
-            d = min(d, _corridor_distance(rx[side], ry[side], ux, uy, self.radius_m))
-        return d
+            keep |= (dist <= side_m) & (off_axis > self._view_half_rad)
+        return _corridor_distance(rx[keep], ry[keep], ux, uy, cell_r)
 
     def _frame_points(self, pose: Pose, depth_m: NDArray[np.floating]) -> NDArray[np.float32]:
         """World xy (N, 2) of this frame's depth points in the airframe's height band (at most

@@ -209,22 +209,22 @@ def test_map_side_counts_a_mapped_corner_beside_the_flight_line() -> None:
     deg off the camera axis (outside its 42 deg view, so no depth point ever shows it at this range),
     known to the map. With map_near_m alone (0.1 m: only cells within 0.42 m of the drone) the corner
     is ignored and the drone flies on at 1 m/s into it (the traced contacts at 2 m altitude, dev seed
-    37); with ``map_side_m`` 0.6 map cells outside the view within 0.6 m count and the drone slows
+    37); with ``map_side_m`` 0.8 map cells outside the view within 0.8 m count and the drone slows
     so it can stop before touching it."""
     pitched = Pose(0.0, 0.0, 2.0, 0.0, cam_pitch_rad=math.radians(-30.0))
     corner = ((0.45, -0.35, 0.0), (0.95, -0.25, 2.6))  # its tip 0.5 m ahead, 0.25 m right of the line
     obst, expl = _maps([corner])
     depth = np.full((CAM.height_px, CAM.width_px), 2.5, dtype=np.float32)  # floor returns, none in the band
     near_only = _filter(CFG.model_copy(update={"map_near_m": 0.1})).filter(FWD, pitched, depth, obst, expl)
-    default_cfg = SafetyConfig(guide_angle_deg=0.0, map_side_m=0.6)  # the value tried (off by default)
+    default_cfg = SafetyConfig(guide_angle_deg=0.0, map_side_m=0.8)  # the value tried (off by default)
     side = _filter(default_cfg).filter(FWD, pitched, depth, obst, expl)
     assert near_only.velocity.vx_m_s == pytest.approx(1.0) and near_only.action == "clear"
     assert side.action == "slowed"
     assert side.free_m < 0.45
     v = side.velocity.vx_m_s
     assert v <= stopping_speed_m_s(side.free_m, default_cfg.reaction_s, default_cfg.brake_accel_m_s2) + 1e-9
-    # a side cell beyond the corridor's radius (a path along the planner's inflation) does not slow it
-    beside = ((0.35, -0.45, 0.0), (0.5, -0.31, 2.6))  # cell centres 0.325 m and more right of the line
+    # a side cell beyond the corridor (its radius and half a cell, 0.345 m) does not slow it
+    beside = ((0.35, -0.45, 0.0), (0.5, -0.36, 2.6))  # cell centres 0.375 m and more right of the line
     assert _filter(default_cfg).filter(FWD, pitched, depth, _maps([beside])[0], expl).action == "clear"
     # a cell inside the camera's view at the same range is left to the depth frame (drift-smeared map)
     ahead = ((0.55, -0.12, 0.0), (0.95, -0.08, 2.6))  # 8 deg off the axis, in view
