@@ -17,4 +17,6 @@ configs:
   goalswarm:              {strategy: goalswarm, n_agents: 2}
   goalswarm_no_handoff:   {strategy: goalswarm, n_agents: 2, overrides: {bidding: {goal_handoff: false}}}     # yield to any nearer peer, announce only when exploiting
   goalswarm_no_search:    {strategy: goalswarm, n_agents: 2, overrides: {agent: {search_when_no_frontiers: false}}}  # hover when frontiers run out
+  goalswarm_no_check:     {strategy: goalswarm, n_agents: 2, overrides: {verify: {enabled: false}}}  # STOP on arrival, no second look (2026-12-18)
+  goalswarm_no_lookaround: {strategy: goalswarm, n_agents: 2, overrides: {agent: {lookaround_ticks: 0}}}  # leave at once (2026-12-18)
   goalswarm_old_safety:   {strategy: goalswarm, n_agents: 2, overrides: {safety: {clearance_m: 0.10, map_near_m: 0.0, guide_angle_deg: 0.0}}}  # the filter before the second contact round

@@ -98,6 +98,8 @@ def test_behaviour_ablations_are_goalswarm_with_one_switch_off() -> None:
         "goalswarm_no_handoff": "bidding",
         "goalswarm_no_search": "agent",
         "goalswarm_old_safety": "safety",
+        "goalswarm_no_check": "verify",
+        "goalswarm_no_lookaround": "agent",
     }
     assert set(beh.configs) == {"goalswarm", *switched}
     for name, section in switched.items():
