@@ -44,6 +44,7 @@ from companion.core.frontiers import (
 from companion.core.geofence import Fence, fence_velocity
 from companion.core.goal import largest_blob, localize_goal
 from companion.core.grid import GridGeometry
+from companion.core.landing import landing_spot
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
 from companion.core.projection import LocalObservation, mask_points_world, project_depth, project_mask
@@ -263,6 +264,20 @@ class Agent:
         log.info("fixed camera at %.0f deg: aiming by height", math.degrees(pitch_rad))
         self._fixed_pitch_rad = float(pitch_rad)
         self._pitches_rad = [float(pitch_rad)]
+
+    def landing_spot(self, xy_m: tuple[float, float]) -> tuple[float, float] | None:
+        """Where to land from ``xy_m`` once the search is over: None to land here (clear of the mapped
+        obstacles by the airframe radius plus ``safety.clearance_m``), else the nearest explored spot
+        that is, within ``agent.landing_search_m`` (:func:`companion.core.landing.landing_spot`)."""
+        m = self.semantic_map
+        return landing_spot(
+            m.obstacle(),
+            m.explored(),
+            self.geometry,
+            xy_m,
+            self.cfg.planner.airframe_radius_m + self.cfg.safety.clearance_m,
+            self.cfg.agent.landing_search_m,
+        )
 
     def return_to(self, xy_m: tuple[float, float]) -> bool:
         """Abort the search: fly back to ``xy_m`` along a path through the known map (DESIGN §6b).

@@ -136,6 +136,8 @@ class CompanionApp:
         self.outcome = Outcome(drone_id=settings.drone_id, goal=settings.goal)
         self._start_xy: tuple[float, float] | None = None  # first observed position (agent's frame)
         self._aborting = False
+        self._to_landing: tuple[float, float] | None = None  # goal found, flying to a clear landing spot
+        self._landing_deadline = 0  # the step by which it must be there
         self._t_start = clock()
         self._reboots = link.state().reboots  # restarts seen before this mission are not ours
         self.obstacle_errors = 0
@@ -229,13 +231,19 @@ class CompanionApp:
             if res.status is StepStatus.STOPPED:
                 self._log_tick(pose, cmd, frame, phase=cmd.phase)
                 out.steps += 1
-                if self._aborting:  # the agent brought it home (or cannot): land here
+                if self._aborting or self._to_landing is not None:  # home or at the landing spot: land
                     return
                 self._announce_goal(cmd.goal_xy or (pose.x_m, pose.y_m))
                 out.goal_found, out.reason = True, "goal_found"
+                if self._reposition_for_landing(pose):
+                    self._pace(next_t)
+                    continue
                 return
             self._log_tick(pose, cmd, frame, phase=cmd.phase)
             out.steps += 1
+            if self._to_landing is not None and out.steps >= self._landing_deadline:
+                log.warning("drone %d: landing spot not reached, landing where it is", self.settings.drone_id)
+                return
             if out.steps >= self.settings.max_ticks * (2 if self._aborting else 1):
                 out.reason = "aborted" if self._aborting else "budget"  # aborting: land where it is
                 return
@@ -289,7 +297,7 @@ class CompanionApp:
                     return False
                 self._fly_home()
                 return True
-            if cmd.command == "set_prompt" and cmd.prompt and not self._aborting:
+            if cmd.command == "set_prompt" and cmd.prompt and not self._aborting and self._to_landing is None:
                 self.settings = AppSettings(**{**self.settings.__dict__, "goal": cmd.prompt})
                 self.outcome.goal = cmd.prompt
                 self.agent.set_goal(cmd.prompt)
@@ -347,6 +355,28 @@ class CompanionApp:
             )
         except Exception as err:  # the announcement is best effort; the drone already hovers
             log.warning("could not announce the goal: %s", err)
+
+    def _reposition_for_landing(self, pose: Pose) -> bool:
+        """The goal is found where the drone STOPped: True when the map shows an obstacle under or
+        beside it (a late-braking vehicle can end over the object) and the agent flies to the nearest
+        clear spot first (it STOPs there, then the mission lands); False to land here."""
+        find = getattr(self.agent, "landing_spot", None)
+        if not callable(find) or not self.settings.land_at_end:
+            return False
+        spot = find((pose.x_m, pose.y_m))
+        if spot is None or not self.agent.return_to(spot):
+            return False
+        log.info(
+            "drone %d: obstacle under the STOP point, landing at (%.2f, %.2f) instead",
+            self.settings.drone_id,
+            *spot,
+        )
+        self._to_landing = spot
+        # time for a detour of twice the search radius at the speed limit, plus the turn to it
+        nav = self.cfg.navigation
+        detour_ticks = 2.0 * self.cfg.agent.landing_search_m / nav.max_step_m + 180.0 / nav.max_turn_deg
+        self._landing_deadline = self.outcome.steps + int(math.ceil(detour_ticks))
+        return True
 
     def _fly_home(self) -> None:
         """Abort: back along the flown path at the current altitude, then land at the start."""

@@ -362,6 +362,9 @@ class AgentConfig(StrictModel):
     search_min_cells: int = Field(
         40, ge=1, description="a block needs this many unsearched cells to be a target"
     )
+    landing_search_m: float = Field(
+        2.0, gt=0, description="after the goal, land at the nearest spot clear of obstacles within this, m"
+    )
     lookaround_ticks: int = Field(
         12, ge=0, description="ticks turning in place at the start of each subtask (0 = none)"
     )

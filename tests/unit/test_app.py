@@ -313,6 +313,42 @@ def test_abort_uses_agent_return_to(setup) -> None:
     assert not any(isinstance(m, GoalFound) for m in bus.sent)
 
 
+class OverTheObjectAgent(ReturningAgent):
+    """STOPs at tick 8 (the goal found) over what its map says is an obstacle; its landing spot is
+    0.6 m north of there; ``return_to`` then flies it there and STOPs."""
+
+    def __init__(self, bus: GcsTap) -> None:
+        super().__init__(bus)
+        self.asked: tuple[float, float] | None = None
+
+    def landing_spot(self, xy_m: tuple[float, float]) -> tuple[float, float] | None:
+        self.asked = xy_m
+        return (xy_m[0], xy_m[1] + 0.6)
+
+    def step(self, obs: Obs) -> Cmd:
+        if self.home is None and obs.tick >= 8:
+            self.ticks.append(obs.tick)
+            return Cmd(
+                VelocityCommand(stop=True), stop=True, phase="stop", goal_xy=(obs.pose.x_m, obs.pose.y_m)
+            )
+        return super().step(obs)
+
+
+def test_goal_found_over_an_obstacle_lands_beside_it(setup) -> None:
+    """The goal is found where the map shows an obstacle under the drone (a late-braking autopilot
+    ended over the object): the app announces the goal, flies to the agent's landing spot, then lands
+    there, not where it STOPped."""
+    ap, link, bus, tap, tmp_path = setup
+    agent = OverTheObjectAgent(tap)
+    out = _app(link, tap, tmp_path, agent).run()
+    assert out.goal_found and out.reason == "goal_found" and out.landed
+    assert agent.asked is not None and agent.home == (agent.asked[0], agent.asked[1] + 0.6)
+    st = link.state()
+    assert st.pose is not None and math.dist((st.pose.x_m, st.pose.y_m), agent.home) < 0.4
+    assert math.dist((st.pose.x_m, st.pose.y_m), agent.asked) > 0.3
+    assert sum(isinstance(m, GoalFound) for m in bus.sent) == 1
+
+
 class BrokenAgent(ScriptedAgent):
     """Raises on its 5th tick."""
 
