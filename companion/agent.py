@@ -299,7 +299,10 @@ class Agent:
         pose = obs.pose
         if not cmd.stop and np.shape(obs.depth_m) == (self.cfg.camera.height_px, self.cfg.camera.width_px):
             m = self.semantic_map
-            res = self.safety.filter(cmd.velocity, pose, obs.depth_m, m.obstacle(), m.explored())
+            peers = None
+            if self.cfg.safety.peer_margin_m > 0.0:
+                peers = np.asarray([p.xy for p in self.swarm.peers(obs.time_s)], dtype=np.float64)
+            res = self.safety.filter(cmd.velocity, pose, obs.depth_m, m.obstacle(), m.explored(), peers)
             if res.action != "clear":
                 self.stats[f"safety_{res.action}"] += 1
                 cmd = replace(cmd, velocity=res.velocity)

@@ -434,6 +434,13 @@ class SafetyConfig(StrictModel):
         "corner beside the flight line; 0.8 removed that contact cause on dev seeds but lost goalswarm subtasks, see "
         "docs/notes/safety.md, third round), m; 0 = off (default)",
     )
+    peer_margin_m: float = Field(
+        0.0,
+        ge=0,
+        description="peers (their last heartbeat position) count as discs of the airframe radius plus this "
+        "margin (their motion since the heartbeat, up to 0.5 s at 2 Hz) in the corridor, m; 0 = off (default: "
+        "not yet measured, docs/notes/safety.md)",
+    )
 
 
 class ObstacleConfig(StrictModel):

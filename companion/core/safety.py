@@ -30,6 +30,10 @@ filter does, every tick, from the current depth frame and the map:
 * **Map beside the view** (``map_side_m`` > 0; off by default, docs/notes/safety.md "Third round"):
   for motion in view, map obstacle cells within that distance which lie outside the camera's view
   count too (the corridor's sides near the drone are never in view: a wall corner beside the line).
+* **Peers** (``peer_margin_m`` > 0; off by default, not yet measured): the other drones, at their
+  last heartbeat positions, are discs of the airframe radius plus ``peer_margin_m`` in the corridor
+  (the world's collider does not stop drones from flying into each other, and the camera is not
+  relied on to see them). Motion away from a peer is never limited by it.
 * **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
   command, most visibly in turns). If the free distance along that motion is less than its
   stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
@@ -115,6 +119,8 @@ class SafetyFilter:
         self.map_cfg = map_cfg
         self.geometry = geometry
         self.radius_m = float(airframe_radius_m) + cfg.clearance_m
+        self._peer_radius_m = self.radius_m + float(airframe_radius_m) + cfg.peer_margin_m
+        self._peers_xy = np.zeros((0, 2), dtype=np.float64)
         self._band_top_m = band_limits_m(map_cfg)[1]
         self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0, "guided": 0}
         self._last_xy_m_s = (0.0, 0.0)
@@ -137,11 +143,18 @@ class SafetyFilter:
         depth_m: NDArray[np.floating],
         obstacle: NDArray[np.bool_],
         explored: NDArray[np.bool_],
+        peers_xy: NDArray[np.floating] | None = None,
     ) -> SafetyResult:
-        """The setpoint ``cmd`` limited for the drone at ``pose`` with z-depth ``depth_m`` (H, W) m and
-        the map's bool (W, W) ``obstacle`` and ``explored`` cells."""
+        """The setpoint ``cmd`` limited for the drone at ``pose`` with z-depth ``depth_m`` (H, W) m, the
+        map's bool (W, W) ``obstacle`` and ``explored`` cells and the peers' positions ``peers_xy``
+        (P, 2) world m (used with ``peer_margin_m`` > 0)."""
         if not self.cfg.enabled:
             return SafetyResult(cmd, "clear", math.inf)
+        self._peers_xy = (
+            np.asarray(peers_xy, dtype=np.float64).reshape(-1, 2)
+            if peers_xy is not None and self.cfg.peer_margin_m > 0.0
+            else np.zeros((0, 2), dtype=np.float64)
+        )
         self._recent.append(self._frame_points(pose, depth_m))
         self._recent_xy = np.concatenate(list(self._recent)) if self._recent else np.zeros((0, 2), np.float32)
         self._map_rel = None  # this tick's map obstacle cells near the drone, found on first use
@@ -175,6 +188,9 @@ class SafetyFilter:
             )
         if not in_view:
             free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
+        if self._peers_xy.shape[0]:
+            px, py = self._peers_xy[:, 0] - pose.x_m, self._peers_xy[:, 1] - pose.y_m
+            free = min(free, _corridor_distance(px, py, ux, uy, self._peer_radius_m))
         return min(free, lookahead) if math.isfinite(free) else free
 
     def _limit(

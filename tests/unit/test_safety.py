@@ -262,3 +262,21 @@ def test_guidance_does_nothing_when_straight_is_clear_or_no_side_is_better() -> 
     walled = _filter(cfg).filter(FWD, POSE, _render([wall], POSE), obst, expl)
     assert walled.action in ("slowed", "stopped")
     assert walled.velocity.vy_m_s == 0.0
+
+
+def test_peers_are_obstacles_in_the_corridor_when_enabled() -> None:
+    """With peer_margin_m a peer 1.2 m ahead limits the speed to what stops short of its disc (its
+    airframe radius plus the margin beyond our corridor); moving away from a peer that is already
+    too close is not limited; with the default (0) peers change nothing."""
+    depth = _render([], POSE)
+    obst, expl = _maps()
+    peer = np.array([[POSE.x_m + 1.2, POSE.y_m]])
+    on = SafetyConfig(guide_angle_deg=0.0, map_near_m=0.0, map_side_m=0.0, peer_margin_m=0.3)
+    res = _filter(on).filter(FWD, POSE, depth, obst, expl, peer)
+    assert res.free_m == pytest.approx(1.2 - (R + R_AIR + 0.3), abs=1e-6)
+    assert res.action == "slowed" and res.velocity.vx_m_s < FWD.vx_m_s
+    close = np.array([[POSE.x_m - 0.3, POSE.y_m]])  # behind, inside the disc
+    away = _filter(on).filter(FWD, POSE, depth, obst, expl, close)
+    assert away.velocity.vx_m_s == pytest.approx(FWD.vx_m_s)
+    off = _filter().filter(FWD, POSE, depth, obst, expl, peer)
+    assert off.velocity == _filter().filter(FWD, POSE, depth, obst, expl).velocity
