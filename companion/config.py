@@ -392,6 +392,12 @@ class SafetyConfig(StrictModel):
         0.4, ge=0, description="a held setpoint (one 0.25 s tick) plus the vehicle's velocity lag, s"
     )
     brake_accel_m_s2: float = Field(3.0, gt=0, description="deceleration counted on when braking, m/s^2")
+    jerk_m_s3: float | None = Field(
+        None,
+        gt=0,
+        description="the deceleration ramps up at this jerk (a jerk-limited autopilot: ArduCopter "
+        "PSC_JERK_XY, default 5), m/s^3; None = at once (our SITL's vehicle model)",
+    )
     fov_margin_deg: float = Field(
         3.0, ge=0, description="motion counts as in view within the half field of view less this, deg"
     )

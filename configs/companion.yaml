@@ -173,6 +173,7 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   lookahead_m: 2.0           # obstacles looked for along the motion; 1 m/s needs 0.57 m to stop
   reaction_s: 0.4            # the setpoint is held one 0.25 s tick, the velocity lags 0.15 s
   brake_accel_m_s2: 3.0      # below the vehicle model's 4 m/s^2 acceleration limit
+  jerk_m_s3: null            # a real ArduCopter ramps its braking (PSC_JERK_XY 5, WPNAV_ACCEL 2.5): set 5.0 and 2.5 there
   fov_margin_deg: 3.0        # motion within +-18 deg of the camera axis counts as seen
   airframe_half_height_m: 0.1
   band_margin_m: 0.1         # depth points 0.1 m above and below the airframe count

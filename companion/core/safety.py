@@ -58,7 +58,7 @@ from companion.core.grid import GridGeometry
 from companion.core.projection import band_limits_m, camera_rotation, pixel_rays
 from companion.core.types import Pose, VelocityCommand, wrap_angle
 
-__all__ = ["SafetyFilter", "SafetyResult", "stopping_speed_m_s"]
+__all__ = ["SafetyFilter", "SafetyResult", "stopping_distance_m", "stopping_speed_m_s"]
 
 logger = logging.getLogger(__name__)
 
@@ -75,15 +75,45 @@ class SafetyResult:
     free_m: float
 
 
-def stopping_speed_m_s(free_m: float, reaction_s: float, brake_accel_m_s2: float) -> float:
-    """Largest speed (m/s) that comes to rest within ``free_m`` metres after ``reaction_s`` seconds
-    at constant speed and then a constant deceleration of ``brake_accel_m_s2``."""
+def stopping_distance_m(
+    speed_m_s: float, reaction_s: float, brake_accel_m_s2: float, jerk_m_s3: float | None = None
+) -> float:
+    """Distance (m) to rest from ``speed_m_s``: ``reaction_s`` at constant speed, then a deceleration
+    that ramps up at ``jerk_m_s3`` (None: at once) to ``brake_accel_m_s2`` and holds it. A jerk-limited
+    autopilot (ArduCopter's PSC_JERK_XY, PX4's MPC_JERK_*) needs the ramp: from 0.75 m/s at 2.5 m/s^2
+    and 5 m/s^3 it is 0.57 m after a 0.4 s reaction, against 0.41 m without it."""
+    v, a = max(0.0, speed_m_s), brake_accel_m_s2
+    d = v * reaction_s
+    if jerk_m_s3 is None or math.isinf(jerk_m_s3):
+        return d + v * v / (2.0 * a)
+    j = jerk_m_s3
+    if v >= a * a / (2.0 * j):  # the ramp reaches a: ramp for a / j, then constant deceleration
+        tau = a / j
+        v_after = v - a * a / (2.0 * j)
+        return d + v * tau - j * tau**3 / 6.0 + v_after * v_after / (2.0 * a)
+    t = math.sqrt(2.0 * v / j)  # stopped before the ramp reaches a
+    return d + v * t - j * t**3 / 6.0
+
+
+def stopping_speed_m_s(
+    free_m: float, reaction_s: float, brake_accel_m_s2: float, jerk_m_s3: float | None = None
+) -> float:
+    """Largest speed (m/s) that comes to rest within ``free_m`` metres (:func:`stopping_distance_m`)."""
     if not free_m > 0:
         return 0.0
     if math.isinf(free_m):
         return math.inf
-    a, t = brake_accel_m_s2, reaction_s
-    return a * (math.sqrt(t * t + 2.0 * free_m / a) - t)
+    if jerk_m_s3 is None or math.isinf(jerk_m_s3):
+        t, a = reaction_s, brake_accel_m_s2
+        return a * (math.sqrt(t * t + 2.0 * free_m / a) - t)
+    lo, hi = 0.0, stopping_speed_m_s(free_m, reaction_s, brake_accel_m_s2)  # the ramp only lowers it
+    for _ in range(40):  # the distance grows with the speed: bisection to ~1e-12 of hi
+        mid = 0.5 * (lo + hi)
+        if stopping_distance_m(mid, reaction_s, brake_accel_m_s2, jerk_m_s3) <= free_m:
+            lo = mid
+        else:
+            hi = mid
+    return lo
 
 
 def _corridor_distance(
@@ -211,7 +241,13 @@ class SafetyFilter:
         last = math.hypot(lx, ly)
         if last >= _MIN_SPEED_M_S:
             free_last = self._free_along(pose, lx / last, ly / last, depth_m, obstacle, explored)
-            if last > stopping_speed_m_s(free_last, self.cfg.reaction_s, self.cfg.brake_accel_m_s2) + 1e-6:
+            if (
+                last
+                > stopping_speed_m_s(
+                    free_last, self.cfg.reaction_s, self.cfg.brake_accel_m_s2, self.cfg.jerk_m_s3
+                )
+                + 1e-6
+            ):
                 self.stats["braked"] += 1
                 return SafetyResult(self._with(cmd, 0.0, 0.0, vz), "braked", free_last)
         speed = math.hypot(vx, vy)
@@ -219,7 +255,7 @@ class SafetyFilter:
             return SafetyResult(self._with(cmd, vx, vy, vz), action, math.inf)
         ux, uy = vx / speed, vy / speed
         free = self._free_along(pose, ux, uy, depth_m, obstacle, explored)
-        allowed = stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2)
+        allowed = stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2, self.cfg.jerk_m_s3)
         if allowed < speed and self.cfg.guide_angle_deg > 0.0:
             guided = self._guide(pose, ux, uy, speed, allowed, depth_m, obstacle, explored)
             if guided is not None:
@@ -264,7 +300,12 @@ class SafetyFilter:
                 c, s_ = math.cos(sign * ang), math.sin(sign * ang)
                 dx, dy = c * ux - s_ * uy, s_ * ux + c * uy
                 free = self._free_along(pose, dx, dy, depth_m, obstacle, explored)
-                v = min(speed, stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2))
+                v = min(
+                    speed,
+                    stopping_speed_m_s(
+                        free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2, self.cfg.jerk_m_s3
+                    ),
+                )
                 if v * cos_a > best_progress + 1e-6:
                     best_progress = v * cos_a
                     best = (v * dx, v * dy, free)

@@ -280,3 +280,21 @@ def test_peers_are_obstacles_in_the_corridor_when_enabled() -> None:
     assert away.velocity.vx_m_s == pytest.approx(FWD.vx_m_s)
     off = _filter().filter(FWD, POSE, depth, obst, expl, peer)
     assert off.velocity == _filter().filter(FWD, POSE, depth, obst, expl).velocity
+
+
+def test_a_jerk_limited_brake_needs_more_room() -> None:
+    """With a deceleration ramp (jerk) the stopping distance is longer (0.57 m from 0.75 m/s at 2.5 m/s^2
+    and 5 m/s^3 after 0.4 s; 0.41 m without), the allowed speed lower, and that speed stops exactly
+    within the free distance; without a jerk the closed form is unchanged."""
+    from companion.core.safety import stopping_distance_m
+
+    assert stopping_distance_m(0.75, 0.4, 2.5, 5.0) == pytest.approx(0.574, abs=1e-3)
+    assert stopping_distance_m(0.75, 0.4, 2.5) == pytest.approx(0.4125)
+    assert stopping_distance_m(0.2, 0.0, 2.5, 5.0) == pytest.approx(
+        (2 / 3) * 0.2 * math.sqrt(0.08)
+    )  # ramp only
+    for free in (0.05, 0.3, 0.6, 1.5):
+        v = stopping_speed_m_s(free, 0.4, 2.5, 5.0)
+        assert v < stopping_speed_m_s(free, 0.4, 2.5)
+        assert stopping_distance_m(v, 0.4, 2.5, 5.0) == pytest.approx(free, abs=1e-6)
+        assert stopping_distance_m(stopping_speed_m_s(free, 0.4, 2.5), 0.4, 2.5) == pytest.approx(free)
