@@ -267,16 +267,12 @@ class Agent:
 
     def landing_spot(self, xy_m: tuple[float, float]) -> tuple[float, float] | None:
         """Where to land from ``xy_m`` once the search is over: None to land here (clear of the mapped
-        obstacles by the airframe radius plus ``safety.clearance_m``), else the nearest explored spot
-        that is, within ``agent.landing_search_m`` (:func:`companion.core.landing.landing_spot`)."""
+        obstacles by ``agent.landing_clear_m``), else the nearest explored spot that is, within
+        ``agent.landing_search_m`` (:func:`companion.core.landing.landing_spot`)."""
         m = self.semantic_map
+        ac = self.cfg.agent
         return landing_spot(
-            m.obstacle(),
-            m.explored(),
-            self.geometry,
-            xy_m,
-            self.cfg.planner.airframe_radius_m + self.cfg.safety.clearance_m,
-            self.cfg.agent.landing_search_m,
+            m.obstacle(), m.explored(), self.geometry, xy_m, ac.landing_clear_m, ac.landing_search_m
         )
 
     def return_to(self, xy_m: tuple[float, float]) -> bool:

@@ -362,6 +362,12 @@ class AgentConfig(StrictModel):
     search_min_cells: int = Field(
         40, ge=1, description="a block needs this many unsearched cells to be a target"
     )
+    landing_clear_m: float = Field(
+        0.6,
+        gt=0,
+        description="after the goal, land only where mapped obstacles are this far (airframe 0.17 + clearance "
+        "0.15 + the drift of a landing, 0.26 m on a real ArduCopter), m",
+    )
     landing_search_m: float = Field(
         2.0, gt=0, description="after the goal, land at the nearest spot clear of obstacles within this, m"
     )

@@ -149,7 +149,9 @@ agent:
   search_var_frac: 0.9       # value-map variance above 0.9 var0: the detector never saw the cell for this prompt
   search_block_m: 1.0        # unsearched space grouped in 1 m blocks, each a target the drones bid for
   search_min_cells: 40       # at least 0.1 m^2 unsearched in a block
-  landing_search_m: 2.0      # issue 17: after the goal, land where the map is clear by 0.32 m (not on the object)
+  landing_clear_m: 0.6       # issue 17: after the goal, land only 0.6 m from mapped obstacles (airframe + clearance
+                             #   + 0.26 m of landing drift measured on a real ArduCopter), not on the object ...
+  landing_search_m: 2.0      # ... searched for within 2 m
   lookaround_ticks: 12       # issue 15: a full turn (12 x 30 deg, 3 s) where each subtask starts, before leaving
   lookaround_query_every_ticks: 1  # one query per 30 deg step: the 42 deg field of view leaves no gap
   search_relax: 0.5          # all searched: blocks above 0.45, 0.225, 0.11 var0 (looked at least), then any block,
