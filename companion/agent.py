@@ -371,7 +371,10 @@ class Agent:
             every = cfg.verify.query_every_ticks
         elif self._looking_around():
             every = cfg.agent.lookaround_query_every_ticks
-        if st.prompt is not None and st.tick % every == 0:
+        # faster than the paper's rate only as fast as the detector answers: a new frame would
+        # supersede the one still in flight (the background worker keeps one live query)
+        busy = every < cfg.perception.query_every_ticks and st.pending.live_waiting() > 0
+        if st.prompt is not None and st.tick % every == 0 and not busy:
             frame_id = obs.frame_id if obs.frame_id >= 0 else obs.tick
             try:
                 queries.submit(st.prompt, frame_id, obs.rgb)

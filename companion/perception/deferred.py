@@ -78,6 +78,10 @@ class PendingQueries(Generic[C]):
     def __len__(self) -> int:
         return len(self._items)
 
+    def live_waiting(self) -> int:
+        """How many live-frame queries (frame id >= 0; stored frames have negative ids) still wait."""
+        return sum(1 for fid in self._items if fid >= 0)
+
     def add(self, query: PendingQuery[C]) -> None:
         """Hold ``query`` until its answer arrives (a second query about the same frame replaces it)."""
         self._items[int(query.frame_id)] = query
