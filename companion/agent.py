@@ -47,7 +47,7 @@ from companion.core.grid import GridGeometry
 from companion.core.landing import landing_spot
 from companion.core.navigation import DepthSectorController, OccupancyView
 from companion.core.planner import Planner, Window
-from companion.core.projection import LocalObservation, mask_points_world, project_depth, project_mask
+from companion.core.projection import LocalObservation, mask_points_world, points_to_cells, project_depth
 from companion.core.replan import Replan, replan
 from companion.core.safety import SafetyFilter
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
@@ -141,6 +141,14 @@ class AgentCommand:
     mode: str
     goal_xy: tuple[float, float] | None = None
     target_xy: tuple[float, float] | None = None
+
+
+def _z_range_of(pts: NDArray[np.float64]) -> tuple[float, float] | None:
+    """10th and 90th percentile world heights (m) of an object's mask points (3, N), None without any."""
+    if not pts.shape[1]:
+        return None
+    lo, hi = np.percentile(pts[2], [10.0, 90.0])
+    return (float(lo), float(hi))
 
 
 class Agent:
@@ -460,7 +468,8 @@ class Agent:
             if from_memory:
                 self.stats["memory_detections"] += 1
             try:
-                rc = project_mask(res.best.mask, depth_m, pose, cfg.camera, cfg.map, self.geometry)
+                pts = mask_points_world(res.best.mask, depth_m, pose, cfg.camera)
+                rc = points_to_cells(pts, self.geometry)  # project_mask, keeping the points
             except ValueError as err:
                 self.stats["mask_error"] += 1
                 log.warning("detection mask dropped: %s", err)
@@ -470,7 +479,7 @@ class Agent:
             if rc.shape[0] > 0 and self._rejected_at(rc):
                 self.stats["rejected_seen_again"] += 1  # the check already rejected this object
                 return
-            z_range = self._mask_z_range_m(res.best, depth_m, pose)
+            z_range = _z_range_of(pts)
             if rc.shape[0] > 0 and not res.confirmed:
                 cx, cy = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
                 self.subtask.candidate = (
@@ -537,11 +546,7 @@ class Agent:
             if self._rejected_xy((g.x_m, g.y_m)):
                 self.stats["rejected_peer_goals"] += 1
                 continue
-            r, c = self.geometry.world_to_cell(g.x_m, g.y_m)
-            offs = disc_offsets(max(1.5, math.sqrt(self.cfg.agent.goal_min_cells)))
-            rc = offs + np.array([int(r), int(c)])
-            w = self.geometry.width_cells
-            rc = rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
+            rc = self._disc_cells((g.x_m, g.y_m), max(1.5, math.sqrt(self.cfg.agent.goal_min_cells)))
             if rc.shape[0]:
                 value = int(round(255 * min(1.0, max(0.0, g.confidence))))
                 self.semantic_map.integrate_cells(GOAL_CHANNEL, rc.astype(np.int64), max(1, value))
@@ -835,20 +840,6 @@ class Agent:
         check.record(hit)
         self.stats["check_hits" if hit else "check_misses"] += 1
 
-    def _mask_z_range_m(
-        self, det: Detection, depth_m: NDArray[np.float32], pose: Pose
-    ) -> tuple[float, float] | None:
-        """10th and 90th percentile world heights (m) of a detection's mask points, None without
-        valid depth."""
-        try:
-            pts = mask_points_world(det.mask, depth_m, pose, self.cfg.camera)
-        except ValueError:
-            return None
-        if not pts.shape[1]:
-            return None
-        lo, hi = np.percentile(pts[2], [10.0, 90.0])
-        return (float(lo), float(hi))
-
     def _rejected_xy(self, xy: XY) -> bool:
         r = self.cfg.verify.reject_radius_m
         return any(math.dist(xy, q) <= r for q in self.subtask.rejected)
@@ -872,17 +863,21 @@ class Agent:
         st.assignment, st.replan_now = None, True
         self.gate.reset()
 
+    def _disc_cells(self, xy: XY, radius_cells: float) -> NDArray[np.int64]:
+        """Map cells (N, 2) within ``radius_cells`` of world point ``xy``, clipped to the grid."""
+        r, c = self.geometry.world_to_cell(*xy)
+        rc = disc_offsets(radius_cells) + np.array([int(r), int(c)])
+        w = self.geometry.width_cells
+        return rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
+
     def _drop_rejected(self) -> None:
         """Zero the goal-channel cells within ``verify.reject_radius_m`` of every rejected object in
         both maps (peers' map deltas may carry them back)."""
         if not self.subtask.rejected:
             return
-        w = self.geometry.width_cells
-        offs = disc_offsets(self.cfg.verify.reject_radius_m / self.cfg.map.cell_m)
+        radius_cells = self.cfg.verify.reject_radius_m / self.cfg.map.cell_m
         for xy in self.subtask.rejected:
-            r, c = self.geometry.world_to_cell(*xy)
-            rc = offs + np.array([int(r), int(c)])
-            rc = rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
+            rc = self._disc_cells(xy, radius_cells)
             for m in (self.own_map, self.semantic_map):
                 m.data[GOAL_CHANNEL, rc[:, 0], rc[:, 1]] = 0
 

@@ -50,6 +50,7 @@ __all__ = [
     "band_limits_m",
     "camera_rotation",
     "pixel_rays",
+    "points_to_cells",
     "project_depth",
     "mask_points_world",
     "project_mask",
@@ -396,7 +397,11 @@ def project_mask(
     Every mask pixel with valid depth is projected (full resolution, any height: the mask already
     says it is the object, :func:`mask_points_world`); points outside the map are dropped.
     """
-    pts = mask_points_world(mask, depth_m, pose, camera)
+    return points_to_cells(mask_points_world(mask, depth_m, pose, camera), geometry)
+
+
+def points_to_cells(pts: NDArray[np.float64], geometry: GridGeometry) -> NDArray[np.int64]:
+    """Map cells (row, col), int (N, 2), unique, of world points (3, N) m; points outside the map are dropped."""
     if pts.shape[1] == 0:
         return np.zeros((0, 2), dtype=np.int64)
     rows, cols = geometry.world_to_cell(pts[0], pts[1])
