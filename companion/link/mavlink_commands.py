@@ -178,11 +178,23 @@ class CommandChannel:
                 self.fixed_camera_reason = f"gimbal command refused ({name})"
             else:
                 self._gimbal_answered = True
+                self._request_gimbal_attitude()
         elif self._clock() - self._gimbal_sent_s > self.cfg.command_timeout_s * (
             1 + self.cfg.command_retries
         ):
             self.fixed_camera_reason = "gimbal command not answered"
         return self.fixed_camera_reason
+
+    def _request_gimbal_attitude(self) -> None:
+        """Once a gimbal has accepted a command, ask for its attitude at the telemetry rate, so the
+        vehicle state's camera pitch is the gimbal's own (ArduCopter 4.5 streams
+        GIMBAL_DEVICE_ATTITUDE_STATUS only in EXTRA3, which nobody asks for by default; a vehicle
+        without a mount is not asked, since it answers each request with a STATUSTEXT)."""
+        self.command_long(
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+            (mavlink2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS, 1e6 / self.cfg.telemetry_rate_hz),
+            wait_ack=False,
+        )
 
     def set_camera_pitch(self, pitch_rad: float) -> None:
         """Point the camera gimbal (positive = up); sent only when it changes, no ack wait (the ack

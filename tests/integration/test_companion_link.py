@@ -5,6 +5,7 @@ landing. Plus the same link against a real ArduPilot SITL when one is installed.
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import socket
@@ -116,13 +117,14 @@ def test_link_flies_the_sitl(sitl) -> None:
 _ARDUCOPTER = os.environ.get("GOALSWARM_ARDUCOPTER") or shutil.which("arducopter")
 
 # What sim_vehicle.py's copter defaults set that a bare ``arducopter`` needs: a frame (quad, plus),
-# and a servo tilt gimbal on SERVO9 with its attitude in the EXTRA3 stream of both serial ports, so
-# the companion's DO_MOUNT_CONTROL has a mount to move (stock SITL has MNT1_TYPE 0: no mount).
+# and a servo tilt gimbal on SERVO9 with its attitude in the EXTRA3 stream of the serial ports that
+# camera-only uses, so the companion's DO_MOUNT_CONTROL has a mount to move (stock SITL has MNT1_TYPE
+# 0: no mount). The companion's own port (SERIAL0) streams no EXTRA3: the link asks for the gimbal's
+# attitude itself once the gimbal has accepted a command.
 _ARDUCOPTER_DEFAULTS = """FRAME_CLASS 1
 FRAME_TYPE 0
 MNT1_TYPE 1
 SERVO9_FUNCTION 7
-SR0_EXTRA3 10
 SR1_EXTRA3 10
 SR2_EXTRA3 10
 INS_ACCOFFS_X 0.001
@@ -149,8 +151,9 @@ INS_ACC2SCAL_Z 1.001
     reason="no real ArduCopter SITL binary (set GOALSWARM_ARDUCOPTER or put arducopter on PATH)",
 )
 def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
-    """A real ArduCopter SITL: the link takes off in GUIDED, and ``goalswarm sitl --camera-only``
-    renders frames at the pose that ArduPilot reports (steps in docs/notes/mavlink.md)."""
+    """A real ArduCopter SITL: the link takes off in GUIDED, the gimbal takes the companion's pitch
+    and the link's state reports it, and ``goalswarm sitl --camera-only`` renders frames at the pose
+    that ArduPilot reports (steps in docs/notes/mavlink.md)."""
     from companion.link.camera import ZmqCameraSource
     from companion.link.camera_codec import decode_frame
 
@@ -184,6 +187,18 @@ def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
         assert st.pose is not None and st.pose.z_m > 1.2
         frame = source.latest(timeout_s=20.0)
         assert frame is not None and frame.depth_m.shape == (360, 640)
+        pitch = math.radians(-30.0)
+        deadline = time.monotonic() + 20.0
+        while True:  # as the mission loop: the gimbal setpoint every tick (sent only when it changes)
+            link.set_camera_pitch(pitch)
+            pose = link.state().pose
+            if pose is not None and abs(pose.cam_pitch_rad - pitch) < math.radians(3.0):
+                break
+            assert time.monotonic() < deadline, (
+                f"the link's camera pitch stayed at {pose and pose.cam_pitch_rad}"
+            )
+            time.sleep(0.1)
+        assert link.fixed_camera_pitch_rad is None
         FlightController(link).land()
     finally:
         if source is not None:

@@ -255,6 +255,8 @@ def test_gimbal_refused_means_fixed_camera(flavor: Flavor, caplog) -> None:
         assert sum(c in gimbal for c, _ in ap.commands) == sent  # no more gimbal commands
         assert link.state().pose.cam_pitch_rad == pytest.approx(math.radians(-20.0))
         assert sum("fixed camera" in r.getMessage() for r in caplog.records) == 1
+        # a vehicle without a mount is never asked for a gimbal attitude (it would answer in STATUSTEXT)
+        assert not _interval_requested(ap, m2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS)
     finally:
         link.close()
         ap.close()
@@ -267,6 +269,12 @@ def test_gimbal_accepted_keeps_the_gimbal(flying) -> None:
     time.sleep(0.3)
     link.set_camera_pitch(math.radians(-30))
     assert link.fixed_camera_pitch_rad is None
+    # a gimbal that answered is asked for its attitude (ArduCopter streams it only in EXTRA3)
+    assert _wait(lambda: _interval_requested(ap, m2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS))
+
+
+def _interval_requested(ap, msg_id: int) -> bool:
+    return any(c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and int(p[0]) == msg_id for c, p in ap.commands)
 
 
 def test_origin_only_when_the_vehicle_has_none() -> None:
