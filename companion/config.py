@@ -446,6 +446,13 @@ class SafetyConfig(StrictModel):
         "corner beside the flight line; 0.8 removed that contact cause on dev seeds but lost goalswarm subtasks, see "
         "docs/notes/safety.md, third round), m; 0 = off (default)",
     )
+    recover_speed_m_s: float = Field(
+        0.0,
+        ge=0,
+        description="when the setpoint is stopped and an obstacle lies within the clearance disc (airframe "
+        "radius + clearance_m), back away from it at up to this speed, where the way out is known free "
+        "(an overshoot into a wall on a real autopilot otherwise forbids every motion), m/s; 0 = off",
+    )
     peer_margin_m: float = Field(
         0.0,
         ge=0,

@@ -37,6 +37,10 @@ filter does, every tick, from the current depth frame and the map:
 * **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
   command, most visibly in turns). If the free distance along that motion is less than its
   stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
+* **Recovery** (``recover_speed_m_s`` > 0; off by default): a setpoint left with no horizontal
+  speed while an obstacle lies inside the clearance disc backs away from it, slowly, where the way
+  out is free (an overshoot into a wall, as a real jerk-limited autopilot makes, otherwise forbids
+  every motion toward the goal and the drone stays against the wall).
 * **Descent**: no downward speed while a map obstacle lies under the inflated disc and the vehicle
   is within ``descent_guard_m`` of the obstacle band's top (furniture stands in the band).
 
@@ -63,11 +67,13 @@ __all__ = ["SafetyFilter", "SafetyResult", "stopping_distance_m", "stopping_spee
 logger = logging.getLogger(__name__)
 
 _MIN_SPEED_M_S = 1e-3
+_RECOVER_STEP_M = 0.05  # a way out is judged by where a step of this length puts the drone
 
 
 @dataclass(frozen=True, slots=True)
 class SafetyResult:
-    """The filtered setpoint, what was done (``clear``, ``slowed``, ``guided``, ``stopped``, ``no_descent``) and
+    """The filtered setpoint, what was done (``clear``, ``slowed``, ``guided``, ``stopped``, ``braked``,
+    ``recovered``, ``no_descent``) and
     the free distance (m) found along the commanded direction (inf when not moving horizontally)."""
 
     velocity: VelocityCommand
@@ -117,16 +123,24 @@ def stopping_speed_m_s(
 
 
 def _corridor_distance(
-    rel_x: NDArray[np.floating], rel_y: NDArray[np.floating], ux: float, uy: float, radius_m: float
+    rel_x: NDArray[np.floating],
+    rel_y: NDArray[np.floating],
+    ux: float,
+    uy: float,
+    radius_m: float,
+    skip_inside: bool = False,
 ) -> float:
     """Travel along (ux, uy) before a disc of ``radius_m`` at the origin touches one of the points
     (rel_x, rel_y) (m); points behind or beside the disc's path are ignored. 0 if one is already
-    inside the disc ahead; inf if none is in the way."""
+    inside the disc ahead (``skip_inside``: points already inside are ignored, for a way out that
+    :meth:`SafetyFilter._recover` checks against them itself); inf if none is in the way."""
     if rel_x.size == 0:
         return math.inf
     along = rel_x * ux + rel_y * uy
     lat = np.abs(rel_x * uy - rel_y * ux)
     ahead = (along > 0.0) & (lat < radius_m)
+    if skip_inside:
+        ahead &= rel_x * rel_x + rel_y * rel_y >= radius_m * radius_m
     if not ahead.any():
         return math.inf
     s = along[ahead] - np.sqrt(radius_m * radius_m - lat[ahead] ** 2)
@@ -152,7 +166,9 @@ class SafetyFilter:
         self._peer_radius_m = self.radius_m + float(airframe_radius_m) + cfg.peer_margin_m
         self._peers_xy = np.zeros((0, 2), dtype=np.float64)
         self._band_top_m = band_limits_m(map_cfg)[1]
-        self.stats: dict[str, int] = {"slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0, "guided": 0}
+        self.stats: dict[str, int] = {
+            "slowed": 0, "stopped": 0, "no_descent": 0, "braked": 0, "guided": 0, "recovered": 0
+        }  # fmt: skip
         self._last_xy_m_s = (0.0, 0.0)
         self._recent: deque[NDArray[np.float32]] = deque(maxlen=cfg.memory_ticks)
         self._recent_xy = np.zeros((0, 2), dtype=np.float32)
@@ -189,6 +205,16 @@ class SafetyFilter:
         self._recent_xy = np.concatenate(list(self._recent)) if self._recent else np.zeros((0, 2), np.float32)
         self._map_rel = None  # this tick's map obstacle cells near the drone, found on first use
         res = self._limit(cmd, pose, depth_m, obstacle, explored)
+        if (
+            self.cfg.recover_speed_m_s > 0.0
+            and res.action != "braked"
+            and math.hypot(res.velocity.vx_m_s, res.velocity.vy_m_s) < _MIN_SPEED_M_S
+        ):
+            out = self._recover(pose, depth_m, obstacle, explored)
+            if out is not None:
+                rx, ry, rfree = out
+                self.stats["recovered"] += 1
+                res = SafetyResult(self._with(res.velocity, rx, ry, res.velocity.vz_m_s), "recovered", rfree)
         self._map_rel = None
         self._last_xy_m_s = (res.velocity.vx_m_s, res.velocity.vy_m_s)
         return res
@@ -201,26 +227,31 @@ class SafetyFilter:
         depth_m: NDArray[np.floating],
         obstacle: NDArray[np.bool_],
         explored: NDArray[np.bool_],
+        skip_inside: bool = False,
     ) -> float:
-        """Free distance (m, at most ``lookahead_m``) along the unit direction (ux, uy)."""
+        """Free distance (m, at most ``lookahead_m``) along the unit direction (ux, uy)
+        (``skip_inside``: obstacles already inside the corridor's disc do not count, see
+        :func:`_corridor_distance`)."""
         lookahead = self.cfg.lookahead_m
         in_view = abs(wrap_angle(math.atan2(uy, ux) - pose.yaw_rad)) <= self._view_half_rad
         pts = self._recent_xy
-        free = _corridor_distance(pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m, ux, uy, self.radius_m)
+        free = _corridor_distance(
+            pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m, ux, uy, self.radius_m, skip_inside
+        )
         if not in_view or self._valid_frac < self.cfg.min_valid_fraction:
             # out of view, or a frame of mostly no-returns (something nearer than the depth minimum?)
-            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle))
+            free = min(free, self._map_obstacle_distance(pose, ux, uy, obstacle, skip_inside=skip_inside))
         elif self.cfg.map_near_m > 0.0 or self.cfg.map_side_m > 0.0:
             within = self.radius_m + self.cfg.map_near_m if self.cfg.map_near_m > 0.0 else 0.0
             free = min(
                 free,
-                self._map_obstacle_distance(pose, ux, uy, obstacle, within, self.cfg.map_side_m),
+                self._map_obstacle_distance(pose, ux, uy, obstacle, within, self.cfg.map_side_m, skip_inside),
             )
         if not in_view:
-            free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored))
+            free = min(free, self._known_free_distance(pose, ux, uy, obstacle, explored, skip_inside))
         if self._peers_xy.shape[0]:
             px, py = self._peers_xy[:, 0] - pose.x_m, self._peers_xy[:, 1] - pose.y_m
-            free = min(free, _corridor_distance(px, py, ux, uy, self._peer_radius_m))
+            free = min(free, _corridor_distance(px, py, ux, uy, self._peer_radius_m, skip_inside))
         return min(free, lookahead) if math.isfinite(free) else free
 
     def _limit(
@@ -311,6 +342,75 @@ class SafetyFilter:
                     best = (v * dx, v * dy, free)
         return best
 
+    def _recover(
+        self,
+        pose: Pose,
+        depth_m: NDArray[np.floating],
+        obstacle: NDArray[np.bool_],
+        explored: NDArray[np.bool_],
+    ) -> tuple[float, float, float] | None:
+        """A way out when obstacles lie inside the clearance disc (``radius_m`` of the centre; map cells
+        within that plus half a cell): of 24 directions around the push away from them (per 15 deg of
+        bearing, the deepest intruder pushes), those in which a ``_RECOVER_STEP_M`` step brings the drone
+        nearer to none of them than the nearest is now, at up to ``recover_speed_m_s`` limited like any
+        setpoint by the free distance that way (obstacles outside the disc; out of view, known free on
+        the centre line on the map), the one that goes farthest along the push: its velocity (m/s) and
+        free distance (m); None when nothing intrudes or there is no way out. Intruders are this and the
+        last frames' depth points, and the map's obstacle cells outside the camera's view (where the
+        camera looks its depth is authoritative)."""
+        pts = self._recent_xy
+        if self._map_rel is None:
+            self._map_rel = self._cells_rel(
+                obstacle, self._map_box(pose, self.cfg.lookahead_m + self.radius_m), pose
+            )
+        mx, my = self._map_rel
+        off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(my, mx) - pose.yaw_rad))))
+        cell_r = self.radius_m + 0.5 * self.geometry.cell_m
+        unseen = (off_axis > self._view_half_rad) & (np.hypot(mx, my) < cell_r)
+        xy = np.concatenate(
+            [
+                np.stack([pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m], axis=1).astype(np.float64),
+                np.stack([mx[unseen], my[unseen]], axis=1),
+            ]
+        )
+        dist = np.hypot(xy[:, 0], xy[:, 1])
+        reach = np.concatenate([np.full(pts.shape[0], self.radius_m), np.full(int(unseen.sum()), cell_r)])
+        inside = (dist < reach) & (dist > 1e-6)
+        if not inside.any():
+            return None
+        xy, dist = xy[inside], dist[inside]
+        nearest = float(dist.min())
+        # the push away: per 15 deg sector of bearing the deepest intruder (a wall seen by 700 depth
+        # points pushes no harder than one known from 40 map cells)
+        depth_in = reach[inside] - dist
+        sector = (
+            np.floor((np.arctan2(xy[:, 1], xy[:, 0]) + math.pi) / math.radians(15.0)).astype(np.int64) % 24
+        )
+        deepest = np.zeros(24)
+        np.maximum.at(deepest, sector, depth_in)
+        centres = (np.arange(24) + 0.5) * math.radians(15.0) - math.pi
+        px, py = -float((deepest * np.cos(centres)).sum()), -float((deepest * np.sin(centres)).sum())
+        if math.hypot(px, py) < 1e-9:
+            return None  # pushed equally from all sides
+        push_ang = math.atan2(py, px)
+        best: tuple[float, float, float] | None = None
+        best_gain = 0.0
+        for k in range(-11, 13):  # 24 directions around the push
+            ang = push_ang + math.radians(15.0 * k)
+            ux, uy = math.cos(ang), math.sin(ang)
+            nearest_after = np.hypot(xy[:, 0] - _RECOVER_STEP_M * ux, xy[:, 1] - _RECOVER_STEP_M * uy).min()
+            if nearest_after < nearest - 1e-9:
+                continue  # deeper into one of the intruders
+            free = self._free_along(pose, ux, uy, depth_m, obstacle, explored, skip_inside=True)
+            v = min(
+                self.cfg.recover_speed_m_s,
+                stopping_speed_m_s(free, self.cfg.reaction_s, self.cfg.brake_accel_m_s2, self.cfg.jerk_m_s3),
+            )
+            gain = v * math.cos(math.radians(15.0 * k))
+            if v >= _MIN_SPEED_M_S and gain > best_gain + 1e-9:
+                best_gain, best = gain, (v * ux, v * uy, free)
+        return best
+
     @staticmethod
     def _with(cmd: VelocityCommand, vx: float, vy: float, vz: float) -> VelocityCommand:
         return VelocityCommand(vx, vy, vz, cmd.yaw_rate_rad_s, cmd.cam_pitch_rad, cmd.stop)
@@ -344,6 +444,7 @@ class SafetyFilter:
         obstacle: NDArray[np.bool_],
         within_m: float = math.inf,
         side_m: float = 0.0,
+        skip_inside: bool = False,
     ) -> float:
         """Free travel before the inflated disc touches a map obstacle cell (its centre, less half a
         cell) within the lookahead square around the drone; when ``within_m`` is finite only cells
@@ -357,13 +458,13 @@ class SafetyFilter:
         rx, ry = self._map_rel
         cell_r = self.radius_m + 0.5 * self.geometry.cell_m
         if not math.isfinite(within_m):
-            return _corridor_distance(rx, ry, ux, uy, cell_r)
+            return _corridor_distance(rx, ry, ux, uy, cell_r, skip_inside)
         dist = np.hypot(rx, ry)
         keep = dist <= within_m
         if side_m > 0.0:
             off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(ry, rx) - pose.yaw_rad))))
             keep |= (dist <= side_m) & (off_axis > self._view_half_rad)
-        return _corridor_distance(rx[keep], ry[keep], ux, uy, cell_r)
+        return _corridor_distance(rx[keep], ry[keep], ux, uy, cell_r, skip_inside)
 
     def _frame_points(self, pose: Pose, depth_m: NDArray[np.floating]) -> NDArray[np.float32]:
         """World xy (N, 2) of this frame's depth points in the airframe's height band (at most
@@ -389,16 +490,23 @@ class SafetyFilter:
         return np.stack([off[0][keep] + np.float32(pose.x_m), off[1][keep] + np.float32(pose.y_m)], axis=1)
 
     def _known_free_distance(
-        self, pose: Pose, ux: float, uy: float, obstacle: NDArray[np.bool_], explored: NDArray[np.bool_]
+        self,
+        pose: Pose,
+        ux: float,
+        uy: float,
+        obstacle: NDArray[np.bool_],
+        explored: NDArray[np.bool_],
+        centre_only: bool = False,
     ) -> float:
-        """Distance along the corridor's centre line and edges to the first cell that is not known
+        """Distance along the corridor's centre line and edges (``centre_only``: the centre line, for a
+        way out whose edges start inside the obstacle it leaves) to the first cell that is not known
         free (unexplored or obstacle) or off the map."""
         g = self.geometry
         step = 0.5 * g.cell_m
         steps = np.arange(1, int(math.ceil(self.cfg.lookahead_m / step)) + 1) * step
         px, py = -uy, ux
         best = math.inf
-        for off in (-self.radius_m, 0.0, self.radius_m):
+        for off in (0.0,) if centre_only else (-self.radius_m, 0.0, self.radius_m):
             xs = pose.x_m + off * px + ux * steps
             ys = pose.y_m + off * py + uy * steps
             r, c = g.world_to_cell(xs, ys)

@@ -298,3 +298,52 @@ def test_a_jerk_limited_brake_needs_more_room() -> None:
         assert v < stopping_speed_m_s(free, 0.4, 2.5)
         assert stopping_distance_m(v, 0.4, 2.5, 5.0) == pytest.approx(free, abs=1e-6)
         assert stopping_distance_m(stopping_speed_m_s(free, 0.4, 2.5), 0.4, 2.5) == pytest.approx(free)
+
+
+def test_recovery_backs_away_from_a_wall_inside_the_clearance() -> None:
+    """0.2 m from a wall ahead (inside the 0.32 m clearance disc; the frame that saw it 0.5 m earlier
+    is remembered), the setpoint toward the wall is stopped; with recovery on the drone backs away
+    from the wall (-x) at the recovery speed into mapped free space, keeping its yaw rate; off, it
+    stays stopped. Into unexplored space behind, there is no way out and it stays stopped."""
+    wall = ((0.2, -3.0, 0.0), (0.4, 3.0, 3.0))
+    back = Pose(-0.5, 0.0, 1.3, 0.0)
+    cmd = VelocityCommand(0.6, 0.0, 0.0, 0.3, 0.0)
+    cfg_on = CFG.model_copy(update={"recover_speed_m_s": 0.2})
+    for cfg, explored_box, expect_vx in (
+        (CFG, None, 0.0),
+        (cfg_on, None, -0.2),
+        (cfg_on, ((0.0, -3.0), (3.0, 3.0)), 0.0),
+    ):
+        f = _filter(cfg)
+        obst, expl = _maps([wall], explored_box)
+        f.filter(VelocityCommand(0.0, 0.0, 0.0, 0.0, 0.0), back, _render([wall], back), obst, expl)
+        res = f.filter(cmd, POSE, _render([wall], POSE), obst, expl)
+        speed = math.hypot(res.velocity.vx_m_s, res.velocity.vy_m_s)
+        assert speed == pytest.approx(abs(expect_vx), abs=1e-6), (cfg.recover_speed_m_s, explored_box)
+        if expect_vx:  # straight away from the wall, within one 15 deg step
+            assert math.degrees(math.atan2(res.velocity.vy_m_s, -res.velocity.vx_m_s)) == pytest.approx(
+                0, abs=15
+            )
+        assert res.velocity.yaw_rate_rad_s == cmd.yaw_rate_rad_s
+        assert res.action == ("recovered" if expect_vx else "stopped")
+
+
+def test_recovery_leaves_a_drone_with_clearance_alone() -> None:
+    """A hover 0.5 m from a wall (outside the clearance disc) is not moved; a corner inside the disc
+    on two sides pushes the drone out diagonally, away from both walls."""
+    cfg = CFG.model_copy(update={"recover_speed_m_s": 0.2})
+    hover = VelocityCommand(0.0, 0.0, 0.0, 0.0, 0.0)
+    far = ((0.5, -3.0, 0.0), (0.7, 3.0, 3.0))
+    res = _filter(cfg).filter(hover, POSE, _render([far], POSE), *_maps([far]))
+    assert res.action == "clear" and res.velocity.vx_m_s == 0.0 and res.velocity.vy_m_s == 0.0
+    # a wall 0.2 m ahead (+x) and one 0.2 m to the right (-y, out of view: from the map)
+    ahead = ((0.2, -3.0, 0.0), (0.4, 3.0, 3.0))
+    right = ((-3.0, -0.4, 0.0), (3.0, -0.2, 3.0))
+    f = _filter(cfg)
+    back = Pose(-0.5, 0.3, 1.3, 0.0)  # clear of both: the frame that saw the wall ahead
+    obst, expl = _maps([ahead, right])
+    assert f.filter(hover, back, _render([ahead, right], back), obst, expl).action == "clear"
+    res = f.filter(hover, POSE, _render([ahead, right], POSE), obst, expl)
+    assert res.action == "recovered"
+    assert res.velocity.vx_m_s < 0.0 and res.velocity.vy_m_s > 0.0
+    assert math.hypot(res.velocity.vx_m_s, res.velocity.vy_m_s) == pytest.approx(0.2, abs=1e-6)
