@@ -35,14 +35,13 @@ from companion.core.allocation import AllocationContext, Assignment, GoalTarget,
 from companion.core.altitude import AltitudeManager
 from companion.core.frontiers import (
     Frontier,
-    disc_offsets,
     extract_frontiers,
     relaxed_levels,
     score_ucb,
     search_targets,
 )
 from companion.core.geofence import Fence, fence_velocity
-from companion.core.goal import largest_blob, localize_goal
+from companion.core.goal import disc_cells, localize_goal
 from companion.core.grid import GridGeometry
 from companion.core.landing import landing_spot
 from companion.core.navigation import DepthSectorController, OccupancyView
@@ -54,15 +53,8 @@ from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
-from companion.core.verify import (
-    GoalCheck,
-    Verdict,
-    aim_pitch_rad,
-    aim_view,
-    gimbal_steps_rad,
-    in_view,
-    near_goal,
-)
+from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, gimbal_steps_rad, in_view
+from companion.goal_check import GoalChecker
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
 from companion.memory_search import FrameContext, MemorySearch
@@ -210,6 +202,7 @@ class Agent:
             cfg.safety, cfg.camera, cfg.map, self.geometry, cfg.planner.airframe_radius_m
         )
         self.stats: Counter[str] = Counter()
+        self.checker = GoalChecker(cfg, self.geometry, (self.own_map, self.semantic_map), self.stats)
         self._pitches_rad = gimbal_steps_rad(cfg.camera)  # what the camera can point at (one if fixed)
         self._fixed_pitch_rad: float | None = None
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
@@ -333,7 +326,7 @@ class Agent:
             return self._hover(pose, "off_map")
         self.swarm.receive(self.semantic_map)
         self._mark_peer_goals()
-        self._drop_rejected()
+        self.checker.drop_rejected(self.subtask)
         self._perceive_and_map(obs)
         self._exchange(obs)
         if self.subtask.returning is not None:
@@ -450,7 +443,7 @@ class Agent:
             self.value_map.update_window(
                 local.window, local.conf_win, min(1.0, max(0.0, v)), local.explored_win
             )
-            self._count_for_check(dets, depth_m, pose, subtask_tick)
+            self.checker.count(self.subtask, self.gate, dets, depth_m, pose, subtask_tick)
             return
         res = self.gate.observe(dets, cfg.camera.height_px, cfg.camera.width_px)
         self.stats["queries"] += 1
@@ -458,7 +451,7 @@ class Agent:
             self.stats["no_answer"] += 1
             return
         if dets is not None:
-            self._count_for_check(dets, depth_m, pose, subtask_tick)
+            self.checker.count(self.subtask, self.gate, dets, depth_m, pose, subtask_tick)
         self.value_map.update_window(
             local.window, local.conf_win, min(1.0, max(0.0, res.v_gate)), local.explored_win
         )
@@ -476,7 +469,7 @@ class Agent:
                 return
             if from_memory and rc.shape[0] > 0 and self.cfg.memory.focus:
                 self.memory.focus(rc)  # ask next about the frames that saw this place
-            if rc.shape[0] > 0 and self._rejected_at(rc):
+            if rc.shape[0] > 0 and self.checker.rejected_at(self.subtask, rc):
                 self.stats["rejected_seen_again"] += 1  # the check already rejected this object
                 return
             z_range = _z_range_of(pts)
@@ -527,7 +520,7 @@ class Agent:
         cam = self.cfg.camera
         if self.gate.passes(dets, cam.height_px, cam.width_px):
             return False
-        zr = self._z_range(st.candidate_z_range_m)
+        zr = self.checker.z_range(st.candidate_z_range_m)
         xyz = (cand[0][0], cand[0][1], 0.5 * (zr[0] + zr[1]))
         return not in_view(pose, xyz, cam, 1.0, zr)
 
@@ -543,10 +536,10 @@ class Agent:
             self.subtask.peer_goals_seen += 1
             if self.prompt is None or g.label != self.prompt:
                 continue
-            if self._rejected_xy((g.x_m, g.y_m)):
+            if self.checker.rejected_xy(self.subtask, (g.x_m, g.y_m)):
                 self.stats["rejected_peer_goals"] += 1
                 continue
-            rc = self._disc_cells((g.x_m, g.y_m), max(1.5, math.sqrt(self.cfg.agent.goal_min_cells)))
+            rc = disc_cells(self.geometry, (g.x_m, g.y_m), max(1.5, math.sqrt(self.cfg.agent.goal_min_cells)))
             if rc.shape[0]:
                 value = int(round(255 * min(1.0, max(0.0, g.confidence))))
                 self.semantic_map.integrate_cells(GOAL_CHANNEL, rc.astype(np.int64), max(1, value))
@@ -719,7 +712,7 @@ class Agent:
         if not exploit and cand is not None and self.subtask.tick <= cand[1]:
             pitch = None
             if self.cfg.verify.aim_candidates:
-                pitch = self._aim_pitch(pose, cand[0], self._z_range(self.subtask.candidate_z_range_m))
+                pitch = self._aim_pitch(pose, cand[0], self.checker.z_range(self.subtask.candidate_z_range_m))
             return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0], pitch)
         if not exploit and self._looking_around():
             turn = math.radians(self.cfg.navigation.max_turn_deg) / self.cfg.timing.dt_s
@@ -747,65 +740,27 @@ class Agent:
     # ------------------------------------------------------------------ look again before the STOP
     def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:
         """At the goal's viewpoint ``target``: STOP at once (check off), or turn to the object, aim the
-        gimbal at it and decide from fresh answers (:mod:`companion.core.verify`). None when the check
+        gimbal at it and decide from fresh answers (:mod:`companion.goal_check`). None when the check
         rejected the goal (its cells are dropped and the drone allocates again)."""
         pose = obs.pose
-        st, v = self.subtask, self.cfg.verify
-        if not v.enabled or self._queries is None:
+        st = self.subtask
+        if not self.cfg.verify.enabled or self._queries is None:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target)
-        if st.check is None:
-            obj = self._goal_object()
-            if obj is None:  # no goal cells left to look at (a peer's goal withdrawn): allocate again
-                st.assignment, st.replan_now = None, True
-                return None
-            st.check = GoalCheck(obj[0], st.tick, v.hits, v.misses, v.max_ticks, obj[1])
-            st.check_target = target
-            self.stats["checks"] += 1
+        if st.check is None and not self.checker.begin(st, self.semantic_map, target):
+            st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
+            return None
         check = st.check
-        verdict = check.verdict(st.tick)
+        assert check is not None
+        verdict = self.checker.verdict(st, self.gate)
         if verdict is Verdict.VERIFIED:
-            self.stats["checks_verified"] += 1
-            if check.hits + check.misses == 0:
-                self.stats["checks_unanswered"] += 1
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=st.check_target)
         if verdict is Verdict.REJECTED:
-            self.stats["checks_rejected"] += 1
-            log.info(
-                "goal at (%.2f, %.2f) rejected: %d hits, %d misses", *check.xy_m, check.hits, check.misses
-            )
-            self._reject(check.xy_m)
             return None
         horiz = self._face(pose, check.xy_m)
-        floor, cam = self.cfg.map.floor_z_m, self.cfg.camera
-        z_max = floor + self._ceiling_m() - self.cfg.altitude.ceiling_margin_m
-        pitch, z_cam = aim_view(
-            (pose.x_m, pose.y_m, pose.z_m + cam.mount_offset_m),
-            check.xyz_m,
-            self._pitches_rad,
-            floor + self.cfg.altitude.min_alt_m,
-            z_max,
-        )
-        return self._with_altitude(obs, horiz, "verify", st.check_target, pitch, z_cam - floor)
-
-    def _z_range(self, z_range_m: tuple[float, float] | None) -> tuple[float, float]:
-        """A measured vertical extent, else floor to twice ``verify.default_z_m`` (world m)."""
-        if z_range_m is not None:
-            return z_range_m
-        floor = self.cfg.map.floor_z_m
-        return (floor, floor + 2.0 * self.cfg.verify.default_z_m)
-
-    def _goal_object(self) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
-        """The object to look at: the centroid of the largest goal-channel blob (the one planned to),
-        with the vertical extent of the confirming mask's points (else :meth:`_z_range`'s default)
-        and its middle as the height; None when the goal channel is empty."""
-        blob = largest_blob(self.semantic_map.data[GOAL_CHANNEL])
-        if blob is None:
-            return None
-        x, y = self.geometry.cell_to_world(*blob[1])
-        zr = self._z_range(self.subtask.goal_z_range_m)
-        return (float(x), float(y), 0.5 * (zr[0] + zr[1])), zr
+        pitch, alt_cam = self.checker.aim(st, pose, self._pitches_rad, self._ceiling_m())
+        return self._with_altitude(obs, horiz, "verify", st.check_target, pitch, alt_cam)
 
     def _aim_pitch(self, pose: Pose, xy: XY, z_range_m: tuple[float, float]) -> float:
         """Gimbal pitch (rad) that puts the middle of an object at ``xy`` spanning world heights
@@ -813,73 +768,6 @@ class Agent:
         cam = (pose.x_m, pose.y_m, pose.z_m + self.cfg.camera.mount_offset_m)
         z = 0.5 * (z_range_m[0] + z_range_m[1])
         return aim_pitch_rad(cam, (xy[0], xy[1], z), self._pitches_rad)
-
-    def _count_for_check(
-        self, dets: list[Detection], depth_m: NDArray[np.float32], pose: Pose, subtask_tick: int
-    ) -> None:
-        """Count a live answer for the running check: only about a frame taken since the check began
-        with the object in view; a hit is any gating detection whose mask comes near the object."""
-        st, v, cam = self.subtask, self.cfg.verify, self.cfg.camera
-        check = st.check
-        if check is None or subtask_tick < check.start_tick:
-            return
-        if not in_view(pose, check.xyz_m, cam, v.view_margin_frac, check.z_range_m):
-            self.stats["check_out_of_view"] += 1
-            return
-        hit = False
-        for d in dets:
-            if not self.gate.passes([d], cam.height_px, cam.width_px):
-                continue
-            try:
-                pts = mask_points_world(d.mask, depth_m, pose, cam)
-            except ValueError:
-                continue
-            if near_goal(pts[:2].T, check.xy_m, v.radius_m):
-                hit = True
-                break
-        check.record(hit)
-        self.stats["check_hits" if hit else "check_misses"] += 1
-
-    def _rejected_xy(self, xy: XY) -> bool:
-        r = self.cfg.verify.reject_radius_m
-        return any(math.dist(xy, q) <= r for q in self.subtask.rejected)
-
-    def _rejected_at(self, rc: NDArray[np.int64]) -> bool:
-        """Whether the centroid of map cells ``rc`` lies at an object the check rejected."""
-        if not self.subtask.rejected:
-            return False
-        x, y = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
-        return self._rejected_xy((float(x), float(y)))
-
-    def _reject(self, xy: XY) -> None:
-        """The check rejected the object at ``xy``: drop its goal cells (now and as they come back
-        from peers), forget the confirmation and allocate again at once."""
-        st = self.subtask
-        st.rejected.append((float(xy[0]), float(xy[1])))
-        self._drop_rejected()
-        st.check, st.check_target = None, None
-        st.confirmed, st.announced, st.goal_xy, st.goal_z_range_m = False, False, None, None
-        st.candidate = None
-        st.assignment, st.replan_now = None, True
-        self.gate.reset()
-
-    def _disc_cells(self, xy: XY, radius_cells: float) -> NDArray[np.int64]:
-        """Map cells (N, 2) within ``radius_cells`` of world point ``xy``, clipped to the grid."""
-        r, c = self.geometry.world_to_cell(*xy)
-        rc = disc_offsets(radius_cells) + np.array([int(r), int(c)])
-        w = self.geometry.width_cells
-        return rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
-
-    def _drop_rejected(self) -> None:
-        """Zero the goal-channel cells within ``verify.reject_radius_m`` of every rejected object in
-        both maps (peers' map deltas may carry them back)."""
-        if not self.subtask.rejected:
-            return
-        radius_cells = self.cfg.verify.reject_radius_m / self.cfg.map.cell_m
-        for xy in self.subtask.rejected:
-            rc = self._disc_cells(xy, radius_cells)
-            for m in (self.own_map, self.semantic_map):
-                m.data[GOAL_CHANNEL, rc[:, 0], rc[:, 1]] = 0
 
     def _path_waypoint(self, xy: XY) -> XY | None:
         return path_waypoint(self.subtask.path, xy, self.cfg.planner.waypoint_lookahead_m)

@@ -10,11 +10,20 @@ from numpy.typing import NDArray
 
 from companion.core.allocation import GoalTarget
 from companion.core.frontiers import disc_offsets
+from companion.core.grid import GridGeometry
 from companion.core.planner import Planner, Window
 
-__all__ = ["largest_blob", "localize_goal"]
+__all__ = ["disc_cells", "largest_blob", "localize_goal"]
 
 XY = tuple[float, float]
+
+
+def disc_cells(geometry: GridGeometry, xy: XY, radius_cells: float) -> NDArray[np.int64]:
+    """Map cells (N, 2) within ``radius_cells`` of world point ``xy`` (m), clipped to the grid."""
+    r, c = geometry.world_to_cell(*xy)
+    rc = disc_offsets(radius_cells) + np.array([int(r), int(c)])
+    w = geometry.width_cells
+    return rc[(rc[:, 0] >= 0) & (rc[:, 0] < w) & (rc[:, 1] >= 0) & (rc[:, 1] < w)]
 
 
 def largest_blob(goal_u8: NDArray[np.uint8]) -> tuple[NDArray[np.int64], tuple[float, float]] | None:

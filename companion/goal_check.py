@@ -1,0 +1,195 @@
+"""The look again before the STOP (issue 15), for one drone: which object to check, how its answers
+count, and what a rejection drops.
+
+The decision rule is pure (:class:`companion.core.verify.GoalCheck`); this class ties it to the
+drone's maps and its subtask state: the object to look at (the goal channel's largest blob, with
+the confirming mask's heights), which live answers count for a running check, and the objects a
+check rejected (their goal cells are dropped for the subtask, also when peers' maps bring them
+back). The Agent owns the commands (turn to the object, aim, STOP); the check's state lives in
+its :class:`~companion.agent.SubtaskState` (``check``, ``check_target``, ``rejected``), so a new
+prompt forgets it whole.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import Counter
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.config import CompanionConfig
+from companion.core.goal import disc_cells, largest_blob
+from companion.core.grid import GridGeometry
+from companion.core.projection import mask_points_world
+from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
+from companion.core.types import Pose
+from companion.core.verify import GoalCheck, Verdict, aim_view, in_view, near_goal
+from companion.perception.gate import ConfirmationGate
+from companion.perception.protocol import Detection
+
+if TYPE_CHECKING:
+    from companion.agent import SubtaskState
+
+__all__ = ["GoalChecker"]
+
+log = logging.getLogger(__name__)
+
+GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
+XY = tuple[float, float]
+
+
+class GoalChecker:
+    """One drone's goal checks (module docstring). ``maps`` are the maps whose goal channel a
+    rejection clears (the drone's own and the fused one); ``stats`` is the Agent's counter."""
+
+    def __init__(
+        self,
+        cfg: CompanionConfig,
+        geometry: GridGeometry,
+        maps: tuple[SemanticMap, ...],
+        stats: Counter[str],
+    ) -> None:
+        self.cfg = cfg
+        self.geometry = geometry
+        self.maps = maps
+        self.stats = stats
+
+    # ---------------------------------------------------------------- the object and its height
+    def z_range(self, z_range_m: tuple[float, float] | None) -> tuple[float, float]:
+        """A measured vertical extent, else floor to twice ``verify.default_z_m`` (world m)."""
+        if z_range_m is not None:
+            return z_range_m
+        floor = self.cfg.map.floor_z_m
+        return (floor, floor + 2.0 * self.cfg.verify.default_z_m)
+
+    def goal_object(
+        self, semantic_map: SemanticMap, st: SubtaskState
+    ) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
+        """The object to look at: the centroid of the largest goal-channel blob (the one planned to),
+        with the vertical extent of the confirming mask's points (else :meth:`z_range`'s default)
+        and its middle as the height (world m); None when the goal channel is empty."""
+        blob = largest_blob(semantic_map.data[GOAL_CHANNEL])
+        if blob is None:
+            return None
+        x, y = self.geometry.cell_to_world(*blob[1])
+        zr = self.z_range(st.goal_z_range_m)
+        return (float(x), float(y), 0.5 * (zr[0] + zr[1])), zr
+
+    # ---------------------------------------------------------------- a running check
+    def begin(self, st: SubtaskState, semantic_map: SemanticMap, target: XY | None) -> bool:
+        """Start a check of the planned-to object from the viewpoint ``target`` (the STOP point);
+        False when there is no goal cell left to look at (a peer's goal withdrawn)."""
+        obj = self.goal_object(semantic_map, st)
+        if obj is None:
+            return False
+        v = self.cfg.verify
+        st.check = GoalCheck(obj[0], st.tick, v.hits, v.misses, v.max_ticks, obj[1])
+        st.check_target = target
+        self.stats["checks"] += 1
+        return True
+
+    def verdict(self, st: SubtaskState, gate: ConfirmationGate) -> Verdict:
+        """The running check's verdict at this subtask tick, counted; a rejection drops the object
+        (:meth:`reject`)."""
+        check = st.check
+        assert check is not None
+        verdict = check.verdict(st.tick)
+        if verdict is Verdict.VERIFIED:
+            self.stats["checks_verified"] += 1
+            if check.hits + check.misses == 0:
+                self.stats["checks_unanswered"] += 1
+        elif verdict is Verdict.REJECTED:
+            self.stats["checks_rejected"] += 1
+            log.info(
+                "goal at (%.2f, %.2f) rejected: %d hits, %d misses", *check.xy_m, check.hits, check.misses
+            )
+            self.reject(st, gate, check.xy_m)
+        return verdict
+
+    def aim(
+        self, st: SubtaskState, pose: Pose, pitches_rad: list[float], ceiling_m: float
+    ) -> tuple[float, float]:
+        """Gimbal pitch (rad) and camera height above the floor (m) that look at the running check's
+        object from ``pose``, below ``ceiling_m`` (above the floor) less the ceiling margin
+        (:func:`companion.core.verify.aim_view`)."""
+        check = st.check
+        assert check is not None
+        floor, cam, alt = self.cfg.map.floor_z_m, self.cfg.camera, self.cfg.altitude
+        pitch, z_cam = aim_view(
+            (pose.x_m, pose.y_m, pose.z_m + cam.mount_offset_m),
+            check.xyz_m,
+            pitches_rad,
+            floor + alt.min_alt_m,
+            floor + ceiling_m - alt.ceiling_margin_m,
+        )
+        return pitch, z_cam - floor
+
+    def count(
+        self,
+        st: SubtaskState,
+        gate: ConfirmationGate,
+        dets: list[Detection],
+        depth_m: NDArray[np.float32],
+        pose: Pose,
+        subtask_tick: int,
+    ) -> None:
+        """Count a live answer for the running check: only about a frame taken since the check began
+        with the object in view; a hit is any gating detection whose mask comes near the object."""
+        v, cam = self.cfg.verify, self.cfg.camera
+        check = st.check
+        if check is None or subtask_tick < check.start_tick:
+            return
+        if not in_view(pose, check.xyz_m, cam, v.view_margin_frac, check.z_range_m):
+            self.stats["check_out_of_view"] += 1
+            return
+        hit = False
+        for d in dets:
+            if not gate.passes([d], cam.height_px, cam.width_px):
+                continue
+            try:
+                pts = mask_points_world(d.mask, depth_m, pose, cam)
+            except ValueError:
+                continue
+            if near_goal(pts[:2].T, check.xy_m, v.radius_m):
+                hit = True
+                break
+        check.record(hit)
+        self.stats["check_hits" if hit else "check_misses"] += 1
+
+    # ---------------------------------------------------------------- rejected objects
+    def rejected_xy(self, st: SubtaskState, xy: XY) -> bool:
+        """Whether world point ``xy`` (m) lies at an object a check of this subtask rejected."""
+        r = self.cfg.verify.reject_radius_m
+        return any(math.dist(xy, q) <= r for q in st.rejected)
+
+    def rejected_at(self, st: SubtaskState, rc: NDArray[np.int64]) -> bool:
+        """Whether the centroid of map cells ``rc`` (N, 2) lies at an object a check rejected."""
+        if not st.rejected:
+            return False
+        x, y = self.geometry.cell_to_world(rc[:, 0].mean(), rc[:, 1].mean())
+        return self.rejected_xy(st, (float(x), float(y)))
+
+    def reject(self, st: SubtaskState, gate: ConfirmationGate, xy: XY) -> None:
+        """The check rejected the object at ``xy``: drop its goal cells (now and as they come back
+        from peers), forget the confirmation and allocate again at once."""
+        st.rejected.append((float(xy[0]), float(xy[1])))
+        self.drop_rejected(st)
+        st.check, st.check_target = None, None
+        st.confirmed, st.announced, st.goal_xy, st.goal_z_range_m = False, False, None, None
+        st.candidate = None
+        st.assignment, st.replan_now = None, True
+        gate.reset()
+
+    def drop_rejected(self, st: SubtaskState) -> None:
+        """Zero the goal-channel cells within ``verify.reject_radius_m`` of every rejected object in
+        the maps (peers' map deltas may carry them back)."""
+        if not st.rejected:
+            return
+        radius_cells = self.cfg.verify.reject_radius_m / self.cfg.map.cell_m
+        for xy in st.rejected:
+            rc = disc_cells(self.geometry, xy, radius_cells)
+            for m in self.maps:
+                m.data[GOAL_CHANNEL, rc[:, 0], rc[:, 1]] = 0
