@@ -205,6 +205,7 @@ class Agent:
         self.checker = GoalChecker(cfg, self.geometry, (self.own_map, self.semantic_map), self.stats)
         self._pitches_rad = gimbal_steps_rad(cfg.camera)  # what the camera can point at (one if fixed)
         self._fixed_pitch_rad: float | None = None
+        self._last_xy_m_s = (0.0, 0.0)  # the last command's horizontal velocity, world m/s
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
         g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation
         self._fence = Fence(
@@ -298,7 +299,7 @@ class Agent:
             m = self.semantic_map
             peers = None
             if self.cfg.safety.peer_margin_m > 0.0:
-                peers = np.asarray([p.xy for p in self.swarm.peers(obs.time_s)], dtype=np.float64)
+                peers = self.swarm.peer_tracks(obs.time_s, self.cfg.safety.peer_predict_s)
             res = self.safety.filter(cmd.velocity, pose, obs.depth_m, m.obstacle(), m.explored(), peers)
             if res.action != "clear":
                 self.stats[f"safety_{res.action}"] += 1
@@ -308,6 +309,7 @@ class Agent:
         if safe != cmd.velocity:
             self.stats["fenced"] += 1
             cmd = replace(cmd, velocity=safe)
+        self._last_xy_m_s = (cmd.velocity.vx_m_s, cmd.velocity.vy_m_s)  # what the next heartbeat says
         return cmd
 
     def _tick(self, obs: Observation) -> AgentCommand:
@@ -324,7 +326,7 @@ class Agent:
         ):
             self.stats["off_map"] += 1  # the geofence brings it back inside
             return self._hover(pose, "off_map")
-        self.swarm.receive(self.semantic_map)
+        self.swarm.receive(self.semantic_map, obs.time_s)
         self._mark_peer_goals()
         self.checker.drop_rejected(self.subtask)
         self._perceive_and_map(obs)
@@ -547,7 +549,7 @@ class Agent:
 
     def _exchange(self, obs: Observation) -> None:
         a = self.subtask.assignment
-        self.swarm.heartbeat(obs.pose, self.altitude.phase.value, a)
+        self.swarm.heartbeat(obs.pose, self.altitude.phase.value, a, self._last_xy_m_s)
         sync = obs.tick > 0 and obs.tick % self.cfg.timing.sync_every_ticks == 0
         self.stats["sync_cells"] += self.swarm.sync(self.own_map, self.value_map, sync)
 

@@ -11,6 +11,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import NDArray
 
 from companion.core.allocation import Assignment, PeerClaim, PeerState
 from companion.core.semantic_map import SemanticMap
@@ -61,18 +62,22 @@ class SwarmView:
     shared_map: bool = True
     peer_xy: dict[int, tuple[float, float]] = field(default_factory=dict)
     peer_mode: dict[int, str] = field(default_factory=dict)
+    # peer -> (x, y, vx, vy, received at s): the last heartbeat's position (m) and commanded velocity
+    # (m/s, 0 when not sent), for predicting where a peer is now (the safety filter's peers)
+    peer_motion: dict[int, tuple[float, float, float, float, float]] = field(default_factory=dict)
     peer_labels: dict[int, dict[str, int]] = field(default_factory=dict)
     goals: list[PeerGoal] = field(default_factory=list)
     commands: list[GcsCommand] = field(default_factory=list)
     stats: Counter[str] = field(default_factory=Counter)
 
-    def receive(self, fused: SemanticMap) -> None:
-        """Drain the bus: fuse peers' map deltas into ``fused`` (if shared), note poses, goals, commands."""
+    def receive(self, fused: SemanticMap, time_s: float = 0.0) -> None:
+        """Drain the bus at ``time_s`` (s, the mission clock): fuse peers' map deltas into ``fused`` (if
+        shared), note poses, goals, commands."""
         if self.bus is None:
             return
         for msg in self.bus.receive():
             try:
-                self._handle(msg, fused)
+                self._handle(msg, fused, time_s)
             except ValueError as err:  # a well-formed message that does not fit our map
                 self.stats["rejected"] += 1
                 log.warning("dropped %s from %d: %s", type(msg).__name__, msg.sender, err)
@@ -80,11 +85,15 @@ class SwarmView:
             if info.lost:
                 self.peer_xy.pop(pid, None)
                 self.peer_mode.pop(pid, None)
+                self.peer_motion.pop(pid, None)
 
-    def _handle(self, msg: Message, fused: SemanticMap) -> None:
+    def _handle(self, msg: Message, fused: SemanticMap, time_s: float) -> None:
         if isinstance(msg, Heartbeat):
             self.peer_xy[msg.sender] = (float(msg.x_m), float(msg.y_m))
             self.peer_mode[msg.sender] = str(msg.mode)
+            vx = float(msg.vx_m_s) if msg.vx_m_s is not None else 0.0
+            vy = float(msg.vy_m_s) if msg.vy_m_s is not None else 0.0
+            self.peer_motion[msg.sender] = (float(msg.x_m), float(msg.y_m), vx, vy, float(time_s))
         elif isinstance(msg, LabelTable):
             self.peer_labels[msg.sender] = dict(msg.labels)
         elif isinstance(msg, MapDelta):  # FullMap included
@@ -115,6 +124,15 @@ class SwarmView:
             out.append(PeerState(pid, xy, claim, self.peer_mode.get(pid, "")))
         return out
 
+    def peer_tracks(self, time_s: float, max_age_s: float) -> NDArray[np.float64]:
+        """Live peers as rows (x, y, vx, vy): the last heartbeat's position moved on by its commanded
+        velocity for the heartbeat's age (at most ``max_age_s``), world m and m/s; (0, 4) alone."""
+        rows = []
+        for x, y, vx, vy, t in self.peer_motion.values():
+            age = min(max(0.0, time_s - t), max_age_s)
+            rows.append((x + vx * age, y + vy * age, vx, vy))
+        return np.asarray(rows, dtype=np.float64).reshape(-1, 4)
+
     def value_layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Peers' own value-map layers (empty when the map is not shared)."""
         return self.peer_values.layers() if self.shared_map else []
@@ -129,8 +147,15 @@ class SwarmView:
             self.stats["send_failed"] += 1
             log.warning("swarm send of %s failed: %s", type(msg).__name__, err)
 
-    def heartbeat(self, pose: Pose, phase: str, assignment: Assignment | None) -> None:
-        """Send a heartbeat (pose, phase, mode, current claim) when the bus says one is due."""
+    def heartbeat(
+        self,
+        pose: Pose,
+        phase: str,
+        assignment: Assignment | None,
+        velocity_xy_m_s: tuple[float, float] | None = None,
+    ) -> None:
+        """Send a heartbeat (pose, last commanded horizontal velocity m/s, phase, mode, current claim)
+        when the bus says one is due."""
         if self.bus is None or not self.bus.heartbeat_due():
             return
         a = assignment
@@ -141,6 +166,8 @@ class SwarmView:
                 y_m=pose.y_m,
                 z_m=pose.z_m,
                 yaw_rad=pose.yaw_rad,
+                vx_m_s=velocity_xy_m_s[0] if velocity_xy_m_s is not None else None,
+                vy_m_s=velocity_xy_m_s[1] if velocity_xy_m_s is not None else None,
                 phase=phase,
                 mode=a.mode if a is not None else "idle",
                 claim_frontier_id=a.frontier_id if a is not None else None,

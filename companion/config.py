@@ -460,6 +460,13 @@ class SafetyConfig(StrictModel):
         "margin (their motion since the heartbeat, up to 0.5 s at 2 Hz) in the corridor, m; 0 = off (default: "
         "not yet measured, docs/notes/safety.md)",
     )
+    peer_predict_s: float = Field(
+        1.0,
+        ge=0,
+        description="with peer_margin_m > 0, a peer counts along its path over this time ahead (its last "
+        "heartbeat moved on by the velocity it commanded, for the heartbeat's age up to this), s; 0 = the "
+        "heartbeat's position only",
+    )
 
 
 class ObstacleConfig(StrictModel):

@@ -189,6 +189,7 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   map_side_m: 0.0            # off; 0.8 = map obstacles within 0.8 m outside the camera's view count also in view (a wall corner beside the flight line): fewer contacts, lower SR on dev (docs/notes/safety.md, third round)
   recover_speed_m_s: 0.0     # off; > 0: stopped with an obstacle inside the clearance disc, back away from it at up to this
   peer_margin_m: 0.0         # off; > 0: peers (last heartbeat) are obstacles of 0.17 m + this in the corridor (not yet measured)
+  peer_predict_s: 1.0        # with peer_margin_m: a peer's path over the next 1 s (its commanded velocity) is an obstacle too
 
 obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72 sectors of 5 deg, body FRD
   enabled: true

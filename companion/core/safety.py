@@ -30,10 +30,11 @@ filter does, every tick, from the current depth frame and the map:
 * **Map beside the view** (``map_side_m`` > 0; off by default, docs/notes/safety.md "Third round"):
   for motion in view, map obstacle cells within that distance which lie outside the camera's view
   count too (the corridor's sides near the drone are never in view: a wall corner beside the line).
-* **Peers** (``peer_margin_m`` > 0; off by default, not yet measured): the other drones, at their
-  last heartbeat positions, are discs of the airframe radius plus ``peer_margin_m`` in the corridor
-  (the world's collider does not stop drones from flying into each other, and the camera is not
-  relied on to see them). Motion away from a peer is never limited by it.
+* **Peers** (``peer_margin_m`` > 0; off by default): the other drones are discs of the airframe
+  radius plus ``peer_margin_m`` in the corridor, at their last heartbeat position moved on by the
+  velocity they commanded and along their path over the next ``peer_predict_s`` (the world's
+  collider does not stop drones from flying into each other, and the camera is not relied on to
+  see them). Motion away from a peer is never limited by it.
 * **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
   command, most visibly in turns). If the free distance along that motion is less than its
   stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
@@ -192,15 +193,12 @@ class SafetyFilter:
         peers_xy: NDArray[np.floating] | None = None,
     ) -> SafetyResult:
         """The setpoint ``cmd`` limited for the drone at ``pose`` with z-depth ``depth_m`` (H, W) m, the
-        map's bool (W, W) ``obstacle`` and ``explored`` cells and the peers' positions ``peers_xy``
-        (P, 2) world m (used with ``peer_margin_m`` > 0)."""
+        map's bool (W, W) ``obstacle`` and ``explored`` cells and the peers ``peers_xy`` (used with
+        ``peer_margin_m`` > 0): rows (x, y) world m, or (x, y, vx, vy) with the peer's velocity m/s, when
+        its path over the next ``peer_predict_s`` counts too."""
         if not self.cfg.enabled:
             return SafetyResult(cmd, "clear", math.inf)
-        self._peers_xy = (
-            np.asarray(peers_xy, dtype=np.float64).reshape(-1, 2)
-            if peers_xy is not None and self.cfg.peer_margin_m > 0.0
-            else np.zeros((0, 2), dtype=np.float64)
-        )
+        self._peers_xy = self._peer_points(peers_xy)
         self._recent.append(self._frame_points(pose, depth_m))
         self._recent_xy = np.concatenate(list(self._recent)) if self._recent else np.zeros((0, 2), np.float32)
         self._map_rel = None  # this tick's map obstacle cells near the drone, found on first use
@@ -218,6 +216,19 @@ class SafetyFilter:
         self._map_rel = None
         self._last_xy_m_s = (res.velocity.vx_m_s, res.velocity.vy_m_s)
         return res
+
+    def _peer_points(self, peers: NDArray[np.floating] | None) -> NDArray[np.float64]:
+        """Peer obstacle points (N, 2) world m: each peer's position and, given its velocity, points
+        every 0.1 s along its path over ``peer_predict_s``; none with ``peer_margin_m`` 0."""
+        if peers is None or self.cfg.peer_margin_m <= 0.0:
+            return np.zeros((0, 2), dtype=np.float64)
+        arr = np.asarray(peers, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] not in (2, 4):
+            raise ValueError(f"peers must be (P, 2) or (P, 4), got {arr.shape}")
+        if arr.shape[1] == 2 or self.cfg.peer_predict_s <= 0.0:
+            return arr[:, :2].copy()
+        ts = np.linspace(0.0, self.cfg.peer_predict_s, int(math.ceil(self.cfg.peer_predict_s / 0.1)) + 1)
+        return (arr[:, None, :2] + arr[:, None, 2:4] * ts[None, :, None]).reshape(-1, 2)
 
     def _free_along(
         self,

@@ -59,13 +59,16 @@ class Message:
 
 @dataclass(frozen=True, kw_only=True, slots=True)
 class Heartbeat(Message):
-    """Pose (ENU m, rad), loop phase, flight mode, battery fraction and the current claim summary."""
+    """Pose (ENU m, rad), the horizontal velocity last commanded (ENU m/s; None from a sender that
+    does not say), loop phase, flight mode, battery fraction and the current claim summary."""
 
     TYPE: ClassVar[int] = 1
     x_m: float
     y_m: float
     z_m: float
     yaw_rad: float
+    vx_m_s: float | None = None
+    vy_m_s: float | None = None
     phase: str = ""
     mode: str = ""
     battery_frac: float | None = None

@@ -282,6 +282,26 @@ def test_peers_are_obstacles_in_the_corridor_when_enabled() -> None:
     assert off.velocity == _filter().filter(FWD, POSE, depth, obst, expl).velocity
 
 
+def test_a_crossing_peer_counts_along_its_path() -> None:
+    """A peer 1.0 m ahead and 1.0 m to the left, flying across our line at 1 m/s: by its position
+    alone it is not in the corridor; with its velocity, its path over the next second crosses the
+    line 1.0 m ahead and the speed is limited to stop short of it. A peer flying away from the line
+    does not limit us."""
+    depth = _render([], POSE)
+    obst, expl = _maps()
+    on = SafetyConfig(guide_angle_deg=0.0, map_near_m=0.0, map_side_m=0.0, peer_margin_m=0.1)
+    crossing = np.array([[POSE.x_m + 1.0, POSE.y_m + 1.0, 0.0, -1.0]])
+    res = _filter(on).filter(FWD, POSE, depth, obst, expl, crossing)
+    assert res.action == "slowed" and res.velocity.vx_m_s < FWD.vx_m_s
+    assert res.free_m == pytest.approx(1.0 - (R + R_AIR + 0.1), abs=0.02)
+    position_only = _filter(on).filter(FWD, POSE, depth, obst, expl, crossing[:, :2])
+    assert position_only.action == "clear" and position_only.velocity.vx_m_s == pytest.approx(FWD.vx_m_s)
+    leaving = np.array([[POSE.x_m + 1.0, POSE.y_m + 1.0, 0.0, 1.0]])
+    assert _filter(on).filter(FWD, POSE, depth, obst, expl, leaving).action == "clear"
+    no_predict = on.model_copy(update={"peer_predict_s": 0.0})
+    assert _filter(no_predict).filter(FWD, POSE, depth, obst, expl, crossing).action == "clear"
+
+
 def test_a_jerk_limited_brake_needs_more_room() -> None:
     """With a deceleration ramp (jerk) the stopping distance is longer (0.57 m from 0.75 m/s at 2.5 m/s^2
     and 5 m/s^3 after 0.4 s; 0.41 m without), the allowed speed lower, and that speed stops exactly
