@@ -719,7 +719,11 @@ class Agent:
         if not exploit and self._looking_around():
             turn = math.radians(self.cfg.navigation.max_turn_deg) / self.cfg.timing.dt_s
             look = VelocityCommand(0.0, 0.0, 0.0, turn, pose.cam_pitch_rad)
-            return self._with_altitude(obs, look, "look", target)
+            low = None
+            if self.subtask.tick >= self.cfg.agent.lookaround_ticks:  # the second, low turn
+                want = math.radians(self.cfg.agent.lookaround_low_pitch_deg)
+                low = min(self._pitches_rad, key=lambda p: abs(p - want))
+            return self._with_altitude(obs, look, "look", target, low)
         waypoint = self._path_waypoint(xy)
         occ = OccupancyView(self.semantic_map.obstacle(), self.geometry)
         horiz = self.nav.step(obs.depth_m, pose, waypoint, exploit, occ)
@@ -728,16 +732,14 @@ class Agent:
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
 
     def _looking_around(self) -> bool:
-        """The first ``agent.lookaround_ticks`` ticks of a subtask, until a goal is known: turn in
-        place and ask on every step (the goal may be in sight of the start; the memory's answers
-        come in meanwhile)."""
+        """The first ``agent.lookaround_ticks`` ticks of a subtask (and ``lookaround_low_ticks`` more
+        with the camera lowered, unless it is fixed), until a goal is known: turn in place and ask on
+        every step (the goal may be in sight of the start; the memory's answers come in meanwhile)."""
         st = self.subtask
         a = st.assignment
-        return (
-            st.tick < self.cfg.agent.lookaround_ticks
-            and not st.confirmed
-            and not (a is not None and a.mode == "exploit")
-        )
+        ac = self.cfg.agent
+        ticks = ac.lookaround_ticks + (ac.lookaround_low_ticks if self._fixed_pitch_rad is None else 0)
+        return st.tick < ticks and not st.confirmed and not (a is not None and a.mode == "exploit")
 
     # ------------------------------------------------------------------ look again before the STOP
     def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:

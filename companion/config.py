@@ -374,6 +374,15 @@ class AgentConfig(StrictModel):
     lookaround_ticks: int = Field(
         12, ge=0, description="ticks turning in place at the start of each subtask (0 = none)"
     )
+    lookaround_low_ticks: int = Field(
+        0,
+        ge=0,
+        description="then ticks of a second turn with the camera at lookaround_low_pitch_deg (a low object "
+        "next to the drone is below the view at the room pitch); none with a fixed camera (0 = none)",
+    )
+    lookaround_low_pitch_deg: float = Field(
+        -60.0, ge=-90.0, le=0.0, description="the second turn's gimbal pitch (the nearest gimbal step), deg"
+    )
     lookaround_query_every_ticks: int = Field(
         1, ge=1, description="detector queries during the look-around, every this many ticks"
     )

@@ -153,6 +153,8 @@ agent:
                              #   + 0.26 m of landing drift measured on a real ArduCopter), not on the object ...
   landing_search_m: 2.0      # ... searched for within 2 m
   lookaround_ticks: 12       # issue 15: a full turn (12 x 30 deg, 3 s) where each subtask starts, before leaving
+  lookaround_low_ticks: 0     # off; 12 = a second turn with the camera at -60 deg (a bathtub 1 m from the start is below the -30 deg view)
+  lookaround_low_pitch_deg: -60.0
   lookaround_query_every_ticks: 1  # one query per 30 deg step: the 42 deg field of view leaves no gap
   search_relax: 0.5          # all searched: blocks above 0.45, 0.225, 0.11 var0 (looked at least), then any block,
   search_relax_steps: 3      #   so a drone never hovers idle while budget is left and the goal is unknown

@@ -161,3 +161,37 @@ def test_fixed_camera_keeps_its_pitch_and_still_verifies_the_goal() -> None:
     assert {round(math.degrees(c.velocity.cam_pitch_rad)) for c in cmds} == {-30}
     with pytest.raises(ValueError, match="finite"):
         agent.use_fixed_camera(math.nan)
+
+
+class SeenLog(BoxDetector):
+    """A BoxDetector that notes, per call, whether the box was in the answer."""
+
+    def __init__(self, cfg) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(cfg)
+        self.seen: list[bool] = []
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray):  # type: ignore[no-untyped-def]
+        out = super().detect(prompt, frame_id, rgb)
+        self.seen.append(bool(out))
+        return out
+
+
+def test_the_low_turn_sees_a_low_object_next_to_the_start() -> None:
+    """The box (0.9 m tall) 0.8 m beside a drone at 2 m: below the camera's view at the room pitch
+    (-30 deg, 24 deg vertical field) on the whole first turn; the second turn, with the camera at the
+    -60 deg gimbal step, sees it. With a fixed camera there is no second turn."""
+    cfg = small_config()
+    cfg.agent = cfg.agent.model_copy(update={"lookaround_low_ticks": 12})
+    n = cfg.agent.lookaround_ticks
+    near = replace(START, x_m=1.0, y_m=1.05, z_m=2.0)
+    det = SeenLog(cfg)
+    cmds, _ = fly(make_agent(5, det, cfg), det, n + 12, near)
+    assert not any(det.seen[:n]), "the first turn should not see the low box"
+    assert any(det.seen[n:]), "the low turn should see it"
+    assert all(c.mode == "look" for c in cmds[:n])
+    low = [c for c in cmds[n:] if c.mode == "look"]
+    assert low and all(round(math.degrees(c.velocity.cam_pitch_rad)) == -60 for c in low)
+    fixed = make_agent(5, None, cfg)
+    fixed.use_fixed_camera(math.radians(-30.0))
+    cmds_fixed, _ = fly(fixed, None, n + 2, near)
+    assert cmds_fixed[n].mode != "look"
