@@ -448,31 +448,29 @@ class SafetyConfig(StrictModel):
         "(a pitched camera does not see its own height band up close), m; 0 = only out of view",
     )
     map_side_m: float = Field(
-        0.0,
+        0.8,
         ge=0,
         description="map obstacles within this of the drone and outside the camera's horizontal view count "
         "also for motion in view (the corridor's sides near the drone are never in the camera's view: a wall "
-        "corner beside the flight line; 0.8 removed that contact cause on dev seeds but lost goalswarm subtasks, see "
-        "docs/notes/safety.md, third round), m; 0 = off (default)",
+        "corner beside the flight line; docs/notes/safety.md), m; 0 = off",
     )
     recover_speed_m_s: float = Field(
-        0.0,
+        0.2,
         ge=0,
         description="when the setpoint is stopped and an obstacle lies within the clearance disc (airframe "
         "radius + clearance_m), back away from it at up to this speed, where the way out is known free "
         "(an overshoot into a wall on a real autopilot otherwise forbids every motion), m/s; 0 = off",
     )
     peer_margin_m: float = Field(
-        0.0,
+        0.1,
         ge=0,
-        description="peers (their last heartbeat position) count as discs of the airframe radius plus this "
-        "margin (their motion since the heartbeat, up to 0.5 s at 2 Hz) in the corridor, m; 0 = off (default: "
-        "not yet measured, docs/notes/safety.md)",
+        description="peers count as discs of the airframe radius plus this margin in the corridor (where "
+        "peer_predict_s says), m; 0 = off (peers are not obstacles: the SITL's collider does not know them)",
     )
     peer_predict_s: float = Field(
         1.0,
         ge=0,
-        description="with peer_margin_m > 0, a peer counts along its path over this time ahead (its last "
+        description="a peer counts along its path over this time ahead (its last "
         "heartbeat moved on by the velocity it commanded, for the heartbeat's age up to this), s; 0 = the "
         "heartbeat's position only",
     )

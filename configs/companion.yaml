@@ -188,10 +188,10 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   descent_guard_m: 0.1       # no descent over furniture below 0.1 m above the 1.95 m obstacle band
   guide_angle_deg: 45.0      # limited ahead: try up to 45 deg either side (15 deg steps), fly the most progress (0 = off)
   map_near_m: 0.1            # map obstacles within 0.1 m of the corridor count also in view (the pitched camera cannot see its height band up close)
-  map_side_m: 0.0            # off; 0.8 = map obstacles within 0.8 m outside the camera's view count also in view (a wall corner beside the flight line): fewer contacts, lower SR on dev (docs/notes/safety.md, third round)
-  recover_speed_m_s: 0.0     # off; > 0: stopped with an obstacle inside the clearance disc, back away from it at up to this
-  peer_margin_m: 0.0         # off; > 0: peers (last heartbeat) are obstacles of 0.17 m + this in the corridor (not yet measured)
-  peer_predict_s: 1.0        # with peer_margin_m: a peer's path over the next 1 s (its commanded velocity) is an obstacle too
+  map_side_m: 0.8            # map obstacles within 0.8 m outside the camera's view count also in view (a wall corner beside the flight line; docs/notes/safety.md); 0 = off
+  recover_speed_m_s: 0.2     # stopped with an obstacle inside the clearance disc: back away from it at up to 0.2 m/s (0 = off)
+  peer_margin_m: 0.1         # peers are obstacles of 0.17 m + 0.1 m in the corridor (0 = off: 2.5 drone-drone contacts per subtask with 4 drones on dev)
+  peer_predict_s: 1.0        # a peer's path over the next 1 s (its commanded velocity) is an obstacle too
 
 obstacle:                    # OBSTACLE_DISTANCE to the autopilot (issue 17): 72 sectors of 5 deg, body FRD
   enabled: true

@@ -27,10 +27,10 @@ filter does, every tick, from the current depth frame and the map:
 * **Guidance** (``guide_angle_deg`` > 0, as PX4's ``CP_GUIDE_ANG``): when the corridor limits the
   speed, directions up to that angle either side (15° steps) are tried and the one that makes most
   progress along the setpoint is flown (slide past a door jamb instead of stalling at it).
-* **Map beside the view** (``map_side_m`` > 0; off by default, docs/notes/safety.md "Third round"):
+* **Map beside the view** (``map_side_m`` > 0; docs/notes/safety.md "Third round"):
   for motion in view, map obstacle cells within that distance which lie outside the camera's view
   count too (the corridor's sides near the drone are never in view: a wall corner beside the line).
-* **Peers** (``peer_margin_m`` > 0; off by default): the other drones are discs of the airframe
+* **Peers** (``peer_margin_m`` > 0): the other drones are discs of the airframe
   radius plus ``peer_margin_m`` in the corridor, at their last heartbeat position moved on by the
   velocity they commanded and along their path over the next ``peer_predict_s`` (the world's
   collider does not stop drones from flying into each other, and the camera is not relied on to
@@ -38,7 +38,7 @@ filter does, every tick, from the current depth frame and the map:
 * **Momentum**: the vehicle still moves the way the last setpoint sent it (the velocity lags the
   command, most visibly in turns). If the free distance along that motion is less than its
   stopping distance the drone brakes: no horizontal speed this tick, whatever was asked.
-* **Recovery** (``recover_speed_m_s`` > 0; off by default): a setpoint left with no horizontal
+* **Recovery** (``recover_speed_m_s`` > 0): a setpoint left with no horizontal
   speed while an obstacle lies inside the clearance disc backs away from it, slowly, where the way
   out is free (an overshoot into a wall, as a real jerk-limited autopilot makes, otherwise forbids
   every motion toward the goal and the drone stays against the wall).

@@ -20,7 +20,9 @@ MAP = MapConfig()
 GEO = GridGeometry(MAP.width_cells, MAP.cell_m, 0.0, 0.0)
 R_AIR = 0.17
 # the corridor law alone; the others are tested below
-CFG = SafetyConfig(guide_angle_deg=0.0, map_near_m=0.0, map_side_m=0.0)
+CFG = SafetyConfig(
+    guide_angle_deg=0.0, map_near_m=0.0, map_side_m=0.0, recover_speed_m_s=0.0, peer_margin_m=0.0
+)
 R = R_AIR + CFG.clearance_m
 
 
