@@ -744,9 +744,7 @@ class Agent:
     # ------------------------------------------------------------------ look again before the STOP
     def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:
         """At the goal's viewpoint ``target``: STOP at once (check off), or turn to the object, aim the
-        gimbal at it, settle onto the viewpoint (the check begins within the STOP radius of it, so the
-        STOP is at the viewpoint, not at the radius's edge) and decide from fresh answers
-        (:mod:`companion.goal_check`). None when the check rejected the goal (its cells are dropped and
+        gimbal at it and decide from fresh answers (:mod:`companion.goal_check`). None when the check rejected the goal (its cells are dropped and
         the drone allocates again)."""
         pose = obs.pose
         st = self.subtask
@@ -765,11 +763,6 @@ class Agent:
         if verdict is Verdict.REJECTED:
             return None
         horiz = self._face(pose, check.xy_m)
-        if (
-            st.check_target is not None
-        ):  # settle onto the viewpoint while looking (it began within the STOP radius)
-            a = self._approach(pose, st.check_target)
-            horiz = replace(horiz, vx_m_s=a.vx_m_s, vy_m_s=a.vy_m_s)
         pitch, alt_cam = self.checker.aim(st, pose, self._pitches_rad, self._ceiling_m())
         return self._with_altitude(obs, horiz, "verify", st.check_target, pitch, alt_cam)
 

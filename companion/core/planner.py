@@ -359,7 +359,8 @@ class Planner:
     def viewpoint(
         self, field: NDArray[np.float64], object_rc: NDArray[np.int64]
     ) -> tuple[float, float] | None:
-        """Goal point for an object: a reachable coarse cell within ``viewpoint_radius_m`` of it.
+        """Goal point for an object: a reachable coarse cell within ``viewpoint_radius_m`` of it, less the
+        STOP radius (``stop_cells``) and half a planning cell, so that a STOP near it is within the radius.
 
         ``object_rc`` are the object's map (5 cm) cells; cells holding any of them are never chosen.
         The cell nearest to ``viewpoint_standoff_m`` from the object is taken (in 1-cell distance
@@ -384,7 +385,11 @@ class Planner:
         objmask[orr - r0, occ - c0] = 1
         dist_m = cv2.distanceTransform(1 - objmask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * self.cfg.plan_cell_m
         sub = field[r0:r1, c0:c1]
-        cand = np.isfinite(sub) & (objmask == 0) & (dist_m <= self.cfg.viewpoint_radius_m)
+        # a STOP anywhere within the STOP radius of the viewpoint stays within the viewpoint radius of
+        # the object (less half a planning cell for the distance transform's grid)
+        stop_m = self.cfg.stop_cells * self.map_geometry.cell_m
+        reach_m = self.cfg.viewpoint_radius_m - stop_m - 0.5 * self.cfg.plan_cell_m
+        cand = np.isfinite(sub) & (objmask == 0) & (dist_m <= reach_m)
         if not cand.any():
             return None
         rr, cc = np.nonzero(cand)
