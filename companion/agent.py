@@ -295,6 +295,9 @@ class Agent:
         """
         cmd = self._tick(obs)
         pose = obs.pose
+        pose_ok = all(math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad))
+        if not pose_ok:
+            return cmd  # a hover from _tick: nothing to filter against
         if not cmd.stop and np.shape(obs.depth_m) == (self.cfg.camera.height_px, self.cfg.camera.width_px):
             m = self.semantic_map
             peers = None
