@@ -62,6 +62,11 @@ class LinkConfig(StrictModel):
         1.0, gt=0, description="PX4: stream setpoints this long before switching to OFFBOARD"
     )
     climb_speed_m_s: float = Field(0.5, gt=0, description="PX4 climb-to-takeoff-altitude speed")
+    px4_mute_unused: bool = Field(
+        True,
+        description="PX4: ask the autopilot to stop the high-rate messages of its onboard link that the "
+        "link never reads (IMU, odometry, targets, ...: ~250 of ~330 a second), which the reader must parse",
+    )
     source_system: int | None = Field(
         None,
         ge=1,

@@ -39,6 +39,7 @@ link:
   takeoff_tolerance_m: 0.2
   px4_prestream_s: 1.0       # PX4 accepts OFFBOARD only after > 2 Hz setpoints; 1 s of them first
   climb_speed_m_s: 0.5
+  px4_mute_unused: true      # PX4: stop the onboard link's unread high-rate messages (IMU, odometry, ...: ~250/s)
   source_system: null        # null = 200 + drone id: own system id (the SITL drops its own id's traffic)
   source_component: 191      # MAV_COMP_ID_ONBOARD_COMPUTER
   param_store_max: 1024      # PARAM_VALUEs kept per sender (the companion reads none; bounded against floods)

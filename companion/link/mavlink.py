@@ -6,7 +6,8 @@ onboard-computer heartbeats are ignored), detects the flavour from it, and then 
 
 - the reader keeps the latest telemetry (:class:`~companion.link.mavlink_state.LinkState`),
   answers TIMESYNC, collects COMMAND_ACKs, notices a lost link (reconnecting TCP links) and a mode
-  change away from GUIDED / OFFBOARD - after which it stops commanding at once;
+  change away from GUIDED / OFFBOARD (from HEARTBEAT or, on PX4, the CURRENT_MODE it sends on
+  every change) - after which it stops commanding at once;
 - the writer sends the companion's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz) and streams
   the current velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity + yaw rate) at
   ``setpoint_rate_hz``. A new setpoint from :meth:`AutopilotLink.set_velocity` is written at once in
@@ -575,7 +576,8 @@ class AutopilotLink:
             was_connected = now - self._telemetry.heartbeat_time_s <= self.cfg.link_lost_s
             mode_before = self._telemetry.custom_mode
             self._telemetry.apply(msg, now)
-            if kind == "HEARTBEAT" and self._telemetry.custom_mode != mode_before:
+            mode_msg = kind in ("HEARTBEAT", "CURRENT_MODE")  # PX4: CURRENT_MODE comes at once
+            if mode_msg and self._telemetry.custom_mode != mode_before:
                 self.mode_changes += 1
                 tel = self._telemetry
                 assert tel.flavor is not None
@@ -586,13 +588,15 @@ class AutopilotLink:
                 )
             if kind == "COMMAND_ACK":
                 self.commands.on_ack(int(msg.command), int(msg.result))
-            if kind == "HEARTBEAT":
+            if mode_msg:
                 self._check_mode()
+            if kind == "HEARTBEAT":
                 if not was_connected:
                     log.warning("autopilot heartbeat back on %s", self.url)
 
     def _check_mode(self) -> None:
-        """Called on every autopilot heartbeat: stop commanding when GUIDED/OFFBOARD is left."""
+        """Called on every autopilot heartbeat and CURRENT_MODE: stop commanding when
+        GUIDED/OFFBOARD is left."""
         tel = self._telemetry
         in_control = mode_name(tel.flavor, tel.custom_mode) == control_mode_name(tel.flavor)  # type: ignore[arg-type]
         if self._policy is StreamPolicy.GUARDED:

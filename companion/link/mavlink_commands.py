@@ -20,12 +20,44 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from companion.link.mavlink_modes import Flavor
+from companion.link.mavlink_state import CURRENT_MODE_ID
 from companion.mission_config import LinkConfig
 
-__all__ = ["AutopilotCommandError", "AutopilotLinkError", "CommandChannel", "MavResult"]
+__all__ = [
+    "PX4_UNUSED_MESSAGES",
+    "AutopilotCommandError",
+    "AutopilotLinkError",
+    "CommandChannel",
+    "MavResult",
+]
 
 _STATUS_MESSAGES = ("EXTENDED_SYS_STATE", "SYS_STATUS", "HEARTBEAT", "EKF_STATUS_REPORT", "HOME_POSITION")
 _FAST_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE")
+# What a PX4 streams unasked on its onboard (API/offboard) link and the link never reads: about
+# 250 of its ~320 messages a second (PX4 1.15 SIH). Each costs the reader thread a pure-Python
+# parse: muted, 68 messages/s arrive and the link's threads take 4.2 % of a core instead of 6.6 %.
+# A companion process starved of CPU fell seconds behind that stream (PX4: "RTT too high for
+# timesync"), its heartbeats were read late, the link counted as lost and the setpoints paused.
+PX4_UNUSED_MESSAGES = (
+    "HIGHRES_IMU",
+    "ODOMETRY",
+    "ATTITUDE_QUATERNION",
+    "ATTITUDE_TARGET",
+    "POSITION_TARGET_LOCAL_NED",
+    "SERVO_OUTPUT_RAW",
+    "ALTITUDE",
+    "DISTANCE_SENSOR",
+    "VFR_HUD",
+    "GLOBAL_POSITION_INT",
+    "ESTIMATOR_STATUS",
+    "VIBRATION",
+    "SCALED_PRESSURE",
+)
+_MSG_IDS = {
+    **{n: getattr(mavlink2, f"MAVLINK_MSG_ID_{n}") for n in PX4_UNUSED_MESSAGES + ("GPS_RAW_INT",)},
+    **{n: getattr(mavlink2, f"MAVLINK_MSG_ID_{n}") for n in _STATUS_MESSAGES + _FAST_MESSAGES},
+    "CURRENT_MODE": CURRENT_MODE_ID,  # common.xml; not in this pymavlink's ardupilotmega dialect
+}
 
 
 class AutopilotLinkError(RuntimeError):
@@ -152,13 +184,23 @@ class CommandChannel:
         """Ask for the messages the companion reads (MAV_CMD_SET_MESSAGE_INTERVAL, no ack wait)."""
         fast_us = 1e6 / self.cfg.telemetry_rate_hz
         slow_us = 1e6 / self.cfg.status_rate_hz
-        # PX4 can fail safe out of OFFBOARD and back within a second; the mode is only in HEARTBEAT,
-        # so on PX4 heartbeats come at the telemetry rate: a mode change is seen within 1/rate s
-        fast = _FAST_MESSAGES + (("HEARTBEAT",) if self._flavor() is Flavor.PX4 else ())
-        for name in _FAST_MESSAGES + _STATUS_MESSAGES:
-            msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+        # PX4 can fail safe out of OFFBOARD and back within a second. A real PX4 (1.15) sends its
+        # HEARTBEAT at a fixed 1 Hz (it answers FAILED to a faster interval) and CURRENT_MODE when
+        # its status changes, at most at the interval asked for: both are asked for at the
+        # telemetry rate, so a mode change is seen within 1/rate s (HEARTBEAT for autopilots that
+        # take the interval, as the emulated SITL)
+        px4 = self._flavor() is Flavor.PX4
+        fast = _FAST_MESSAGES + (("HEARTBEAT", "CURRENT_MODE") if px4 else ())
+        names = _FAST_MESSAGES + _STATUS_MESSAGES + (("CURRENT_MODE",) if px4 else ())
+        if px4 and self.cfg.px4_mute_unused:
+            names += ("GPS_RAW_INT",)  # read (the fix type) but streamed at 8 Hz: the status rate
+        for name in names:
+            msg_id = _MSG_IDS[name]
             interval = fast_us if name in fast else slow_us
             self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval), wait_ack=False)
+        if px4 and self.cfg.px4_mute_unused:
+            for name in PX4_UNUSED_MESSAGES:  # interval -1: stop sending it
+                self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, (_MSG_IDS[name], -1), wait_ack=False)
         self.command_long(
             mavlink2.MAV_CMD_REQUEST_MESSAGE, (mavlink2.MAVLINK_MSG_ID_HOME_POSITION,), wait_ack=False
         )

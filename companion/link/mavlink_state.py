@@ -10,11 +10,20 @@ import math
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+from pymavlink.dialects.v20 import development as _development
 
 from companion.core.types import Pose
 from companion.link.mavlink_modes import Flavor, mode_name, ned_to_enu_position, ned_to_enu_yaw
 
-__all__ = ["EKF_LOCAL_OK_FLAGS", "LinkState", "TelemetryState"]
+__all__ = ["CURRENT_MODE_ID", "EKF_LOCAL_OK_FLAGS", "LinkState", "TelemetryState"]
+
+# CURRENT_MODE (id 436, common.xml's standard modes) is not in this pymavlink's ardupilotmega
+# dialect, which every link here decodes with: register the development dialect's definition so
+# that it decodes instead of arriving as UNKNOWN_436. PX4 sends it whenever its vehicle status
+# changes (at most at the rate asked for); its HEARTBEAT, the other carrier of the mode, comes at
+# a fixed 1 Hz (PX4 refuses MAV_CMD_SET_MESSAGE_INTERVAL for it).
+CURRENT_MODE_ID = 436
+mavlink2.mavlink_map.setdefault(CURRENT_MODE_ID, _development.MAVLink_current_mode_message)
 
 # EKF_STATUS_REPORT flags that together mean "attitude, horizontal velocity and a relative
 # horizontal position are good" - what GUIDED flight needs indoors, without GPS.
@@ -125,6 +134,9 @@ class TelemetryState:
             self.custom_mode = int(msg.custom_mode)  # type: ignore[attr-defined]
             self.armed = bool(msg.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)  # type: ignore[attr-defined]
             self.heartbeat_time_s = now_s
+        elif kind == "CURRENT_MODE":
+            if int(msg.custom_mode):  # type: ignore[attr-defined]  # 0: the autopilot has no custom modes
+                self.custom_mode = int(msg.custom_mode)  # type: ignore[attr-defined]
         elif kind == "LOCAL_POSITION_NED":
             pv = tuple(float(v) for v in (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz))  # type: ignore[attr-defined]
             if not all(math.isfinite(v) for v in pv):

@@ -9,6 +9,7 @@ import time
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as m2
+from pymavlink.dialects.v20 import development as mavlink2_dev
 
 from companion.link.mavlink_modes import (
     ARDUCOPTER_MODES,
@@ -41,8 +42,14 @@ class FakeAutopilot:
         home: bool = True,
         origin: bool = False,
         gps_no_fix: bool = False,
+        heartbeat_period_s: float = 0.1,
+        current_mode: bool = False,
     ) -> None:
         self.flavor = flavor
+        self.heartbeat_period_s = heartbeat_period_s  # a real PX4 1.15: 1 s, whatever is asked
+        self.current_mode = current_mode  # send CURRENT_MODE on every mode change (as PX4 1.15)
+        self._mode_sent: str | None = None
+        self.last_heartbeat_s = -math.inf
         self.gps_no_fix = gps_no_fix  # sends GPS_RAW_INT: a receiver without a fix yet
         self.mount = mount  # False: gimbal commands answered FAILED (ArduPilot) / UNSUPPORTED (PX4)
         self.home = home  # sends HOME_POSITION
@@ -79,12 +86,25 @@ class FakeAutopilot:
 
     def _run(self) -> None:
         next_hb = 0.0
+        next_tel = 0.0
         last = time.monotonic()
         while not self.stop.is_set():
             now = time.monotonic()
             if now >= next_hb:
+                self._heartbeat()
+                self.last_heartbeat_s = now
+                next_hb = now + self.heartbeat_period_s
+            if now >= next_tel:
                 self._telemetry()
-                next_hb = now + 0.1
+                next_tel = now + 0.1
+            if self.current_mode and self.mode != self._mode_sent:
+                self._mode_sent = self.mode
+                try:
+                    self.conn.mav.send(
+                        mavlink2_dev.MAVLink_current_mode_message(0, self.custom_mode(), self.custom_mode())
+                    )
+                except OSError:
+                    pass
             msg = self.conn.recv_match(blocking=True, timeout=0.02)
             while msg is not None:
                 self._handle(msg, now)
@@ -93,12 +113,19 @@ class FakeAutopilot:
             last = time.monotonic()
             self._step(dt, now)
 
-    def _telemetry(self) -> None:
-        mav = self.conn.mav
+    def _heartbeat(self) -> None:
         ap = m2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavor is Flavor.ARDUPILOT else m2.MAV_AUTOPILOT_PX4
         base = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
         try:
-            mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), m2.MAV_STATE_ACTIVE)
+            self.conn.mav.heartbeat_send(
+                m2.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), m2.MAV_STATE_ACTIVE
+            )
+        except OSError:
+            pass
+
+    def _telemetry(self) -> None:
+        mav = self.conn.mav
+        try:
             mav.local_position_ned_send(0, *self.pos, *self.vel)
             mav.attitude_send(0, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0)
             landed = m2.MAV_LANDED_STATE_IN_AIR if self.pos[2] < -0.05 else m2.MAV_LANDED_STATE_ON_GROUND

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -32,6 +33,7 @@ from companion.link.mavlink_modes import (
     ned_to_enu_yaw,
     px4_custom_mode,
 )
+from companion.link.mavlink_state import CURRENT_MODE_ID, TelemetryState
 from companion.mission_config import LinkConfig
 from tests.conftest import free_port
 from tests.unit.mavlink_helpers import (
@@ -41,7 +43,7 @@ from tests.unit.mavlink_helpers import (
 
 
 def _connect(
-    flavor: Flavor, mavlink2: bool = False, cfg: LinkConfig = FAST, **fake: bool
+    flavor: Flavor, mavlink2: bool = False, cfg: LinkConfig = FAST, **fake: Any
 ) -> tuple[FakeAutopilot, AutopilotLink]:
     if flavor is Flavor.ARDUPILOT:
         port = free_port()
@@ -343,6 +345,9 @@ def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None
             if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == m2.MAVLINK_MSG_ID_HEARTBEAT
         ]
         assert hb[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
+        # a real PX4 keeps HEARTBEAT at 1 Hz: CURRENT_MODE (sent on every change) at the same rate
+        cm = [p for c, p in ap.commands if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == CURRENT_MODE_ID]
+        assert cm and cm[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
         with caplog.at_level("INFO"):
             n = link.mode_changes
             ap.mode = "OFFBOARD"
@@ -353,6 +358,42 @@ def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None
     finally:
         link.close()
         ap.close()
+
+
+def test_px4_current_mode_shows_a_failsafe_before_the_next_heartbeat() -> None:
+    """A real PX4 sends HEARTBEAT at 1 Hz whatever is asked, and CURRENT_MODE at once when its mode
+    changes: a failsafe out of OFFBOARD stops the commanding without waiting for the heartbeat."""
+    cfg = FAST.model_copy(update={"link_lost_s": 5.0})
+    ap, link = _connect(Flavor.PX4, mavlink2=True, cfg=cfg, heartbeat_period_s=3.0, current_mode=True)
+    try:
+        link.connect()
+        ap.mode = "OFFBOARD"
+        assert _wait(lambda: link.state().mode == "OFFBOARD")
+        link.set_stream(StreamPolicy.GUARDED)
+        assert link.commanding()
+        hb = ap.last_heartbeat_s
+        assert _wait(lambda: ap.last_heartbeat_s > hb)  # just after a heartbeat: the next in 3 s
+        t0 = time.monotonic()
+        ap.mode = "POSCTL"
+        assert _wait(link.taken_over, timeout_s=1.0)
+        assert time.monotonic() - t0 < 0.5
+        assert link.state().mode == "POSCTL" and not link.commanding()
+        assert ap.last_heartbeat_s < t0  # seen from CURRENT_MODE, not from a heartbeat
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_current_mode_message_sets_the_mode() -> None:
+    """CURRENT_MODE (id 436, registered into the link's dialect) carries PX4's custom mode; a zero
+    custom mode (an autopilot with standard modes only) leaves the mode as the heartbeat said."""
+    tel = TelemetryState(flavor=Flavor.PX4)
+    msg = m2.mavlink_map[CURRENT_MODE_ID](0, px4_custom_mode("AUTO", "LAND"), 0)
+    assert msg.get_type() == "CURRENT_MODE"
+    tel.apply(msg, 1.0)
+    assert tel.snapshot(1.0, 3.0).mode == "AUTO.LAND"
+    tel.apply(m2.mavlink_map[CURRENT_MODE_ID](0, 0, 0), 1.1)
+    assert tel.snapshot(1.1, 3.0).mode == "AUTO.LAND"
 
 
 def test_setpoint_stream_does_not_wait_for_a_busy_tick(flying_v2) -> None:
