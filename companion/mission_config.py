@@ -67,6 +67,17 @@ class LinkConfig(StrictModel):
         description="PX4: ask the autopilot to stop the high-rate messages of its onboard link that the "
         "link never reads (IMU, odometry, targets, ...: ~250 of ~330 a second), which the reader must parse",
     )
+    px4_hold_position: bool = Field(
+        True,
+        description="PX4: once stopped, hold the horizontal position (x/y position setpoint) while the "
+        "commanded horizontal velocity is zero; PX4 drifts under a zero-velocity setpoint",
+    )
+    px4_hold_speed_m_s: float = Field(
+        0.15, gt=0, description="PX4: latch the hold point once the horizontal speed is below this"
+    )
+    px4_hold_max_m: float = Field(
+        1.0, gt=0, description="PX4: drop the hold point when the vehicle is farther than this (frame reset)"
+    )
     source_system: int | None = Field(
         None,
         ge=1,

@@ -39,6 +39,9 @@ link:
   takeoff_tolerance_m: 0.2
   px4_prestream_s: 1.0       # PX4 accepts OFFBOARD only after > 2 Hz setpoints; 1 s of them first
   climb_speed_m_s: 0.5
+  px4_hold_position: true    # PX4: a zero horizontal velocity holds the position once braked (PX4 drifts otherwise)
+  px4_hold_speed_m_s: 0.15   # ... latched below this horizontal speed
+  px4_hold_max_m: 1.0        # ... dropped when farther than this (an estimator reset)
   px4_mute_unused: true      # PX4: stop the onboard link's unread high-rate messages (IMU, odometry, ...: ~250/s)
   source_system: null        # null = 200 + drone id: own system id (the SITL drops its own id's traffic)
   source_component: 191      # MAV_COMP_ID_ONBOARD_COMPUTER

@@ -10,8 +10,10 @@ onboard-computer heartbeats are ignored), detects the flavour from it, and then 
   every change) - after which it stops commanding at once;
 - the writer sends the companion's own HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, 1 Hz) and streams
   the current velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity + yaw rate) at
-  ``setpoint_rate_hz``. A new setpoint from :meth:`AutopilotLink.set_velocity` is written at once in
-  the caller's thread; the stream only repeats it. With :meth:`AutopilotLink.enable_obstacles` it
+  ``setpoint_rate_hz``; on PX4 a zero horizontal velocity becomes, once the vehicle has braked, a
+  horizontal position hold (PX4 does not hold position under a velocity setpoint). A new setpoint
+  from :meth:`AutopilotLink.set_velocity` is written at once in the caller's thread; the stream
+  only repeats it. With :meth:`AutopilotLink.enable_obstacles` it
   also sends OBSTACLE_DISTANCE at its own rate: the latest sectors handed to
   :meth:`AutopilotLink.set_obstacles`, aged to the current pose
   (:func:`companion.core.obstacle.age_sectors`); sectors older than ``max_age_s`` are not sent, so
@@ -64,6 +66,7 @@ from companion.link.signing import SigningKeyError, Verdict, load_key
 from companion.mission_config import LinkConfig
 
 __all__ = [
+    "HOLD_TYPE_MASK",
     "VELOCITY_TYPE_MASK",
     "AutopilotCommandError",
     "AutopilotLink",
@@ -85,6 +88,12 @@ VELOCITY_TYPE_MASK = (
     | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
+
+# The same, for a horizontal position hold (PX4 after a stop): x and y positions used, with the
+# velocity as feed-forward (zero horizontally, the climb rate vertically) and the yaw rate.
+HOLD_TYPE_MASK = VELOCITY_TYPE_MASK & ~(
+    mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
 )
 
 # Heartbeat types that are never the autopilot.
@@ -229,6 +238,7 @@ class AutopilotLink:
         self._write_lock = threading.Lock()  # one writer on the connection at a time
         self._telemetry = TelemetryState(offset_enu_m=cfg.offset_enu_m)
         self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
+        self._hold_ned: tuple[float, float] | None = None  # PX4: where a stop holds (north, east)
         self._policy = StreamPolicy.OFF
         self._takeover = False
         self._stop = threading.Event()
@@ -603,9 +613,11 @@ class AutopilotLink:
             if not in_control and not self._takeover:
                 self._takeover = True
                 self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
+                self._hold_ned = None  # the pilot moves it: hold where it is when given back
                 log.warning("mode left %s: companion stops commanding", control_mode_name(tel.flavor))  # type: ignore[arg-type]
             elif in_control and self._takeover:
                 self._takeover = False
+                self._hold_ned = None
                 log.warning("mode back to %s: companion resumes", control_mode_name(tel.flavor))  # type: ignore[arg-type]
 
     def _writer(self) -> None:
@@ -705,27 +717,55 @@ class AutopilotLink:
             return False
         with self._lock:
             self._setpoint_ned = enu_to_ned_velocity(*values)
+            if values[0] or values[1]:
+                self._hold_ned = None
         return self._send_setpoint()
 
     def hover(self) -> bool:
         """Zero velocity and yaw rate (sent at once when commanding)."""
         return self.set_velocity(VelocityCommand())
 
+    def _update_hold(self) -> tuple[float, float] | None:
+        """PX4 only (``cfg.px4_hold_position``): the horizontal position a zero-velocity setpoint
+        holds. PX4 flies a velocity setpoint without holding the position, so at zero it kept
+        drifting at up to 0.3 m/s for seconds (SIH, 1.15: 1.7 m in 7 s after one stop). The point
+        is latched once the vehicle has braked (horizontal speed under ``px4_hold_speed_m_s``: a
+        position step at speed would brake more softly than the velocity controller) and dropped
+        by any horizontal command, or when the vehicle is farther than ``px4_hold_max_m`` from it
+        (an estimator reset moved the local frame). Caller holds the lock."""
+        tel = self._telemetry
+        if tel.flavor is not Flavor.PX4 or not self.cfg.px4_hold_position or not tel.have_position:
+            self._hold_ned = None
+            return None
+        vn, ve = self._setpoint_ned[0], self._setpoint_ned[1]
+        if vn or ve:
+            self._hold_ned = None
+            return None
+        here = (tel.x_ned_m, tel.y_ned_m)
+        hold = self._hold_ned
+        if hold is not None and math.hypot(hold[0] - here[0], hold[1] - here[1]) > self.cfg.px4_hold_max_m:
+            hold = self._hold_ned = None
+        if hold is None and math.hypot(tel.vx_ned_m_s, tel.vy_ned_m_s) < self.cfg.px4_hold_speed_m_s:
+            hold = self._hold_ned = here
+        return hold
+
     def _send_setpoint(self) -> bool:
         with self._lock:
             vn, ve, vd, yaw_rate = self._setpoint_ned
+            hold = self._update_hold()
             tel = self._telemetry
             target = (tel.system_id, tel.component_id)
             self._last_setpoint_s = self._clock()
+        mask, (x, y) = (VELOCITY_TYPE_MASK, (0.0, 0.0)) if hold is None else (HOLD_TYPE_MASK, hold)
         ok = self._send(
             lambda m: m.set_position_target_local_ned_send(
                 self.time_boot_ms(),
                 target[0],
                 target[1],
                 mavlink2.MAV_FRAME_LOCAL_NED,
-                VELOCITY_TYPE_MASK,
-                0.0,
-                0.0,
+                mask,
+                x,
+                y,
                 0.0,
                 vn,
                 ve,

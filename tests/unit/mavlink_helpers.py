@@ -70,6 +70,7 @@ class FakeAutopilot:
         self.takeoff_alt: float | None = None
         self.last_sp = -math.inf
         self.setpoints: list[tuple[float, ...]] = []
+        self.positions: list[tuple[float, float]] = []  # the setpoints' x, y (NED; used by a hold)
         self.mount_pitch_deg: float | None = None
         self.gimbal_controller: tuple[int, int] | None = None
         self.timesync_replies = 0
@@ -159,6 +160,7 @@ class FakeAutopilot:
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.last_sp = now
             self.setpoints.append((msg.vx, msg.vy, msg.vz, msg.yaw_rate, msg.type_mask))
+            self.positions.append((msg.x, msg.y))
             if self.mode in ("GUIDED", "OFFBOARD") and self.takeoff_alt is None:
                 self.vel = [msg.vx, msg.vy, msg.vz]
         elif kind == "COMMAND_LONG":

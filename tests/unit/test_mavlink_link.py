@@ -18,6 +18,8 @@ from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from companion.core.types import VelocityCommand
 from companion.link.mavlink import (
+    HOLD_TYPE_MASK,
+    VELOCITY_TYPE_MASK,
     AutopilotCommandError,
     AutopilotLink,
     AutopilotLinkError,
@@ -130,6 +132,53 @@ def test_takeoff_velocity_takeover_land(flying) -> None:
     assert not st.armed or st.landed
     assert link.state().mode in ("LAND", "AUTO.LAND")
     assert not link.commanding()
+
+
+@pytest.mark.parametrize("flavor", [Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])
+def test_px4_zero_velocity_holds_the_position_once_braked(flavor: Flavor) -> None:
+    """PX4 drifts under a zero-velocity setpoint: once stopped, the link streams a horizontal
+    position hold at the stop (velocity feed-forward and climb rate kept), a horizontal command
+    ends it; ArduPilot (holds by itself) only ever gets velocities."""
+    ap, link = _connect(flavor)
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.3)
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.5))
+        time.sleep(0.3)
+        assert ap.setpoints[-1][4] == VELOCITY_TYPE_MASK
+        assert link.set_velocity(VelocityCommand(vz_m_s=0.2, yaw_rate_rad_s=0.3))
+        time.sleep(0.4)  # the in-test vehicle stops at once
+        vx, vy, vz, yaw_rate, mask = ap.setpoints[-1]
+        assert (vx, vy, vz) == pytest.approx((0.0, 0.0, -0.2)) and yaw_rate == pytest.approx(-0.3)
+        if flavor is Flavor.ARDUPILOT:
+            assert all(sp[4] == VELOCITY_TYPE_MASK for sp in ap.setpoints)
+            return
+        assert mask == HOLD_TYPE_MASK  # x, y used; z, accelerations, yaw ignored
+        hold = ap.positions[-1]
+        assert hold == pytest.approx((ap.pos[0], ap.pos[1]), abs=0.05) and hold[1] > 0.1
+        time.sleep(0.3)
+        assert ap.positions[-1] == hold  # latched, not following the vehicle
+        assert link.set_velocity(VelocityCommand(vy_m_s=0.5))
+        assert ap.setpoints[-1][4] == VELOCITY_TYPE_MASK or _wait(
+            lambda: ap.setpoints[-1][4] == VELOCITY_TYPE_MASK, 1.0
+        )
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_px4_hold_can_be_switched_off() -> None:
+    """``px4_hold_position: false``: zero velocity stays a plain velocity setpoint."""
+    ap, link = _connect(Flavor.PX4, cfg=FAST.model_copy(update={"px4_hold_position": False}))
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.3)
+        link.hover()
+        time.sleep(0.4)
+        assert all(sp[4] == VELOCITY_TYPE_MASK for sp in ap.setpoints)
+    finally:
+        link.close()
+        ap.close()
 
 
 def test_ardupilot_takeoff_refused_outside_guided() -> None:
