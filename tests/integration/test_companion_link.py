@@ -1,7 +1,7 @@
 """The companion's MAVLink link against the real ``goalswarm sitl`` process, both flavours:
 connect and detect the flavour, the per-flavour takeoff sequence, ENU velocity setpoints move the
 vehicle, a ground station switching the mode away from GUIDED/OFFBOARD stops the commanding at once,
-landing. Plus the same link against a real ArduPilot SITL when one is installed."""
+landing. Plus the same link against a real ArduPilot SITL and a real PX4 SITL (SIH) when installed."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import socket
 import subprocess
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
@@ -214,3 +215,124 @@ def _frame(msg):  # CameraMessage -> CameraFrame
     return CameraFrame(
         msg.rgb, msg.depth_m, msg.frame_id, msg.time_s, msg.pose, {"instance_id": msg.instance_id}
     )
+
+
+def _px4_sitl() -> str | None:
+    return os.environ.get("GOALSWARM_PX4_SITL") or shutil.which("px4")
+
+
+_PX4 = _px4_sitl()
+
+
+def _px4_instance() -> int:
+    """A PX4 SITL instance number whose UDP ports are free here: instance i listens on 14580 + i
+    (offboard/API link, sending to 14540 + i), 18570 + i (GCS link), 14280 + i, 13030 + i and
+    19450 + i (payload, gimbal, SIH display links)."""
+    for i in range(9, 0, -1):  # instance 0 (the default ports) is left to whoever flies by hand
+        ports = (14540 + i, 14580 + i, 18570 + i, 14280 + i, 13030 + i, 19450 + i)
+        try:
+            for p in ports:
+                with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+                    s.bind(("127.0.0.1", p))
+        except OSError:
+            continue
+        return i
+    pytest.skip("no PX4 SITL instance with free UDP ports")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    _PX4 is None,
+    reason="no PX4 SITL binary (set GOALSWARM_PX4_SITL to build/px4_sitl_*/bin/px4 or put px4 on PATH)",
+)
+def test_real_px4_sih_camera_only(tmp_path) -> None:
+    """A real PX4 SITL with its built-in simulator (SIH, airframe 10040_sihsim_quadx): the link
+    detects PX4, takes off in OFFBOARD, an east (ENU +x) velocity moves the vehicle east, a mode
+    change is seen before the next 1 Hz heartbeat (CURRENT_MODE) and OFFBOARD resumes the
+    commanding, the stock vehicle's lack of a gimbal means a fixed camera, ``goalswarm sitl
+    --camera-only`` renders at the pose PX4 reports, and AUTO.LAND lands (docs/notes/real_autopilots.md)."""
+    from companion.link.camera import ZmqCameraSource
+    from companion.link.camera_codec import decode_frame
+    from sitl.scene.spec import load_scene_spec
+
+    assert _PX4 is not None
+    px4 = Path(_PX4).resolve()
+    etc = px4.parent.parent / "etc"  # the build folder's ROMFS copy (build/px4_sitl_*/etc)
+    assert etc.is_dir(), f"{etc}: no PX4 ROMFS next to the binary (expected build/px4_sitl_*/bin/px4)"
+    i = _px4_instance()
+    log = (tmp_path / "px4.log").open("w")
+    ap = subprocess.Popen(
+        [str(px4), "-d", str(etc), "-w", str(tmp_path / "px4"), "-i", str(i)],
+        cwd=tmp_path, stdout=log, stderr=subprocess.STDOUT,
+        env={**os.environ, "PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim"},
+    )  # fmt: skip
+    procs = [ap]
+    x0, y0 = load_scene_spec("7").start_xy  # camera-only puts PX4's local origin there, as --offset
+    link = AutopilotLink(
+        f"udpin:127.0.0.1:{14540 + i}",
+        LinkConfig(connect_timeout_s=60, ready_timeout_s=120, offset_enu_m=(x0, y0, 0.0)),
+        10.0,
+        source_system=201,
+        target_system=i + 1,  # PX4 SITL: MAV_SYS_ID = instance + 1
+    )
+    source = None
+    try:
+        assert link.connect() is Flavor.PX4
+        cam_port = free_port()
+        # camera-only on PX4's GCS link: it answers whoever sends to its own port
+        procs.append(subprocess.Popen(
+            goalswarm_argv(
+                "sitl", "--camera-only", "--autopilot", f"udpout:127.0.0.1:{18570 + i}", "--scene", "7",
+                "--camera-base-port", str(cam_port - 1),
+            ),
+            env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        ))  # fmt: skip
+        source = ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
+        fc = FlightController(link)
+        st = fc.takeoff(1.5)
+        assert st.pose is not None and st.pose.z_m > 1.2 and st.mode == "OFFBOARD" and st.armed
+        xa, ya = st.pose.x_m, st.pose.y_m
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.6))
+        # PX4 SIH reaches 0.4-0.5 m/s of it about a second later (once its takeoff ramp is over)
+        st = link.wait_until(lambda s: s.pose is not None and s.pose.x_m - xa > 0.6, 8.0, "0.6 m east")
+        assert link.hover()
+        assert st.pose is not None and abs(st.pose.y_m - ya) < 0.4
+        # the frame's pose is PX4's (camera-only: local origin at the start, at the airframe's
+        # half height): the same place as the link's, within what the vehicle moves in a frame.
+        # The camera stream queued frames while nobody read it (on the ground): skip those
+        deadline = time.monotonic() + 10.0
+        while True:
+            frame = source.latest(timeout_s=2.0)
+            pose = link.state().pose
+            assert frame is not None and pose is not None and frame.depth_m.shape == (360, 640)
+            if (
+                math.hypot(frame.pose.x_m - pose.x_m, frame.pose.y_m - pose.y_m) < 0.3
+                and abs(frame.pose.z_m - pose.z_m) < 0.3
+                and abs(math.remainder(frame.pose.yaw_rad - pose.yaw_rad, math.tau)) < 0.2
+            ):
+                break
+            assert time.monotonic() < deadline, f"frames at {frame.pose}, PX4 at {pose}"
+        deadline = time.monotonic() + 15.0
+        while link.fixed_camera_pitch_rad is None:  # SIH has no gimbal: the command goes unanswered
+            link.set_camera_pitch(math.radians(-30.0))
+            assert time.monotonic() < deadline, "the gimbal command was neither answered nor given up on"
+            time.sleep(0.1)
+        # a mode change away from OFFBOARD (as a failsafe or the pilot) stops the commanding at once
+        t0 = time.monotonic()
+        assert link.command_long(
+            m2.MAV_CMD_DO_SET_MODE, (m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODES["AUTO"], 3)
+        ) == 0  # fmt: skip
+        link.wait_until(lambda s: s.mode == "AUTO.LOITER", 5.0, "AUTO.LOITER")
+        assert link.taken_over() and not link.commanding()
+        assert time.monotonic() - t0 < 0.8  # PX4's HEARTBEAT comes once a second
+        fc.set_mode("OFFBOARD")  # PX4 accepts it: the keep-alive setpoints kept flowing
+        assert link.commanding()
+        st = fc.land()
+        assert st.landed or not st.armed
+    finally:
+        if source is not None:
+            source.close()
+        link.close()
+        for p in reversed(procs):
+            stop_process(p)
+        log.close()
