@@ -254,7 +254,15 @@ class AutopilotLink:
         self._last_obstacle_s = -math.inf
         self._warned_v1 = False
         self._fixed_noted = False
-        self.commands = CommandChannel(cfg, self._send, self._target, lambda: self.flavor, self._lock, clock)
+        self.commands = CommandChannel(
+            cfg,
+            self._send,
+            self._target,
+            lambda: self.flavor,
+            self._lock,
+            clock,
+            source=(self.source_system, cfg.source_component),
+        )
         self.signer: LinkSigner | None = None
         sc = cfg.signing
         if sc.key_file:

@@ -116,7 +116,8 @@ class CommandChannel:
 
     ``send(build)`` writes one message (False on failure); ``lock`` is the link's state lock (the
     reader holds it when it calls :meth:`on_ack`); ``flavor()`` the connected autopilot's flavour;
-    ``clock()`` monotonic seconds.
+    ``clock()`` monotonic seconds; ``source`` the link's own (system, component), which takes primary
+    gimbal control on PX4.
     """
 
     def __init__(
@@ -127,8 +128,10 @@ class CommandChannel:
         flavor: Callable[[], Flavor],
         lock: threading.RLock,
         clock: Callable[[], float],
+        source: tuple[int, int] | None = None,
     ) -> None:
         self.cfg = cfg
+        self._source = source  # the link's own (system, component): who takes gimbal control
         self._send = send
         self._target = target
         self._flavor = flavor
@@ -250,9 +253,14 @@ class CommandChannel:
         deg = math.degrees(pitch_rad)
         if self._flavor() is Flavor.PX4:
             if not self._gimbal_configured:
-                # gimbal protocol v2: take primary control (-2 = "set itself in control") first
+                # gimbal protocol v2: take primary control first, naming our own system and
+                # component. (-2, -2), "set itself", makes the gimbal manager's own system the
+                # primary: PX4 1.15 then gave control to itself (1/1) and denied our PITCHYAW.
+                sysid, compid = self._source if self._source is not None else (-2, -2)
                 self.command_long(
-                    mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, (-2, -2, -1, -1, 0, 0, 0), wait_ack=False
+                    mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE,
+                    (sysid, compid, -1, -1, 0, 0, 0),
+                    wait_ack=False,
                 )
                 self._gimbal_configured = True
             command = mavlink2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW

@@ -200,14 +200,22 @@ class FakeAutopilot:
                 self.mount_pitch_deg = msg.param1
                 self._ack(c, ok)
             elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
-                self.gimbal_controller = (
-                    (msg.get_srcSystem(), msg.get_srcComponent()) if msg.param1 == -2 else None
-                )
+                # as PX4 1.15: ids >= 0 name the primary, -1 leaves it, -2 is the manager itself
+                own = (1, 1)
+                sysid, compid = int(msg.param1), int(msg.param2)
+                if sysid != -1:
+                    cur = self.gimbal_controller or (0, 0)
+                    self.gimbal_controller = (
+                        own[0] if sysid == -2 else sysid,
+                        {-1: cur[1], -2: own[1]}.get(compid, compid),
+                    )
                 self._ack(c, ok)
             elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
-                # gimbal v2: only the component in primary control moves the gimbal
-                if self.gimbal_controller == (msg.get_srcSystem(), msg.get_srcComponent()):
-                    self.mount_pitch_deg = msg.param1
+                # gimbal v2: only the component in primary control moves the gimbal (PX4: DENIED)
+                if self.gimbal_controller != (msg.get_srcSystem(), msg.get_srcComponent()):
+                    self._ack(c, no)
+                    return
+                self.mount_pitch_deg = msg.param1
                 self._ack(c, ok)
             else:
                 self._ack(c, ok)

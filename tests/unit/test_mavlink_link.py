@@ -324,6 +324,24 @@ def test_gimbal_accepted_keeps_the_gimbal(flying) -> None:
     assert _wait(lambda: _interval_requested(ap, m2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS))
 
 
+def test_px4_gimbal_control_is_taken_with_the_links_own_ids() -> None:
+    """Gimbal protocol v2 on PX4: DO_GIMBAL_MANAGER_CONFIGURE names the link's own system and
+    component as the primary (-2, "set itself", would make PX4's own 1/1 the primary: PX4 1.15
+    then denies the link's PITCHYAW), so the pitch command moves the gimbal."""
+    ap, link = _connect(Flavor.PX4)
+    try:
+        link.connect()
+        link.set_camera_pitch(math.radians(-30))
+        assert _wait(lambda: ap.mount_pitch_deg is not None)
+        assert ap.gimbal_controller == (link.source_system, FAST.source_component)
+        assert ap.mount_pitch_deg == pytest.approx(-30.0)
+        time.sleep(0.2)
+        assert link.fixed_camera_pitch_rad is None
+    finally:
+        link.close()
+        ap.close()
+
+
 def _interval_requested(ap, msg_id: int) -> bool:
     return any(c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and int(p[0]) == msg_id for c, p in ap.commands)
 
