@@ -75,6 +75,9 @@ class LinkConfig(StrictModel):
     px4_hold_speed_m_s: float = Field(
         0.15, gt=0, description="PX4: latch the hold point once the horizontal speed is below this"
     )
+    px4_hold_after_s: float = Field(
+        0.75, gt=0, description="PX4: ... or this long after the horizontal command became zero"
+    )
     px4_hold_max_m: float = Field(
         1.0, gt=0, description="PX4: drop the hold point when the vehicle is farther than this (frame reset)"
     )

@@ -41,6 +41,7 @@ link:
   climb_speed_m_s: 0.5
   px4_hold_position: true    # PX4: a zero horizontal velocity holds the position once braked (PX4 drifts otherwise)
   px4_hold_speed_m_s: 0.15   # ... latched below this horizontal speed
+  px4_hold_after_s: 0.75     # ... or this long after the command became zero (the drift can be faster)
   px4_hold_max_m: 1.0        # ... dropped when farther than this (an estimator reset)
   px4_mute_unused: true      # PX4: stop the onboard link's unread high-rate messages (IMU, odometry, ...: ~250/s)
   source_system: null        # null = 200 + drone id: own system id (the SITL drops its own id's traffic)

@@ -239,6 +239,7 @@ class AutopilotLink:
         self._telemetry = TelemetryState(offset_enu_m=cfg.offset_enu_m)
         self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
         self._hold_ned: tuple[float, float] | None = None  # PX4: where a stop holds (north, east)
+        self._zero_since_s: float | None = None  # when the horizontal command became zero
         self._policy = StreamPolicy.OFF
         self._takeover = False
         self._stop = threading.Event()
@@ -621,11 +622,11 @@ class AutopilotLink:
             if not in_control and not self._takeover:
                 self._takeover = True
                 self._setpoint_ned = (0.0, 0.0, 0.0, 0.0)
-                self._hold_ned = None  # the pilot moves it: hold where it is when given back
+                self._hold_ned = self._zero_since_s = None  # the pilot moves it: hold anew
                 log.warning("mode left %s: companion stops commanding", control_mode_name(tel.flavor))  # type: ignore[arg-type]
             elif in_control and self._takeover:
                 self._takeover = False
-                self._hold_ned = None
+                self._hold_ned = self._zero_since_s = None
                 log.warning("mode back to %s: companion resumes", control_mode_name(tel.flavor))  # type: ignore[arg-type]
 
     def _writer(self) -> None:
@@ -726,7 +727,7 @@ class AutopilotLink:
         with self._lock:
             self._setpoint_ned = enu_to_ned_velocity(*values)
             if values[0] or values[1]:
-                self._hold_ned = None
+                self._hold_ned = self._zero_since_s = None
         return self._send_setpoint()
 
     def hover(self) -> bool:
@@ -737,23 +738,28 @@ class AutopilotLink:
         """PX4 only (``cfg.px4_hold_position``): the horizontal position a zero-velocity setpoint
         holds. PX4 flies a velocity setpoint without holding the position, so at zero it kept
         drifting at up to 0.3 m/s for seconds (SIH, 1.15: 1.7 m in 7 s after one stop). The point
-        is latched once the vehicle has braked (horizontal speed under ``px4_hold_speed_m_s``: a
-        position step at speed would brake more softly than the velocity controller) and dropped
-        by any horizontal command, or when the vehicle is farther than ``px4_hold_max_m`` from it
-        (an estimator reset moved the local frame). Caller holds the lock."""
+        is latched once the vehicle has braked - horizontal speed under ``px4_hold_speed_m_s`` (a
+        position step at speed would brake more softly than the velocity controller), or
+        ``px4_hold_after_s`` after the command became zero (the drift itself can exceed that speed)
+        - and dropped by any horizontal command, or when the vehicle is farther than
+        ``px4_hold_max_m`` from it (an estimator reset moved the local frame). Caller holds the lock."""
         tel = self._telemetry
         if tel.flavor is not Flavor.PX4 or not self.cfg.px4_hold_position or not tel.have_position:
-            self._hold_ned = None
+            self._hold_ned = self._zero_since_s = None
             return None
         vn, ve = self._setpoint_ned[0], self._setpoint_ned[1]
         if vn or ve:
-            self._hold_ned = None
+            self._hold_ned = self._zero_since_s = None
             return None
+        now = self._clock()
+        if self._zero_since_s is None:
+            self._zero_since_s = now
         here = (tel.x_ned_m, tel.y_ned_m)
         hold = self._hold_ned
         if hold is not None and math.hypot(hold[0] - here[0], hold[1] - here[1]) > self.cfg.px4_hold_max_m:
             hold = self._hold_ned = None
-        if hold is None and math.hypot(tel.vx_ned_m_s, tel.vy_ned_m_s) < self.cfg.px4_hold_speed_m_s:
+        slow = math.hypot(tel.vx_ned_m_s, tel.vy_ned_m_s) < self.cfg.px4_hold_speed_m_s
+        if hold is None and (slow or now - self._zero_since_s >= self.cfg.px4_hold_after_s):
             hold = self._hold_ned = here
         return hold
 

@@ -44,7 +44,9 @@ class FakeAutopilot:
         gps_no_fix: bool = False,
         heartbeat_period_s: float = 0.1,
         current_mode: bool = False,
+        drift_ned_m_s: tuple[float, float] = (0.0, 0.0),
     ) -> None:
+        self.drift_ned_m_s = drift_ned_m_s  # added under a velocity setpoint (PX4 drifts), not a hold
         self.flavor = flavor
         self.heartbeat_period_s = heartbeat_period_s  # a real PX4 1.15: 1 s, whatever is asked
         self.current_mode = current_mode  # send CURRENT_MODE on every mode change (as PX4 1.15)
@@ -162,7 +164,8 @@ class FakeAutopilot:
             self.setpoints.append((msg.vx, msg.vy, msg.vz, msg.yaw_rate, msg.type_mask))
             self.positions.append((msg.x, msg.y))
             if self.mode in ("GUIDED", "OFFBOARD") and self.takeoff_alt is None:
-                self.vel = [msg.vx, msg.vy, msg.vz]
+                drift = self.drift_ned_m_s if msg.type_mask & m2.POSITION_TARGET_TYPEMASK_X_IGNORE else (0, 0)
+                self.vel = [msg.vx + drift[0], msg.vy + drift[1], msg.vz]
         elif kind == "COMMAND_LONG":
             c = msg.command
             self.commands.append((c, (msg.param1, msg.param2, msg.param3)))

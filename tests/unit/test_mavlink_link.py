@@ -167,6 +167,27 @@ def test_px4_zero_velocity_holds_the_position_once_braked(flavor: Flavor) -> Non
         ap.close()
 
 
+def test_px4_hold_latches_on_time_when_the_drift_is_faster_than_the_speed_threshold() -> None:
+    """A vehicle drifting at 0.3 m/s under zero velocity never gets below px4_hold_speed_m_s: the
+    hold is latched px4_hold_after_s after the command became zero, and the drift stops."""
+    ap, link = _connect(Flavor.PX4, drift_ned_m_s=(0.3, 0.0))
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.3)
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.5))
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        link.hover()
+        assert _wait(lambda: ap.setpoints[-1][4] == HOLD_TYPE_MASK, 3.0)
+        assert time.monotonic() - t0 >= 0.5 * FAST.px4_hold_after_s
+        n0 = ap.pos[0]
+        time.sleep(0.5)
+        assert abs(ap.pos[0] - n0) < 0.02  # held: no more drift north
+    finally:
+        link.close()
+        ap.close()
+
+
 def test_px4_hold_can_be_switched_off() -> None:
     """``px4_hold_position: false``: zero velocity stays a plain velocity setpoint."""
     ap, link = _connect(Flavor.PX4, cfg=FAST.model_copy(update={"px4_hold_position": False}))
