@@ -152,6 +152,13 @@ class CompanionApp:
         out = self.outcome
         try:
             self.flight.takeoff(self.cfg.altitude.takeoff_m + self.cfg.map.floor_z_m)
+            flush = getattr(self.camera, "flush", None)  # frames queued on the ground are stale
+            if flush is not None:
+                log.info(
+                    "drone %d: %d camera frames from before the takeoff dropped",
+                    self.settings.drone_id,
+                    flush(),
+                )
             self.agent.set_goal(self.settings.goal)
             self._loop()
         except AutopilotLinkError as err:

@@ -107,6 +107,30 @@ class ZmqCameraSource:
                 self.dropped += 1
                 log.debug("dropped a camera message: %s", err)
 
+    def flush(self, quiet_s: float = 0.1, max_s: float = 3.0) -> int:
+        """Drop what is queued (the count) until nothing arrives for ``quiet_s`` (at most
+        ``max_s``): the next :meth:`latest` returns a frame sent after that.
+
+        Frames nobody reads wait in the publisher's queue and the SUB socket's (whose high-water
+        mark keeps the oldest), so after a long wait (the takeoff) the first frames read are from
+        its start: against PX4 SIH those carried the pose of its estimator before the GPS
+        alignment (20 m off), and the first tick flew 1 m/s back towards a map it thought it had
+        left."""
+        n = self.received + self.dropped
+        start = last = self._clock()
+        while self._clock() - start < max_s:
+            before = self.received + self.dropped
+            frame = self._drain()
+            if frame is not None:
+                self._last_id = frame.frame_id
+            now = self._clock()
+            if self.received + self.dropped > before:
+                last = now
+            elif now - last >= quiet_s:
+                break
+            self._sock.poll(timeout=max(1, int(quiet_s * 500)))
+        return self.received + self.dropped - n
+
     def latest(self, timeout_s: float) -> CameraFrame | None:
         """The newest frame not handed out before, waiting up to ``timeout_s`` seconds."""
         deadline = self._clock() + timeout_s

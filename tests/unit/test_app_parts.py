@@ -79,6 +79,30 @@ def test_camera_source_newest_frame_and_bad_dropped() -> None:
         ctx.term()
 
 
+def test_flush_drops_the_frames_queued_while_nobody_read() -> None:
+    """A SUB socket nobody reads keeps the oldest frames (its high-water mark drops the newer ones):
+    flush() drops them, and the next latest() is a frame sent after the flush."""
+    ctx = zmq.Context()
+    port = free_port()
+    pub = ctx.socket(zmq.PUB)
+    pub.bind(f"tcp://127.0.0.1:{port}")
+    src = ZmqCameraSource(f"tcp://127.0.0.1:{port}", _decode, context=ctx, high_water_mark=2)
+    try:
+        time.sleep(0.3)  # slow joiner
+        for i in range(1, 30):  # 29 frames while nobody reads: the queue keeps the first ones
+            pub.send_multipart(encode_frame(_msg(i)))
+        time.sleep(0.3)
+        assert src.flush() >= 1
+        assert src.latest(timeout_s=0.1) is None
+        pub.send_multipart(encode_frame(_msg(100)))
+        frame = src.latest(timeout_s=1.0)
+        assert frame is not None and frame.frame_id == 100
+    finally:
+        src.close()
+        pub.close(linger=0)
+        ctx.term()
+
+
 def test_frame_meta_detector_forwards_instance_ids() -> None:
     """The attached frame's instance ids (and depth) go to the client as camera_meta."""
     seen = {}
