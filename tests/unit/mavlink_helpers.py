@@ -9,6 +9,7 @@ import time
 
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as m2
+from pymavlink.dialects.v20 import development as mavlink2_dev
 
 from companion.link.mavlink_modes import (
     ARDUCOPTER_MODES,
@@ -41,8 +42,16 @@ class FakeAutopilot:
         home: bool = True,
         origin: bool = False,
         gps_no_fix: bool = False,
+        heartbeat_period_s: float = 0.1,
+        current_mode: bool = False,
+        drift_ned_m_s: tuple[float, float] = (0.0, 0.0),
     ) -> None:
+        self.drift_ned_m_s = drift_ned_m_s  # added under a velocity setpoint (PX4 drifts), not a hold
         self.flavor = flavor
+        self.heartbeat_period_s = heartbeat_period_s  # a real PX4 1.15: 1 s, whatever is asked
+        self.current_mode = current_mode  # send CURRENT_MODE on every mode change (as PX4 1.15)
+        self._mode_sent: str | None = None
+        self.last_heartbeat_s = -math.inf
         self.gps_no_fix = gps_no_fix  # sends GPS_RAW_INT: a receiver without a fix yet
         self.mount = mount  # False: gimbal commands answered FAILED (ArduPilot) / UNSUPPORTED (PX4)
         self.home = home  # sends HOME_POSITION
@@ -63,6 +72,7 @@ class FakeAutopilot:
         self.takeoff_alt: float | None = None
         self.last_sp = -math.inf
         self.setpoints: list[tuple[float, ...]] = []
+        self.positions: list[tuple[float, float]] = []  # the setpoints' x, y (NED; used by a hold)
         self.mount_pitch_deg: float | None = None
         self.gimbal_controller: tuple[int, int] | None = None
         self.timesync_replies = 0
@@ -79,12 +89,25 @@ class FakeAutopilot:
 
     def _run(self) -> None:
         next_hb = 0.0
+        next_tel = 0.0
         last = time.monotonic()
         while not self.stop.is_set():
             now = time.monotonic()
             if now >= next_hb:
+                self._heartbeat()
+                self.last_heartbeat_s = now
+                next_hb = now + self.heartbeat_period_s
+            if now >= next_tel:
                 self._telemetry()
-                next_hb = now + 0.1
+                next_tel = now + 0.1
+            if self.current_mode and self.mode != self._mode_sent:
+                self._mode_sent = self.mode
+                try:
+                    self.conn.mav.send(
+                        mavlink2_dev.MAVLink_current_mode_message(0, self.custom_mode(), self.custom_mode())
+                    )
+                except OSError:
+                    pass
             msg = self.conn.recv_match(blocking=True, timeout=0.02)
             while msg is not None:
                 self._handle(msg, now)
@@ -93,12 +116,19 @@ class FakeAutopilot:
             last = time.monotonic()
             self._step(dt, now)
 
-    def _telemetry(self) -> None:
-        mav = self.conn.mav
+    def _heartbeat(self) -> None:
         ap = m2.MAV_AUTOPILOT_ARDUPILOTMEGA if self.flavor is Flavor.ARDUPILOT else m2.MAV_AUTOPILOT_PX4
         base = m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m2.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
         try:
-            mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), m2.MAV_STATE_ACTIVE)
+            self.conn.mav.heartbeat_send(
+                m2.MAV_TYPE_QUADROTOR, ap, base, self.custom_mode(), m2.MAV_STATE_ACTIVE
+            )
+        except OSError:
+            pass
+
+    def _telemetry(self) -> None:
+        mav = self.conn.mav
+        try:
             mav.local_position_ned_send(0, *self.pos, *self.vel)
             mav.attitude_send(0, 0.0, 0.0, self.yaw, 0.0, 0.0, 0.0)
             landed = m2.MAV_LANDED_STATE_IN_AIR if self.pos[2] < -0.05 else m2.MAV_LANDED_STATE_ON_GROUND
@@ -132,8 +162,10 @@ class FakeAutopilot:
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self.last_sp = now
             self.setpoints.append((msg.vx, msg.vy, msg.vz, msg.yaw_rate, msg.type_mask))
+            self.positions.append((msg.x, msg.y))
             if self.mode in ("GUIDED", "OFFBOARD") and self.takeoff_alt is None:
-                self.vel = [msg.vx, msg.vy, msg.vz]
+                drift = self.drift_ned_m_s if msg.type_mask & m2.POSITION_TARGET_TYPEMASK_X_IGNORE else (0, 0)
+                self.vel = [msg.vx + drift[0], msg.vy + drift[1], msg.vz]
         elif kind == "COMMAND_LONG":
             c = msg.command
             self.commands.append((c, (msg.param1, msg.param2, msg.param3)))
@@ -171,14 +203,22 @@ class FakeAutopilot:
                 self.mount_pitch_deg = msg.param1
                 self._ack(c, ok)
             elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE:
-                self.gimbal_controller = (
-                    (msg.get_srcSystem(), msg.get_srcComponent()) if msg.param1 == -2 else None
-                )
+                # as PX4 1.15: ids >= 0 name the primary, -1 leaves it, -2 is the manager itself
+                own = (1, 1)
+                sysid, compid = int(msg.param1), int(msg.param2)
+                if sysid != -1:
+                    cur = self.gimbal_controller or (0, 0)
+                    self.gimbal_controller = (
+                        own[0] if sysid == -2 else sysid,
+                        {-1: cur[1], -2: own[1]}.get(compid, compid),
+                    )
                 self._ack(c, ok)
             elif c == m2.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW:
-                # gimbal v2: only the component in primary control moves the gimbal
-                if self.gimbal_controller == (msg.get_srcSystem(), msg.get_srcComponent()):
-                    self.mount_pitch_deg = msg.param1
+                # gimbal v2: only the component in primary control moves the gimbal (PX4: DENIED)
+                if self.gimbal_controller != (msg.get_srcSystem(), msg.get_srcComponent()):
+                    self._ack(c, no)
+                    return
+                self.mount_pitch_deg = msg.param1
                 self._ack(c, ok)
             else:
                 self._ack(c, ok)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 import pytest
@@ -17,6 +18,8 @@ from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from companion.core.types import VelocityCommand
 from companion.link.mavlink import (
+    HOLD_TYPE_MASK,
+    VELOCITY_TYPE_MASK,
     AutopilotCommandError,
     AutopilotLink,
     AutopilotLinkError,
@@ -32,6 +35,7 @@ from companion.link.mavlink_modes import (
     ned_to_enu_yaw,
     px4_custom_mode,
 )
+from companion.link.mavlink_state import CURRENT_MODE_ID, TelemetryState
 from companion.mission_config import LinkConfig
 from tests.conftest import free_port
 from tests.unit.mavlink_helpers import (
@@ -41,7 +45,7 @@ from tests.unit.mavlink_helpers import (
 
 
 def _connect(
-    flavor: Flavor, mavlink2: bool = False, cfg: LinkConfig = FAST, **fake: bool
+    flavor: Flavor, mavlink2: bool = False, cfg: LinkConfig = FAST, **fake: Any
 ) -> tuple[FakeAutopilot, AutopilotLink]:
     if flavor is Flavor.ARDUPILOT:
         port = free_port()
@@ -128,6 +132,74 @@ def test_takeoff_velocity_takeover_land(flying) -> None:
     assert not st.armed or st.landed
     assert link.state().mode in ("LAND", "AUTO.LAND")
     assert not link.commanding()
+
+
+@pytest.mark.parametrize("flavor", [Flavor.ARDUPILOT, Flavor.PX4], ids=["ardupilot", "px4"])
+def test_px4_zero_velocity_holds_the_position_once_braked(flavor: Flavor) -> None:
+    """PX4 drifts under a zero-velocity setpoint: once stopped, the link streams a horizontal
+    position hold at the stop (velocity feed-forward and climb rate kept), a horizontal command
+    ends it; ArduPilot (holds by itself) only ever gets velocities."""
+    ap, link = _connect(flavor)
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.3)
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.5))
+        time.sleep(0.3)
+        assert ap.setpoints[-1][4] == VELOCITY_TYPE_MASK
+        assert link.set_velocity(VelocityCommand(vz_m_s=0.2, yaw_rate_rad_s=0.3))
+        time.sleep(0.4)  # the in-test vehicle stops at once
+        vx, vy, vz, yaw_rate, mask = ap.setpoints[-1]
+        assert (vx, vy, vz) == pytest.approx((0.0, 0.0, -0.2)) and yaw_rate == pytest.approx(-0.3)
+        if flavor is Flavor.ARDUPILOT:
+            assert all(sp[4] == VELOCITY_TYPE_MASK for sp in ap.setpoints)
+            return
+        assert mask == HOLD_TYPE_MASK  # x, y used; z, accelerations, yaw ignored
+        hold = ap.positions[-1]
+        assert hold == pytest.approx((ap.pos[0], ap.pos[1]), abs=0.05) and hold[1] > 0.1
+        time.sleep(0.3)
+        assert ap.positions[-1] == hold  # latched, not following the vehicle
+        assert link.set_velocity(VelocityCommand(vy_m_s=0.5))
+        assert ap.setpoints[-1][4] == VELOCITY_TYPE_MASK or _wait(
+            lambda: ap.setpoints[-1][4] == VELOCITY_TYPE_MASK, 1.0
+        )
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_px4_hold_latches_on_time_when_the_drift_is_faster_than_the_speed_threshold() -> None:
+    """A vehicle drifting at 0.3 m/s under zero velocity never gets below px4_hold_speed_m_s: the
+    hold is latched px4_hold_after_s after the command became zero, and the drift stops."""
+    ap, link = _connect(Flavor.PX4, drift_ned_m_s=(0.3, 0.0))
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.3)
+        assert link.set_velocity(VelocityCommand(vx_m_s=0.5))
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        link.hover()
+        assert _wait(lambda: ap.setpoints[-1][4] == HOLD_TYPE_MASK, 3.0)
+        assert time.monotonic() - t0 >= 0.5 * FAST.px4_hold_after_s
+        n0 = ap.pos[0]
+        time.sleep(0.5)
+        assert abs(ap.pos[0] - n0) < 0.02  # held: no more drift north
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_px4_hold_can_be_switched_off() -> None:
+    """``px4_hold_position: false``: zero velocity stays a plain velocity setpoint."""
+    ap, link = _connect(Flavor.PX4, cfg=FAST.model_copy(update={"px4_hold_position": False}))
+    try:
+        link.connect()
+        FlightController(link).takeoff(1.3)
+        link.hover()
+        time.sleep(0.4)
+        assert all(sp[4] == VELOCITY_TYPE_MASK for sp in ap.setpoints)
+    finally:
+        link.close()
+        ap.close()
 
 
 def test_ardupilot_takeoff_refused_outside_guided() -> None:
@@ -273,6 +345,24 @@ def test_gimbal_accepted_keeps_the_gimbal(flying) -> None:
     assert _wait(lambda: _interval_requested(ap, m2.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS))
 
 
+def test_px4_gimbal_control_is_taken_with_the_links_own_ids() -> None:
+    """Gimbal protocol v2 on PX4: DO_GIMBAL_MANAGER_CONFIGURE names the link's own system and
+    component as the primary (-2, "set itself", would make PX4's own 1/1 the primary: PX4 1.15
+    then denies the link's PITCHYAW), so the pitch command moves the gimbal."""
+    ap, link = _connect(Flavor.PX4)
+    try:
+        link.connect()
+        link.set_camera_pitch(math.radians(-30))
+        assert _wait(lambda: ap.mount_pitch_deg is not None)
+        assert ap.gimbal_controller == (link.source_system, FAST.source_component)
+        assert ap.mount_pitch_deg == pytest.approx(-30.0)
+        time.sleep(0.2)
+        assert link.fixed_camera_pitch_rad is None
+    finally:
+        link.close()
+        ap.close()
+
+
 def _interval_requested(ap, msg_id: int) -> bool:
     return any(c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and int(p[0]) == msg_id for c, p in ap.commands)
 
@@ -343,6 +433,9 @@ def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None
             if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == m2.MAVLINK_MSG_ID_HEARTBEAT
         ]
         assert hb[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
+        # a real PX4 keeps HEARTBEAT at 1 Hz: CURRENT_MODE (sent on every change) at the same rate
+        cm = [p for c, p in ap.commands if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == CURRENT_MODE_ID]
+        assert cm and cm[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
         with caplog.at_level("INFO"):
             n = link.mode_changes
             ap.mode = "OFFBOARD"
@@ -353,6 +446,42 @@ def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None
     finally:
         link.close()
         ap.close()
+
+
+def test_px4_current_mode_shows_a_failsafe_before_the_next_heartbeat() -> None:
+    """A real PX4 sends HEARTBEAT at 1 Hz whatever is asked, and CURRENT_MODE at once when its mode
+    changes: a failsafe out of OFFBOARD stops the commanding without waiting for the heartbeat."""
+    cfg = FAST.model_copy(update={"link_lost_s": 5.0})
+    ap, link = _connect(Flavor.PX4, mavlink2=True, cfg=cfg, heartbeat_period_s=3.0, current_mode=True)
+    try:
+        link.connect()
+        ap.mode = "OFFBOARD"
+        assert _wait(lambda: link.state().mode == "OFFBOARD")
+        link.set_stream(StreamPolicy.GUARDED)
+        assert link.commanding()
+        hb = ap.last_heartbeat_s
+        assert _wait(lambda: ap.last_heartbeat_s > hb)  # just after a heartbeat: the next in 3 s
+        t0 = time.monotonic()
+        ap.mode = "POSCTL"
+        assert _wait(link.taken_over, timeout_s=1.0)
+        assert time.monotonic() - t0 < 0.5
+        assert link.state().mode == "POSCTL" and not link.commanding()
+        assert ap.last_heartbeat_s < t0  # seen from CURRENT_MODE, not from a heartbeat
+    finally:
+        link.close()
+        ap.close()
+
+
+def test_current_mode_message_sets_the_mode() -> None:
+    """CURRENT_MODE (id 436, registered into the link's dialect) carries PX4's custom mode; a zero
+    custom mode (an autopilot with standard modes only) leaves the mode as the heartbeat said."""
+    tel = TelemetryState(flavor=Flavor.PX4)
+    msg = m2.mavlink_map[CURRENT_MODE_ID](0, px4_custom_mode("AUTO", "LAND"), 0)
+    assert msg.get_type() == "CURRENT_MODE"
+    tel.apply(msg, 1.0)
+    assert tel.snapshot(1.0, 3.0).mode == "AUTO.LAND"
+    tel.apply(m2.mavlink_map[CURRENT_MODE_ID](0, 0, 0), 1.1)
+    assert tel.snapshot(1.1, 3.0).mode == "AUTO.LAND"
 
 
 def test_setpoint_stream_does_not_wait_for_a_busy_tick(flying_v2) -> None:
