@@ -433,7 +433,9 @@ def test_px4_heartbeat_at_telemetry_rate_and_mode_changes_logged(caplog) -> None
             if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == m2.MAVLINK_MSG_ID_HEARTBEAT
         ]
         assert hb[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
-        # a real PX4 keeps HEARTBEAT at 1 Hz: CURRENT_MODE (sent on every change) at the same rate
+        # a real PX4 keeps HEARTBEAT at 1 Hz: CURRENT_MODE (sent on every change) at the same rate; its
+        # request follows the heartbeat's in the same burst, so wait for it too
+        assert _wait(lambda: _interval_requested(ap, CURRENT_MODE_ID))
         cm = [p for c, p in ap.commands if c == m2.MAV_CMD_SET_MESSAGE_INTERVAL and p[0] == CURRENT_MODE_ID]
         assert cm and cm[-1][1] == pytest.approx(1e6 / FAST.telemetry_rate_hz)
         with caplog.at_level("INFO"):
