@@ -370,14 +370,9 @@ class SafetyFilter:
         last frames' depth points, and the map's obstacle cells outside the camera's view (where the
         camera looks its depth is authoritative)."""
         pts = self._recent_xy
-        if self._map_rel is None:
-            self._map_rel = self._cells_rel(
-                obstacle, self._map_box(pose, self.cfg.lookahead_m + self.radius_m), pose
-            )
-        mx, my = self._map_rel
-        off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(my, mx) - pose.yaw_rad))))
+        mx, my = self._map_cells(pose, obstacle)
         cell_r = self.radius_m + 0.5 * self.geometry.cell_m
-        unseen = (off_axis > self._view_half_rad) & (np.hypot(mx, my) < cell_r)
+        unseen = self._out_of_view(pose, mx, my) & (np.hypot(mx, my) < cell_r)
         xy = np.concatenate(
             [
                 np.stack([pts[:, 0] - pose.x_m, pts[:, 1] - pose.y_m], axis=1).astype(np.float64),
@@ -447,6 +442,25 @@ class SafetyFilter:
         xs, ys = self.geometry.cell_to_world(rows + r0, cols + c0)
         return np.asarray(xs, dtype=np.float64) - pose.x_m, np.asarray(ys, dtype=np.float64) - pose.y_m
 
+    def _out_of_view(
+        self, pose: Pose, rel_x: NDArray[np.float64], rel_y: NDArray[np.float64]
+    ) -> NDArray[np.bool_]:
+        """Which points (relative to the drone, m) lie outside the camera's horizontal view, less
+        ``fov_margin_deg``."""
+        off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(rel_y, rel_x) - pose.yaw_rad))))
+        return off_axis > self._view_half_rad
+
+    def _map_cells(
+        self, pose: Pose, obstacle: NDArray[np.bool_]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """This tick's map obstacle cells in the lookahead square, relative to the drone (m), gathered
+        once per :meth:`filter` call (every direction tried that tick reuses them)."""
+        if self._map_rel is None:
+            self._map_rel = self._cells_rel(
+                obstacle, self._map_box(pose, self.cfg.lookahead_m + self.radius_m), pose
+            )
+        return self._map_rel
+
     def _map_obstacle_distance(
         self,
         pose: Pose,
@@ -461,20 +475,15 @@ class SafetyFilter:
         cell) within the lookahead square around the drone; when ``within_m`` is finite only cells
         within ``within_m`` of the drone count, and (``side_m`` > 0) those within ``side_m`` that lie
         outside the camera's horizontal view (less ``fov_margin_deg``: the camera cannot see them now).
-        The cells are gathered once per :meth:`filter` call (every direction tried that tick reuses them)."""
-        if self._map_rel is None:
-            self._map_rel = self._cells_rel(
-                obstacle, self._map_box(pose, self.cfg.lookahead_m + self.radius_m), pose
-            )
-        rx, ry = self._map_rel
+        The cells come from :meth:`_map_cells`."""
+        rx, ry = self._map_cells(pose, obstacle)
         cell_r = self.radius_m + 0.5 * self.geometry.cell_m
         if not math.isfinite(within_m):
             return _corridor_distance(rx, ry, ux, uy, cell_r, skip_inside)
         dist = np.hypot(rx, ry)
         keep = dist <= within_m
         if side_m > 0.0:
-            off_axis = np.abs(np.angle(np.exp(1j * (np.arctan2(ry, rx) - pose.yaw_rad))))
-            keep |= (dist <= side_m) & (off_axis > self._view_half_rad)
+            keep |= (dist <= side_m) & self._out_of_view(pose, rx, ry)
         return _corridor_distance(rx[keep], ry[keep], ux, uy, cell_r, skip_inside)
 
     def _frame_points(self, pose: Pose, depth_m: NDArray[np.floating]) -> NDArray[np.float32]:
