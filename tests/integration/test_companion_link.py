@@ -155,9 +155,6 @@ def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
     """A real ArduCopter SITL: the link takes off in GUIDED, the gimbal takes the companion's pitch
     and the link's state reports it, and ``goalswarm sitl --camera-only`` renders frames at the pose
     that ArduPilot reports (steps in docs/notes/mavlink.md)."""
-    from companion.link.camera import ZmqCameraSource
-    from companion.link.camera_codec import decode_frame
-
     port = free_port()
     assert _ARDUCOPTER is not None
     defaults = tmp_path / "copter.parm"
@@ -175,15 +172,7 @@ def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
     source = None
     try:
         assert link.connect() is Flavor.ARDUPILOT
-        cam_port = free_port()
-        procs.append(subprocess.Popen(
-            goalswarm_argv(
-                "sitl", "--camera-only", "--autopilot", f"tcp:127.0.0.1:{port + 2}", "--scene", "7",
-                "--camera-base-port", str(cam_port - 1),
-            ),
-            env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-        ))  # fmt: skip
-        source = ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
+        source = _camera_only(f"tcp:127.0.0.1:{port + 2}", procs)
         st = FlightController(link).takeoff(1.5)
         assert st.pose is not None and st.pose.z_m > 1.2
         frame = source.latest(timeout_s=20.0)
@@ -207,6 +196,23 @@ def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
         link.close()
         for p in reversed(procs):
             stop_process(p)
+
+
+def _camera_only(autopilot_url: str, procs: list[subprocess.Popen]):  # type: ignore[type-arg]
+    """Start ``goalswarm sitl --camera-only`` on scene 7 against the autopilot at ``autopilot_url``
+    (appended to ``procs``) and return a camera source on its stream."""
+    from companion.link.camera import ZmqCameraSource
+    from companion.link.camera_codec import decode_frame
+
+    cam_port = free_port()
+    procs.append(subprocess.Popen(
+        goalswarm_argv(
+            "sitl", "--camera-only", "--autopilot", autopilot_url, "--scene", "7",
+            "--camera-base-port", str(cam_port - 1),
+        ),
+        env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+    ))  # fmt: skip
+    return ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
 
 
 def _frame(msg):  # CameraMessage -> CameraFrame
@@ -251,8 +257,6 @@ def test_real_px4_sih_camera_only(tmp_path) -> None:
     change is seen before the next 1 Hz heartbeat (CURRENT_MODE) and OFFBOARD resumes the
     commanding, the stock vehicle's lack of a gimbal means a fixed camera, ``goalswarm sitl
     --camera-only`` renders at the pose PX4 reports, and AUTO.LAND lands (docs/notes/real_autopilots.md)."""
-    from companion.link.camera import ZmqCameraSource
-    from companion.link.camera_codec import decode_frame
     from sitl.scene.spec import load_scene_spec
 
     assert _PX4 is not None
@@ -278,16 +282,8 @@ def test_real_px4_sih_camera_only(tmp_path) -> None:
     source = None
     try:
         assert link.connect() is Flavor.PX4
-        cam_port = free_port()
         # camera-only on PX4's GCS link: it answers whoever sends to its own port
-        procs.append(subprocess.Popen(
-            goalswarm_argv(
-                "sitl", "--camera-only", "--autopilot", f"udpout:127.0.0.1:{18570 + i}", "--scene", "7",
-                "--camera-base-port", str(cam_port - 1),
-            ),
-            env=child_env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
-        ))  # fmt: skip
-        source = ZmqCameraSource(f"tcp://127.0.0.1:{cam_port}", lambda parts: _frame(decode_frame(parts)))
+        source = _camera_only(f"udpout:127.0.0.1:{18570 + i}", procs)
         fc = FlightController(link)
         st = fc.takeoff(1.5)
         assert st.pose is not None and st.pose.z_m > 1.2 and st.mode == "OFFBOARD" and st.armed
