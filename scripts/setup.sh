@@ -23,6 +23,7 @@ case "$what" in
   test)
     # headless Chromium (Debian's) for the ground-station browser test; without it that test skips
     bash scripts/install_browser.sh || echo "setup.sh: chromium not installed; the browser test will be skipped" >&2
-    exec .venv/bin/python -m pytest -q -rs -p no:cacheprovider tests ;;  # -rs: every skip with its reason
+    # -rs: every skip with its reason; -n 2: two workers (pytest-xdist), the suite mostly waits on processes
+    exec .venv/bin/python -m pytest -q -rs -p no:cacheprovider -n 2 tests ;;
   *) echo "setup.sh: unknown target '$what' (demo or test)" >&2; exit 2 ;;
 esac

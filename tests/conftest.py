@@ -34,6 +34,14 @@ def child_env(**extra: str) -> dict[str, str]:
     return env
 
 
+def sigint_default() -> None:
+    """`preexec_fn` for a child that a test interrupts: SIGINT back to its default action.
+
+    A shell starts background jobs with SIGINT ignored and children inherit that, so without this a
+    Ctrl-C test would pass or fail by how the suite was started, not by what the product does."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def free_port(kind: int = socket.SOCK_STREAM) -> int:
     """A currently free loopback port."""
     with socket.socket(socket.AF_INET, kind) as s:

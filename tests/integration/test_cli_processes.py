@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from tests.conftest import child_env, free_port, goalswarm_argv, stop_process
+from tests.conftest import child_env, free_port, goalswarm_argv, sigint_default, stop_process
 from tests.integration.sitl_proc import sitl_process
 
 HERE = Path(__file__).resolve().parent
@@ -181,7 +181,8 @@ def test_signal_to_eval_ends_its_workers(tmp_path: Path, sig: int) -> None:
         "--backends", "blocking_backends:blocking_backends",
     )  # fmt: skip
     proc = subprocess.Popen(
-        argv, env=child_env(**EVAL_ENV), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        argv, env=child_env(**EVAL_ENV), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=sigint_default,
     )  # fmt: skip
     workers: set[int] = set()
     try:
@@ -222,7 +223,8 @@ def test_a_crashed_worker_fails_its_units_and_the_run_finishes(tmp_path: Path) -
         "--backends", "blocking_backends:crashing_backends", "--no-progress",
     )  # fmt: skip
     proc = subprocess.Popen(
-        argv, env=child_env(**EVAL_ENV), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+        argv, env=child_env(**EVAL_ENV), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=sigint_default,
     )  # fmt: skip
     workers: set[int] = set()
     try:
