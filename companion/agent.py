@@ -595,6 +595,7 @@ class Agent:
             my_xy,
             self._ucb_radius_cells,
             self.cfg.agent.goal_min_cells,
+            self.planner.coarse_obstacle(self.semantic_map.obstacle()),
         )
         if goal is None:
             self.stats["goal_not_localized"] += 1

@@ -229,6 +229,10 @@ class PlannerConfig(StrictModel):
     viewpoint_standoff_m: float = Field(
         0.8, ge=0, description="goal point preferably this far from the object (the goal check sees it whole)"
     )
+    viewpoint_line_of_sight: bool = Field(
+        True,
+        description="prefer goal points with a straight line to the object's nearest cell free of mapped obstacles",
+    )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
     unknown_reach_m: float | None = Field(
@@ -542,6 +546,12 @@ class VerifyConfig(StrictModel):
     )
     aim_candidates: bool = Field(
         True, description="also point the gimbal at an unconfirmed candidate while turning to it"
+    )
+    occlusion_tol_m: float | None = Field(
+        0.15,
+        ge=0,
+        description="an answer counts only when the frame's depth shows no surface nearer than one of"
+        " the object's points less this, m (None: no occlusion test)",
     )
 
 

@@ -21,12 +21,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import CompanionConfig
-from companion.core.goal import disc_cells, largest_blob
+from companion.core.goal import blob_near, disc_cells, largest_blob
 from companion.core.grid import GridGeometry
 from companion.core.projection import mask_points_world
 from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.types import Pose
-from companion.core.verify import GoalCheck, Verdict, aim_view, in_view, near_goal
+from companion.core.verify import GoalCheck, Verdict, aim_view, in_view, near_goal, object_points, unoccluded
 from companion.perception.gate import ConfirmationGate
 from companion.perception.protocol import Detection
 
@@ -66,27 +66,35 @@ class GoalChecker:
         return (floor, floor + 2.0 * self.cfg.verify.default_z_m)
 
     def goal_object(
-        self, semantic_map: SemanticMap, st: SubtaskState
-    ) -> tuple[tuple[float, float, float], tuple[float, float]] | None:
-        """The object to look at: the centroid of the largest goal-channel blob (the one planned to),
-        with the vertical extent of the confirming mask's points (else :meth:`z_range`'s default)
-        and its middle as the height (world m); None when the goal channel is empty."""
-        blob = largest_blob(semantic_map.data[GOAL_CHANNEL])
+        self, semantic_map: SemanticMap, st: SubtaskState, near_xy: XY | None = None
+    ) -> tuple[tuple[float, float, float], tuple[float, float], NDArray[np.float64]] | None:
+        """The object to look at: the centroid of the goal-channel blob nearest ``near_xy`` (the
+        viewpoint planned to it; None: the largest blob), with the vertical extent of the confirming
+        mask's points (else :meth:`z_range`'s default), its middle as the height, and the blob's
+        cells as world points (N, 2) (world m); None when the goal channel is empty."""
+        goal = semantic_map.data[GOAL_CHANNEL]
+        if near_xy is None:
+            blob = largest_blob(goal)
+        else:
+            r, c = self.geometry.world_to_cell(*near_xy)
+            blob = blob_near(goal, (float(r), float(c)))
         if blob is None:
             return None
         x, y = self.geometry.cell_to_world(*blob[1])
         zr = self.z_range(st.goal_z_range_m)
-        return (float(x), float(y), 0.5 * (zr[0] + zr[1])), zr
+        fx, fy = self.geometry.cell_to_world(blob[0][:, 0], blob[0][:, 1])
+        footprint = np.column_stack([np.asarray(fx, dtype=np.float64), np.asarray(fy, dtype=np.float64)])
+        return (float(x), float(y), 0.5 * (zr[0] + zr[1])), zr, footprint
 
     # ---------------------------------------------------------------- a running check
     def begin(self, st: SubtaskState, semantic_map: SemanticMap, target: XY | None) -> bool:
-        """Start a check of the planned-to object from the viewpoint ``target`` (the STOP point);
-        False when there is no goal cell left to look at (a peer's goal withdrawn)."""
-        obj = self.goal_object(semantic_map, st)
+        """Start a check of the planned-to object (the blob nearest the viewpoint ``target``, the STOP
+        point) from ``target``; False when there is no goal cell left to look at (a peer's goal withdrawn)."""
+        obj = self.goal_object(semantic_map, st, target)
         if obj is None:
             return False
         v = self.cfg.verify
-        st.check = GoalCheck(obj[0], st.tick, v.hits, v.misses, v.max_ticks, obj[1])
+        st.check = GoalCheck(obj[0], st.tick, v.hits, v.misses, v.max_ticks, obj[1], obj[2])
         st.check_target = target
         self.stats["checks"] += 1
         return True
@@ -137,13 +145,24 @@ class GoalChecker:
         subtask_tick: int,
     ) -> None:
         """Count a live answer for the running check: only about a frame taken since the check began
-        with the object in view; a hit is any gating detection whose mask comes near the object."""
+        with the object in view and, by the frame's depth, not hidden behind something nearer
+        (``verify.occlusion_tol_m``); a hit is any gating detection whose mask comes near the object."""
         v, cam = self.cfg.verify, self.cfg.camera
         check = st.check
         if check is None or subtask_tick < check.start_tick:
             return
         if not in_view(pose, check.xyz_m, cam, v.view_margin_frac, check.z_range_m):
             self.stats["check_out_of_view"] += 1
+            return
+        if (
+            v.occlusion_tol_m is not None
+            and check.footprint_xy_m is not None
+            and check.z_range_m is not None
+            and not unoccluded(
+                pose, object_points(check.footprint_xy_m, check.z_range_m), depth_m, cam, v.occlusion_tol_m
+            )
+        ):
+            self.stats["check_occluded"] += 1  # a wall or furniture stands in front of it: no answer
             return
         hit = False
         for d in dets:

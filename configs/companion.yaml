@@ -76,6 +76,8 @@ planner:
   viewpoint_radius_m: 1.0    # (paper) success radius
   viewpoint_standoff_m: 0.8  # stop 0.8 m from the object, inside the 1.0 m success radius: the goal check sees it whole (at 0.6 m it
                              #   rejected 10 true goals in 27 dev subtasks, at 0.95 m 1) and the last leg is 0.2 m shorter
+  viewpoint_line_of_sight: true  # prefer goal points that see the object over the obstacle map (one behind a wall beside it
+                             #   made the check reject a true plant: dev seed 303)
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
   unknown_reach_m: 1.0       # ... but only within 1 m of explored cells: FMM cost grows with free cells
@@ -213,3 +215,6 @@ verify:                      # look again before a STOP (issue 15): confusions a
   default_z_m: 0.5           # object height when only a peer's announcement is known (furniture centre)
   view_margin_frac: 0.8      # answers count when the object is within 80 % of the half fields of view
   aim_candidates: true       # point the gimbal at an unconfirmed candidate too (pitch 0 lost low objects)
+  occlusion_tol_m: 0.15      # an answer counts only if the depth frame could show the object: a wall or furniture
+                             #   nearer than all its points less 0.15 m makes it no answer (null = off; a check from behind a wall
+                             #   0.2 m in front of a true plant rejected it: dev seed 303)

@@ -13,7 +13,7 @@ from companion.core.frontiers import disc_offsets
 from companion.core.grid import GridGeometry
 from companion.core.planner import Planner, Window
 
-__all__ = ["disc_cells", "largest_blob", "localize_goal"]
+__all__ = ["blob_near", "disc_cells", "largest_blob", "localize_goal"]
 
 XY = tuple[float, float]
 
@@ -37,6 +37,23 @@ def largest_blob(goal_u8: NDArray[np.uint8]) -> tuple[NDArray[np.int64], tuple[f
     return np.argwhere(labels == best).astype(np.int64), (float(cents[best][1]), float(cents[best][0]))
 
 
+def blob_near(
+    goal_u8: NDArray[np.uint8], rc: tuple[float, float]
+) -> tuple[NDArray[np.int64], tuple[float, float]] | None:
+    """The 8-connected blob of non-zero cells of ``goal_u8`` (W, W) that holds the non-zero cell nearest
+    to map cell ``rc`` (row, col): its cells (N, 2) and centroid (row, col, fractional); None when the
+    channel is empty. The object a viewpoint was chosen for, when other blobs (a peer's goal cells)
+    have grown larger since."""
+    goal = goal_u8 > 0
+    if not goal.any():
+        return None
+    _, labels, _, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
+    cells = np.argwhere(goal)
+    k = int(np.argmin((cells[:, 0] - rc[0]) ** 2 + (cells[:, 1] - rc[1]) ** 2))
+    lab = int(labels[cells[k, 0], cells[k, 1]])
+    return np.argwhere(labels == lab).astype(np.int64), (float(cents[lab][1]), float(cents[lab][0]))
+
+
 def localize_goal(
     goal_u8: NDArray[np.uint8],
     mean: NDArray[np.float32],
@@ -47,12 +64,14 @@ def localize_goal(
     my_xy: XY,
     radius_cells: float,
     min_cells: int,
+    sight_blocked: NDArray[np.bool_] | None = None,
 ) -> GoalTarget | None:
     """The goal to exploit, or None: no blob of ``min_cells`` cells, or no reachable viewpoint next to it.
 
     ``goal_u8`` is the goal channel (W, W) holding confirmed detections' confidences (0..255); the
     largest 8-connected blob is the goal (ghost detections are small). The viewpoint is
-    :meth:`Planner.viewpoint` from ``my_xy``. mu~ is the larger of the median value-map ``mean`` over
+    :meth:`Planner.viewpoint` from ``my_xy`` (preferring one that sees the blob past the coarse
+    obstacles ``sight_blocked``). mu~ is the larger of the median value-map ``mean`` over
     the disc of ``radius_cells`` around the blob's centroid and the blob's median confidence; every
     drone in ``positions_xy`` gets its geodesic cost to the viewpoint.
     """
@@ -62,7 +81,7 @@ def localize_goal(
     if blob is None:
         return None
     rc, (cr_f, cc_f) = blob
-    vp = planner.viewpoint(planner.cost_field(traversable, my_xy, window), rc)
+    vp = planner.viewpoint(planner.cost_field(traversable, my_xy, window), rc, sight_blocked)
     if vp is None:
         return None
     w = goal_u8.shape[0]

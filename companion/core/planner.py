@@ -357,7 +357,10 @@ class Planner:
         return (float(p[0]), float(p[1]))
 
     def viewpoint(
-        self, field: NDArray[np.float64], object_rc: NDArray[np.int64]
+        self,
+        field: NDArray[np.float64],
+        object_rc: NDArray[np.int64],
+        sight_blocked: NDArray[np.bool_] | None = None,
     ) -> tuple[float, float] | None:
         """Goal point for an object: a reachable coarse cell within ``viewpoint_radius_m`` of it, less the
         STOP radius (``stop_cells``) and half a planning cell, so that a STOP near it is within the radius.
@@ -366,7 +369,12 @@ class Planner:
         The cell nearest to ``viewpoint_standoff_m`` from the object is taken (in 1-cell distance
         bands; within a band the lowest geodesic cost), so the drone can stop there without the
         object itself blocking its centre sector (d_safe in exploit mode); with a standoff of 0 it
-        is simply the reachable cell nearest the object. None when no reachable cell is near enough.
+        is simply the reachable cell nearest the object. With ``sight_blocked`` (bool (Wc, Wc) coarse
+        cells holding a mapped obstacle, not inflated: :meth:`coarse_obstacle`) and
+        ``viewpoint_line_of_sight`` on, cells whose straight line to the object's nearest cell crosses
+        no blocked cell other than the object's own are preferred: a cell
+        behind a wall beside the object is near but cannot see it. None when no reachable cell is near
+        enough.
         """
         obj = np.asarray(object_rc, dtype=np.int64).reshape(-1, 2)
         if obj.shape[0] == 0:
@@ -393,6 +401,14 @@ class Planner:
         if not cand.any():
             return None
         rr, cc = np.nonzero(cand)
+        if sight_blocked is not None and self.cfg.viewpoint_line_of_sight:
+            blocked = np.asarray(sight_blocked, dtype=bool)[r0:r1, c0:c1] & (objmask == 0)
+            if blocked.any():
+                sees = _line_of_sight(
+                    blocked, rr, cc, np.unique(np.column_stack([orr - r0, occ - c0]), axis=0)
+                )
+                if sees.any():
+                    rr, cc = rr[sees], cc[sees]
         band = np.round(np.abs(dist_m[rr, cc] - self.cfg.viewpoint_standoff_m) / self.cfg.plan_cell_m)
         key = np.lexsort((sub[rr, cc], band))
         i = int(key[0])
@@ -403,3 +419,21 @@ class Planner:
         """True when ``xy`` is within ``stop_cells`` map cells of ``goal_xy`` (the STOP rule)."""
         d = math.hypot(xy[0] - goal_xy[0], xy[1] - goal_xy[1])
         return d <= self.cfg.stop_cells * self.map_geometry.cell_m + 1e-9
+
+
+def _line_of_sight(
+    blocked: NDArray[np.bool_], rr: NDArray[np.int64], cc: NDArray[np.int64], obj: NDArray[np.int64]
+) -> NDArray[np.bool_]:
+    """For each cell (``rr[i]``, ``cc[i]``) of the bool grid ``blocked``: whether the straight line to
+    the nearest of the cells ``obj`` (M, 2) crosses no blocked cell, sampled every half cell and
+    leaving out the last 0.75 cell (the object's own cell, as rounded)."""
+    d2 = (rr[:, None] - obj[None, :, 0]) ** 2 + (cc[:, None] - obj[None, :, 1]) ** 2
+    j = np.argmin(d2, axis=1)
+    tr, tc = obj[j, 0].astype(np.float64), obj[j, 1].astype(np.float64)
+    length = np.sqrt(d2[np.arange(rr.shape[0]), j].astype(np.float64))
+    n = int(math.ceil(2.0 * float(length.max(initial=0.0)))) + 1
+    t = np.linspace(0.0, 1.0, max(n, 2))
+    sr = np.rint(rr[:, None] + t[None, :] * (tr - rr)[:, None]).astype(np.int64)
+    sc = np.rint(cc[:, None] + t[None, :] * (tc - cc)[:, None]).astype(np.int64)
+    upto = t[None, :] * length[:, None] <= length[:, None] - 0.75
+    return ~np.any(blocked[sr, sc] & upto, axis=1)

@@ -30,9 +30,20 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.config import CameraConfig
+from companion.core.projection import camera_rotation
 from companion.core.types import Pose, wrap_angle
 
-__all__ = ["GoalCheck", "Verdict", "aim_pitch_rad", "aim_view", "gimbal_steps_rad", "in_view", "near_goal"]
+__all__ = [
+    "GoalCheck",
+    "Verdict",
+    "aim_pitch_rad",
+    "aim_view",
+    "gimbal_steps_rad",
+    "in_view",
+    "near_goal",
+    "object_points",
+    "unoccluded",
+]
 
 
 class Verdict(StrEnum):
@@ -119,6 +130,56 @@ def in_view(
     return bool(hi >= pose.cam_pitch_rad - half_v and lo <= pose.cam_pitch_rad + half_v)
 
 
+def object_points(
+    footprint_xy_m: NDArray[np.floating], z_range_m: tuple[float, float], max_points: int = 48
+) -> NDArray[np.float64]:
+    """World points (N, 3), m, standing for an object in the occlusion test: up to ``max_points`` of
+    its footprint points (N, 2), evenly taken, each at the quarter, middle and three quarters of its
+    vertical extent ``z_range_m``."""
+    xy = np.asarray(footprint_xy_m, dtype=np.float64).reshape(-1, 2)
+    if xy.shape[0] > max_points:
+        xy = xy[np.linspace(0, xy.shape[0] - 1, max_points).round().astype(np.int64)]
+    lo, hi = min(z_range_m), max(z_range_m)
+    zs = [lo + 0.25 * (hi - lo), 0.5 * (lo + hi), lo + 0.75 * (hi - lo)]
+    return np.concatenate([np.column_stack([xy, np.full(xy.shape[0], z)]) for z in zs])
+
+
+def unoccluded(
+    pose: Pose,
+    points_xyz_m: NDArray[np.floating],
+    depth_m: NDArray[np.floating],
+    camera: CameraConfig,
+    tol_m: float,
+) -> bool:
+    """True when the z-depth frame ``depth_m`` (H, W), m, taken at ``pose`` can show the object whose
+    points are ``points_xyz_m`` (N, 3, world m): at least one point projects into the image within
+    the camera's depth range, and at its pixel the frame holds either no valid return or a surface
+    no nearer than the point less ``tol_m``. False when every such pixel shows something nearer
+    (a wall or furniture between the camera and the object) or no point is in the image: an answer
+    about such a frame says nothing about the object. The camera sits at the pose's position, as in
+    :func:`companion.core.projection.mask_points_world`."""
+    pts = np.asarray(points_xyz_m, dtype=np.float64).reshape(-1, 3)
+    d = np.asarray(depth_m)
+    if pts.shape[0] == 0 or d.shape != (camera.height_px, camera.width_px):
+        return False
+    rel = pts - np.array([pose.x_m, pose.y_m, pose.z_m])
+    opt = rel @ camera_rotation(pose)  # rows: R^T (world -> optical)
+    z = opt[:, 2]
+    front = (z >= camera.depth_min_m) & (z <= camera.depth_max_m)
+    if not front.any():
+        return False
+    f = camera.focal_px
+    u = np.round(opt[front, 0] / z[front] * f + (camera.width_px - 1) / 2.0).astype(np.int64)
+    v = np.round(opt[front, 1] / z[front] * f + (camera.height_px - 1) / 2.0).astype(np.int64)
+    zf = z[front]
+    inside = (u >= 0) & (u < camera.width_px) & (v >= 0) & (v < camera.height_px)
+    if not inside.any():
+        return False
+    measured = d[v[inside], u[inside]].astype(np.float64)
+    valid = np.isfinite(measured) & (measured >= camera.depth_min_m) & (measured <= camera.depth_max_m)
+    return bool(np.any(~valid | (measured >= zf[inside] - tol_m)))
+
+
 def near_goal(points_xy_m: NDArray[np.floating], goal_xy_m: tuple[float, float], radius_m: float) -> bool:
     """True when any of the (N, 2) world points lies within ``radius_m`` of ``goal_xy_m``."""
     p = np.asarray(points_xy_m, dtype=np.float64).reshape(-1, 2)
@@ -140,6 +201,9 @@ class GoalCheck:
     need_misses: int
     max_ticks: int
     z_range_m: tuple[float, float] | None = None
+    footprint_xy_m: NDArray[np.float64] | None = (
+        None  # (N, 2) world m: the object's map cells, for the occlusion test
+    )
     hits: int = 0
     misses: int = 0
 

@@ -169,6 +169,30 @@ def test_viewpoint_is_reachable_free_and_near_object() -> None:
     assert planner.viewpoint(planner.cost_field(walled, (-5.0, -5.0)), obj) is None
 
 
+def test_viewpoint_sees_the_object_past_a_wall_beside_it() -> None:
+    """A box against a wall, the drone on the wall's far side: the cheapest cell at the standoff lies
+    behind the wall, 0.2 m from the box but blind to it. With the coarse obstacles given, the viewpoint
+    is on the box's side (its line to the box crosses no wall cell); without them, or with the rule
+    off, the cheap blind cell is taken."""
+    obstacle = np.zeros((480, 480), dtype=bool)
+    obj = np.array(list(itertools.product(range(236, 244), range(304, 312))))  # 40 cm box, x 3.2-3.6 m
+    obstacle[obj[:, 0], obj[:, 1]] = True
+    obstacle[200:280, 298:300] = True  # a 10 cm wall at x ~ 2.9-3.0 m, 0.2 m in front of the box
+    explored = np.ones_like(obstacle)
+    planner = Planner(PlannerConfig(), GEOM)
+    trav = planner.traversable(obstacle, explored)
+    field = planner.cost_field(trav, (0.0, 0.0))  # start west of the wall
+    blind = planner.viewpoint(field, obj)
+    sees = planner.viewpoint(field, obj, planner.coarse_obstacle(obstacle))
+    off = Planner(PlannerConfig(viewpoint_line_of_sight=False), GEOM)
+    assert blind is not None and sees is not None
+    assert blind[0] < 2.9  # behind the wall, the drone's side
+    assert sees[0] > 3.0 and np.isfinite(planner.cost_at(field, sees))  # round the wall's end, the box's side
+    assert off.viewpoint(field, obj, planner.coarse_obstacle(obstacle)) == blind
+    oxy = planner.map_cells_to_xy(obj)
+    assert np.hypot(oxy[:, 0] - sees[0], oxy[:, 1] - sees[1]).min() <= 1.0
+
+
 def test_stop_within_three_map_cells() -> None:
     """STOP rule: within 3 cells (15 cm) of the goal point, not beyond."""
     planner = Planner(PlannerConfig(), GEOM)

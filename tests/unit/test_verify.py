@@ -17,6 +17,8 @@ from companion.core.verify import (
     gimbal_steps_rad,
     in_view,
     near_goal,
+    object_points,
+    unoccluded,
 )
 
 CAM = CameraConfig()
@@ -45,6 +47,47 @@ def test_in_view_needs_bearing_elevation_and_range() -> None:
     assert not in_view(pose, (1.5, 0.0, 1.5), CAM)  # level: 30 deg above the image centre
     assert not in_view(pose, (0.2, 0.0, 1.4), CAM)  # under depth_min_m
     assert not in_view(pose, (1.5, 1.5, ahead_low[2]), CAM)  # 45 deg to the side, beyond hfov/2
+
+
+def _depth_of_plane(pose: Pose, x_wall_m: float) -> np.ndarray:
+    """z-depth image (H, W) of the plane x = ``x_wall_m`` seen from ``pose`` (camera looking along +x)."""
+    from companion.core.projection import camera_rotation
+
+    f = CAM.focal_px
+    u, v = np.meshgrid(np.arange(CAM.width_px), np.arange(CAM.height_px))
+    rays = np.stack(
+        [(u - (CAM.width_px - 1) / 2) / f, (v - (CAM.height_px - 1) / 2) / f, np.ones(u.shape)], -1
+    )
+    world_x = (rays @ camera_rotation(pose).T)[..., 0]  # world x of each ray per unit z-depth
+    with np.errstate(divide="ignore"):
+        depth = (x_wall_m - pose.x_m) / world_x
+    return np.where(world_x > 1e-6, depth, 0.0).astype(np.float32)
+
+
+def test_an_object_behind_a_wall_is_occluded() -> None:
+    """A 0.4 m object 1.5 m ahead: seen when the frame's surface at its pixels lies at its points
+    (or there is no return), hidden by a wall 0.3 m in front of it (more than the 0.15 m tolerance),
+    not hidden by a wall behind it; an object outside the image is not seen either."""
+    pose = Pose(0.0, 0.0, 1.5, yaw_rad=0.0, cam_pitch_rad=math.radians(-30))
+    xs, ys = np.meshgrid(np.linspace(1.5, 1.9, 5), np.linspace(-0.2, 0.2, 5))
+    pts = object_points(np.column_stack([xs.ravel(), ys.ravel()]), (0.2, 0.8))
+    assert pts.shape == (75, 3) and set(np.round(pts[:, 2], 2)) == {0.35, 0.5, 0.65}
+    assert unoccluded(pose, pts, _depth_of_plane(pose, 1.5), CAM, 0.15)  # its own front face
+    assert unoccluded(pose, pts, _depth_of_plane(pose, 3.0), CAM, 0.15)  # a wall behind it
+    assert unoccluded(pose, pts, np.zeros((CAM.height_px, CAM.width_px), np.float32), CAM, 0.15)  # no returns
+    assert not unoccluded(pose, pts, _depth_of_plane(pose, 1.2), CAM, 0.15)  # a wall 0.3 m in front
+    assert unoccluded(pose, pts, _depth_of_plane(pose, 1.2), CAM, 0.4)  # ... within a looser tolerance
+    behind = pts * np.array([-1.0, 1.0, 1.0])
+    assert not unoccluded(pose, behind, _depth_of_plane(pose, 3.0), CAM, 0.15)
+    assert not unoccluded(pose, np.zeros((0, 3)), _depth_of_plane(pose, 3.0), CAM, 0.15)
+
+
+def test_object_points_are_capped() -> None:
+    """At most ``max_points`` footprint points, each at three heights, the first and last kept."""
+    fp = np.column_stack([np.arange(100.0), np.zeros(100)])
+    pts = object_points(fp, (1.0, 0.0), max_points=10)
+    assert pts.shape == (30, 3) and pts[:10, 0].min() == 0.0 and pts[:10, 0].max() == 99.0
+    assert np.allclose(sorted(set(pts[:, 2])), [0.25, 0.5, 0.75])
 
 
 def test_near_goal_is_any_point_within_the_radius() -> None:

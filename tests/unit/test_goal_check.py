@@ -1,0 +1,71 @@
+"""The goal check's answer counting (companion/goal_check.py): what counts as an answer about the object."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.core.projection import camera_rotation
+from companion.core.types import Pose
+from companion.goal_check import GOAL_CHANNEL
+from tests.unit.agent_helpers import make_agent, small_config
+
+
+def _plane_depth(cfg, pose: Pose, x_wall_m: float) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """z-depth image of the plane x = ``x_wall_m`` from ``pose`` (camera facing +x)."""
+    cam = cfg.camera
+    u, v = np.meshgrid(np.arange(cam.width_px), np.arange(cam.height_px))
+    rays = np.stack(
+        [
+            (u - (cam.width_px - 1) / 2) / cam.focal_px,
+            (v - (cam.height_px - 1) / 2) / cam.focal_px,
+            np.ones(u.shape),
+        ],
+        -1,
+    )
+    wx = (rays @ camera_rotation(pose).T)[..., 0]
+    with np.errstate(divide="ignore"):
+        return np.where(wx > 1e-6, (x_wall_m - pose.x_m) / wx, 0.0).astype(np.float32)
+
+
+def test_an_answer_about_a_frame_blind_to_the_object_is_no_miss() -> None:
+    """A check of an object 1.2 m ahead: an empty answer about a frame whose depth shows a wall 0.3 m in
+    front of the object is not counted (``check_occluded``); the same answer about a frame that shows
+    the object's face is a miss; with ``verify.occlusion_tol_m`` None the blind frame is a miss too."""
+    for tol, want_misses in ((0.15, [0, 1]), (None, [1, 2])):
+        cfg = small_config()
+        cfg.verify = cfg.verify.model_copy(update={"occlusion_tol_m": tol})
+        agent = make_agent(3, None, cfg)
+        st, geom = agent.subtask, agent.geometry
+        r, c = geom.world_to_cell(np.array([1.2, 1.5]), np.array([-0.2, 0.2]))
+        agent.semantic_map.data[GOAL_CHANNEL, int(r[0]) : int(r[1]) + 1, int(c[0]) : int(c[1]) + 1] = 200
+        st.goal_z_range_m = (0.2, 0.8)
+        assert agent.checker.begin(st, agent.semantic_map, (0.0, 0.0))
+        check = st.check
+        assert check is not None and check.footprint_xy_m is not None
+        pose = Pose(0.0, 0.0, 1.5, yaw_rad=0.0, cam_pitch_rad=math.radians(-30))
+        misses = []
+        for wall_x in (0.9, 1.2):  # a wall 0.3 m in front of the object, then the object's face
+            agent.checker.count(st, agent.gate, [], _plane_depth(cfg, pose, wall_x), pose, st.tick)
+            misses.append(check.misses)
+        assert misses == want_misses
+        assert agent.stats["check_occluded"] == (1 if tol is not None else 0)
+
+
+def test_the_check_looks_at_the_object_its_viewpoint_was_chosen_for() -> None:
+    """Two goal blobs, a large one 7 m away (a peer's goal cells, say) and the small one the viewpoint
+    was planned to: the check looks at the small one, whose footprint it keeps; with no viewpoint
+    given it is the largest blob. (Looking at the far one, never in view, a check ended unanswered and
+    its STOP was false: dev seed 108, hard detector.)"""
+    agent = make_agent(3, None, small_config())
+    st, geom, goal = agent.subtask, agent.geometry, agent.semantic_map.data[GOAL_CHANNEL]
+    r, c = geom.world_to_cell(np.array([1.2, 1.4, 6.0, 7.0]), np.array([0.0, 0.2, 5.0, 6.0]))
+    goal[int(r[0]) : int(r[1]) + 1, int(c[0]) : int(c[1]) + 1] = 200  # 0.2 x 0.2 m near the viewpoint
+    goal[int(r[2]) : int(r[3]) + 1, int(c[2]) : int(c[3]) + 1] = 200  # 1 x 1 m, 7 m away
+    assert agent.checker.begin(st, agent.semantic_map, (0.5, 0.1))
+    assert st.check is not None and st.check.footprint_xy_m is not None
+    assert math.dist(st.check.xy_m, (1.3, 0.1)) < 0.1
+    assert st.check.footprint_xy_m[:, 0].max() < 1.5
+    far = agent.checker.goal_object(agent.semantic_map, st)
+    assert far is not None and math.dist(far[0][:2], (6.5, 5.5)) < 0.1
