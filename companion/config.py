@@ -548,7 +548,7 @@ class VerifyConfig(StrictModel):
         True, description="also point the gimbal at an unconfirmed candidate while turning to it"
     )
     occlusion_tol_m: float | None = Field(
-        0.15,
+        None,
         ge=0,
         description="an answer counts only when the frame's depth shows no surface nearer than one of"
         " the object's points less this, m (None: no occlusion test)",

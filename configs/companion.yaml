@@ -215,6 +215,7 @@ verify:                      # look again before a STOP (issue 15): confusions a
   default_z_m: 0.5           # object height when only a peer's announcement is known (furniture centre)
   view_margin_frac: 0.8      # answers count when the object is within 80 % of the half fields of view
   aim_candidates: true       # point the gimbal at an unconfirmed candidate too (pitch 0 lost low objects)
-  occlusion_tol_m: 0.15      # an answer counts only if the depth frame could show the object: a wall or furniture
-                             #   nearer than all its points less 0.15 m makes it no answer (null = off; a check from behind a wall
-                             #   0.2 m in front of a true plant rejected it: dev seed 303)
+  occlusion_tol_m: null      # off. 0.15 m: an answer counts only if the depth frame could show the object (no surface nearer
+                             #   than all its points less 0.15 m). It also dropped the misses about a confusion whose map cells
+                             #   lay 0.25 m behind its seen surface, and a check left unanswered keeps the confirmation:
+                             #   hard-detector dev seeds 100-119, 3 false STOPs with it, 1 without (docs/notes/verify.md)
