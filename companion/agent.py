@@ -106,6 +106,9 @@ class SubtaskState:
     frontiers: list[Frontier] = field(default_factory=list)
     bids: list[list[float]] = field(default_factory=list)
     goal_xy: tuple[float, float] | None = None
+    goal_object_xy: tuple[float, float] | None = (
+        None  # the blob the exploit viewpoint was chosen for, world m
+    )
     confirmed: bool = False
     announced: bool = False
     returning: tuple[float, float] | None = None
@@ -657,6 +660,8 @@ class Agent:
         self.subtask.bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
         if a.mode == "exploit" and a.target_xy is not None:
             self.subtask.goal_xy = a.target_xy
+            if goal is not None and goal.xy == a.target_xy:
+                self.subtask.goal_object_xy = goal.object_xy
             if not self.subtask.announced and self.prompt is not None:  # without the hand-off: as before
                 self.swarm.send(
                     GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
@@ -755,7 +760,8 @@ class Agent:
         if not self.cfg.verify.enabled or self._queries is None:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target)
-        if st.check is None and not self.checker.begin(st, self.semantic_map, target):
+        near = st.goal_object_xy if st.goal_object_xy is not None else target
+        if st.check is None and not self.checker.begin(st, self.semantic_map, target, near):
             st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
             return None
         check = st.check

@@ -87,10 +87,13 @@ class GoalChecker:
         return (float(x), float(y), 0.5 * (zr[0] + zr[1])), zr, footprint
 
     # ---------------------------------------------------------------- a running check
-    def begin(self, st: SubtaskState, semantic_map: SemanticMap, target: XY | None) -> bool:
-        """Start a check of the planned-to object (the blob nearest the viewpoint ``target``, the STOP
-        point) from ``target``; False when there is no goal cell left to look at (a peer's goal withdrawn)."""
-        obj = self.goal_object(semantic_map, st, target)
+    def begin(
+        self, st: SubtaskState, semantic_map: SemanticMap, target: XY | None, near_xy: XY | None = None
+    ) -> bool:
+        """Start a check, from the viewpoint ``target`` (the STOP point), of the planned-to object: the
+        blob nearest ``near_xy`` (the centroid of the blob the viewpoint was chosen for; None: the blob
+        nearest ``target``); False when there is no goal cell left to look at (a peer's goal withdrawn)."""
+        obj = self.goal_object(semantic_map, st, near_xy if near_xy is not None else target)
         if obj is None:
             return False
         v = self.cfg.verify
@@ -198,6 +201,7 @@ class GoalChecker:
         self.drop_rejected(st)
         st.check, st.check_target = None, None
         st.confirmed, st.announced, st.goal_xy, st.goal_z_range_m = False, False, None, None
+        st.goal_object_xy = None
         st.candidate = None
         st.assignment, st.replan_now = None, True
         gate.reset()

@@ -70,11 +70,13 @@ class PeerState:
 class GoalTarget:
     """A localized goal: viewpoint ``xy`` (world m), mu~ of the value map there, and each drone's
     geodesic cost to it in metres by drone id (a drone missing from ``costs_m`` is ranked by
-    straight-line distance)."""
+    straight-line distance); ``object_xy`` (world m) is the centroid of the goal blob the viewpoint
+    was chosen for (the goal check looks at that blob)."""
 
     xy: tuple[float, float]
     mean: float
     costs_m: Mapping[int, float] = field(default_factory=dict)
+    object_xy: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)

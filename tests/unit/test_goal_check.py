@@ -69,3 +69,20 @@ def test_the_check_looks_at_the_object_its_viewpoint_was_chosen_for() -> None:
     assert st.check.footprint_xy_m[:, 0].max() < 1.5
     far = agent.checker.goal_object(agent.semantic_map, st)
     assert far is not None and math.dist(far[0][:2], (6.5, 5.5)) < 0.1
+
+
+def test_the_check_follows_the_blob_its_viewpoint_was_planned_for() -> None:
+    """The viewpoint stands inside another blob (a peer's announced goal disc under the drone): given
+    the planned blob's centroid the check looks at that blob, not at the one under the camera (looking
+    down on it, the object was never in view, the check ran out unanswered and its STOP was false:
+    hard-detector dev seed 117)."""
+    agent = make_agent(3, None, small_config())
+    st, geom, goal = agent.subtask, agent.geometry, agent.semantic_map.data[GOAL_CHANNEL]
+    r, c = geom.world_to_cell(np.array([1.2, 1.5, -0.1, 0.1]), np.array([-0.2, 0.2, -0.1, 0.1]))
+    goal[int(r[0]) : int(r[1]) + 1, int(c[0]) : int(c[1]) + 1] = 200  # planned: 0.35 m ahead
+    goal[int(r[2]) : int(r[3]) + 1, int(c[2]) : int(c[3]) + 1] = 200  # under the viewpoint (0, 0)
+    assert agent.checker.begin(st, agent.semantic_map, (0.0, 0.0), (1.35, 0.0))
+    assert st.check is not None and math.dist(st.check.xy_m, (1.35, 0.0)) < 0.1
+    st.check = None
+    assert agent.checker.begin(st, agent.semantic_map, (0.0, 0.0))  # no centroid: the nearest blob
+    assert st.check is not None and math.dist(st.check.xy_m, (0.0, 0.0)) < 0.1
