@@ -6,27 +6,10 @@ import math
 
 import numpy as np
 
-from companion.core.projection import camera_rotation
 from companion.core.types import Pose
 from companion.goal_check import GOAL_CHANNEL
 from tests.unit.agent_helpers import make_agent, small_config
-
-
-def _plane_depth(cfg, pose: Pose, x_wall_m: float) -> np.ndarray:  # type: ignore[no-untyped-def]
-    """z-depth image of the plane x = ``x_wall_m`` from ``pose`` (camera facing +x)."""
-    cam = cfg.camera
-    u, v = np.meshgrid(np.arange(cam.width_px), np.arange(cam.height_px))
-    rays = np.stack(
-        [
-            (u - (cam.width_px - 1) / 2) / cam.focal_px,
-            (v - (cam.height_px - 1) / 2) / cam.focal_px,
-            np.ones(u.shape),
-        ],
-        -1,
-    )
-    wx = (rays @ camera_rotation(pose).T)[..., 0]
-    with np.errstate(divide="ignore"):
-        return np.where(wx > 1e-6, (x_wall_m - pose.x_m) / wx, 0.0).astype(np.float32)
+from tests.unit.projection_scenes import Box, render_depth
 
 
 def test_an_answer_about_a_frame_blind_to_the_object_is_no_miss() -> None:
@@ -47,7 +30,9 @@ def test_an_answer_about_a_frame_blind_to_the_object_is_no_miss() -> None:
         pose = Pose(0.0, 0.0, 1.5, yaw_rad=0.0, cam_pitch_rad=math.radians(-30))
         misses = []
         for wall_x in (0.9, 1.2):  # a wall 0.3 m in front of the object, then the object's face
-            agent.checker.count(st, agent.gate, [], _plane_depth(cfg, pose, wall_x), pose, st.tick)
+            wall = Box((wall_x, -50.0, -50.0), (wall_x + 0.1, 50.0, 50.0))
+            depth = render_depth([wall], pose, cfg.camera, floor=False)
+            agent.checker.count(st, agent.gate, [], depth, pose, st.tick)
             misses.append(check.misses)
         assert misses == want_misses
         assert agent.stats["check_occluded"] == (1 if tol is not None else 0)

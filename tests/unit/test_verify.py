@@ -20,6 +20,7 @@ from companion.core.verify import (
     object_points,
     unoccluded,
 )
+from tests.unit.projection_scenes import Box, render_depth
 
 CAM = CameraConfig()
 STEPS = gimbal_steps_rad(CAM)
@@ -49,19 +50,9 @@ def test_in_view_needs_bearing_elevation_and_range() -> None:
     assert not in_view(pose, (1.5, 1.5, ahead_low[2]), CAM)  # 45 deg to the side, beyond hfov/2
 
 
-def _depth_of_plane(pose: Pose, x_wall_m: float) -> np.ndarray:
-    """z-depth image (H, W) of the plane x = ``x_wall_m`` seen from ``pose`` (camera looking along +x)."""
-    from companion.core.projection import camera_rotation
-
-    f = CAM.focal_px
-    u, v = np.meshgrid(np.arange(CAM.width_px), np.arange(CAM.height_px))
-    rays = np.stack(
-        [(u - (CAM.width_px - 1) / 2) / f, (v - (CAM.height_px - 1) / 2) / f, np.ones(u.shape)], -1
-    )
-    world_x = (rays @ camera_rotation(pose).T)[..., 0]  # world x of each ray per unit z-depth
-    with np.errstate(divide="ignore"):
-        depth = (x_wall_m - pose.x_m) / world_x
-    return np.where(world_x > 1e-6, depth, 0.0).astype(np.float32)
+def _wall_depth(pose: Pose, x_wall_m: float) -> np.ndarray:
+    """z-depth image of a wall facing the camera at x = ``x_wall_m`` (the analytic renderer, no floor)."""
+    return render_depth([Box((x_wall_m, -50.0, -50.0), (x_wall_m + 0.1, 50.0, 50.0))], pose, CAM, floor=False)
 
 
 def test_an_object_behind_a_wall_is_occluded() -> None:
@@ -72,14 +63,14 @@ def test_an_object_behind_a_wall_is_occluded() -> None:
     xs, ys = np.meshgrid(np.linspace(1.5, 1.9, 5), np.linspace(-0.2, 0.2, 5))
     pts = object_points(np.column_stack([xs.ravel(), ys.ravel()]), (0.2, 0.8))
     assert pts.shape == (75, 3) and set(np.round(pts[:, 2], 2)) == {0.35, 0.5, 0.65}
-    assert unoccluded(pose, pts, _depth_of_plane(pose, 1.5), CAM, 0.15)  # its own front face
-    assert unoccluded(pose, pts, _depth_of_plane(pose, 3.0), CAM, 0.15)  # a wall behind it
+    assert unoccluded(pose, pts, _wall_depth(pose, 1.5), CAM, 0.15)  # its own front face
+    assert unoccluded(pose, pts, _wall_depth(pose, 3.0), CAM, 0.15)  # a wall behind it
     assert unoccluded(pose, pts, np.zeros((CAM.height_px, CAM.width_px), np.float32), CAM, 0.15)  # no returns
-    assert not unoccluded(pose, pts, _depth_of_plane(pose, 1.2), CAM, 0.15)  # a wall 0.3 m in front
-    assert unoccluded(pose, pts, _depth_of_plane(pose, 1.2), CAM, 0.4)  # ... within a looser tolerance
+    assert not unoccluded(pose, pts, _wall_depth(pose, 1.2), CAM, 0.15)  # a wall 0.3 m in front
+    assert unoccluded(pose, pts, _wall_depth(pose, 1.2), CAM, 0.4)  # ... within a looser tolerance
     behind = pts * np.array([-1.0, 1.0, 1.0])
-    assert not unoccluded(pose, behind, _depth_of_plane(pose, 3.0), CAM, 0.15)
-    assert not unoccluded(pose, np.zeros((0, 3)), _depth_of_plane(pose, 3.0), CAM, 0.15)
+    assert not unoccluded(pose, behind, _wall_depth(pose, 3.0), CAM, 0.15)
+    assert not unoccluded(pose, np.zeros((0, 3)), _wall_depth(pose, 3.0), CAM, 0.15)
 
 
 def test_object_points_are_capped() -> None:
