@@ -575,6 +575,7 @@ class Agent:
     def _goal_target(
         self,
         mean: NDArray[np.float32],
+        obstacle: NDArray[np.bool_],
         trav: NDArray[np.bool_],
         window: Window,
         peers: list[PeerState],
@@ -598,7 +599,7 @@ class Agent:
             my_xy,
             self._ucb_radius_cells,
             self.cfg.agent.goal_min_cells,
-            self.planner.coarse_obstacle(self.semantic_map.obstacle()),
+            self.planner.coarse_obstacle(obstacle),
         )
         if goal is None:
             self.stats["goal_not_localized"] += 1
@@ -615,7 +616,7 @@ class Agent:
         peers = self.swarm.peers(obs.time_s) if self.strategy.uses_peers else []
         trav = self.planner.traversable(obstacle, explored)
         window = self.planner.window(explored, [my_xy, *(p.xy for p in peers)])
-        goal = self._goal_target(mean, trav, window, peers, my_xy)
+        goal = self._goal_target(mean, obstacle, trav, window, peers, my_xy)
         plan = replan(
             self.strategy, self.planner, trav, window, frontiers, self.id, my_xy, obs.time_s, peers, goal
         )
@@ -760,8 +761,7 @@ class Agent:
         if not self.cfg.verify.enabled or self._queries is None:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target)
-        near = st.goal_object_xy if st.goal_object_xy is not None else target
-        if st.check is None and not self.checker.begin(st, self.semantic_map, target, near):
+        if st.check is None and not self.checker.begin(st, self.semantic_map, target, st.goal_object_xy):
             st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
             return None
         check = st.check

@@ -91,9 +91,8 @@ def localize_goal(
     ok = (rr >= 0) & (rr < w) & (ccs >= 0) & (ccs < w)
     mu_bvm = float(np.median(mean[rr[ok], ccs[ok]])) if ok.any() else 0.0
     mu_det = float(np.median(goal_u8[rc[:, 0], rc[:, 1]])) / 255.0
-    ox, oy = planner.map_geometry.cell_to_world(
-        cr_f, cc_f
-    )  # the centroid, as GoalChecker.goal_object reads it
+    # the centroid, read as GoalChecker.goal_object reads a blob's
+    ox, oy = planner.map_geometry.cell_to_world(cr_f, cc_f)
     return GoalTarget(
         vp,
         max(mu_bvm, mu_det),
