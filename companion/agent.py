@@ -12,7 +12,8 @@ Choices the paper leaves open, made here (docs/architecture.md):
   the mask area normalised to ``gate_area_ref_frac``), not eq. 5 as written: the raw area-weighted
   score of a chair at 3 m is ~0.02 and would pull the mean *below* the prior where the goal is.
 * A goal is planned to once confirmed (2 consecutive gated answers) and projected onto at least
-  ``goal_min_cells`` cells of the goal channel; it is exploited by the nearest drone when the
+  ``goal_min_cells`` cells of the goal channel; of several blobs, the one whose viewpoint is
+  nearest by geodesic cost (``agent.goal_blob``); it is exploited by the nearest drone when the
   median combined value-map mean around it exceeds ``tau_goal`` (eq. 10's exploit rule). A goal a
   peer announced is exploited the same way once its cells arrive with the map.
 * The drone sends only its *own* observations on the bus; peers' map channels are max-fused into
@@ -600,6 +601,7 @@ class Agent:
             self._ucb_radius_cells,
             self.cfg.agent.goal_min_cells,
             self.planner.coarse_obstacle(obstacle),
+            self.cfg.agent.goal_blob,
         )
         if goal is None:
             self.stats["goal_not_localized"] += 1

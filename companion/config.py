@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -353,6 +353,11 @@ class AgentConfig(StrictModel):
     fence_margin_m: float = Field(0.5, ge=0, description="geofence: keep this far inside the map square")
     max_alt_m: float = Field(3.2, gt=0, description="geofence: never climb above this camera height")
     goal_min_cells: int = Field(3, ge=1, description="goal-channel cells needed before a goal is planned to")
+    goal_blob: Literal["nearest", "largest"] = Field(
+        "nearest",
+        description="which goal-channel blob is the goal: the one whose viewpoint is nearest by geodesic "
+        "cost among those of goal_min_cells cells or more, or the largest",
+    )
     search_when_no_frontiers: bool = Field(
         True,
         description="issue 15: with no reachable frontier, fly to space not yet searched for this prompt",

@@ -147,6 +147,8 @@ agent:
   fence_margin_m: 0.5        # geofence: the map square less 0.5 m (houses are <= 22 m in the 24 m map)
   max_alt_m: 3.2             # geofence: survey height 3.0 m plus the PID's overshoot margin
   goal_min_cells: 3          # a goal projected onto fewer than 3 cells (7.5 cm^2) is noise
+  goal_blob: nearest         # the goal is the blob (>= goal_min_cells) with the nearest viewpoint by geodesic cost, not
+                             #   the largest: a peer's or a remembered confusion grew larger than the chair 2 m away (dev seed 302)
   search_when_no_frontiers: true  # issue 15: frontiers run out long before the prompt was looked for everywhere
   search_var_frac: 0.9       # value-map variance above 0.9 var0: the detector never saw the cell for this prompt
   search_block_m: 1.0        # unsearched space grouped in 1 m blocks, each a target the drones bid for

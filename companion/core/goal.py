@@ -13,9 +13,11 @@ from companion.core.frontiers import disc_offsets
 from companion.core.grid import GridGeometry
 from companion.core.planner import Planner, Window
 
-__all__ = ["blob_near", "disc_cells", "largest_blob", "localize_goal"]
+__all__ = ["blob_near", "blobs_by_size", "disc_cells", "largest_blob", "localize_goal"]
 
 XY = tuple[float, float]
+
+_MAX_BLOBS = 8  # blobs weighed by "nearest" (largest first): each costs a viewpoint search
 
 
 def disc_cells(geometry: GridGeometry, xy: XY, radius_cells: float) -> NDArray[np.int64]:
@@ -54,36 +56,70 @@ def blob_near(
     return np.argwhere(labels == lab).astype(np.int64), (float(cents[lab][1]), float(cents[lab][0]))
 
 
+def blobs_by_size(goal_u8: NDArray[np.uint8]) -> list[tuple[NDArray[np.int64], tuple[float, float]]]:
+    """Every 8-connected blob of non-zero cells of ``goal_u8`` (W, W), largest first (ties: label
+    order): its cells (N, 2) and centroid (row, col, fractional); empty when the channel is."""
+    goal = goal_u8 > 0
+    if not goal.any():
+        return []
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
+    order = sorted(range(1, n), key=lambda k: (-int(stats[k, cv2.CC_STAT_AREA]), k))
+    out = []
+    for k in order:
+        x0, y0 = int(stats[k, cv2.CC_STAT_LEFT]), int(stats[k, cv2.CC_STAT_TOP])
+        w, h = int(stats[k, cv2.CC_STAT_WIDTH]), int(stats[k, cv2.CC_STAT_HEIGHT])
+        cells = np.argwhere(labels[y0 : y0 + h, x0 : x0 + w] == k).astype(np.int64) + np.array([y0, x0])
+        out.append((cells, (float(cents[k][1]), float(cents[k][0]))))
+    return out
+
+
 def localize_goal(
     goal_u8: NDArray[np.uint8],
     mean: NDArray[np.float32],
     planner: Planner,
     traversable: NDArray[np.bool_],
-    window: Window,
+    window: Window | None,
     positions_xy: Mapping[int, XY],
     my_xy: XY,
     radius_cells: float,
     min_cells: int,
     sight_blocked: NDArray[np.bool_] | None = None,
+    choice: str = "largest",
 ) -> GoalTarget | None:
     """The goal to exploit, or None: no blob of ``min_cells`` cells, or no reachable viewpoint next to it.
 
-    ``goal_u8`` is the goal channel (W, W) holding confirmed detections' confidences (0..255); the
-    largest 8-connected blob is the goal (ghost detections are small). The viewpoint is
-    :meth:`Planner.viewpoint` from ``my_xy`` (preferring one that sees the blob past the coarse
-    obstacles ``sight_blocked``). mu~ is the larger of the median value-map ``mean`` over
+    ``goal_u8`` is the goal channel (W, W) holding confirmed detections' confidences (0..255). With
+    ``choice`` "largest" the largest 8-connected blob is the goal (ghost detections are small); with
+    "nearest", of the blobs of ``min_cells`` cells or more (none: the largest), the one whose viewpoint
+    costs least from ``my_xy`` on its geodesic cost field (ties: the larger blob), so that a drone
+    next to one chair does not fly to a larger, farther blob (another instance, or a confusion a peer
+    mapped). The viewpoint is :meth:`Planner.viewpoint` from ``my_xy`` (preferring one that sees the
+    blob past the coarse obstacles ``sight_blocked``). mu~ is the larger of the median value-map ``mean`` over
     the disc of ``radius_cells`` around the blob's centroid and the blob's median confidence; every
     drone in ``positions_xy`` gets its geodesic cost to the viewpoint.
     """
     if int(np.count_nonzero(goal_u8)) < min_cells:
         return None
-    blob = largest_blob(goal_u8)
-    if blob is None:
+    field = planner.cost_field(traversable, my_xy, window)
+    if choice == "largest":
+        blob = largest_blob(goal_u8)
+        candidates = [] if blob is None else [blob]
+    elif choice == "nearest":
+        blobs = blobs_by_size(goal_u8)
+        candidates = [b for b in blobs if b[0].shape[0] >= min_cells][:_MAX_BLOBS] or blobs[:1]
+    else:
+        raise ValueError(f"localize_goal: choice must be 'nearest' or 'largest', got {choice!r}")
+    best: tuple[float, NDArray[np.int64], tuple[float, float], XY] | None = None
+    for rc_b, cen_b in candidates:
+        vp_b = planner.viewpoint(field, rc_b, sight_blocked)
+        if vp_b is None:
+            continue
+        cost = planner.cost_at(field, vp_b)
+        if best is None or cost < best[0]:
+            best = (cost, rc_b, cen_b, vp_b)
+    if best is None:
         return None
-    rc, (cr_f, cc_f) = blob
-    vp = planner.viewpoint(planner.cost_field(traversable, my_xy, window), rc, sight_blocked)
-    if vp is None:
-        return None
+    _, rc, (cr_f, cc_f), vp = best
     w = goal_u8.shape[0]
     cr, cc = int(round(cr_f)), int(round(cc_f))
     offs = disc_offsets(radius_cells)
