@@ -222,6 +222,12 @@ class PlannerConfig(StrictModel):
     inflate_margin_m: float = Field(
         0.15, ge=0, description="added to the radius when inflating obstacles (>= safety.clearance_m)"
     )
+    start_escape_m: float = Field(
+        1.5,
+        ge=0,
+        description="a drone whose cell lies inside mapped obstacles with no free cell within the "
+        "inflation radius + 2 cells is connected to the nearest free cell within this distance, m",
+    )
     stop_cells: int = Field(3, ge=0, description="STOP within this many 5 cm map cells of the goal point")
     viewpoint_radius_m: float = Field(
         1.0, gt=0, description="goal point = free cell within this of the object"

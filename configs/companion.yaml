@@ -72,6 +72,8 @@ planner:
   plan_cell_m: 0.10          # planning on 10 cm cells (DESIGN §4 allows a coarser grid)
   airframe_radius_m: 0.17    # (paper) UAV radius
   inflate_margin_m: 0.15     # issue 17: paths and viewpoints keep safety.clearance_m (0.15)
+  start_escape_m: 1.5        # a drone boxed in by mapped obstacles (over a counter among cupboards) is connected to free
+                             #   space up to 1.5 m away; with 0.52 m it hovered 229 ticks (hard-detector dev seed 106)
   stop_cells: 3              # (paper) STOP within 3 cells (15 cm)
   viewpoint_radius_m: 1.0    # (paper) success radius
   viewpoint_standoff_m: 0.8  # stop 0.8 m from the object, inside the 1.0 m success radius: the goal check sees it whole (at 0.6 m it

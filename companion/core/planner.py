@@ -130,18 +130,32 @@ class Planner:
         return int(r), int(c)
 
     def _free_start(self, trav: NDArray[np.bool_], rc: tuple[int, int]) -> None:
-        """Open a 4-connected corridor from a blocked start to the nearest traversable cell nearby."""
+        """Open a 4-connected corridor from a blocked start to the nearest traversable cell nearby:
+        within the inflation radius + 2 cells, else within ``start_escape_m`` (a drone that mapped
+        obstacles all round itself, e.g. hovering over a counter among cupboards, is physically in
+        free space and must be able to fly out)."""
         h, w = trav.shape
-        reach = int(math.ceil(self.inflate_cells)) + 2
-        r0, r1 = max(0, rc[0] - reach), min(h, rc[0] + reach + 1)
-        c0, c1 = max(0, rc[1] - reach), min(w, rc[1] + reach + 1)
-        rr, cc = np.nonzero(trav[r0:r1, c0:c1])
+        rr = cc = np.zeros(0, dtype=np.int64)
+        r0 = c0 = 0
+        for reach in self._start_reaches():
+            r0, r1 = max(0, rc[0] - reach), min(h, rc[0] + reach + 1)
+            c0, c1 = max(0, rc[1] - reach), min(w, rc[1] + reach + 1)
+            rr, cc = np.nonzero(trav[r0:r1, c0:c1])
+            if rr.size:
+                break
         if rr.size:
             d2 = (rr + r0 - rc[0]) ** 2 + (cc + c0 - rc[1]) ** 2
             i = int(np.argmin(d2))
             canvas = trav.view(np.uint8)
             cv2.line(canvas, (rc[1], rc[0]), (int(cc[i]) + c0, int(rr[i]) + r0), 1, 1, lineType=4)
         trav[rc] = True
+
+    def _start_reaches(self) -> list[int]:
+        """Search radii (coarse cells) for a free cell next to a blocked drone: the inflation radius
+        + 2 cells, then ``start_escape_m`` if that is farther."""
+        near = int(math.ceil(self.inflate_cells)) + 2
+        far = int(math.ceil(self.cfg.start_escape_m / self.cfg.plan_cell_m))
+        return [near, far] if far > near else [near]
 
     def cost_field(
         self,
@@ -281,19 +295,25 @@ class Planner:
         return {i: float(c) for i, c in zip(ids, costs, strict=True)}
 
     def _nearest_reachable_cost(self, field: NDArray[np.float64], xy: tuple[float, float]) -> float:
-        """min over finite field cells within the inflation radius + 1 cell of xy: cost + distance (m)."""
+        """min over finite field cells within the inflation radius + 1 cell of xy (none there: within
+        ``start_escape_m``, as :meth:`_free_start` connects a blocked drone): cost + distance (m)."""
         r, c = self.geometry.world_to_cell(xy[0], xy[1])
-        reach = int(math.ceil(self.inflate_cells)) + 1
         w = self.geometry.width_cells
-        r0, r1 = max(0, int(r) - reach), min(w, int(r) + reach + 1)
-        c0, c1 = max(0, int(c) - reach), min(w, int(c) + reach + 1)
-        if r0 >= r1 or c0 >= c1:
-            return math.inf
-        sub = field[r0:r1, c0:c1]
-        rr, cc = np.mgrid[r0:r1, c0:c1]
-        d_m = np.hypot(rr - int(r), cc - int(c)) * self.geometry.cell_m
-        total = np.where(np.isfinite(sub) & (d_m <= reach * self.geometry.cell_m), sub + d_m, np.inf)
-        return float(total.min())
+        near = int(math.ceil(self.inflate_cells)) + 1
+        far = int(math.ceil(self.cfg.start_escape_m / self.cfg.plan_cell_m))
+        for reach in [near, far] if far > near else [near]:
+            r0, r1 = max(0, int(r) - reach), min(w, int(r) + reach + 1)
+            c0, c1 = max(0, int(c) - reach), min(w, int(c) + reach + 1)
+            if r0 >= r1 or c0 >= c1:
+                return math.inf
+            sub = field[r0:r1, c0:c1]
+            rr, cc = np.mgrid[r0:r1, c0:c1]
+            d_m = np.hypot(rr - int(r), cc - int(c)) * self.geometry.cell_m
+            total = np.where(np.isfinite(sub) & (d_m <= reach * self.geometry.cell_m), sub + d_m, np.inf)
+            best = float(total.min())
+            if math.isfinite(best):
+                return best
+        return math.inf
 
     # ------------------------------------------------------------------ paths
     def path(self, field: NDArray[np.float64], goal_xy: tuple[float, float]) -> NDArray[np.float64]:

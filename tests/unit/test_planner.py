@@ -124,6 +124,24 @@ def test_start_inside_inflation_is_freed_without_crossing_walls() -> None:
     assert math.isinf(planner.cost_at(field, (2.0, 0.0)))
 
 
+def test_a_drone_boxed_in_by_mapped_obstacles_can_fly_out() -> None:
+    """A drone over a 1.2 m block of mapped obstacles (a counter among cupboards below it): no free
+    cell within the inflation radius + 2 cells, so the field would hold its own cell only; with
+    ``start_escape_m`` 1.5 it is connected to the free space round the block, and its cost to a
+    goal (read from the nearest reachable cell) is finite; with 0 it stays boxed in."""
+    obstacle = np.zeros((480, 480), dtype=bool)
+    obstacle[228:252, 228:252] = True  # x, y -0.6 .. 0.6 m
+    explored = np.ones_like(obstacle)
+    for escape_m, out in ((1.5, True), (0.0, False)):
+        planner = Planner(PlannerConfig(start_escape_m=escape_m), GEOM)
+        trav = planner.traversable(obstacle, explored)
+        field = planner.cost_field(trav, (0.0, 0.0))
+        assert (planner.cost_at(field, (2.0, 0.0)) < 3.5) is out
+        assert (int(np.isfinite(field).sum()) > 1) is out
+        costs = planner.goal_costs(trav, (2.0, 0.0), {1: (0.0, 0.0)})
+        assert math.isfinite(costs[1]) is out
+
+
 def test_path_descends_to_goal_and_waypoint_at_lookahead() -> None:
     """The path starts at the drone, ends at the goal, never enters blocked cells; the waypoint is 0.75 m along."""
     planner = Planner(PlannerConfig(), GEOM)
