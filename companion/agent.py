@@ -137,6 +137,7 @@ class AgentCommand:
     mode: str
     goal_xy: tuple[float, float] | None = None
     target_xy: tuple[float, float] | None = None
+    object_xy: tuple[float, float] | None = None  # on a STOP: the goal object's map position (world m)
 
 
 def _z_range_of(pts: NDArray[np.float64]) -> tuple[float, float] | None:
@@ -762,7 +763,7 @@ class Agent:
         st = self.subtask
         if not self.cfg.verify.enabled or self._queries is None:
             self.stats["stops"] += 1
-            return self._hover(pose, "stop", stop=True, goal=target)
+            return self._hover(pose, "stop", stop=True, goal=target, object_xy=st.goal_object_xy)
         if st.check is None and not self.checker.begin(st, self.semantic_map, target, st.goal_object_xy):
             st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
             return None
@@ -771,7 +772,7 @@ class Agent:
         verdict = self.checker.verdict(st, self.gate)
         if verdict is Verdict.VERIFIED:
             self.stats["stops"] += 1
-            return self._hover(pose, "stop", stop=True, goal=st.check_target)
+            return self._hover(pose, "stop", stop=True, goal=st.check_target, object_xy=check.xy_m)
         if verdict is Verdict.REJECTED:
             return None
         horiz = self._face(pose, check.xy_m)
@@ -845,10 +846,15 @@ class Agent:
         return AgentCommand(vel, False, alt.phase.value, mode, goal, target)
 
     def _hover(
-        self, pose: Pose, mode: str, stop: bool = False, goal: tuple[float, float] | None = None
+        self,
+        pose: Pose,
+        mode: str,
+        stop: bool = False,
+        goal: tuple[float, float] | None = None,
+        object_xy: tuple[float, float] | None = None,
     ) -> AgentCommand:
         vel = VelocityCommand(0.0, 0.0, 0.0, 0.0, pose.cam_pitch_rad, stop)
-        return AgentCommand(vel, stop, self.altitude.phase.value, mode, goal, goal)
+        return AgentCommand(vel, stop, self.altitude.phase.value, mode, goal, goal, object_xy)
 
     # ------------------------------------------------------------------ introspection
     def frontiers(self) -> list[Frontier]:

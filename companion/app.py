@@ -240,7 +240,7 @@ class CompanionApp:
                 out.steps += 1
                 if self._aborting or self._to_landing is not None:  # home or at the landing spot: land
                     return
-                self._announce_goal(cmd.goal_xy or (pose.x_m, pose.y_m))
+                self._announce_goal(cmd.goal_xy or (pose.x_m, pose.y_m), cmd.object_xy)
                 out.goal_found, out.reason = True, "goal_found"
                 if self._reposition_for_landing(pose):
                     self._pace(next_t)
@@ -350,15 +350,19 @@ class CompanionApp:
         self.outcome.landed = bool(st.landed) or not st.armed
         return True
 
-    def _announce_goal(self, goal_xy: tuple[float, float]) -> None:
+    def _announce_goal(
+        self, goal_xy: tuple[float, float], object_xy: tuple[float, float] | None = None
+    ) -> None:
+        """Record the STOP point ``goal_xy`` and tell the team where the goal is: the object's map
+        position ``object_xy`` when the agent gives it (a peer plans its own viewpoint to it; at the
+        STOP point, 0.8 m from the object, a peer's viewpoint could fall 1.6 m from it), else the STOP point."""
         self.outcome.goal_xy = (float(goal_xy[0]), float(goal_xy[1]))
         if self.bus is None:
             return
+        where = object_xy if object_xy is not None else goal_xy
         try:
             self.bus.send(
-                GoalFound(
-                    x_m=float(goal_xy[0]), y_m=float(goal_xy[1]), label=self.settings.goal, confidence=1.0
-                )
+                GoalFound(x_m=float(where[0]), y_m=float(where[1]), label=self.settings.goal, confidence=1.0)
             )
         except Exception as err:  # the announcement is best effort; the drone already hovers
             log.warning("could not announce the goal: %s", err)

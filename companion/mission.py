@@ -49,6 +49,7 @@ class AgentCommandLike(Protocol):
     phase: str
     mode: str
     goal_xy: tuple[float, float] | None
+    object_xy: tuple[float, float] | None
 
 
 class AgentLike(Protocol):

@@ -34,6 +34,7 @@ class Cmd:
     phase: str = "explore"
     goal_xy: tuple[float, float] | None = None
     mode: str = "scripted"
+    object_xy: tuple[float, float] | None = None
 
 
 class AgentDouble:

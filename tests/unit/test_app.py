@@ -28,10 +28,14 @@ from tests.unit.mavlink_helpers import FAST, FakeAutopilot
 
 
 class ScriptedAgent(AgentDouble):
-    """Flies east at 0.5 m/s; STOPs at tick ``stop_at`` (None = never)."""
+    """Flies east at 0.5 m/s; STOPs at tick ``stop_at`` (None = never), naming an object ``object_dx_m``
+    east of the STOP point (None: none named)."""
 
-    def __init__(self, stop_at: int | None, bus: GcsTap | None = None) -> None:
+    def __init__(
+        self, stop_at: int | None, bus: GcsTap | None = None, object_dx_m: float | None = None
+    ) -> None:
         self.stop_at = stop_at
+        self.object_dx_m = object_dx_m
         self.bus = bus
         self.goal = ""
         self.ticks: list[int] = []
@@ -44,8 +48,13 @@ class ScriptedAgent(AgentDouble):
             self.bus.receive()
         self.ticks.append(obs.tick)
         if self.stop_at is not None and obs.tick >= self.stop_at:
+            dx = self.object_dx_m
             return Cmd(
-                VelocityCommand(stop=True), stop=True, phase="stop", goal_xy=(obs.pose.x_m, obs.pose.y_m)
+                VelocityCommand(stop=True),
+                stop=True,
+                phase="stop",
+                goal_xy=(obs.pose.x_m, obs.pose.y_m),
+                object_xy=None if dx is None else (obs.pose.x_m + dx, obs.pose.y_m),
             )
         return Cmd(VelocityCommand(vx_m_s=0.5, cam_pitch_rad=math.radians(-30)))
 
@@ -110,13 +119,18 @@ def _app(link, tap, tmp_path, agent, max_ticks=200, reconnect_timeout_s=2.0) -> 
 
 @pytest.mark.parametrize("setup", [Flavor.ARDUPILOT, Flavor.PX4], indirect=True, ids=["ardupilot", "px4"])
 def test_stop_hovers_announces_lands_and_logs(setup) -> None:
-    """STOP at tick 12: hover, GoalFound on the bus, land; JSONL has every tick, summary and map exist."""
+    """STOP at tick 12: hover, GoalFound on the bus at the object the agent named (0.8 m east of the
+    STOP point, which the summary keeps as goal_xy), land; JSONL has every tick, summary and map exist."""
     ap, link, bus, tap, tmp_path = setup
-    agent = ScriptedAgent(stop_at=12, bus=tap)
+    agent = ScriptedAgent(stop_at=12, bus=tap, object_dx_m=0.8)
     out = _app(link, tap, tmp_path, agent).run()
     assert out.goal_found and out.reason == "goal_found" and out.steps == 13
     assert out.landed and ap.mode in ("LAND", "AUTO.LAND")
-    assert any(isinstance(m, GoalFound) and m.label == "chair" for m in bus.sent)
+    found = [m for m in bus.sent if isinstance(m, GoalFound) and m.label == "chair"]
+    assert len(found) == 1 and out.goal_xy is not None
+    assert found[0].x_m == pytest.approx(out.goal_xy[0] + 0.8) and found[0].y_m == pytest.approx(
+        out.goal_xy[1]
+    )
     assert out.path_length_m > 0.1
     assert ap.mount_pitch_deg == pytest.approx(-30.0)
     recs = read_jsonl(tmp_path / "drone1.jsonl")
