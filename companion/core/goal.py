@@ -30,13 +30,9 @@ def disc_cells(geometry: GridGeometry, xy: XY, radius_cells: float) -> NDArray[n
 
 def largest_blob(goal_u8: NDArray[np.uint8]) -> tuple[NDArray[np.int64], tuple[float, float]] | None:
     """The largest 8-connected blob of non-zero cells of ``goal_u8`` (W, W): its cells (N, 2) and
-    centroid (row, col, fractional), or None when the channel is empty."""
-    goal = goal_u8 > 0
-    if not goal.any():
-        return None
-    _, labels, stats, cents = cv2.connectedComponentsWithStats(goal.astype(np.uint8), connectivity=8)
-    best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return np.argwhere(labels == best).astype(np.int64), (float(cents[best][1]), float(cents[best][0]))
+    centroid (row, col, fractional), or None when the channel is empty (ties: the first label)."""
+    blobs = blobs_by_size(goal_u8)
+    return blobs[0] if blobs else None
 
 
 def blob_near(
@@ -100,15 +96,13 @@ def localize_goal(
     """
     if int(np.count_nonzero(goal_u8)) < min_cells:
         return None
-    field = planner.cost_field(traversable, my_xy, window)
-    if choice == "largest":
-        blob = largest_blob(goal_u8)
-        candidates = [] if blob is None else [blob]
-    elif choice == "nearest":
-        blobs = blobs_by_size(goal_u8)
-        candidates = [b for b in blobs if b[0].shape[0] >= min_cells][:_MAX_BLOBS] or blobs[:1]
-    else:
+    if choice not in ("nearest", "largest"):
         raise ValueError(f"localize_goal: choice must be 'nearest' or 'largest', got {choice!r}")
+    blobs = blobs_by_size(goal_u8)
+    candidates = blobs[:1]
+    if choice == "nearest":
+        candidates = [b for b in blobs if b[0].shape[0] >= min_cells][:_MAX_BLOBS] or candidates
+    field = planner.cost_field(traversable, my_xy, window)
     best: tuple[float, NDArray[np.int64], tuple[float, float], XY] | None = None
     for rc_b, cen_b in candidates:
         vp_b = planner.viewpoint(field, rc_b, sight_blocked)

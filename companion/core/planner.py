@@ -137,7 +137,7 @@ class Planner:
         h, w = trav.shape
         rr = cc = np.zeros(0, dtype=np.int64)
         r0 = c0 = 0
-        for reach in self._start_reaches():
+        for reach in self._reaches(2):
             r0, r1 = max(0, rc[0] - reach), min(h, rc[0] + reach + 1)
             c0, c1 = max(0, rc[1] - reach), min(w, rc[1] + reach + 1)
             rr, cc = np.nonzero(trav[r0:r1, c0:c1])
@@ -150,10 +150,10 @@ class Planner:
             cv2.line(canvas, (rc[1], rc[0]), (int(cc[i]) + c0, int(rr[i]) + r0), 1, 1, lineType=4)
         trav[rc] = True
 
-    def _start_reaches(self) -> list[int]:
-        """Search radii (coarse cells) for a free cell next to a blocked drone: the inflation radius
-        + 2 cells, then ``start_escape_m`` if that is farther."""
-        near = int(math.ceil(self.inflate_cells)) + 2
+    def _reaches(self, extra_cells: int) -> list[int]:
+        """Search radii (coarse cells) round a drone for a free or reachable cell: the inflation radius
+        + ``extra_cells``, then ``start_escape_m`` if that is farther (a drone boxed in by the map)."""
+        near = int(math.ceil(self.inflate_cells)) + extra_cells
         far = int(math.ceil(self.cfg.start_escape_m / self.cfg.plan_cell_m))
         return [near, far] if far > near else [near]
 
@@ -299,9 +299,7 @@ class Planner:
         ``start_escape_m``, as :meth:`_free_start` connects a blocked drone): cost + distance (m)."""
         r, c = self.geometry.world_to_cell(xy[0], xy[1])
         w = self.geometry.width_cells
-        near = int(math.ceil(self.inflate_cells)) + 1
-        far = int(math.ceil(self.cfg.start_escape_m / self.cfg.plan_cell_m))
-        for reach in [near, far] if far > near else [near]:
+        for reach in self._reaches(1):
             r0, r1 = max(0, int(r) - reach), min(w, int(r) + reach + 1)
             c0, c1 = max(0, int(c) - reach), min(w, int(c) + reach + 1)
             if r0 >= r1 or c0 >= c1:
