@@ -124,6 +124,8 @@ class SubtaskState:
     candidate_z_range_m: tuple[float, float] | None = None  # same for the unconfirmed candidate
     check: GoalCheck | None = None  # the look again before the STOP (issue 15), while it runs
     check_target: tuple[float, float] | None = None  # the viewpoint the check runs from (the STOP point)
+    goal_held: bool = False  # the exploit goal point is where the drone was (planner.hold_view_m)
+    no_hold: bool = False  # a check from a held view saw the object too far: fly to the standoff
     rejected: list[tuple[float, float]] = field(default_factory=list)  # objects the check rejected, world xy
 
 
@@ -345,7 +347,10 @@ class Agent:
             return self._hover(pose, "idle")
         st = self.subtask
         replan = st.check is None and (
-            st.assignment is None or st.tick % self.cfg.agent.replan_every_ticks == 0 or st.replan_now
+            st.assignment is None
+            or st.tick % self.cfg.agent.replan_every_ticks == 0
+            or st.replan_now
+            or self._near_held_view(pose)
         )
         st.replan_now = False
         if replan:
@@ -501,7 +506,8 @@ class Agent:
                     self.subtask.from_memory = from_memory
                     if from_memory:
                         self.stats["memory_goals"] += 1
-                        self.subtask.replan_now = True  # go for it now, not at the next replan tick
+                    # go for it now: until the next replan tick the drone flew on toward its frontier
+                    self.subtask.replan_now = True
                 self.subtask.confirmed = True
                 self.memory.stop()
                 if self.cfg.bidding.goal_handoff and not self.subtask.announced and self.prompt is not None:
@@ -603,10 +609,25 @@ class Agent:
             self.cfg.agent.goal_min_cells,
             self.planner.coarse_obstacle(obstacle),
             self.cfg.agent.goal_blob,
+            hold=not self.subtask.no_hold,
         )
         if goal is None:
             self.stats["goal_not_localized"] += 1
         return goal
+
+    def _near_held_view(self, pose: Pose) -> bool:
+        """Exploiting, not yet at the goal point, and within ``planner.hold_view_m`` + 1 m of the goal
+        object's centroid: allocate on every tick, so the drone stops where it first holds a view of
+        the object (:meth:`Planner.holds_view`), not up to a replan period (1 m at full speed) later."""
+        st = self.subtask
+        a = st.assignment
+        hold_m = self.cfg.planner.hold_view_m
+        if hold_m <= 0.0 or a is None or a.mode != "exploit" or a.target_xy is None or st.goal_object_xy is None:
+            return False
+        xy = (pose.x_m, pose.y_m)
+        if self.planner.at_goal(xy, a.target_xy):
+            return False
+        return math.dist(xy, st.goal_object_xy) <= hold_m + 1.0
 
     def _allocate(self, obs: Observation) -> None:
         pose = obs.pose
@@ -662,10 +683,12 @@ class Agent:
         self.subtask.frontiers = frontiers
         self.subtask.assignment = a
         self.subtask.bids = self._bid_list(plan, my_xy, obs.time_s, frontiers, peers, goal)
+        self.subtask.goal_held = False
         if a.mode == "exploit" and a.target_xy is not None:
             self.subtask.goal_xy = a.target_xy
             if goal is not None and goal.xy == a.target_xy:
                 self.subtask.goal_object_xy = goal.object_xy
+                self.subtask.goal_held = goal.xy == my_xy  # Planner.holds_view returns the position itself
             if not self.subtask.announced and self.prompt is not None:  # without the hand-off: as before
                 self.swarm.send(
                     GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
@@ -723,13 +746,16 @@ class Agent:
             exploit = a is not None and a.mode == "exploit"
             if exploit and target is not None and self.planner.at_goal(xy, target):
                 return self._hover(pose, "verify")  # another goal right here: its check starts next tick
+        looking = self._looking_around(xy)
+        if looking:
+            exploit = False  # a remembered or announced goal waits for the end of the turn
         cand = self.subtask.candidate
         if not exploit and cand is not None and self.subtask.tick <= cand[1]:
             pitch = None
             if self.cfg.verify.aim_candidates:
                 pitch = self._aim_pitch(pose, cand[0], self.checker.z_range(self.subtask.candidate_z_range_m))
             return self._with_altitude(obs, self._face(pose, cand[0]), "inspect", cand[0], pitch)
-        if not exploit and self._looking_around():
+        if looking:
             turn = math.radians(self.cfg.navigation.max_turn_deg) / self.cfg.timing.dt_s
             look = VelocityCommand(0.0, 0.0, 0.0, turn, pose.cam_pitch_rad)
             low = None
@@ -744,15 +770,26 @@ class Agent:
             horiz = self._approach(pose, target)
         return self._with_altitude(obs, horiz, a.mode if a is not None else "idle", target)
 
-    def _looking_around(self) -> bool:
+    def _looking_around(self, xy: XY | None = None) -> bool:
         """The first ``agent.lookaround_ticks`` ticks of a subtask (and ``lookaround_low_ticks`` more
         with the camera lowered, unless it is fixed), until a goal is known: turn in place and ask on
-        every step (the goal may be in sight of the start; the memory's answers come in meanwhile)."""
+        every step (the goal may be in sight of the start; the memory's answers come in meanwhile).
+        With ``lookaround_full`` only a goal confirmed by a live answer, or one whose goal point is
+        where the drone is (``xy``, world m), ends the turn early."""
         st = self.subtask
         a = st.assignment
         ac = self.cfg.agent
         ticks = ac.lookaround_ticks + (ac.lookaround_low_ticks if self._fixed_pitch_rad is None else 0)
-        return st.tick < ticks and not st.confirmed and not (a is not None and a.mode == "exploit")
+        if st.tick >= ticks:
+            return False
+        exploit = a is not None and a.mode == "exploit"
+        if not ac.lookaround_full:
+            return not st.confirmed and not exploit
+        if st.confirmed and not st.from_memory:
+            return False
+        if a is None or not exploit or a.target_xy is None or xy is None:
+            return True
+        return not self.planner.at_goal(xy, a.target_xy)
 
     # ------------------------------------------------------------------ look again before the STOP
     def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:
@@ -769,7 +806,19 @@ class Agent:
             return None
         check = st.check
         assert check is not None
-        verdict = self.checker.verdict(st, self.gate)
+        held = st.goal_held
+        verdict = self.checker.verdict(st, self.gate, final=not held)
+        too_far = verdict is Verdict.VERIFIED and check.hit_range_m > self.cfg.verify.held_range_m
+        if held and (verdict is Verdict.REJECTED or too_far):
+            # a first look from a held view decides only a STOP: the object not seen (a smaller mask
+            # from farther away gates less often), or seen farther off than the blob suggested (a
+            # misplaced blob, a neighbour's detections): fly to the standoff and check again there
+            if too_far:
+                self.stats["checks_held_too_far"] += 1  # (a failed look counts as checks_held_failed)
+            st.check = st.check_target = None
+            st.no_hold, st.goal_held = True, False
+            st.assignment, st.replan_now = None, True
+            return None
         if verdict is Verdict.VERIFIED:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=st.check_target, object_xy=check.xy_m)

@@ -239,6 +239,12 @@ class PlannerConfig(StrictModel):
         True,
         description="prefer goal points with a straight line to the object's nearest cell free of mapped obstacles",
     )
+    hold_view_m: float = Field(
+        1.5,
+        ge=0,
+        description="a drone already this close to the object (and no nearer than the standoff), on a "
+        "reachable cell with a clear line to it, checks and STOPs where it is, m; 0 = always fly to the standoff",
+    )
     waypoint_lookahead_m: float = Field(0.75, gt=0)
     unknown_is_free: bool = Field(True, description="plan through unexplored cells (optimistic)")
     unknown_reach_m: float | None = Field(
@@ -388,6 +394,11 @@ class AgentConfig(StrictModel):
     )
     lookaround_ticks: int = Field(
         12, ge=0, description="ticks turning in place at the start of each subtask (0 = none)"
+    )
+    lookaround_full: bool = Field(
+        False,
+        description="the turn ends early only for a goal the drone confirmed live or holds a view of, not "
+        "for one remembered or announced farther away (a nearer instance may be in sight of the start)",
     )
     lookaround_low_ticks: int = Field(
         0,
@@ -545,6 +556,12 @@ class VerifyConfig(StrictModel):
     radius_m: float = Field(1.0, gt=0, description="a hit's mask comes within this of the object, m")
     reject_radius_m: float = Field(
         1.0, gt=0, description="goal cells within this of a rejected object are dropped, m"
+    )
+    held_range_m: float = Field(
+        1.75,
+        gt=0,
+        description="a check from a held view (planner.hold_view_m) STOPs only if a hit's mask came this near "
+        "the camera (10th percentile of its points, horizontal m); else the drone flies to the standoff",
     )
     default_z_m: float = Field(
         0.5, ge=0, description="object height above the floor when none was measured, m"

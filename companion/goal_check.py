@@ -102,9 +102,10 @@ class GoalChecker:
         self.stats["checks"] += 1
         return True
 
-    def verdict(self, st: SubtaskState, gate: ConfirmationGate) -> Verdict:
+    def verdict(self, st: SubtaskState, gate: ConfirmationGate, final: bool = True) -> Verdict:
         """The running check's verdict at this subtask tick, counted; a rejection drops the object
-        (:meth:`reject`)."""
+        (:meth:`reject`) unless the check is not ``final`` (a first look from a held view, which
+        the caller follows with a look from the standoff)."""
         check = st.check
         assert check is not None
         verdict = check.verdict(st.tick)
@@ -112,6 +113,8 @@ class GoalChecker:
             self.stats["checks_verified"] += 1
             if check.hits + check.misses == 0:
                 self.stats["checks_unanswered"] += 1
+        elif verdict is Verdict.REJECTED and not final:
+            self.stats["checks_held_failed"] += 1
         elif verdict is Verdict.REJECTED:
             self.stats["checks_rejected"] += 1
             log.info(
@@ -177,6 +180,10 @@ class GoalChecker:
                 continue
             if near_goal(pts[:2].T, check.xy_m, v.radius_m):
                 hit = True
+                # where the detector actually sees the object: the 10th percentile of the mask's
+                # horizontal distances (robust to a few background pixels at its edge)
+                d_m = np.hypot(pts[0] - pose.x_m, pts[1] - pose.y_m)
+                check.hit_range_m = min(check.hit_range_m, float(np.percentile(d_m, 10)))
                 break
         check.record(hit)
         self.stats["check_hits" if hit else "check_misses"] += 1

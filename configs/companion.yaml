@@ -80,6 +80,8 @@ planner:
                              #   rejected 10 true goals in 27 dev subtasks, at 0.95 m 1) and the last leg is 0.2 m shorter
   viewpoint_line_of_sight: true  # prefer goal points that see the object over the obstacle map (one behind a wall beside it
                              #   made the check reject a true plant: dev seed 303)
+  hold_view_m: 1.5            # a drone that already sees the object from 0.8-1.5 m checks and STOPs where it is (the task
+                             #   counts a STOP within 1 m of a viewpoint, itself within 1 m of the object)
   waypoint_lookahead_m: 0.75
   unknown_is_free: true
   unknown_reach_m: 1.0       # ... but only within 1 m of explored cells: FMM cost grows with free cells
@@ -216,6 +218,8 @@ verify:                      # look again before a STOP (issue 15): confusions a
   query_every_ticks: 1       # ask on every tick while checking (4 Hz for a few seconds, then the paper's rate again)
   radius_m: 1.0              # a hit's mask comes within 1 m of the object (= the success radius)
   reject_radius_m: 1.0       # a rejected object's goal cells within 1 m are dropped for the rest of the subtask
+  held_range_m: 1.75         # checked from a held view (planner.hold_view_m), the object must be seen within 1.75 m,
+                             #   else fly to the standoff and check again (a blob 0.8 m off its table: dev seed 311)
   default_z_m: 0.5           # object height when only a peer's announcement is known (furniture centre)
   view_margin_frac: 0.8      # answers count when the object is within 80 % of the half fields of view
   aim_candidates: true       # point the gimbal at an unconfirmed candidate too (pitch 0 lost low objects)

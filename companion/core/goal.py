@@ -81,6 +81,7 @@ def localize_goal(
     min_cells: int,
     sight_blocked: NDArray[np.bool_] | None = None,
     choice: str = "largest",
+    hold: bool = True,
 ) -> GoalTarget | None:
     """The goal to exploit, or None: no blob of ``min_cells`` cells, or no reachable viewpoint next to it.
 
@@ -90,7 +91,8 @@ def localize_goal(
     costs least from ``my_xy`` on its geodesic cost field (ties: the larger blob), so that a drone
     next to one chair does not fly to a larger, farther blob (another instance, or a confusion a peer
     mapped). The viewpoint is :meth:`Planner.viewpoint` from ``my_xy`` (preferring one that sees the
-    blob past the coarse obstacles ``sight_blocked``). mu~ is the larger of the median value-map ``mean`` over
+    blob past the coarse obstacles ``sight_blocked``; with ``hold``, ``my_xy`` itself when the drone
+    already holds a view of the blob, :meth:`Planner.holds_view`). mu~ is the larger of the median value-map ``mean`` over
     the disc of ``radius_cells`` around the blob's centroid and the blob's median confidence; every
     drone in ``positions_xy`` gets its geodesic cost to the viewpoint.
     """
@@ -105,7 +107,7 @@ def localize_goal(
     field = planner.cost_field(traversable, my_xy, window)
     best: tuple[float, NDArray[np.int64], tuple[float, float], XY] | None = None
     for rc_b, cen_b in candidates:
-        vp_b = planner.viewpoint(field, rc_b, sight_blocked)
+        vp_b = planner.viewpoint(field, rc_b, sight_blocked, my_xy if hold else None)
         if vp_b is None:
             continue
         cost = planner.cost_at(field, vp_b)

@@ -379,9 +379,13 @@ class Planner:
         field: NDArray[np.float64],
         object_rc: NDArray[np.int64],
         sight_blocked: NDArray[np.bool_] | None = None,
+        here_xy: tuple[float, float] | None = None,
     ) -> tuple[float, float] | None:
         """Goal point for an object: a reachable coarse cell within ``viewpoint_radius_m`` of it, less the
         STOP radius (``stop_cells``) and half a planning cell, so that a STOP near it is within the radius.
+
+        A drone at ``here_xy`` that already sees the object from close enough (:meth:`holds_view`)
+        keeps where it is: that point is returned exactly, so it checks and STOPs without moving.
 
         ``object_rc`` are the object's map (5 cm) cells; cells holding any of them are never chosen.
         The cell nearest to ``viewpoint_standoff_m`` from the object is taken (in 1-cell distance
@@ -397,6 +401,8 @@ class Planner:
         obj = np.asarray(object_rc, dtype=np.int64).reshape(-1, 2)
         if obj.shape[0] == 0:
             return None
+        if here_xy is not None and self.holds_view(field, obj, here_xy, sight_blocked):
+            return (float(here_xy[0]), float(here_xy[1]))
         oxy = self.map_cells_to_xy(obj)
         orr, occ = self.geometry.world_to_cell(oxy[:, 0], oxy[:, 1])
         ok = self.geometry.in_bounds(orr, occ)
@@ -432,6 +438,52 @@ class Planner:
         i = int(key[0])
         x, y = self.geometry.cell_to_world(rr[i] + r0, cc[i] + c0)
         return (float(x), float(y))
+
+    def holds_view(
+        self,
+        field: NDArray[np.float64],
+        object_rc: NDArray[np.int64],
+        here_xy: tuple[float, float],
+        sight_blocked: NDArray[np.bool_] | None = None,
+    ) -> bool:
+        """Whether a drone at ``here_xy`` may take where it is as the goal point for the object on the
+        map (5 cm) cells ``object_rc``: ``hold_view_m`` > 0; the nearest object cell between
+        ``viewpoint_standoff_m`` (less half a planning cell: nearer, the check cannot see it whole)
+        and ``hold_view_m`` away; its own coarse cell reachable on ``field`` and holding no object
+        cell; and, with ``sight_blocked`` given and ``viewpoint_line_of_sight`` on, the straight line
+        to the object's nearest cell free of mapped obstacles (other than the object's own cells)."""
+        hold_m = self.cfg.hold_view_m
+        obj = np.asarray(object_rc, dtype=np.int64).reshape(-1, 2)
+        if hold_m <= 0.0 or obj.shape[0] == 0:
+            return False
+        oxy = self.map_cells_to_xy(obj)
+        d_m = float(np.hypot(oxy[:, 0] - here_xy[0], oxy[:, 1] - here_xy[1]).min())
+        if not (self.cfg.viewpoint_standoff_m - 0.5 * self.cfg.plan_cell_m <= d_m <= hold_m):
+            return False
+        if not math.isfinite(self.cost_at(field, here_xy)):
+            return False
+        hr, hc = (int(v) for v in self.geometry.world_to_cell(here_xy[0], here_xy[1]))
+        orr, occ = self.geometry.world_to_cell(oxy[:, 0], oxy[:, 1])
+        ok = self.geometry.in_bounds(orr, occ)
+        if not ok.any():
+            return False
+        ocells = np.unique(np.column_stack([orr[ok], occ[ok]]).astype(np.int64), axis=0)
+        if bool(((ocells[:, 0] == hr) & (ocells[:, 1] == hc)).any()):
+            return False
+        if sight_blocked is None or not self.cfg.viewpoint_line_of_sight:
+            return True
+        r0 = max(0, min(hr, int(ocells[:, 0].min())) - 1)
+        c0 = max(0, min(hc, int(ocells[:, 1].min())) - 1)
+        r1 = min(self.geometry.width_cells, max(hr, int(ocells[:, 0].max())) + 2)
+        c1 = min(self.geometry.width_cells, max(hc, int(ocells[:, 1].max())) + 2)
+        blocked = np.asarray(sight_blocked, dtype=bool)[r0:r1, c0:c1].copy()
+        blocked[ocells[:, 0] - r0, ocells[:, 1] - c0] = False
+        if not blocked.any():
+            return True
+        sees = _line_of_sight(
+            blocked, np.array([hr - r0]), np.array([hc - c0]), ocells - np.array([r0, c0])
+        )
+        return bool(sees[0])
 
     def at_goal(self, xy: tuple[float, float], goal_xy: tuple[float, float]) -> bool:
         """True when ``xy`` is within ``stop_cells`` map cells of ``goal_xy`` (the STOP rule)."""

@@ -206,6 +206,7 @@ class GoalCheck:
     )
     hits: int = 0
     misses: int = 0
+    hit_range_m: float = math.inf  # the nearest any hit's mask came to the camera, horizontal m
 
     @property
     def xy_m(self) -> tuple[float, float]:

@@ -56,7 +56,8 @@ def _dist_to_box_xy(x: float, y: float, b: Box) -> float:
 
 
 def test_finds_the_object_and_stops_next_to_it() -> None:
-    """With a detector that sees the box, the agent confirms it, exploits and STOPs within 1 m of it."""
+    """With a detector that sees the box, the agent confirms it, exploits and STOPs next to it: within
+    ``planner.hold_view_m`` (1.5 m; where it first holds a view of the box), never nearer than 0.5 m."""
     cfg = small_config()
     det = BoxDetector(cfg)
     agent = make_agent(3, det, cfg)
@@ -66,7 +67,7 @@ def test_finds_the_object_and_stops_next_to_it() -> None:
     )
     assert any(c.mode == "exploit" for c in cmds)
     d = _dist_to_box_xy(pose.x_m, pose.y_m, OBJECT)
-    assert 0.0 < d <= 1.0, f"stopped {d:.2f} m from the object footprint"
+    assert 0.5 < d <= cfg.planner.hold_view_m, f"stopped {d:.2f} m from the object footprint"
 
 
 def test_detector_down_never_stops() -> None:
@@ -81,9 +82,11 @@ def test_detector_down_never_stops() -> None:
 
 class FarOnlyDetector(BoxDetector):
     """A confusion seen only from afar: reports the box while the drone is over ``min_range_m`` from
-    its centre, nothing closer (what a similar object does when a close view shows what it is)."""
+    its centre, nothing closer (what a similar object does when a close view shows what it is). The
+    2.0 m default lies beyond every goal point (``planner.hold_view_m`` 1.5 m from the box's edge,
+    at most 1.85 m from its centre), so the check never sees it."""
 
-    def __init__(self, cfg, min_range_m: float = 1.6) -> None:  # type: ignore[no-untyped-def]
+    def __init__(self, cfg, min_range_m: float = 2.0) -> None:  # type: ignore[no-untyped-def]
         super().__init__(cfg)
         self.min_range_m = min_range_m
 
@@ -119,7 +122,8 @@ def test_goal_that_vanishes_up_close_is_rejected_not_stopped_at() -> None:
     cmds, _ = fly(agent, det, 100, START)  # rejected on about tick 21: 80 more ticks without a STOP
     assert agent.stats["checks_rejected"] >= 1, dict(agent.stats)
     assert not any(c.stop for c in cmds)
-    assert agent.stats["checks_rejected"] == agent.stats["checks"] == 1  # never checked twice
+    # never checked twice from the standoff (a first look from a held view decides only a STOP)
+    assert agent.stats["checks_rejected"] == agent.stats["checks"] - agent.stats["checks_held_failed"] == 1
     off = small_config()
     off.verify = off.verify.model_copy(update={"enabled": False})
     det2 = FarOnlyDetector(off)
@@ -195,3 +199,91 @@ def test_the_low_turn_sees_a_low_object_next_to_the_start() -> None:
     fixed.use_fixed_camera(math.radians(-30.0))
     cmds_fixed, _ = fly(fixed, None, n + 2, near)
     assert cmds_fixed[n].mode != "look"
+
+
+def _path_m(poses: list[tuple[float, float]]) -> float:
+    return float(sum(math.dist(a, b) for a, b in zip(poses, poses[1:], strict=False)))
+
+
+def test_a_drone_that_sees_the_goal_from_close_enough_stops_where_it_is() -> None:
+    """The box 1.2 m from the start, in view at the room pitch: the drone confirms it, checks it from
+    where it hovers and STOPs there (no horizontal motion at all: ``planner.hold_view_m`` 1.5); with
+    the rule off it first flies to the 0.8 m standoff. Both STOPs are checked (verified) ones."""
+    start = replace(START, x_m=0.6, y_m=1.05, z_m=1.31, yaw_rad=0.0)
+    paths = {}
+    for hold in (1.5, 0.0):
+        cfg = small_config()
+        cfg.planner = cfg.planner.model_copy(update={"hold_view_m": hold})
+        det = BoxDetector(cfg)
+        agent = make_agent(3, det, cfg)
+        xy: list[tuple[float, float]] = []
+        orig = agent.step
+
+        def step(obs: Observation, _orig=orig, _xy=xy):  # type: ignore[no-untyped-def]
+            _xy.append((obs.pose.x_m, obs.pose.y_m))
+            return _orig(obs)
+
+        agent.step = step  # type: ignore[method-assign]
+        cmds, pose = fly(agent, det, 200, start)
+        assert cmds[-1].stop and agent.stats["checks_verified"] == 1, (hold, dict(agent.stats))
+        paths[hold] = _path_m(xy + [(pose.x_m, pose.y_m)])
+        d = _dist_to_box_xy(pose.x_m, pose.y_m, OBJECT)
+        assert d <= (hold if hold > 0 else 1.0) + 0.05, (hold, d)
+    assert paths[1.5] < 1e-9, paths
+    assert paths[0.0] > 0.2, paths
+
+
+def test_a_full_look_around_is_not_cut_short_by_a_goal_farther_away() -> None:
+    """A peer announces the box (4.6 m from the start) before the first tick. With
+    ``agent.lookaround_full`` the drone still turns in place for the whole look-around (no horizontal
+    motion) and only then flies to it; without it the announced goal ends the turn at once."""
+    from companion.agent_swarm import PeerGoal
+
+    cx, cy = (OBJECT.lo[0] + OBJECT.hi[0]) / 2, (OBJECT.lo[1] + OBJECT.hi[1]) / 2
+    modes = {}
+    for full in (True, False):
+        cfg = small_config()
+        cfg.agent = cfg.agent.model_copy(update={"lookaround_full": full})
+        det = BoxDetector(cfg, down=True)
+        agent = make_agent(5, det, cfg)
+        agent.swarm.goals.append(PeerGoal(2, cx, cy, "chair", 0.9))
+        cmds, _ = fly(agent, det, cfg.agent.lookaround_ticks + 4, START)
+        modes[full] = [c.mode for c in cmds]
+        n = cfg.agent.lookaround_ticks
+        if full:
+            assert modes[full][:n] == ["look"] * n, modes[full]
+            assert all((c.velocity.vx_m_s, c.velocity.vy_m_s) == (0.0, 0.0) for c in cmds[:n])
+            assert "exploit" in modes[full][n:], modes[full]
+    assert "look" not in modes[False][1:], modes[False]
+    assert "exploit" in modes[False][:3], modes[False]
+
+
+class SeenOnlyUpClose(BoxDetector):
+    """Sees the box on its first ``first`` calls (the confirmation), then only from within
+    ``near_m`` of its centre: the held view, 1.2 m from its edge (1.45 m from the centre), misses it."""
+
+    def __init__(self, cfg, first: int = 3, near_m: float = 1.3) -> None:  # type: ignore[no-untyped-def]
+        super().__init__(cfg)
+        self.first, self.near_m = first, near_m
+
+    def detect(self, prompt: str, frame_id: int, rgb: np.ndarray):  # type: ignore[no-untyped-def]
+        assert self.pose is not None
+        cx, cy = (OBJECT.lo[0] + OBJECT.hi[0]) / 2, (OBJECT.lo[1] + OBJECT.hi[1]) / 2
+        if self.calls >= self.first and math.hypot(self.pose.x_m - cx, self.pose.y_m - cy) > self.near_m:
+            self.calls += 1
+            return []
+        return super().detect(prompt, frame_id, rgb)
+
+
+def test_a_failed_look_from_a_held_view_flies_to_the_standoff_instead_of_rejecting() -> None:
+    """Confirmed from 1.2 m, the box is not seen again from there: the first look (from the held
+    view) does not reject it; the drone flies to the 0.8 m standoff, checks again and STOPs there."""
+    start = replace(START, x_m=0.6, y_m=1.05, z_m=1.31, yaw_rad=0.0)
+    cfg = small_config()
+    det = SeenOnlyUpClose(cfg)
+    agent = make_agent(3, det, cfg)
+    cmds, pose = fly(agent, det, 200, start)
+    assert cmds[-1].stop, dict(agent.stats)
+    assert agent.stats["checks_held_failed"] == 1 and agent.stats["checks_rejected"] == 0, dict(agent.stats)
+    assert agent.stats["checks_verified"] == 1
+    assert _dist_to_box_xy(pose.x_m, pose.y_m, OBJECT) <= 1.0

@@ -211,6 +211,47 @@ def test_viewpoint_sees_the_object_past_a_wall_beside_it() -> None:
     assert np.hypot(oxy[:, 0] - sees[0], oxy[:, 1] - sees[1]).min() <= 1.0
 
 
+def test_a_drone_that_already_sees_the_object_holds_its_position() -> None:
+    """With ``here_xy`` given: a drone 0.8-1.5 m from the object's nearest cell, on a reachable cell
+    with a clear line to it, gets its own position back exactly (it checks and STOPs without moving);
+    farther than ``hold_view_m``, nearer than the standoff, behind a wall, or with the rule off
+    (``hold_view_m`` 0), it gets the usual viewpoint at the standoff."""
+    obstacle = np.zeros((480, 480), dtype=bool)
+    obj = np.array(list(itertools.product(range(236, 244), range(304, 312))))  # 40 cm box, x 3.2-3.6 m
+    obstacle[obj[:, 0], obj[:, 1]] = True
+    explored = np.ones_like(obstacle)
+    planner = Planner(PlannerConfig(), GEOM)
+    trav = planner.traversable(obstacle, explored)
+    blocked = planner.coarse_obstacle(obstacle)
+    oxy = planner.map_cells_to_xy(obj)
+
+    def dist(xy: tuple[float, float]) -> float:
+        return float(np.hypot(oxy[:, 0] - xy[0], oxy[:, 1] - xy[1]).min())
+
+    here = (2.03, 0.04)  # 1.2 m west of the box
+    field = planner.cost_field(trav, here)
+    assert planner.holds_view(field, obj, here, blocked)
+    assert planner.viewpoint(field, obj, blocked, here) == here
+    usual = planner.viewpoint(field, obj, blocked)
+    assert usual is not None and usual != here and dist(usual) < 0.95
+    off = Planner(PlannerConfig(hold_view_m=0.0), GEOM)
+    assert off.viewpoint(field, obj, blocked, here) == usual
+    for xy in ((1.5, 0.0), (2.6, 0.0)):  # 1.7 m away: too far; 0.6 m: nearer than the standoff
+        f = planner.cost_field(trav, xy)
+        assert not planner.holds_view(f, obj, xy, blocked)
+        vp = planner.viewpoint(f, obj, blocked, xy)
+        assert vp is not None and vp != xy
+    walled = obstacle.copy()
+    walled[200:280, 284:286] = True  # a wall at x ~ 2.2-2.3 m, between the drone and the box
+    trav_w = planner.traversable(walled, explored)
+    here_w = (1.9, 0.0)  # 1.3 m from the box
+    field_w = planner.cost_field(trav_w, here_w)
+    assert not planner.holds_view(field_w, obj, here_w, planner.coarse_obstacle(walled))
+    assert planner.holds_view(field_w, obj, here_w)  # blind to the wall without the obstacle grid
+    vp_w = planner.viewpoint(field_w, obj, planner.coarse_obstacle(walled), here_w)
+    assert vp_w is not None and vp_w != here_w
+
+
 def test_stop_within_three_map_cells() -> None:
     """STOP rule: within 3 cells (15 cm) of the goal point, not beyond."""
     planner = Planner(PlannerConfig(), GEOM)
