@@ -161,6 +161,8 @@ agent:
                              #   + 0.26 m of landing drift measured on a real ArduCopter), not on the object ...
   landing_search_m: 2.0      # ... searched for within 2 m
   lookaround_ticks: 12       # issue 15: a full turn (12 x 30 deg, 3 s) where each subtask starts, before leaving
+  lookaround_full: false     # off: a remembered or announced goal ends the turn (on: only a live one or a held view; dev
+                             #   seeds 300-319 SPL -0.019 [-0.080, +0.044], with the low turn +0.025 [-0.049, +0.100])
   lookaround_low_ticks: 0     # off; 12 = a second turn with the camera at -60 deg (a bathtub 1 m from the start is below the -30 deg view)
   lookaround_low_pitch_deg: -60.0
   lookaround_query_every_ticks: 1  # one query per 30 deg step: the 42 deg field of view leaves no gap
