@@ -126,6 +126,10 @@ class SubtaskState:
     check_target: tuple[float, float] | None = None  # the viewpoint the check runs from (the STOP point)
     goal_held: bool = False  # the exploit goal point is where the drone was (planner.hold_view_m)
     no_hold: bool = False  # a check from a held view saw the object too far: fly to the standoff
+    verified: tuple[tuple[float, float] | None, tuple[float, float]] | None = (
+        None  # the check verified: (the point it ran from, the object), world m; the STOP waits for rest
+    )
+    settle_ticks: int = 0  # ticks hovered since the check verified, waiting to be at rest
     rejected: list[tuple[float, float]] = field(default_factory=list)  # objects the check rejected, world xy
 
 
@@ -213,6 +217,9 @@ class Agent:
         self._pitches_rad = gimbal_steps_rad(cfg.camera)  # what the camera can point at (one if fixed)
         self._fixed_pitch_rad: float | None = None
         self._last_xy_m_s = (0.0, 0.0)  # the last command's horizontal velocity, world m/s
+        self._last_fix: tuple[float, float, float] | None = None  # (x m, y m, time s) of the last pose
+        self.speed_m_s = 0.0  # horizontal speed measured from the last two poses, m/s
+        self._last_frame_id = -1
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
         g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation
         self._fence = Fence(
@@ -300,9 +307,10 @@ class Agent:
         can stop within the free distance along its motion) and then the geofence
         (:mod:`companion.core.geofence`) on its way out.
         """
-        cmd = self._tick(obs)
         pose = obs.pose
         pose_ok = all(math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad))
+        self._measure_speed(pose, obs.time_s, obs.frame_id, pose_ok)
+        cmd = self._tick(obs)
         if not pose_ok:
             return cmd  # a hover from _tick: nothing to filter against
         if not cmd.stop and np.shape(obs.depth_m) == (self.cfg.camera.height_px, self.cfg.camera.width_px):
@@ -321,6 +329,21 @@ class Agent:
             cmd = replace(cmd, velocity=safe)
         self._last_xy_m_s = (cmd.velocity.vx_m_s, cmd.velocity.vy_m_s)  # what the next heartbeat says
         return cmd
+
+    def _measure_speed(self, pose: Pose, time_s: float, frame_id: int, pose_ok: bool) -> None:
+        """Horizontal speed (m/s) between the last pose and this one (what the vehicle does, not what
+        it was told); 0 on the first, after a bad pose and when time did not advance; unchanged when
+        the tick got the same camera frame (and pose) again."""
+        if frame_id >= 0 and frame_id == self._last_frame_id and pose_ok:
+            return
+        self._last_frame_id = frame_id
+        last = self._last_fix
+        self._last_fix = (pose.x_m, pose.y_m, float(time_s)) if pose_ok and math.isfinite(time_s) else None
+        if last is None or self._last_fix is None or not self._last_fix[2] > last[2]:
+            self.speed_m_s = 0.0
+            return
+        x, y, t = self._last_fix
+        self.speed_m_s = math.hypot(x - last[0], y - last[1]) / (t - last[2])
 
     def _tick(self, obs: Observation) -> AgentCommand:
         pose = obs.pose
@@ -622,7 +645,13 @@ class Agent:
         st = self.subtask
         a = st.assignment
         hold_m = self.cfg.planner.hold_view_m
-        if hold_m <= 0.0 or a is None or a.mode != "exploit" or a.target_xy is None or st.goal_object_xy is None:
+        if (
+            hold_m <= 0.0
+            or a is None
+            or a.mode != "exploit"
+            or a.target_xy is None
+            or st.goal_object_xy is None
+        ):
             return False
         xy = (pose.x_m, pose.y_m)
         if self.planner.at_goal(xy, a.target_xy):
@@ -688,7 +717,7 @@ class Agent:
             self.subtask.goal_xy = a.target_xy
             if goal is not None and goal.xy == a.target_xy:
                 self.subtask.goal_object_xy = goal.object_xy
-                self.subtask.goal_held = goal.xy == my_xy  # Planner.holds_view returns the position itself
+                self.subtask.goal_held = goal.held
             if not self.subtask.announced and self.prompt is not None:  # without the hand-off: as before
                 self.swarm.send(
                     GoalFound(x_m=a.target_xy[0], y_m=a.target_xy[1], label=self.prompt, confidence=1.0)
@@ -801,6 +830,8 @@ class Agent:
         if not self.cfg.verify.enabled or self._queries is None:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target, object_xy=st.goal_object_xy)
+        if st.verified is not None:
+            return self._stop_at_rest(pose)
         if st.check is None and not self.checker.begin(st, self.semantic_map, target, st.goal_object_xy):
             st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
             return None
@@ -820,13 +851,40 @@ class Agent:
             st.assignment, st.replan_now = None, True
             return None
         if verdict is Verdict.VERIFIED:
-            self.stats["stops"] += 1
-            return self._hover(pose, "stop", stop=True, goal=st.check_target, object_xy=check.xy_m)
+            st.verified = (st.check_target, check.xy_m)
+            return self._stop_at_rest(pose)
         if verdict is Verdict.REJECTED:
             return None
         horiz = self._face(pose, check.xy_m)
         pitch, alt_cam = self.checker.aim(st, pose, self._pitches_rad, self._ceiling_m())
         return self._with_altitude(obs, horiz, "verify", st.check_target, pitch, alt_cam)
+
+    def _stop_at_rest(self, pose: Pose) -> AgentCommand | None:
+        """The check verified the goal: hover until the drone is at rest (measured speed below
+        ``verify.stop_speed_m_s``, or ``settle_max_ticks`` waited), then STOP there - unless braking
+        carried it more than ``stop_drift_m`` from the point it checked from: then the check is
+        dropped and it allocates again from where it is (None; a held view is judged afresh there)."""
+        st = self.subtask
+        vc = self.cfg.verify
+        assert st.verified is not None
+        target, object_xy = st.verified
+        if self.speed_m_s > vc.stop_speed_m_s and st.settle_ticks < vc.settle_max_ticks:
+            st.settle_ticks += 1
+            self.stats["stop_settle_ticks"] += 1
+            return self._hover(pose, "verify", goal=target, object_xy=object_xy)
+        if target is not None and math.dist((pose.x_m, pose.y_m), target) > vc.stop_drift_m:
+            self.stats["stops_drifted"] += 1
+            log.info(
+                "drone %d came to rest %.2f m from where it checked: allocating again",
+                self.id,
+                math.dist((pose.x_m, pose.y_m), target),
+            )
+            st.check = st.check_target = st.verified = None
+            st.settle_ticks, st.goal_held = 0, False
+            st.assignment, st.replan_now = None, True
+            return None
+        self.stats["stops"] += 1
+        return self._hover(pose, "stop", stop=True, goal=target, object_xy=object_xy)
 
     def _aim_pitch(self, pose: Pose, xy: XY, z_range_m: tuple[float, float]) -> float:
         """Gimbal pitch (rad) that puts the middle of an object at ``xy`` spanning world heights

@@ -439,6 +439,11 @@ class SafetyConfig(StrictModel):
         description="the deceleration ramps up at this jerk (a jerk-limited autopilot: ArduCopter "
         "PSC_JERK_XY, default 5), m/s^3; None = at once (our SITL's vehicle model)",
     )
+    brake_from_autopilot: bool = Field(
+        True,
+        description="at connect, read the vehicle's own braking (ArduCopter WPNAV_ACCEL, PSC_JERK_XY) and "
+        "use it instead of brake_accel_m_s2 / jerk_m_s3 (companion/link/braking.py; PX4: the config's)",
+    )
     fov_margin_deg: float = Field(
         3.0, ge=0, description="motion counts as in view within the half field of view less this, deg"
     )
@@ -565,6 +570,21 @@ class VerifyConfig(StrictModel):
     )
     default_z_m: float = Field(
         0.5, ge=0, description="object height above the floor when none was measured, m"
+    )
+    stop_speed_m_s: float = Field(
+        0.15,
+        ge=0,
+        description="a verified goal is STOPped at only once the drone's measured horizontal speed is below "
+        "this, m/s (a real autopilot brakes with a ramp: ArduCopter carried a STOP 0.7 m on)",
+    )
+    settle_max_ticks: int = Field(
+        8, ge=0, description="longest wait for the drone to come to rest before a STOP, ticks"
+    )
+    stop_drift_m: float = Field(
+        0.3,
+        gt=0,
+        description="at rest farther than this from the point it checked from, the drone does not STOP: "
+        "it allocates again (a held view is judged afresh where it came to rest), m",
     )
     view_margin_frac: float = Field(
         0.8,

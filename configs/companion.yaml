@@ -187,7 +187,8 @@ safety:                      # contact-free flight (issue 17): every setpoint li
   lookahead_m: 2.0           # obstacles looked for along the motion; 1 m/s needs 0.57 m to stop
   reaction_s: 0.4            # the setpoint is held one 0.25 s tick, the velocity lags 0.15 s
   brake_accel_m_s2: 3.0      # below the vehicle model's 4 m/s^2 acceleration limit
-  jerk_m_s3: null            # a real ArduCopter ramps its braking (PSC_JERK_XY 5, WPNAV_ACCEL 2.5): set 5.0 and 2.5 there
+  jerk_m_s3: null            # a real ArduCopter ramps its braking (PSC_JERK_XY 5, WPNAV_ACCEL 2.5) ...
+  brake_from_autopilot: true #   ... so the companion reads those two at connect and brakes by them (PX4: these values)
   fov_margin_deg: 3.0        # motion within +-18 deg of the camera axis counts as seen
   airframe_half_height_m: 0.1
   band_margin_m: 0.1         # depth points 0.1 m above and below the airframe count
@@ -223,6 +224,9 @@ verify:                      # look again before a STOP (issue 15): confusions a
   held_range_m: 1.75         # checked from a held view (planner.hold_view_m), the object must be seen within 1.75 m,
                              #   else fly to the standoff and check again (a blob 0.8 m off its table: dev seed 311)
   default_z_m: 0.5           # object height when only a peer's announcement is known (furniture centre)
+  stop_speed_m_s: 0.15       # STOP only once at rest (speed from the last two poses): ArduCopter's jerk-limited braking
+  settle_max_ticks: 8        #   carried a held STOP 0.7 m on (docs/notes/real_autopilots.md); 2 s at most, then STOP
+  stop_drift_m: 0.3          # come to rest > 0.3 m from where it checked: allocate again instead of STOPping there
   view_margin_frac: 0.8      # answers count when the object is within 80 % of the half fields of view
   aim_candidates: true       # point the gimbal at an unconfirmed candidate too (pitch 0 lost low objects)
   occlusion_tol_m: null      # off. 0.15 m: an answer counts only if the depth frame could show the object (no surface nearer

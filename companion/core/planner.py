@@ -480,9 +480,7 @@ class Planner:
         blocked[ocells[:, 0] - r0, ocells[:, 1] - c0] = False
         if not blocked.any():
             return True
-        sees = _line_of_sight(
-            blocked, np.array([hr - r0]), np.array([hc - c0]), ocells - np.array([r0, c0])
-        )
+        sees = _line_of_sight(blocked, np.array([hr - r0]), np.array([hc - c0]), ocells - np.array([r0, c0]))
         return bool(sees[0])
 
     def at_goal(self, xy: tuple[float, float], goal_xy: tuple[float, float]) -> bool:

@@ -63,6 +63,45 @@ def fly(agent: Agent, det: BoxDetector | None, ticks: int, start: Pose) -> tuple
     return out, pose
 
 
+def fly_braking(
+    agent: Agent, det: BoxDetector | None, ticks: int, start: Pose, accel_m_s2: float
+) -> tuple[list[AgentCommand], list[Pose], list[float]]:
+    """As :func:`fly`, with a vehicle whose horizontal velocity follows the command at no more than
+    ``accel_m_s2`` (m/s^2): it coasts on after a zero setpoint, as a real autopilot brakes. Returns
+    the commands, the pose at each command and the vehicle's horizontal speed (m/s) then."""
+    cfg = agent.cfg
+    dt = cfg.timing.dt_s
+    pose, vel = start, np.zeros(2)
+    cmds: list[AgentCommand] = []
+    poses: list[Pose] = []
+    speeds: list[float] = []
+    rgb = np.zeros((cfg.camera.height_px, cfg.camera.width_px, 3), np.uint8)
+    for t in range(ticks):
+        if det is not None:
+            det.pose = pose
+        depth = render_depth(room_boxes() + [OBJECT], pose, cfg.camera)
+        cmd = agent.step(Observation(rgb, depth, pose, t, t * dt))
+        cmds.append(cmd)
+        poses.append(pose)
+        speeds.append(float(np.hypot(*vel)))
+        if cmd.stop:
+            break
+        v = cmd.velocity
+        dv = np.array([v.vx_m_s, v.vy_m_s]) - vel
+        n = float(np.hypot(*dv))
+        if n > accel_m_s2 * dt:
+            dv *= accel_m_s2 * dt / n
+        vel = vel + dv
+        pose = Pose(
+            pose.x_m + vel[0] * dt,
+            pose.y_m + vel[1] * dt,
+            max(0.3, pose.z_m + v.vz_m_s * dt),
+            pose.yaw_rad + v.yaw_rate_rad_s * dt,
+            cam_pitch_rad=v.cam_pitch_rad,
+        )
+    return cmds, poses, speeds
+
+
 def small_config() -> CompanionConfig:
     """Paper parameters with a 90 x 160 camera (same HFOV and aspect): the analytic renderer is slow."""
     cfg = CompanionConfig()

@@ -18,6 +18,7 @@ from tests.unit.agent_helpers import (
     START,
     BoxDetector,
     fly,
+    fly_braking,
     make_agent,
     small_config,
 )
@@ -68,6 +69,44 @@ def test_finds_the_object_and_stops_next_to_it() -> None:
     assert any(c.mode == "exploit" for c in cmds)
     d = _dist_to_box_xy(pose.x_m, pose.y_m, OBJECT)
     assert 0.5 < d <= cfg.planner.hold_view_m, f"stopped {d:.2f} m from the object footprint"
+
+
+def test_the_stop_waits_until_the_drone_is_at_rest_where_it_checked() -> None:
+    """A vehicle that brakes at 1 m/s^2 (it coasts on after a zero setpoint, as a jerk-limited
+    ArduCopter does): the STOP comes only once the drone's measured speed is below
+    ``verify.stop_speed_m_s``, within ``verify.stop_drift_m`` of the point it checked from (a check
+    that ended while it coasted on is made again where it came to rest), next to the box."""
+    cfg = small_config()
+    det = BoxDetector(cfg)
+    agent = make_agent(3, det, cfg)
+    cmds, poses, speeds = fly_braking(agent, det, 300, START, 1.0)
+    last, pose = cmds[-1], poses[-1]
+    assert last.stop, dict(agent.stats)
+    assert speeds[-1] <= cfg.verify.stop_speed_m_s, (speeds[-3:], dict(agent.stats))
+    assert agent.speed_m_s <= cfg.verify.stop_speed_m_s
+    assert last.goal_xy is not None
+    assert math.dist((pose.x_m, pose.y_m), last.goal_xy) <= cfg.verify.stop_drift_m, (pose, last.goal_xy)
+    assert 0.5 < _dist_to_box_xy(pose.x_m, pose.y_m, OBJECT) <= cfg.planner.hold_view_m
+
+
+def test_the_measured_speed_comes_from_the_poses_of_new_frames() -> None:
+    """speed_m_s is the horizontal distance between the last two frames' poses over the time between
+    them: a tick that got the same frame again keeps it, a bad pose resets it to 0."""
+    cfg = small_config()
+    a = make_agent(1, None, cfg)
+    rgb = np.zeros((cfg.camera.height_px, cfg.camera.width_px, 3), np.uint8)
+    depth = np.zeros((cfg.camera.height_px, cfg.camera.width_px), np.float32)
+    moved = replace(START, x_m=START.x_m + 0.15, y_m=START.y_m + 0.2)
+    a.step(Observation(rgb, depth, START, 0, 0.0, frame_id=1))
+    assert a.speed_m_s == 0.0
+    a.step(Observation(rgb, depth, moved, 1, 0.25, frame_id=2))
+    assert a.speed_m_s == pytest.approx(1.0)
+    a.step(Observation(rgb, depth, moved, 2, 0.5, frame_id=2))  # the same frame again
+    assert a.speed_m_s == pytest.approx(1.0)
+    a.step(Observation(rgb, depth, moved, 3, 0.75, frame_id=3))  # a new frame, not moved
+    assert a.speed_m_s == 0.0
+    a.step(Observation(rgb, depth, replace(moved, x_m=math.nan), 4, 1.0, frame_id=4))
+    assert a.speed_m_s == 0.0
 
 
 def test_detector_down_never_stops() -> None:
