@@ -29,8 +29,10 @@ import numpy as np
 
 from companion.cli import CliError
 from companion.config import CompanionConfig, load_config
+from companion.link.braking import ParamReader, braking_param_names, read_braking
 from companion.link.camera import CameraFrame, FrameMetaDetector, ZmqCameraSource
 from companion.link.endpoints import EndpointError, parse_endpoint
+from companion.link.mavlink_modes import Flavor
 from companion.mission_config import LinkConfig
 from companion.perception.background import BackgroundDetector
 
@@ -156,6 +158,30 @@ def _check_mavlink_url(url: str) -> None:
     )
 
 
+def _vehicle_braking(
+    cfg: CompanionConfig, link: ParamReader, flavor: Flavor, timeout_s: float, drone_id: int
+) -> CompanionConfig:
+    """``cfg`` with the safety filter's braking model read from the vehicle
+    (:func:`companion.link.braking.read_braking`), or unchanged (said in one line) when it has none."""
+    braking = read_braking(link, flavor, timeout_s)
+    sc = cfg.safety
+    if braking is None:
+        if braking_param_names(flavor):
+            print(
+                f"drone {drone_id}: braking parameters not read: the config's {sc.brake_accel_m_s2:.2f} m/s^2"
+                f" and jerk {sc.jerk_m_s3} m/s^3 stay",
+                flush=True,
+            )
+        return cfg
+    print(
+        f"drone {drone_id}: braking from the autopilot ({braking.source}): {braking.accel_m_s2:.2f} m/s^2,"
+        f" jerk {braking.jerk_m_s3} m/s^3",
+        flush=True,
+    )
+    safety = sc.model_copy(update={"brake_accel_m_s2": braking.accel_m_s2, "jerk_m_s3": braking.jerk_m_s3})
+    return cfg.model_copy(update={"safety": safety})
+
+
 def run(args: argparse.Namespace) -> int:
     """Build the links and the Agent, fly the mission; the exit status (see the module docstring)."""
     _validate(args)
@@ -217,14 +243,16 @@ def run(args: argparse.Namespace) -> int:
         detector = FrameMetaDetector(client)
         if cfg.perception.background_queries:
             detector = BackgroundDetector(detector)
-        rng = np.random.default_rng([args.seed, args.id])
-        agent = agent_mod.Agent(args.id, cfg, detector, bus, rng, n_agents)
         try:
             flavor = link.connect()
         except AutopilotLinkError as err:
             print(f"goalswarm companion {args.id}: {err}")
             return EXIT_LINK
         print(f"drone {args.id}: {flavor.value} autopilot on {url}, searching for {args.goal!r}", flush=True)
+        if cfg.safety.brake_from_autopilot:
+            cfg = _vehicle_braking(cfg, link, flavor, link_cfg.param_timeout_s, args.id)
+        rng = np.random.default_rng([args.seed, args.id])
+        agent = agent_mod.Agent(args.id, cfg, detector, bus, rng, n_agents)
         settings = AppSettings(
             drone_id=args.id,
             goal=args.goal,

@@ -88,6 +88,9 @@ class LinkConfig(StrictModel):
         description="companion's MAVLink system id; None = 200 + drone id (not the vehicle's own id)",
     )
     source_component: int = Field(191, ge=1, le=255, description="MAV_COMP_ID_ONBOARD_COMPUTER")
+    param_timeout_s: float = Field(
+        3.0, gt=0, description="how long a parameter read at connect waits for the autopilot's answers"
+    )
     param_store_max: int = Field(
         1024, ge=1, description="PARAM_VALUEs pymavlink keeps per sender (least recently set dropped)"
     )

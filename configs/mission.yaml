@@ -46,7 +46,8 @@ link:
   px4_mute_unused: true      # PX4: stop the onboard link's unread high-rate messages (IMU, odometry, ...: ~250/s)
   source_system: null        # null = 200 + drone id: own system id (the SITL drops its own id's traffic)
   source_component: 191      # MAV_COMP_ID_ONBOARD_COMPUTER
-  param_store_max: 1024      # PARAM_VALUEs kept per sender (the companion reads none; bounded against floods)
+  param_timeout_s: 3.0       # the braking parameters read at connect (ArduCopter WPNAV_ACCEL, PSC_JERK_XY) wait this long
+  param_store_max: 1024      # PARAM_VALUEs kept per sender (bounded against floods)
   param_senders_max: 4       # senders whose PARAM_VALUEs are kept
   require_gps: false         # indoors: no GPS; readiness from the EKF's local position
   set_origin: true           # no home without GPS: send SET_GPS_GLOBAL_ORIGIN at these coordinates

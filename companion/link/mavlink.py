@@ -38,9 +38,10 @@ import enum
 import functools
 import logging
 import math
+import struct
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -202,6 +203,18 @@ class _Obstacles:
     time_s: float
 
 
+_INT_PARAM_TYPES = frozenset(
+    (
+        mavlink2.MAV_PARAM_TYPE_UINT8,
+        mavlink2.MAV_PARAM_TYPE_INT8,
+        mavlink2.MAV_PARAM_TYPE_UINT16,
+        mavlink2.MAV_PARAM_TYPE_INT16,
+        mavlink2.MAV_PARAM_TYPE_UINT32,
+        mavlink2.MAV_PARAM_TYPE_INT32,
+    )
+)
+
+
 class AutopilotLink:
     """Thread-backed MAVLink link to one autopilot; see the module docstring.
 
@@ -255,6 +268,8 @@ class AutopilotLink:
         self._last_obstacle_s = -math.inf
         self._warned_v1 = False
         self._fixed_noted = False
+        self._params_wanted: set[str] = set()  # names read_params asks for; their PARAM_VALUEs are kept
+        self._params: dict[str, float] = {}
         self.commands = CommandChannel(
             cfg,
             self._send,
@@ -494,6 +509,45 @@ class AutopilotLink:
         with self._lock:
             return self._telemetry.cam_pitch_rad
 
+    def _note_param(self, msg: Any) -> None:
+        """Keep a PARAM_VALUE that :meth:`read_params` asked for (caller holds the lock); PX4 packs
+        integer types bytewise into the float field, ArduPilot sends every value as a float."""
+        name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+        if name not in self._params_wanted:
+            return
+        value = float(msg.param_value)
+        if self._telemetry.flavor is Flavor.PX4 and int(msg.param_type) in _INT_PARAM_TYPES:
+            value = float(struct.unpack("<i", struct.pack("<f", value))[0])
+        if math.isfinite(value):
+            self._params[name] = value
+
+    def read_params(self, names: Sequence[str], timeout_s: float) -> dict[str, float]:
+        """Read parameters by name from the autopilot (PARAM_REQUEST_READ, asked again every 0.5 s
+        until answered); after ``timeout_s`` returns those that arrived (an autopilot does not answer
+        for a name it does not have). Values as the autopilot's units, integers decoded."""
+        wanted = [n for n in names if n]
+        with self._lock:
+            self._params_wanted.update(wanted)
+        deadline = self._clock() + timeout_s
+        next_ask = self._clock()
+        while True:
+            with self._lock:
+                got = {n: self._params[n] for n in wanted if n in self._params}
+            missing = [n for n in wanted if n not in got]
+            now = self._clock()
+            if not missing or now >= deadline:
+                return got
+            if now >= next_ask:
+                next_ask = now + 0.5
+                target = self._target()
+                for n in missing:
+                    self._send(
+                        lambda m, _n=n, _t=target: m.param_request_read_send(
+                            _t[0], _t[1], _n.encode("ascii"), -1
+                        )
+                    )
+            self.sleep(0.02)
+
     def send_message(self, build: Callable[[Any], None]) -> bool:
         """Send any message: ``build(mav)`` calls one ``mav.<name>_send(...)``; False on failure."""
         return self._send(build)
@@ -607,6 +661,8 @@ class AutopilotLink:
                 )
             if kind == "COMMAND_ACK":
                 self.commands.on_ack(int(msg.command), int(msg.result))
+            if kind == "PARAM_VALUE":
+                self._note_param(msg)
             if mode_msg:
                 self._check_mode()
             if kind == "HEARTBEAT":

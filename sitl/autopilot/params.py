@@ -65,6 +65,8 @@ def _ardupilot(sysid: int, ap: AutopilotConfig, veh: VehicleConfig) -> list[Para
         Param("WPNAV_SPEED_UP", veh.max_vz_m_s * cm, _REAL32),
         Param("WPNAV_SPEED_DN", ap.land_speed_m_s * cm, _REAL32),
         Param("WPNAV_ACCEL", veh.max_accel_m_s2 * cm, _REAL32),
+        # the vehicle model brakes without a jerk ramp: the highest jerk limit ArduCopter accepts (1-20)
+        Param("PSC_JERK_XY", 20.0, _REAL32),
         Param("LAND_SPEED", ap.land_speed_m_s * cm, _INT16),
         Param("ANGLE_MAX", 3000, _INT16),
         Param("FENCE_ENABLE", 1, _INT8),

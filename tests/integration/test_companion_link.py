@@ -19,6 +19,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as m2
 
 from companion.core.types import VelocityCommand
+from companion.link.braking import Braking, read_braking
 from companion.link.mavlink import AutopilotLink
 from companion.link.mavlink_flight import FlightController
 from companion.link.mavlink_modes import ARDUCOPTER_MODES, PX4_MAIN_MODES, Flavor
@@ -115,6 +116,30 @@ def test_link_flies_the_sitl(sitl) -> None:
         link.close()
 
 
+@pytest.mark.slow
+def test_link_reads_the_vehicles_braking_parameters(sitl) -> None:
+    """PARAM_REQUEST_READ by name over the real link: ArduPilot answers WPNAV_ACCEL (400 cm/s^2, the
+    vehicle model's limit) and PSC_JERK_XY, which become the braking model (4 m/s^2); a name the
+    autopilot lacks is left out after the timeout; PX4's INT32 values are decoded from their bytes,
+    and PX4 has no braking parameters to read."""
+    flavor, url, _ = sitl
+    link = AutopilotLink(url, LINK, 20.0, source_system=201)
+    try:
+        assert link.connect() is flavor
+        if flavor is Flavor.ARDUPILOT:
+            got = link.read_params(["WPNAV_ACCEL", "PSC_JERK_XY", "NO_SUCH_PARAM"], 2.0)
+            assert got == {"WPNAV_ACCEL": 400.0, "PSC_JERK_XY": 20.0}
+            assert read_braking(link, flavor, 2.0) == Braking(4.0, 20.0, "WPNAV_ACCEL, PSC_JERK_XY")
+        else:
+            assert link.read_params(["MAV_SYS_ID", "MPC_ACC_HOR"], 2.0) == {
+                "MAV_SYS_ID": 1.0,
+                "MPC_ACC_HOR": 4.0,
+            }
+            assert read_braking(link, flavor, 2.0) is None
+    finally:
+        link.close()
+
+
 _ARDUCOPTER = os.environ.get("GOALSWARM_ARDUCOPTER") or shutil.which("arducopter")
 
 # What sim_vehicle.py's copter defaults set that a bare ``arducopter`` needs: a frame (quad, plus),
@@ -172,6 +197,8 @@ def test_real_ardupilot_sitl_camera_only(tmp_path) -> None:
     source = None
     try:
         assert link.connect() is Flavor.ARDUPILOT
+        # ArduCopter's own defaults (WPNAV_ACCEL 250 cm/s^2, PSC_JERK_XY 5 m/s^3) set the braking model
+        assert read_braking(link, Flavor.ARDUPILOT, 10.0) == Braking(2.5, 5.0, "WPNAV_ACCEL, PSC_JERK_XY")
         source = _camera_only(f"tcp:127.0.0.1:{port + 2}", procs)
         st = FlightController(link).takeoff(1.5)
         assert st.pose is not None and st.pose.z_m > 1.2

@@ -178,4 +178,11 @@ def test_two_drone_mission_finds_target(tmp_path: Path, flavor: str) -> None:
         assert dist <= bound_m, (d, dist)
     for d in summary["drones"]:
         assert d["extra"]["bus_received"].get("MapDelta", 0) > 0, d
+    # each companion read the vehicle's braking (the SITL's WPNAV_ACCEL and PSC_JERK_XY) at connect
+    texts = [p.read_text() for p in sorted((run_dir / "logs").glob("*.log"))]
+    companions = [t for t in texts if "autopilot on" in t]
+    assert len(companions) == 2, logs
+    line = "braking from the autopilot (WPNAV_ACCEL, PSC_JERK_XY): 4.00 m/s^2, jerk 20.0 m/s^3"
+    for t in companions:
+        assert line in t, t[-2000:]
     print(proc.stdout, file=sys.stderr)
