@@ -71,12 +71,14 @@ class GoalTarget:
     """A localized goal: viewpoint ``xy`` (world m), mu~ of the value map there, and each drone's
     geodesic cost to it in metres by drone id (a drone missing from ``costs_m`` is ranked by
     straight-line distance); ``object_xy`` (world m) is the centroid of the goal blob the viewpoint
-    was chosen for (the goal check looks at that blob)."""
+    was chosen for (the goal check looks at that blob); ``held``: ``xy`` is where the drone already
+    holds a view of it (:meth:`Planner.holds_view`), so it checks and STOPs without moving."""
 
     xy: tuple[float, float]
     mean: float
     costs_m: Mapping[int, float] = field(default_factory=dict)
     object_xy: tuple[float, float] | None = None
+    held: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -105,17 +105,18 @@ def localize_goal(
     if choice == "nearest":
         candidates = [b for b in blobs if b[0].shape[0] >= min_cells][:_MAX_BLOBS] or candidates
     field = planner.cost_field(traversable, my_xy, window)
-    best: tuple[float, NDArray[np.int64], tuple[float, float], XY] | None = None
+    best: tuple[float, NDArray[np.int64], tuple[float, float], XY, bool] | None = None
     for rc_b, cen_b in candidates:
-        vp_b = planner.viewpoint(field, rc_b, sight_blocked, my_xy if hold else None)
+        held_b = hold and planner.holds_view(field, rc_b, my_xy, sight_blocked)
+        vp_b = (float(my_xy[0]), float(my_xy[1])) if held_b else planner.viewpoint(field, rc_b, sight_blocked)
         if vp_b is None:
             continue
         cost = planner.cost_at(field, vp_b)
         if best is None or cost < best[0]:
-            best = (cost, rc_b, cen_b, vp_b)
+            best = (cost, rc_b, cen_b, vp_b, held_b)
     if best is None:
         return None
-    _, rc, (cr_f, cc_f), vp = best
+    _, rc, (cr_f, cc_f), vp, held = best
     w = goal_u8.shape[0]
     cr, cc = int(round(cr_f)), int(round(cc_f))
     offs = disc_offsets(radius_cells)
@@ -130,4 +131,5 @@ def localize_goal(
         max(mu_bvm, mu_det),
         planner.goal_costs(traversable, vp, dict(positions_xy), window),
         (float(ox), float(oy)),
+        held,
     )

@@ -76,3 +76,24 @@ def test_an_unknown_choice_is_an_error() -> None:
     _square(goal, (2.0, 0.0), 4)
     with pytest.raises(ValueError, match="choice"):
         _localize(goal, "biggest")
+
+
+def test_a_goal_held_from_where_the_drone_is_says_so() -> None:
+    """A blob 1.2 m from the drone (within planner.hold_view_m 1.5, beyond the 0.8 m standoff): the
+    goal point is the drone's own position and the target is marked ``held``; with ``hold`` off, or
+    the blob 3 m away, the goal point is a viewpoint next to the blob and ``held`` is False."""
+    planner = Planner(PlannerConfig(), GEOM)
+    free = np.zeros((480, 480), dtype=bool)
+    trav = planner.traversable(free, np.ones_like(free))
+    my_xy = (0.0, 0.0)
+    mean = np.zeros((480, 480), np.float32)
+    for where, hold, held in (
+        ((1.2, 0.0), True, True),
+        ((1.2, 0.0), False, False),
+        ((3.0, 0.0), True, False),
+    ):
+        goal = np.zeros((480, 480), dtype=np.uint8)
+        _square(goal, where, 4)
+        t = localize_goal(goal, mean, planner, trav, None, {1: my_xy}, my_xy, 10.0, 3, None, "nearest", hold)
+        assert t is not None and t.held is held, (where, hold, t)
+        assert (t.xy == my_xy) is held, (where, hold, t.xy)
