@@ -220,6 +220,8 @@ class Agent:
         self._last_fix: tuple[float, float, float] | None = None  # (x m, y m, time s) of the last pose
         self.speed_m_s = 0.0  # horizontal speed measured from the last two poses, m/s
         self._last_frame_id = -1
+        # drones allocate on different ticks (agent.replan_stagger), each seeing the others' fresh claims
+        self._replan_phase = (self.id - 1) % cfg.agent.replan_every_ticks if cfg.agent.replan_stagger else 0
         self._ucb_radius_cells = cfg.frontier.ucb_radius_m / cfg.map.cell_m
         g, m, nav = self.geometry, cfg.agent.fence_margin_m, cfg.navigation
         self._fence = Fence(
@@ -371,7 +373,7 @@ class Agent:
         st = self.subtask
         replan = st.check is None and (
             st.assignment is None
-            or st.tick % self.cfg.agent.replan_every_ticks == 0
+            or (st.tick + self._replan_phase) % self.cfg.agent.replan_every_ticks == 0
             or st.replan_now
             or self._near_held_view(pose)
         )

@@ -355,6 +355,11 @@ class AgentConfig(StrictModel):
     """How the Agent strings the parts together (choices the paper leaves open)."""
 
     replan_every_ticks: int = Field(4, ge=1, description="frontiers + allocation every this many ticks")
+    replan_stagger: bool = Field(
+        True,
+        description="drone i allocates on ticks where (tick + i - 1) % replan_every_ticks == 0, not all on "
+        "the same tick: each bids with the claims its peers made since its last allocation",
+    )
     approach_m: float = Field(
         0.6, gt=0, description="inside this distance of the goal point fly straight at it"
     )

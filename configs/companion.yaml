@@ -145,6 +145,8 @@ swarm:
 
 agent:
   replan_every_ticks: 4      # 1 s at dt = 0.25 s: frontiers change little faster than that
+  replan_stagger: true       # drone i allocates on ticks (tick + i - 1) % 4 == 0: bidding all on one tick, each saw only
+                             #   claims a replan old (three drones picked one frontier, then swapped: large dev seed 1)
   approach_m: 0.6            # last 0.6 m to the goal point flown straight, slowing to stop within 15 cm
   ceiling_m: null            # the mission may give the building's ceiling height
   default_ceiling_m: 2.5     # lowest ceiling of the houses we fly: survey flies at 2.1 m until measured

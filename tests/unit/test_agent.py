@@ -109,6 +109,35 @@ def test_the_measured_speed_comes_from_the_poses_of_new_frames() -> None:
     assert a.speed_m_s == 0.0
 
 
+def test_drones_allocate_on_ticks_staggered_by_id() -> None:
+    """With ``agent.replan_stagger`` drone i allocates on the ticks where (tick + i - 1) % 4 == 0
+    (after its first tick, which always allocates), so two drones never bid on the same tick; off,
+    both allocate on ticks 0, 4, 8, ..."""
+    from companion.agent import Agent
+
+    for stagger in (True, False):
+        cfg = small_config()
+        cfg.agent = cfg.agent.model_copy(update={"replan_stagger": stagger, "lookaround_ticks": 0})
+        ticks: dict[int, list[int]] = {}
+        for i in (1, 2):
+            agent = Agent(i, cfg, None, None, np.random.default_rng(i), 2, (0.0, 0.0))
+            agent.set_goal("chair")
+            orig = agent._allocate
+
+            def alloc(obs, _orig=orig, _i=i, _t=ticks):  # type: ignore[no-untyped-def]
+                _t.setdefault(_i, []).append(obs.tick)
+                return _orig(obs)
+
+            agent._allocate = alloc  # type: ignore[method-assign]
+            fly(agent, None, 13, START)
+        n = cfg.agent.replan_every_ticks
+        for i in (1, 2):
+            later = [t for t in ticks[i] if t > 0]
+            phase = (i - 1) if stagger else 0
+            assert later and all((t + phase) % n == 0 for t in later), (stagger, i, ticks[i])
+        assert bool(set(ticks[1][1:]) & set(ticks[2][1:])) is not stagger, ticks
+
+
 def test_detector_down_never_stops() -> None:
     """No detector answers: the agent keeps exploring and never declares a goal."""
     cfg = small_config()
