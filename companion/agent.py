@@ -54,7 +54,7 @@ from companion.core.semantic_map import SEMANTIC_BASE, SemanticMap
 from companion.core.steering import approach, face, path_waypoint
 from companion.core.types import Pose, VelocityCommand
 from companion.core.value_map import ValueMap
-from companion.core.verify import GoalCheck, Verdict, aim_pitch_rad, gimbal_steps_rad, in_view
+from companion.core.verify import GoalCheck, aim_pitch_rad, gimbal_steps_rad, in_view
 from companion.goal_check import GoalChecker
 from companion.link.bus import Bus
 from companion.link.codec import GoalFound, MapDeltaEncoder, PeerValueLayers
@@ -824,69 +824,28 @@ class Agent:
 
     # ------------------------------------------------------------------ look again before the STOP
     def _check_goal(self, obs: Observation, target: XY | None) -> AgentCommand | None:
-        """At the goal's viewpoint ``target``: STOP at once (check off), or turn to the object, aim the
-        gimbal at it and decide from fresh answers (:mod:`companion.goal_check`). None when the check rejected the goal (its cells are dropped and
-        the drone allocates again)."""
+        """At the goal's viewpoint ``target``: STOP at once (check off), or what the check decides
+        (:meth:`GoalChecker.decide`): turn to the object and aim the camera at it, hover until at
+        rest, STOP; None when the drone must allocate again (the goal rejected, a held view that did
+        not hold, or it came to rest too far from where it checked)."""
         pose = obs.pose
         st = self.subtask
         if not self.cfg.verify.enabled or self._queries is None:
             self.stats["stops"] += 1
             return self._hover(pose, "stop", stop=True, goal=target, object_xy=st.goal_object_xy)
-        if st.verified is not None:
-            return self._stop_at_rest(pose)
-        if st.check is None and not self.checker.begin(st, self.semantic_map, target, st.goal_object_xy):
-            st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
+        here = (pose.x_m, pose.y_m)
+        step = self.checker.decide(st, self.gate, self.semantic_map, target, here, self.speed_m_s)
+        if step.kind == "reallocate":
             return None
-        check = st.check
-        assert check is not None
-        held = st.goal_held
-        verdict = self.checker.verdict(st, self.gate, final=not held)
-        too_far = verdict is Verdict.VERIFIED and check.hit_range_m > self.cfg.verify.held_range_m
-        if held and (verdict is Verdict.REJECTED or too_far):
-            # a first look from a held view decides only a STOP: the object not seen (a smaller mask
-            # from farther away gates less often), or seen farther off than the blob suggested (a
-            # misplaced blob, a neighbour's detections): fly to the standoff and check again there
-            if too_far:
-                self.stats["checks_held_too_far"] += 1  # (a failed look counts as checks_held_failed)
-            st.check = st.check_target = None
-            st.no_hold, st.goal_held = True, False
-            st.assignment, st.replan_now = None, True
-            return None
-        if verdict is Verdict.VERIFIED:
-            st.verified = (st.check_target, check.xy_m)
-            return self._stop_at_rest(pose)
-        if verdict is Verdict.REJECTED:
-            return None
-        horiz = self._face(pose, check.xy_m)
+        if step.kind == "settle":
+            return self._hover(pose, "verify", goal=step.goal_xy, object_xy=step.object_xy)
+        if step.kind == "stop":
+            self.stats["stops"] += 1
+            return self._hover(pose, "stop", stop=True, goal=step.goal_xy, object_xy=step.object_xy)
+        assert step.object_xy is not None
+        horiz = self._face(pose, step.object_xy)
         pitch, alt_cam = self.checker.aim(st, pose, self._pitches_rad, self._ceiling_m())
-        return self._with_altitude(obs, horiz, "verify", st.check_target, pitch, alt_cam)
-
-    def _stop_at_rest(self, pose: Pose) -> AgentCommand | None:
-        """The check verified the goal: hover until the drone is at rest (measured speed below
-        ``verify.stop_speed_m_s``, or ``settle_max_ticks`` waited), then STOP there - unless braking
-        carried it more than ``stop_drift_m`` from the point it checked from: then the check is
-        dropped and it allocates again from where it is (None; a held view is judged afresh there)."""
-        st = self.subtask
-        vc = self.cfg.verify
-        assert st.verified is not None
-        target, object_xy = st.verified
-        if self.speed_m_s > vc.stop_speed_m_s and st.settle_ticks < vc.settle_max_ticks:
-            st.settle_ticks += 1
-            self.stats["stop_settle_ticks"] += 1
-            return self._hover(pose, "verify", goal=target, object_xy=object_xy)
-        if target is not None and math.dist((pose.x_m, pose.y_m), target) > vc.stop_drift_m:
-            self.stats["stops_drifted"] += 1
-            log.info(
-                "drone %d came to rest %.2f m from where it checked: allocating again",
-                self.id,
-                math.dist((pose.x_m, pose.y_m), target),
-            )
-            st.check = st.check_target = st.verified = None
-            st.settle_ticks, st.goal_held = 0, False
-            st.assignment, st.replan_now = None, True
-            return None
-        self.stats["stops"] += 1
-        return self._hover(pose, "stop", stop=True, goal=target, object_xy=object_xy)
+        return self._with_altitude(obs, horiz, "verify", step.goal_xy, pitch, alt_cam)
 
     def _aim_pitch(self, pose: Pose, xy: XY, z_range_m: tuple[float, float]) -> float:
         """Gimbal pitch (rad) that puts the middle of an object at ``xy`` spanning world heights

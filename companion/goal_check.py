@@ -5,7 +5,8 @@ The decision rule is pure (:class:`companion.core.verify.GoalCheck`); this class
 drone's maps and its subtask state: the object to look at (the goal channel's largest blob, with
 the confirming mask's heights), which live answers count for a running check, and the objects a
 check rejected (their goal cells are dropped for the subtask, also when peers' maps bring them
-back). The Agent owns the commands (turn to the object, aim, STOP); the check's state lives in
+back), and what the drone does at the viewpoint each tick (:meth:`GoalChecker.decide`: look, settle,
+STOP or allocate again). The Agent turns that into commands; the check's state lives in
 its :class:`~companion.agent.SubtaskState` (``check``, ``check_target``, ``rejected``), so a new
 prompt forgets it whole.
 """
@@ -15,7 +16,8 @@ from __future__ import annotations
 import logging
 import math
 from collections import Counter
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,12 +35,27 @@ from companion.perception.protocol import Detection
 if TYPE_CHECKING:
     from companion.agent import SubtaskState
 
-__all__ = ["GoalChecker"]
+__all__ = ["CheckStep", "GoalChecker"]
 
 log = logging.getLogger(__name__)
 
 GOAL_CHANNEL = SEMANTIC_BASE  # slot 0
 XY = tuple[float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class CheckStep:
+    """What a drone at a goal's viewpoint does this tick (:meth:`GoalChecker.decide`).
+
+    ``look``: keep looking (turn to the object at ``object_xy``, aim the camera); ``settle``: the
+    check verified the goal, hover until at rest; ``stop``: STOP here, the goal point ``goal_xy``
+    and the object ``object_xy`` (world m); ``reallocate``: the check is over without a STOP (the
+    goal rejected, a held view that did not hold, no goal cells left, or the drone came to rest too
+    far from where it checked) and the drone allocates again now."""
+
+    kind: Literal["look", "settle", "stop", "reallocate"]
+    goal_xy: XY | None = None
+    object_xy: XY | None = None
 
 
 class GoalChecker:
@@ -101,6 +118,70 @@ class GoalChecker:
         st.check_target = target
         self.stats["checks"] += 1
         return True
+
+    def decide(
+        self,
+        st: SubtaskState,
+        gate: ConfirmationGate,
+        semantic_map: SemanticMap,
+        target: XY | None,
+        here_xy: XY,
+        speed_m_s: float,
+    ) -> CheckStep:
+        """One tick at the goal's viewpoint ``target`` of a drone at ``here_xy`` moving at
+        ``speed_m_s`` (measured): start the check if none runs, read its verdict, and decide.
+
+        A first look from a held view (``st.goal_held``) decides only a STOP: the object not seen
+        (a smaller mask from farther away gates less often), or seen only beyond
+        ``verify.held_range_m`` (a misplaced blob, a neighbour's detections), and the drone flies to
+        the standoff and checks again there (``st.no_hold``). A verified goal is STOPped at once the
+        drone is at rest (:meth:`settle`)."""
+        if st.verified is not None:
+            return self.settle(st, here_xy, speed_m_s)
+        if st.check is None and not self.begin(st, semantic_map, target, st.goal_object_xy):
+            st.assignment, st.replan_now = None, True  # no goal cells left to look at: allocate again
+            return CheckStep("reallocate")
+        check = st.check
+        assert check is not None
+        held = st.goal_held
+        verdict = self.verdict(st, gate, final=not held)
+        too_far = verdict is Verdict.VERIFIED and check.hit_range_m > self.cfg.verify.held_range_m
+        if held and (verdict is Verdict.REJECTED or too_far):
+            if too_far:
+                self.stats["checks_held_too_far"] += 1  # (a failed look counts as checks_held_failed)
+            st.check = st.check_target = None
+            st.no_hold, st.goal_held = True, False
+            st.assignment, st.replan_now = None, True
+            return CheckStep("reallocate")
+        if verdict is Verdict.VERIFIED:
+            st.verified = (st.check_target, check.xy_m)
+            return self.settle(st, here_xy, speed_m_s)
+        if verdict is Verdict.REJECTED:
+            return CheckStep("reallocate")  # (the verdict dropped the object and its confirmation)
+        return CheckStep("look", st.check_target, check.xy_m)
+
+    def settle(self, st: SubtaskState, here_xy: XY, speed_m_s: float) -> CheckStep:
+        """After a verified check: hover while the measured speed is above
+        ``verify.stop_speed_m_s`` (at most ``settle_max_ticks``), then STOP - unless braking carried
+        the drone more than ``stop_drift_m`` from the point it checked from: then the check is
+        dropped and it allocates again from where it is (a held view is judged afresh there)."""
+        vc = self.cfg.verify
+        assert st.verified is not None
+        target, object_xy = st.verified
+        if speed_m_s > vc.stop_speed_m_s and st.settle_ticks < vc.settle_max_ticks:
+            st.settle_ticks += 1
+            self.stats["stop_settle_ticks"] += 1
+            return CheckStep("settle", target, object_xy)
+        if target is not None and math.dist(here_xy, target) > vc.stop_drift_m:
+            self.stats["stops_drifted"] += 1
+            log.info(
+                "came to rest %.2f m from where it checked: allocating again", math.dist(here_xy, target)
+            )
+            st.check = st.check_target = st.verified = None
+            st.settle_ticks, st.goal_held = 0, False
+            st.assignment, st.replan_now = None, True
+            return CheckStep("reallocate")
+        return CheckStep("stop", target, object_xy)
 
     def verdict(self, st: SubtaskState, gate: ConfirmationGate, final: bool = True) -> Verdict:
         """The running check's verdict at this subtask tick, counted; a rejection drops the object

@@ -71,3 +71,27 @@ def test_the_check_follows_the_blob_its_viewpoint_was_planned_for() -> None:
     st.check = None
     assert agent.checker.begin(st, agent.semantic_map, (0.0, 0.0))  # no centroid: the nearest blob
     assert st.check is not None and math.dist(st.check.xy_m, (0.0, 0.0)) < 0.1
+
+
+def test_a_verified_check_stops_only_at_rest_and_near_where_it_checked() -> None:
+    """After a verified check (``st.verified``): moving faster than ``verify.stop_speed_m_s`` the
+    drone settles (at most ``settle_max_ticks`` ticks, then it STOPs anyway); at rest within
+    ``stop_drift_m`` of the point it checked from it STOPs there; at rest farther away the check is
+    dropped and it allocates again, its held view judged afresh."""
+    cfg = small_config()
+    vc = cfg.verify
+    agent = make_agent(3, None, cfg)
+    checker, st = agent.checker, agent.subtask
+    here, obj = (0.0, 0.0), (1.2, 0.0)
+    st.verified = (here, obj)
+    fast = vc.stop_speed_m_s + 0.3
+    kinds = [checker.settle(st, here, fast).kind for _ in range(vc.settle_max_ticks + 1)]
+    assert kinds == ["settle"] * vc.settle_max_ticks + ["stop"]
+    st.settle_ticks = 0
+    step = checker.settle(st, (here[0] + vc.stop_drift_m - 0.05, 0.0), 0.0)
+    assert (step.kind, step.goal_xy, step.object_xy) == ("stop", here, obj)
+    st.goal_held = True
+    step = checker.settle(st, (here[0] + vc.stop_drift_m + 0.05, 0.0), 0.0)
+    assert step.kind == "reallocate"
+    assert st.verified is None and st.check is None and not st.goal_held and st.replan_now
+    assert agent.stats["stops_drifted"] == 1 and agent.stats["stop_settle_ticks"] == vc.settle_max_ticks
