@@ -203,16 +203,15 @@ class _Obstacles:
     time_s: float
 
 
-_INT_PARAM_TYPES = frozenset(
-    (
-        mavlink2.MAV_PARAM_TYPE_UINT8,
-        mavlink2.MAV_PARAM_TYPE_INT8,
-        mavlink2.MAV_PARAM_TYPE_UINT16,
-        mavlink2.MAV_PARAM_TYPE_INT16,
-        mavlink2.MAV_PARAM_TYPE_UINT32,
-        mavlink2.MAV_PARAM_TYPE_INT32,
-    )
-)
+# PX4 packs integer parameters bytewise into PARAM_VALUE's float field: the struct format to read them
+_INT_PARAM_FORMATS = {
+    mavlink2.MAV_PARAM_TYPE_UINT8: "<I",
+    mavlink2.MAV_PARAM_TYPE_INT8: "<i",
+    mavlink2.MAV_PARAM_TYPE_UINT16: "<I",
+    mavlink2.MAV_PARAM_TYPE_INT16: "<i",
+    mavlink2.MAV_PARAM_TYPE_UINT32: "<I",
+    mavlink2.MAV_PARAM_TYPE_INT32: "<i",
+}
 
 
 class AutopilotLink:
@@ -516,8 +515,9 @@ class AutopilotLink:
         if name not in self._params_wanted:
             return
         value = float(msg.param_value)
-        if self._telemetry.flavor is Flavor.PX4 and int(msg.param_type) in _INT_PARAM_TYPES:
-            value = float(struct.unpack("<i", struct.pack("<f", value))[0])
+        fmt = _INT_PARAM_FORMATS.get(int(msg.param_type))
+        if self._telemetry.flavor is Flavor.PX4 and fmt is not None:
+            value = float(struct.unpack(fmt, struct.pack("<f", value))[0])
         if math.isfinite(value):
             self._params[name] = value
 
