@@ -38,29 +38,10 @@ class BoxDetector:
 
 
 def fly(agent: Agent, det: BoxDetector | None, ticks: int, start: Pose) -> tuple[list[AgentCommand], Pose]:
-    """Run ``ticks`` ticks of the agent against the analytic room with a kinematic vehicle."""
-    cfg = agent.cfg
-    dt = cfg.timing.dt_s
-    pose = start
-    out: list[AgentCommand] = []
-    rgb = np.zeros((cfg.camera.height_px, cfg.camera.width_px, 3), np.uint8)
-    for t in range(ticks):
-        if det is not None:
-            det.pose = pose
-        depth = render_depth(room_boxes() + [OBJECT], pose, cfg.camera)
-        cmd = agent.step(Observation(rgb, depth, pose, t, t * dt))
-        out.append(cmd)
-        if cmd.stop:
-            break
-        v = cmd.velocity
-        pose = Pose(
-            pose.x_m + v.vx_m_s * dt,
-            pose.y_m + v.vy_m_s * dt,
-            max(0.3, pose.z_m + v.vz_m_s * dt),
-            pose.yaw_rad + v.yaw_rate_rad_s * dt,
-            cam_pitch_rad=v.cam_pitch_rad,
-        )
-    return out, pose
+    """Run ``ticks`` ticks of the agent against the analytic room with a kinematic vehicle (its
+    velocity is the command's at once); the commands and the last pose."""
+    cmds, _, _, pose = _fly(agent, det, ticks, start, None)
+    return cmds, pose
 
 
 def fly_braking(
@@ -69,6 +50,13 @@ def fly_braking(
     """As :func:`fly`, with a vehicle whose horizontal velocity follows the command at no more than
     ``accel_m_s2`` (m/s^2): it coasts on after a zero setpoint, as a real autopilot brakes. Returns
     the commands, the pose at each command and the vehicle's horizontal speed (m/s) then."""
+    cmds, poses, speeds, _ = _fly(agent, det, ticks, start, accel_m_s2)
+    return cmds, poses, speeds
+
+
+def _fly(
+    agent: Agent, det: BoxDetector | None, ticks: int, start: Pose, accel_m_s2: float | None
+) -> tuple[list[AgentCommand], list[Pose], list[float], Pose]:
     cfg = agent.cfg
     dt = cfg.timing.dt_s
     pose, vel = start, np.zeros(2)
@@ -87,19 +75,23 @@ def fly_braking(
         if cmd.stop:
             break
         v = cmd.velocity
-        dv = np.array([v.vx_m_s, v.vy_m_s]) - vel
-        n = float(np.hypot(*dv))
-        if n > accel_m_s2 * dt:
-            dv *= accel_m_s2 * dt / n
-        vel = vel + dv
+        want = np.array([v.vx_m_s, v.vy_m_s])
+        if accel_m_s2 is None:
+            vel = want
+        else:
+            dv = want - vel
+            n = float(np.hypot(*dv))
+            if n > accel_m_s2 * dt:
+                dv *= accel_m_s2 * dt / n
+            vel = vel + dv
         pose = Pose(
-            pose.x_m + vel[0] * dt,
-            pose.y_m + vel[1] * dt,
+            pose.x_m + float(vel[0]) * dt,
+            pose.y_m + float(vel[1]) * dt,
             max(0.3, pose.z_m + v.vz_m_s * dt),
             pose.yaw_rad + v.yaw_rate_rad_s * dt,
             cam_pitch_rad=v.cam_pitch_rad,
         )
-    return cmds, poses, speeds
+    return cmds, poses, speeds, pose
 
 
 def small_config() -> CompanionConfig:
