@@ -279,6 +279,11 @@ class NavigationConfig(StrictModel):
     max_turn_deg: float = Field(30.0, gt=0, description="most heading change per tick")
     heading_gain: float = Field(1.0, gt=0, description="yaw rate = gain * heading error / dt, clipped")
     forward_cone_deg: float = Field(45.0, gt=0, description="move forward only when |heading error| < this")
+    turn_slowdown: bool = Field(
+        False,
+        description="scale the forward speed by 1 - |yaw rate| / max yaw rate: no full speed while turning "
+        "fast (a real autopilot turns faster than it changes the velocity's direction)",
+    )
     band_fraction: float = Field(
         0.5, gt=0, le=1, description="sectors use this central fraction of the image rows"
     )

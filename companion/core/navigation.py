@@ -247,6 +247,8 @@ class DepthSectorController:
         yaw_rate = self.cfg.heading_gain * err / self.dt_s
         aligned = abs(err) < math.radians(self.cfg.forward_cone_deg)
         speed = min(self.max_speed_m_s, dist / self.dt_s) if aligned else 0.0
+        if self.cfg.turn_slowdown and self.max_yaw_rate_rad_s > 0.0:
+            speed *= max(0.0, 1.0 - abs(yaw_rate) / self.max_yaw_rate_rad_s)
         if goal_mode:
             self.last_action = "goal"
             if dist < 1e-9:

@@ -151,3 +151,25 @@ def test_pitched_camera_uses_horizontal_distance() -> None:
     expect = float(np.mean(2.0 * (math.cos(pitch) + (used - (h - 1) / 2.0) / CAM.focal_px * math.sin(pitch))))
     assert rd.distance_m[2] == pytest.approx(expect)
     assert rd.distance_m[2] < 2.0 * math.cos(pitch)
+
+
+def test_turn_slowdown_scales_the_speed_by_the_turn_rate() -> None:
+    """A waypoint 3 m away at 40 deg off the heading (inside the 45 deg forward cone, turning at the
+    30 deg/tick limit): without ``turn_slowdown`` full speed forward, with it 0; at 15 deg off
+    (half the turn limit) half the speed; straight ahead, full speed either way."""
+    far = np.full((CAM.height_px, CAM.width_px), 4.0, np.float32)
+    pose = Pose(0.0, 0.0, 1.5, 0.0)
+    speeds = {}
+    for slow in (False, True):
+        for deg in (40.0, 15.0, 0.0):
+            ctl = DepthSectorController(
+                NavigationConfig(turn_slowdown=slow), DT, np.random.default_rng(1), CAM
+            )
+            a = math.radians(deg)
+            v = ctl.step(far, pose, (3.0 * math.cos(a), 3.0 * math.sin(a)), False)
+            speeds[slow, deg] = math.hypot(v.vx_m_s, v.vy_m_s)
+    full = speeds[False, 0.0]
+    assert full > 0.9 and speeds[False, 40.0] == pytest.approx(full)
+    assert speeds[True, 40.0] == 0.0
+    assert speeds[True, 15.0] == pytest.approx(0.5 * full, rel=1e-6)
+    assert speeds[True, 0.0] == pytest.approx(full)
