@@ -101,8 +101,8 @@ navigation:
   max_turn_deg: 30.0         # (paper) TURN_LEFT / TURN_RIGHT
   heading_gain: 1.0
   forward_cone_deg: 45.0
-  turn_slowdown: false       # off; on: forward speed x (1 - |yaw rate| / 120 deg/s) (ArduCopter contacts while turning,
-                             #   docs/notes/real_autopilots.md; not measured in the benchmark)
+  turn_slowdown: false       # off; on: forward speed x (1 - |yaw rate| / 120 deg/s) (ArduCopter touched walls turning at the
+                             #   limit at full speed; one flight with it: 0 contacts; dev 300-319 SPL -0.025, contacts 0 -> 5)
   band_fraction: 0.5         # middle half of the rows: ignores floor and ceiling at the image edges
   escape_speed_fraction: 0.5 # back off at half the speed limit
 
