@@ -8,6 +8,7 @@ to ``DIR/errors.jsonl`` (and retried by the next run), never stops the others.
 
 from __future__ import annotations
 
+import faulthandler
 import importlib
 import json
 import logging
@@ -134,8 +135,11 @@ def _init_worker(ref: BackendsRef, eval_json: str) -> None:
 
 def _init_pool_worker(ref: BackendsRef, eval_json: str) -> None:
     """Initializer of a pool worker: Ctrl-C (sent to the whole process group) is the parent's to
-    handle; it terminates the pool, so a worker never dies half-way through a traceback of its own."""
+    handle; it terminates the pool, so a worker never dies half-way through a traceback of its own.
+    A worker that dies of a fatal signal (a segfault in native code) writes every thread's Python
+    stack to stderr first (:mod:`faulthandler`), so the run's log says where it died."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    faulthandler.enable(all_threads=True)
     _init_worker(ref, eval_json)
 
 

@@ -213,8 +213,8 @@ def test_signal_to_eval_ends_its_workers(tmp_path: Path, sig: int) -> None:
 
 
 def test_a_crashed_worker_fails_its_units_and_the_run_finishes(tmp_path: Path) -> None:
-    """A worker process that dies (SIGSEGV while building seed 1's scene): the run neither hangs nor
-    loses the other units; the units in flight are run again one at a time on a fresh pool, so seed 1's
+    """A worker process that dies (SIGSEGV while building seed 1's scene): its Python stack is on
+    stderr, the run neither hangs nor loses the other units; the units in flight are run again one at a time on a fresh pool, so seed 1's
     units (which kill their worker alone) are reported failed and every other unit is recorded, however
     slow the machine; no worker outlives the command."""
     out = tmp_path / "run"
@@ -237,6 +237,8 @@ def test_a_crashed_worker_fails_its_units_and_the_run_finishes(tmp_path: Path) -
     finally:
         stop_process(proc)
     assert "Traceback" not in err, err[-2000:]
+    # the dead worker said where it died (faulthandler): the crashing scene builder's frame
+    assert "Fatal Python error: Segmentation fault" in err and "in _crashing_scene" in err, err[-2000:]
     recorded = {(r["config"], r["seed"]) for r in _records(out / "episodes.jsonl")}
     assert recorded == {("goalswarm", 0), ("single", 0), ("goalswarm", 2), ("single", 2)}
     errors = [json.loads(ln) for ln in (out / "errors.jsonl").read_text().splitlines() if ln.strip()]
