@@ -149,9 +149,8 @@ class GoalChecker:
         if held and (verdict is Verdict.REJECTED or too_far):
             if too_far:
                 self.stats["checks_held_too_far"] += 1  # (a failed look counts as checks_held_failed)
-            st.check = st.check_target = None
-            st.no_hold, st.goal_held = True, False
-            st.assignment, st.replan_now = None, True
+            self._end_check(st)
+            st.no_hold = True
             return CheckStep("reallocate")
         if verdict is Verdict.VERIFIED:
             st.verified = (st.check_target, check.xy_m)
@@ -177,11 +176,17 @@ class GoalChecker:
             log.info(
                 "came to rest %.2f m from where it checked: allocating again", math.dist(here_xy, target)
             )
-            st.check = st.check_target = st.verified = None
-            st.settle_ticks, st.goal_held = 0, False
-            st.assignment, st.replan_now = None, True
+            self._end_check(st)
             return CheckStep("reallocate")
         return CheckStep("stop", target, object_xy)
+
+    @staticmethod
+    def _end_check(st: SubtaskState) -> None:
+        """The running check is over without a STOP: forget it (and a verified result waiting for
+        rest, and a held view) and allocate again on this tick."""
+        st.check = st.check_target = st.verified = None
+        st.settle_ticks, st.goal_held = 0, False
+        st.assignment, st.replan_now = None, True
 
     def verdict(self, st: SubtaskState, gate: ConfirmationGate, final: bool = True) -> Verdict:
         """The running check's verdict at this subtask tick, counted; a rejection drops the object
@@ -287,11 +292,10 @@ class GoalChecker:
         from peers), forget the confirmation and allocate again at once."""
         st.rejected.append((float(xy[0]), float(xy[1])))
         self.drop_rejected(st)
-        st.check, st.check_target = None, None
+        self._end_check(st)
         st.confirmed, st.announced, st.goal_xy, st.goal_z_range_m = False, False, None, None
         st.goal_object_xy = None
         st.candidate = None
-        st.assignment, st.replan_now = None, True
         gate.reset()
 
     def drop_rejected(self, st: SubtaskState) -> None:

@@ -62,7 +62,7 @@ def braking_param_names(flavor: Flavor) -> tuple[str, ...]:
 def braking_from_params(flavor: Flavor, values: Mapping[str, float]) -> Braking | None:
     """The braking model from the parameters read; None when the flavour has none, a parameter is
     missing, or a value is outside what the autopilot accepts (then the config's model stays)."""
-    if flavor is not Flavor.ARDUPILOT:
+    if not braking_param_names(flavor):
         return None
     accel_cm, jerk = values.get("WPNAV_ACCEL"), values.get("PSC_JERK_XY")
     if accel_cm is None or jerk is None or not (math.isfinite(accel_cm) and math.isfinite(jerk)):
